@@ -1,0 +1,25 @@
+"""mtiso: isosurfaces of volumes by marching tetrahedra, with error estimates.
+
+Public API: :func:`extract`, :func:`load`, :class:`Volume`, :class:`Surface`,
+:data:`SCHEMES`.
+"""
+
+__version__ = "0.1.0"
+
+from mtiso.surface import Surface  # noqa: E402
+from mtiso.volume import Volume  # noqa: E402
+from mtiso.schemes import SCHEMES  # noqa: E402
+from mtiso.extract import extract  # noqa: E402
+
+
+def load(path, **options):
+    """Load a volume file, DICOM directory or ``phantom:`` spec into a :class:`Volume`.
+
+    See :func:`mtiso.io.load` for the options.
+    """
+    from mtiso.io import load as _load
+
+    return _load(path, **options)
+
+
+__all__ = ["extract", "load", "Volume", "Surface", "SCHEMES", "__version__"]

@@ -1,0 +1,3 @@
+from mtiso.cli.main import main
+
+main()

@@ -1,0 +1,26 @@
+"""Exit codes of the mtiso command, documented here and only here.
+
+README.md and ``mtiso --help`` list the same table.
+"""
+
+OK = 0
+FAILURE = 1  # an unexpected internal error (a bug: please report it)
+USAGE = 2  # bad command line or option value (click's own code)
+INPUT = 3  # input missing, unreadable, corrupt or not a volume
+EMPTY = 4  # the surface is empty (level outside the data range, nothing inside)
+OUTPUT = 5  # output exists (without --force), or cannot be written
+UNAVAILABLE = 6  # an optional component is missing (e.g. no OpenGL for render)
+
+TABLE = (
+    (OK, "success"),
+    (FAILURE, "internal error"),
+    (USAGE, "usage error: bad command line or option value"),
+    (INPUT, "input missing, unreadable, corrupt or not a volume"),
+    (EMPTY, "empty surface: nothing at or above the level"),
+    (OUTPUT, "output exists (use --force) or cannot be written"),
+    (UNAVAILABLE, "optional component unavailable (missing package or OpenGL)"),
+)
+
+
+def help_text() -> str:
+    return "\b\nExit codes:\n" + "\n".join(f"  {code}  {text}" for code, text in TABLE)
