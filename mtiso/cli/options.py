@@ -1,0 +1,318 @@
+"""Options shared by the commands that extract a surface, and the error boundary.
+
+Commands that turn an input into a surface (``extract``, ``compare``, ``render``)
+declare the same options once with :func:`extraction_options` and run the same
+pipeline with :func:`run_extraction`::
+
+    @click.command()
+    @click.argument("input")
+    @extraction_options
+    @handle_errors
+    def render(input, opts):
+        result = run_extraction(input, opts)
+        result.volume, result.surface, result.level, result.level_method
+
+Library errors (:class:`mtiso.errors.MtisoError`) become ``Error: <file>: <problem>``
+on stderr and the exit code of :mod:`mtiso.cli.exitcodes` only in :func:`handle_errors`.
+"""
+
+from __future__ import annotations
+
+import functools
+import sys
+import time
+import warnings
+from contextlib import contextmanager
+from dataclasses import dataclass, field, fields
+
+import click
+
+from mtiso.errors import EmptySurfaceError, InputError, MtisoError
+
+SCHEME_CHOICES = ("5e", "5", "5o", "6", "12", "24a", "24", "24b", "48")
+SPACE_CHOICES = ("ras", "lps", "voxel")
+
+
+class LevelType(click.ParamType):
+    """An iso-level: a number, or ``otsu``."""
+
+    name = "NUMBER|otsu"
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, (int, float)):
+            return float(value)
+        text = str(value).strip().lower()
+        if text == "otsu":
+            return "otsu"
+        try:
+            number = float(text)
+        except ValueError:
+            self.fail(f"{value!r} is neither a number nor 'otsu'", param, ctx)
+        if number != number or number in (float("inf"), float("-inf")):
+            self.fail(f"{value!r} is not a finite number", param, ctx)
+        return number
+
+
+class TripleType(click.ParamType):
+    """Three numbers written ``AxBxC`` or ``A,B,C``; one number means all three."""
+
+    def __init__(self, kind=float, positive=False):
+        self.kind = kind
+        self.positive = positive
+        self.name = "AxBxC"
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, tuple):
+            return value
+        parts = str(value).replace(",", "x").split("x")
+        try:
+            numbers = tuple(self.kind(p) for p in parts)
+        except ValueError:
+            self.fail(f"{value!r} is not three numbers like 1x1x2 or 1,1,2", param, ctx)
+        if len(numbers) == 1:
+            numbers = numbers * 3
+        if len(numbers) != 3:
+            self.fail(f"{value!r} does not have 3 values", param, ctx)
+        if self.positive and min(numbers) <= 0:
+            self.fail(f"{value!r} must be positive", param, ctx)
+        return numbers
+
+
+@dataclass
+class ExtractionOptions:
+    """The values of the shared options (see :func:`extraction_options`)."""
+
+    level: object = None  # float, "otsu", or None (the input's default level, else otsu)
+    scheme: str = "6"
+    aux: str = "linear"
+    space: str | None = None  # ras | lps | voxel; None = the input's own space
+    close: bool = True
+    volume_index: int | None = None
+    series: str | None = None
+    shape: tuple | None = None
+    dtype: str | None = None
+    spacing: tuple | None = None
+    origin: tuple | None = None
+    byte_order: str | None = None
+    header_bytes: int | None = None
+    order: str | None = None
+    quiet: bool = False
+    verbose: bool = False
+
+    def load_options(self) -> dict:
+        """The loader keyword arguments that were given (for :func:`mtiso.io.load`)."""
+        names = ("volume_index", "series", "shape", "dtype", "spacing", "origin",
+                 "byte_order", "header_bytes", "order")
+        return {n: getattr(self, n) for n in names if getattr(self, n) is not None}
+
+
+OPTION_NAMES = tuple(f.name for f in fields(ExtractionOptions))
+
+_OPTIONS = [
+    click.option("-l", "--level", type=LevelType(), default=None,
+                 help="Iso-level: a number or 'otsu' (default: the phantom's level, "
+                      "else Otsu's threshold)."),
+    click.option("-s", "--scheme", type=click.Choice(SCHEME_CHOICES), default="6",
+                 show_default=True, help="Tetrahedronization scheme (see 'mtiso schemes')."),
+    click.option("--aux", type=click.Choice(("linear", "cubic")), default="linear",
+                 show_default=True, help="Values at auxiliary points."),
+    click.option("--space", type=click.Choice(SPACE_CHOICES), default=None,
+                 help="World space of the vertices (mm): default ras for NIfTI, lps for "
+                      "DICOM, spacing*index+origin for raw/npy; voxel = index space."),
+    click.option("--close/--no-close", default=True, show_default=True,
+                 help="Close the surface where it leaves the volume."),
+    click.option("--volume-index", type=click.IntRange(min=0), default=None,
+                 help="Which volume of a 4D input (0-based)."),
+    click.option("--series", default=None, metavar="UID",
+                 help="Which DICOM series, when the folder holds several."),
+    click.option("--shape", type=TripleType(int, positive=True), default=None,
+                 help="Raw input: shape, e.g. 256x256x128."),
+    click.option("--dtype", default=None,
+                 help="Raw input: voxel type (uint8, int16, uint16, float32, ...)."),
+    click.option("--spacing", type=TripleType(float, positive=True), default=None,
+                 help="Raw/npy input: voxel size in mm (e.g. 1x1x2)."),
+    click.option("--origin", type=TripleType(float), default=None,
+                 help="Raw/npy input: world position of voxel 0,0,0 in mm."),
+    click.option("--byte-order", type=click.Choice(("little", "big")), default=None,
+                 help="Raw input: byte order [default: little]."),
+    click.option("--header-bytes", type=click.IntRange(min=0), default=None,
+                 help="Raw input: bytes to skip at the start [default: 0]."),
+    click.option("--order", type=click.Choice(("C", "F")), default=None,
+                 help="Raw input: C (last axis fastest) or F (first axis fastest) [default: C]."),
+    click.option("-q", "--quiet", is_flag=True, help="No progress or summary on stderr."),
+    click.option("-v", "--verbose", is_flag=True, help="More detail on stderr."),
+]
+
+
+def extraction_options(command):
+    """Decorator: add the shared extraction options to a click command.
+
+    The command receives them as one keyword argument ``opts``
+    (an :class:`ExtractionOptions`) instead of one argument per option.
+    """
+
+    @functools.wraps(command)
+    def wrapper(*args, **kwargs):
+        values = {name: kwargs.pop(name) for name in OPTION_NAMES}
+        return command(*args, opts=ExtractionOptions(**values), **kwargs)
+
+    for option in reversed(_OPTIONS):
+        wrapper = option(wrapper)
+    return wrapper
+
+
+def handle_errors(command):
+    """Decorator: turn library errors into ``Error: <file>: <problem>`` and an exit code."""
+
+    @functools.wraps(command)
+    def wrapper(*args, **kwargs):
+        try:
+            return command(*args, **kwargs)
+        except MtisoError as err:
+            click.echo(f"Error: {err}", err=True)
+            sys.exit(err.exit_code)
+
+    return wrapper
+
+
+class Progress:
+    """Stage lines on stderr (``[1/3] load brain.nii``) and the time of each stage."""
+
+    def __init__(self, stages: int, *, quiet=False, verbose=False):
+        self.stages = stages
+        self.quiet = quiet
+        self.verbose = verbose
+        self.done = 0
+        self.timing: dict = {}
+
+    def note(self, message: str):
+        if not self.quiet:
+            click.echo(message, err=True)
+
+    def detail(self, message: str):
+        if self.verbose and not self.quiet:
+            click.echo(message, err=True)
+
+    @contextmanager
+    def stage(self, key: str, label: str):
+        self.done += 1
+        self.note(f"[{self.done}/{self.stages}] {label}")
+        start = time.perf_counter()
+        try:
+            yield
+        finally:
+            elapsed = time.perf_counter() - start
+            self.timing[key] = self.timing.get(key, 0.0) + elapsed
+            self.detail(f"      {key}: {elapsed:.3f} s")
+
+
+@dataclass
+class ExtractionResult:
+    """What :func:`run_extraction` produced."""
+
+    volume: object  # mtiso.Volume, with its affine in the chosen space
+    surface: object  # mtiso.Surface
+    level: float
+    level_method: str  # "given", "otsu" or "phantom"
+    timing: dict = field(default_factory=dict)
+
+
+def load_volume(input, opts: ExtractionOptions, progress: Progress | None = None):
+    """Load ``input`` with the loader options in ``opts`` and map it to ``opts.space``.
+
+    Returns
+    -------
+    Volume
+        With ``affine`` and ``space`` of the chosen world space.
+    """
+    from mtiso.io import load
+    from mtiso.io.space import to_space
+
+    progress = progress or Progress(1, quiet=True)
+    with progress.stage("load", f"load {input}"):
+        volume = load(input, **opts.load_options())
+        volume = to_space(volume, opts.space)
+    progress.detail(f"      shape {volume.shape}, dtype {volume.data.dtype}, "
+                    f"spacing {tuple(round(s, 6) for s in volume.spacing)}, space {volume.space}")
+    return volume
+
+
+def choose_level(volume, level) -> tuple[float, str]:
+    """The iso-level to use and how it was chosen.
+
+    ``level`` is a number, ``"otsu"``, or None: the volume's own default
+    (``meta["level"]``, e.g. 0 for a phantom) if it has one, else Otsu's threshold.
+
+    Returns
+    -------
+    level : float
+    method : str
+        ``"given"``, ``"otsu"`` or ``"phantom"``.
+    """
+    from mtiso.io.levels import data_range, otsu_threshold
+
+    low, high = data_range(volume.data, source=volume.source)
+    if level is None and "level" in volume.meta:
+        value, method = float(volume.meta["level"]), "phantom"
+    elif level is None or level == "otsu":
+        value, method = otsu_threshold(volume.data, source=volume.source), "otsu"
+    else:
+        value, method = float(level), "given"
+    if not low <= value <= high:
+        raise EmptySurfaceError(volume.source, f"level {value:g} is outside the data range "
+                                               f"[{low:g}, {high:g}]: empty surface")
+    return value, method
+
+
+def extract_surface(volume, level: float, opts: ExtractionOptions):
+    """Run :func:`mtiso.extract` on ``volume`` with the scheme, aux and close of ``opts``.
+
+    Raises
+    ------
+    EmptySurfaceError
+        When no triangle results.
+    """
+    import mtiso
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*empty surface.*", category=UserWarning)
+        try:
+            surface = mtiso.extract(volume.data, level, scheme=opts.scheme, aux=opts.aux,
+                                    affine=volume.affine, close=opts.close)
+        except ValueError as err:
+            raise InputError(volume.source, str(err)) from None
+    if surface.is_empty:
+        raise EmptySurfaceError(volume.source, f"empty surface at level {level:g} "
+                                               f"(nothing inside the volume at that level)")
+    return surface
+
+
+def run_extraction(input, opts: ExtractionOptions, progress: Progress | None = None
+                   ) -> ExtractionResult:
+    """Load ``input``, choose the level, map to the world space and extract the surface.
+
+    Parameters
+    ----------
+    input : str or list of str
+        A path, DICOM folder (or list of DICOM files) or ``phantom:`` spec.
+    opts : ExtractionOptions
+        The shared options (from :func:`extraction_options`).
+    progress : Progress, optional
+        Where stage lines and timings go; by default a silent one.
+
+    Returns
+    -------
+    ExtractionResult
+        volume (in the chosen space), surface, level, level_method, timing
+        (seconds per stage: ``load``, ``level``, ``extract``).
+    """
+    progress = progress or Progress(2, quiet=True)
+    volume = load_volume(input, opts, progress)
+    start = time.perf_counter()
+    level, method = choose_level(volume, opts.level)
+    progress.timing["level"] = time.perf_counter() - start
+    with progress.stage("extract", f"extract level {level:g} ({method}), scheme {opts.scheme}, "
+                                   f"aux {opts.aux}, space {volume.space}"):
+        surface = extract_surface(volume, level, opts)
+    progress.detail(f"      {len(surface.vertices)} vertices, {len(surface.faces)} triangles")
+    return ExtractionResult(volume, surface, level, method, dict(progress.timing))

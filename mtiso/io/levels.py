@@ -1,0 +1,86 @@
+"""Data range and automatic iso-levels (Otsu's threshold)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from mtiso.errors import InputError
+
+
+def data_range(data, *, source="<array>") -> tuple[float, float]:
+    """Smallest and largest finite value.
+
+    Parameters
+    ----------
+    data : ndarray, any shape
+    source : str
+        Named in the error message.
+
+    Raises
+    ------
+    InputError
+        When ``data`` holds no finite value (empty, or NaN/inf only).
+    """
+    data = np.asarray(data)
+    if data.size == 0:
+        raise InputError(source, "the volume holds no voxels")
+    if data.dtype.kind in "biu":
+        return float(data.min()), float(data.max())
+    finite = data[np.isfinite(data)]
+    if finite.size == 0:
+        raise InputError(source, "the volume holds no finite values (NaN/inf only)")
+    return float(finite.min()), float(finite.max())
+
+
+def otsu_threshold(data, *, bins=256, source="<array>") -> float:
+    """Otsu's threshold of the histogram of the finite values.
+
+    The value between the two classes that maximises the between-class variance
+    of a ``bins``-bin histogram over the data range; ties take the middle of the
+    best bins. Integer data with fewer distinct values than ``bins`` uses one bin
+    per value, so the threshold falls halfway between two data values.
+
+    Parameters
+    ----------
+    data : ndarray, any shape
+    bins : int, keyword-only
+        Number of histogram bins (>= 2).
+    source : str, keyword-only
+        Named in the error message.
+
+    Returns
+    -------
+    float
+        The threshold, inside the data range.
+
+    Raises
+    ------
+    InputError
+        No finite values, or all values equal (no threshold separates anything).
+    ValueError
+        ``bins`` < 2.
+    """
+    if int(bins) < 2:
+        raise ValueError(f"bins must be at least 2, got {bins}")
+    low, high = data_range(data, source=source)
+    if low == high:
+        raise InputError(source, f"all values are {low:g}: no threshold separates them")
+    data = np.asarray(data)
+    values = data.ravel() if data.dtype.kind in "biu" else data[np.isfinite(data)]
+    if data.dtype.kind in "biu" and high - low + 1 <= bins:
+        counts = np.bincount((values.astype(np.int64) - int(low)), minlength=int(high - low) + 1)
+        centres = low + np.arange(len(counts), dtype=np.float64)
+        edges_after = centres + 0.5  # threshold between value c and c + 1
+    else:
+        counts, edges = np.histogram(values, bins=int(bins), range=(low, high))
+        centres = 0.5 * (edges[:-1] + edges[1:])
+        edges_after = edges[1:]
+    counts = counts.astype(np.float64)
+    weight_below = np.cumsum(counts)[:-1]
+    weight_above = counts.sum() - weight_below
+    mass_below = np.cumsum(counts * centres)[:-1]
+    mean_below = mass_below / np.maximum(weight_below, 1e-300)
+    mean_above = (np.dot(counts, centres) - mass_below) / np.maximum(weight_above, 1e-300)
+    between = weight_below * weight_above * (mean_below - mean_above) ** 2
+    best = np.flatnonzero(between == between.max())
+    return float(0.5 * (edges_after[best[0]] + edges_after[best[-1]]))
