@@ -1,0 +1,141 @@
+"""Sphere calibration: the expected relative error of an object of a given size.
+
+For a scheme and aux rule, spheres of radius ``r`` (voxels) are extracted at
+:data:`OFFSETS` sub-voxel centre positions; the mean (bias) and root-mean-square of the
+relative volume and area errors are stored per radius. A component of equivalent radius
+``r`` then gets the error of the sphere of that radius: interpolated in ``log r``
+inside the table, and beyond it by the ``1/r^2`` law of a linear interpolant's error on
+a surface of curvature ``1/r``.
+
+Tables are computed on first use and cached in memory and on disk (one small JSON per
+scheme and aux, keyed by the mtiso version), so only the first report pays.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+RADII = (0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0)
+# sub-voxel centre offsets: the first points of the 3D Halton sequence (bases 2, 3, 5)
+OFFSETS = tuple(tuple(float(x) for x in o) for o in (
+    (0.5, 1 / 3, 0.2), (0.25, 2 / 3, 0.4), (0.75, 1 / 9, 0.6), (0.125, 4 / 9, 0.8),
+    (0.625, 7 / 9, 0.04), (0.375, 2 / 9, 0.24), (0.875, 5 / 9, 0.44), (0.0625, 8 / 9, 0.64),
+))
+UNRELIABLE_ABOVE = 0.05  # relative error (fraction) above which a size is flagged
+_FORMAT = 1  # bump when the table's content or meaning changes
+
+_memory: dict = {}
+
+
+def cache_dir() -> Path:
+    """Where calibration tables live: ``$MTISO_CACHE_DIR``, else the user cache dir."""
+    if os.environ.get("MTISO_CACHE_DIR"):
+        return Path(os.environ["MTISO_CACHE_DIR"])
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "mtiso"
+
+
+def _cache_path(scheme, aux):
+    from mtiso import __version__
+
+    return cache_dir() / f"calibration-{__version__}-f{_FORMAT}-{scheme}-{aux}.json"
+
+
+def compute_table(scheme, aux, *, radii=RADII, offsets=OFFSETS):
+    """Measure the sphere errors for one scheme and aux.
+
+    Returns
+    -------
+    dict
+        ``radius`` (list, voxels) and, per radius, ``volume_bias``, ``volume_rms``,
+        ``area_bias``, ``area_rms`` (lists of relative errors as fractions).
+    """
+    import mtiso
+    from mtiso.analysis.spheres import sphere_truth, sphere_volume
+
+    table = {"radius": list(radii), "volume_bias": [], "volume_rms": [],
+             "area_bias": [], "area_rms": []}
+    for radius in radii:
+        true_volume, true_area = sphere_truth(radius)
+        volume_errors, area_errors = [], []
+        for offset in offsets:
+            data, _ = sphere_volume(radius, offset=offset)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)
+                surface = mtiso.extract(data, 0.0, scheme=scheme, aux=aux)
+            volume_errors.append(surface.volume / true_volume - 1.0)
+            area_errors.append(surface.area / true_area - 1.0)
+        for name, errors in (("volume", volume_errors), ("area", area_errors)):
+            errors = np.asarray(errors)
+            table[f"{name}_bias"].append(float(errors.mean()))
+            table[f"{name}_rms"].append(float(np.sqrt(np.mean(errors ** 2))))
+    return table
+
+
+def calibration_table(scheme, aux):
+    """The table for ``scheme`` and ``aux``, from memory, disk, or computed (then cached).
+
+    Parameters
+    ----------
+    scheme : str
+        Canonical scheme name (as in ``Surface.scheme``).
+    aux : {"linear", "cubic"}
+
+    Returns
+    -------
+    dict
+        See :func:`compute_table`; plus ``"cached"``: where it came from
+        (``"memory"``, ``"disk"`` or ``"computed"``).
+    """
+    key = (scheme, aux)
+    if key in _memory:
+        return dict(_memory[key], cached="memory")
+    path = _cache_path(scheme, aux)
+    try:
+        table = json.loads(path.read_text())
+        source = "disk"
+    except (OSError, ValueError):
+        table = compute_table(scheme, aux)
+        source = "computed"
+        _write_atomic(path, json.dumps(table))
+    _memory[key] = table
+    return dict(table, cached=source)
+
+
+def _write_atomic(path, text):
+    """Write the cache file if we can; an unwritable cache only costs recomputation."""
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile("w", dir=path.parent, delete=False,
+                                         suffix=".tmp") as handle:
+            handle.write(text)
+        os.replace(handle.name, path)
+    except OSError:
+        pass
+
+
+def estimate(table, radius):
+    """Expected relative errors of an object of equivalent radius ``radius`` voxels.
+
+    Returns
+    -------
+    dict
+        ``volume_bias``, ``volume_rms``, ``area_bias``, ``area_rms`` (fractions).
+    """
+    radii = np.asarray(table["radius"])
+    out = {}
+    for name in ("volume_bias", "volume_rms", "area_bias", "area_rms"):
+        values = np.asarray(table[name])
+        if radius > radii[-1]:
+            out[name] = float(values[-1] * (radii[-1] / radius) ** 2)
+        else:
+            log_r = math.log(max(radius, radii[0]))
+            out[name] = float(np.interp(log_r, np.log(radii), values))
+    return out

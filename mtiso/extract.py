@@ -1,0 +1,211 @@
+"""extract(): validation, padding, kernel dispatch, world mapping and winding."""
+
+from __future__ import annotations
+
+import math
+import numbers
+import warnings
+
+import numpy as np
+
+from mtiso.schemes import AUX, canonical_scheme, scheme_tables
+from mtiso.schemes.tables import marching_table
+from mtiso.surface import Surface
+
+KERNEL_DTYPES = (np.uint8, np.int16, np.uint16, np.int32, np.float32, np.float64)
+# other numeric dtypes are converted (a copy) to the nearest kernel dtype that holds them
+_WIDEN = {np.dtype(np.bool_): np.uint8, np.dtype(np.int8): np.int16, np.dtype(np.float16): np.float32}
+_KIND, _CASE_EDGES = marching_table()
+_AUX_CODE = {"linear": 0, "cubic": 1}
+
+
+def extract(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0), affine=None,
+            close=False) -> Surface:
+    """Extract the isosurface ``volume == level`` by marching tetrahedra.
+
+    Parameters
+    ----------
+    volume : ndarray, shape (n0, n1, n2)
+        Scalar values on the lattice, each axis at least 2 long. uint8, int16,
+        uint16, int32, float32 and float64 are read in place, in C or F order;
+        other numeric dtypes are converted first. NaN counts as outside.
+    level : float
+        Iso-level. Inside is ``value >= level``.
+    scheme : str, optional
+        Tetrahedronization: ``"5e"`` (alias ``"5"``), ``"5o"``, ``"6"``, ``"12"``,
+        ``"24a"``, ``"24"`` (alias ``"24b"``) or ``"48"``; see ``mtiso.SCHEMES``.
+    aux : {"linear", "cubic"}, optional
+        How values at auxiliary points (edge midpoints, face and body centres) are
+        made: the paper's linear means, or separable Catmull-Rom midpoints.
+    spacing : sequence of 3 float, optional
+        Voxel size along each axis; ignored when ``affine`` is given.
+    affine : ndarray, shape (4, 4), optional
+        Index-to-world matrix. With a negative determinant the winding is flipped
+        so that normals still point outward in world space.
+    close : bool, optional
+        Close surfaces that leave the volume, as if the volume were padded with one
+        layer of background (its minimum, or a value just below ``level``).
+
+    Returns
+    -------
+    Surface
+        Welded mesh: one vertex per cut tetrahedron edge, shared by all its
+        triangles; triangles counter-clockwise seen from outside. Empty (with a
+        warning) when nothing crosses ``level``.
+
+    Raises
+    ------
+    ValueError
+        For a volume that is not 3D or smaller than 2x2x2, a non-finite level, an
+        unknown scheme or aux, bad spacing or a bad affine.
+    """
+    volume = _check_volume(volume)
+    level = _check_level(level)
+    name = canonical_scheme(scheme)
+    if aux not in AUX:
+        raise ValueError(f"unknown aux {aux!r}; choose one of {', '.join(AUX)}")
+    affine = _check_affine(affine) if affine is not None else _spacing_affine(spacing)
+
+    if close:
+        volume = _pad_with_background(volume, level)
+        affine = affine @ _translation(-1.0)
+    shape = np.array(volume.shape, dtype=np.int64)
+    vertices, faces, edge_ids = _extract_block(volume, level, name, aux, np.zeros(3, np.int64),
+                                               shape - 1, affine)
+    if len(faces) == 0:
+        warnings.warn(_empty_message(volume, level), UserWarning, stacklevel=2)
+    return Surface(vertices=vertices, faces=faces, level=level, scheme=name, aux=aux,
+                   affine=affine, closed=bool(close), edge_ids=edge_ids)
+
+
+def _extract_block(volume, level, scheme, aux, lo, hi, affine):
+    """Vertices, faces and global edge ids of the cells ``lo <= cell < hi`` of ``volume``.
+
+    Values at auxiliary points use the whole array, so a block of a bigger volume
+    yields exactly that region's part of the whole surface. Vertex ``v`` lies on
+    lattice edge ``edge_ids[v]``, an identity that is the same from every block, so
+    blocks join by matching ids on their shared faces.
+    """
+    from mtiso.kernels import march
+
+    tables = scheme_tables(scheme)
+    code = _AUX_CODE[aux]
+    lo = np.ascontiguousarray(lo, dtype=np.int64)
+    hi = np.ascontiguousarray(hi, dtype=np.int64)
+    counts = march.count(volume, level, code, lo, hi, tables.slot_points, tables.slot_zero_axes,
+                         tables.slot_valid, tables.tet_points, tables.used_points, _KIND)
+    first_vertex = np.concatenate(([0], np.cumsum(counts[:, 0])))
+    first_face = np.concatenate(([0], np.cumsum(counts[:-1, 1])))
+    n_vertices, n_faces = int(first_vertex[-1]), int(first_face[-1])
+    vertices = np.empty((n_vertices, 3), dtype=np.float64)
+    edge_ids = np.empty(n_vertices, dtype=np.int64)
+    faces = np.empty((n_faces, 3), dtype=np.int64)
+    if n_faces:
+        from numba import get_num_threads
+
+        n_layers = int(hi[0] - lo[0])
+        # the chunking only balances work: output is the same for any number of chunks
+        n_chunks = min(n_layers, 4 * get_num_threads())
+        chunk_starts = lo[0] + np.linspace(0, n_layers, n_chunks + 1).round().astype(np.int64)
+        a3 = affine[:3, :3]
+        march.emit(volume, level, code, lo, hi, tables.slot_points, tables.slot_zero_axes,
+                   tables.slot_valid, tables.tet_points, tables.tet_cell_edge, tables.edge_points,
+                   tables.edge_owner, tables.edge_slot, tables.used_points, _KIND, _CASE_EDGES,
+                   first_vertex, first_face, int(counts[:, 2].max()), chunk_starts, vertices,
+                   edge_ids, faces, np.ascontiguousarray(affine[:3]), np.ascontiguousarray(a3.T @ a3),
+                   int(np.linalg.det(a3) < 0))
+    else:
+        vertices, edge_ids = vertices[:0], edge_ids[:0]
+    return vertices, faces, edge_ids
+
+
+def _check_volume(volume):
+    volume = np.asarray(volume)
+    if volume.ndim != 3:
+        raise ValueError(f"volume must be 3D, got {volume.ndim}D with shape {volume.shape}")
+    if min(volume.shape) < 2:
+        raise ValueError(f"volume must be at least 2x2x2, got shape {volume.shape}")
+    if volume.dtype in _WIDEN:
+        return volume.astype(_WIDEN[volume.dtype])
+    if volume.dtype.kind not in "biuf":
+        raise ValueError(f"volume must be numeric, got dtype {volume.dtype}")
+    if volume.dtype.type not in KERNEL_DTYPES:
+        return volume.astype(np.float64)  # wide integers: float64 holds their order
+    if not (volume.flags.c_contiguous or volume.flags.f_contiguous):
+        return np.ascontiguousarray(volume)
+    return volume
+
+
+def _check_level(level):
+    if isinstance(level, (bool, np.bool_)) or not isinstance(level, (numbers.Real, np.number)):
+        raise ValueError(f"level must be a real number, got {level!r}")
+    level = float(level)
+    if not math.isfinite(level):
+        raise ValueError(f"level must be finite, got {level}")
+    return level
+
+
+def _spacing_affine(spacing):
+    try:
+        values = [float(s) for s in spacing]
+    except (TypeError, ValueError):
+        raise ValueError(f"spacing must be 3 positive numbers, got {spacing!r}") from None
+    if len(values) != 3 or not all(math.isfinite(s) and s > 0 for s in values):
+        raise ValueError(f"spacing must be 3 positive numbers, got {spacing!r}")
+    return np.diag(values + [1.0])
+
+
+def _check_affine(affine):
+    a = np.asarray(affine, dtype=np.float64)
+    if a.shape != (4, 4):
+        raise ValueError(f"affine must be a 4x4 matrix, got shape {a.shape}")
+    if not np.isfinite(a).all():
+        raise ValueError("affine must be finite")
+    if not np.allclose(a[3], [0, 0, 0, 1]):
+        raise ValueError(f"affine's last row must be [0, 0, 0, 1], got {a[3].tolist()}")
+    if abs(np.linalg.det(a[:3, :3])) < 1e-12:
+        raise ValueError("affine is singular (its 3x3 part has determinant 0)")
+    return a
+
+
+def _translation(offset):
+    t = np.eye(4)
+    t[:3, 3] = offset
+    return t
+
+
+def _background_below(volume, level):
+    """A value of the volume's dtype (or a wider one) below ``level``: its minimum if that is."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN volumes
+        low = np.nanmin(volume)
+    if low < level:
+        return volume.dtype, low
+    if volume.dtype.kind == "f":
+        below = np.nextafter(volume.dtype.type(level), volume.dtype.type(-np.inf))
+        if below < level:
+            return volume.dtype, below
+        return np.dtype(np.float64), np.nextafter(level, -np.inf)
+    below = math.ceil(level) - 1
+    if below >= np.iinfo(volume.dtype).min:
+        return volume.dtype, below
+    return np.dtype(np.float64), float(below)
+
+
+def _pad_with_background(volume, level):
+    dtype, value = _background_below(volume, level)
+    order = "F" if volume.flags.f_contiguous and not volume.flags.c_contiguous else "C"
+    padded = np.empty(tuple(n + 2 for n in volume.shape), dtype=dtype, order=order)
+    padded[...] = value
+    padded[1:-1, 1:-1, 1:-1] = volume
+    return padded
+
+
+def _empty_message(volume, level):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)
+        low, high = np.nanmin(volume), np.nanmax(volume)
+    if np.isnan(low):
+        return "empty surface: the volume holds only NaN"
+    return (f"empty surface: nothing crosses level {level:g} "
+            f"(data range {float(low):g} to {float(high):g})")

@@ -1,0 +1,149 @@
+"""Reading volumes and writing meshes.
+
+:func:`load` turns a path, a DICOM folder (or a list of DICOM files) or a
+``phantom:NAME[:key=value,...]`` spec into one :class:`mtiso.Volume`; nothing
+downstream knows which format it came from. Loaders are registered by suffix and
+each can sniff its format, so a file with an unknown or wrong suffix still loads.
+:func:`mtiso.io.export.save` writes a :class:`mtiso.Surface`.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass
+from typing import Callable
+
+from mtiso.errors import InputError
+
+LOAD_OPTIONS = ("volume_index", "series", "shape", "dtype", "spacing", "origin",
+                "byte_order", "header_bytes", "order")
+
+
+@dataclass(frozen=True)
+class Loader:
+    """A registered format: its name, suffixes, sniffer and reader.
+
+    ``options`` names the keyword options of :func:`load` it understands;
+    ``sniff(path) -> bool`` looks at the file's first bytes;
+    ``read(path, **options) -> Volume``.
+    """
+
+    name: str
+    suffixes: tuple
+    sniff: Callable
+    read: Callable
+    options: tuple = ()
+
+
+REGISTRY: list[Loader] = []
+
+
+def register(loader: Loader) -> Loader:
+    """Add a loader (later registrations of the same name replace earlier ones)."""
+    REGISTRY[:] = [entry for entry in REGISTRY if entry.name != loader.name]
+    REGISTRY.append(loader)
+    return loader
+
+
+def _suffix_loader(path: str):
+    name = os.path.basename(path).lower()
+    matches = [(len(s), entry) for entry in REGISTRY for s in entry.suffixes if name.endswith(s)]
+    return max(matches, key=lambda m: m[0])[1] if matches else None
+
+
+def _loader_named(name):
+    return next(entry for entry in REGISTRY if entry.name == name)
+
+
+def find_loader(path) -> Loader:
+    """The loader for ``path``: by suffix when its sniffer agrees, else by sniffing.
+
+    Raises
+    ------
+    InputError
+        When the path does not exist or no loader recognises it.
+    """
+    if isinstance(path, (list, tuple)):
+        return _loader_named("dicom")
+    path = os.fspath(path)
+    if path.startswith("phantom:"):
+        return _loader_named("phantom")
+    if not os.path.exists(path):
+        raise InputError(path, "no such file or directory")
+    if os.path.isdir(path):
+        return _loader_named("dicom")
+    if not os.access(path, os.R_OK):
+        raise InputError(path, "permission denied")
+    by_suffix = _suffix_loader(path)
+    if by_suffix is not None and (by_suffix.sniff is None or by_suffix.sniff(path)):
+        return by_suffix
+    for entry in REGISTRY:
+        if entry is not by_suffix and entry.sniff is not None and entry.sniff(path):
+            return entry
+    if by_suffix is not None:
+        raise InputError(path, f"not a {by_suffix.name} file (its first bytes do not match)")
+    known = ", ".join(s for entry in REGISTRY for s in entry.suffixes)
+    raise InputError(path, f"not a volume mtiso can read (known: {known}, a DICOM folder, "
+                           f"phantom:NAME)")
+
+
+def load(path, **options):
+    """Load a volume.
+
+    Parameters
+    ----------
+    path : str, path-like, or list of str
+        A NIfTI (``.nii``, ``.nii.gz``), MGH (``.mgz``), raw (``.raw``, ``.bin``) or
+        ``.npy`` file, a DICOM file or folder (or a list of DICOM files), or
+        ``phantom:NAME[:key=value,...]`` (see :mod:`mtiso.io.phantom`).
+    volume_index : int, optional
+        Which volume of a 4D NIfTI (required for 4D input).
+    series : str, optional
+        SeriesInstanceUID to pick when a DICOM folder holds several series.
+    shape, dtype, spacing, origin, byte_order, header_bytes, order : optional
+        Raw input: ``shape`` (3 ints) and ``dtype`` are required; ``spacing`` (mm,
+        default 1), ``origin`` (mm, default 0), ``byte_order`` ``"little"`` (default) or
+        ``"big"``, ``header_bytes`` to skip (default 0), ``order`` ``"C"`` (default) or
+        ``"F"``. ``spacing`` and ``origin`` also apply to ``.npy``.
+
+    Returns
+    -------
+    Volume
+        ``data`` of shape (n0, n1, n2), C-contiguous; ``affine`` index-to-world (mm);
+        ``space`` ``"RAS"`` (NIfTI, phantoms), ``"LPS"`` (DICOM) or ``"physical"``
+        (raw, npy); ``format`` the loader name; ``meta`` loader extras.
+
+    Raises
+    ------
+    InputError
+        The input is missing, unreadable, corrupt, not a volume, or an option does
+        not apply to it.
+    UnavailableError
+        A decoder the input needs (e.g. for compressed DICOM) is not installed.
+    ValueError
+        An unknown option name.
+    """
+    unknown = sorted(set(options) - set(LOAD_OPTIONS))
+    if unknown:
+        raise ValueError(f"unknown load option(s): {', '.join(unknown)} "
+                         f"(known: {', '.join(LOAD_OPTIONS)})")
+    given = {k: v for k, v in options.items() if v is not None}
+    loader = find_loader(path)
+    source = ", ".join(map(str, path)) if isinstance(path, (list, tuple)) else os.fspath(path)
+    stray = sorted(set(given) - set(loader.options))
+    if stray:
+        raise InputError(source, f"option {stray[0]!r} does not apply to {loader.name} input")
+    return loader.read(path, **given)
+
+
+def _register_builtin():
+    from mtiso.io import dicom, nifti, phantom, raw
+
+    for module in (nifti, dicom, raw, phantom):
+        for loader in module.LOADERS:
+            register(loader)
+
+
+_register_builtin()
+
+__all__ = ["load", "find_loader", "register", "Loader", "REGISTRY", "LOAD_OPTIONS"]

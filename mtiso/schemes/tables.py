@@ -1,0 +1,175 @@
+"""Tables derived from a scheme's tetrahedra: what the generic kernels run on.
+
+Edge ownership: a tet edge may be shared by up to 4 cells. Its *owner* is the cell
+of highest index that contains it: shift the edge's local coordinates down by 2 (and
+the cell up by 1) along every axis where both endpoints lie on the cell's upper face.
+An owned edge ("slot") therefore never has both endpoints at coordinate 2 along an
+axis. Every cut edge gets exactly one vertex, made by its owner, and every cell that
+uses the edge finds it as (owner offset, slot): the mesh is welded by construction.
+"""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+
+# tet-local edges, by vertex pairs
+TET_EDGES = ((0, 1), (0, 2), (0, 3), (1, 2), (1, 3), (2, 3))
+_REFERENCE_TET = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1]], dtype=float)
+
+
+def point_index(p) -> int:
+    """Index 0..26 of a local doubled-lattice point ``p`` in ``{0,1,2}^3``."""
+    return int(p[0]) * 9 + int(p[1]) * 3 + int(p[2])
+
+
+def point_of(index: int) -> tuple:
+    return (index // 9, (index // 3) % 3, index % 3)
+
+
+def _orient(tet):
+    """The tet with two corners swapped if needed so that its determinant is positive."""
+    p = np.asarray(tet, dtype=np.int64)
+    det = np.linalg.det((p[1:] - p[0]).astype(float))
+    if abs(det) < 1e-9:
+        raise ValueError(f"degenerate tetrahedron {tet}")
+    return p if det > 0 else p[[1, 0, 2, 3]]
+
+
+def _owner(a, b):
+    """(owner offset, local endpoints in the owner) of the edge (a, b)."""
+    offset = [0, 0, 0]
+    a, b = list(a), list(b)
+    for axis in range(3):
+        if a[axis] == 2 and b[axis] == 2:
+            offset[axis] = 1
+            a[axis] = b[axis] = 0
+    return tuple(offset), tuple(sorted((tuple(a), tuple(b))))
+
+
+def marching_table():
+    """Per inside-mask (bit v set = tet vertex v inside) of a positively oriented tet.
+
+    Returns ``kind`` (16,) with 0 none, 1 triangle, 2 quad, and ``edges`` (16, 4) of
+    tet-local edge numbers in counter-clockwise order seen from outside.
+    """
+    kind = np.zeros(16, dtype=np.int64)
+    edges = np.full((16, 4), -1, dtype=np.int64)
+    edge_number = {frozenset(e): n for n, e in enumerate(TET_EDGES)}
+    for mask in range(1, 15):
+        inside = [v for v in range(4) if mask >> v & 1]
+        outside = [v for v in range(4) if not mask >> v & 1]
+        if len(inside) == 2:
+            (a, b), (c, d) = inside, outside
+            ring = [(a, c), (a, d), (b, d), (b, c)]
+        else:
+            lone = inside[0] if len(inside) == 1 else outside[0]
+            ring = [(lone, o) for o in range(4) if o != lone]
+        pts = np.array([_REFERENCE_TET[list(e)].mean(axis=0) for e in ring])
+        normal = np.cross(pts[1] - pts[0], pts[2] - pts[0])
+        towards_outside = _REFERENCE_TET[outside].mean(axis=0) - _REFERENCE_TET[inside].mean(axis=0)
+        if normal @ towards_outside < 0:
+            ring = ring[::-1]
+        kind[mask] = 1 if len(ring) == 3 else 2
+        edges[mask, : len(ring)] = [edge_number[frozenset(e)] for e in ring]
+    return kind, edges
+
+
+@dataclass(frozen=True)
+class SchemeTables:
+    """Integer tables of one scheme, indexed by cell parity first where it matters.
+
+    tets : (2, T, 4, 3) local tet corners, positively oriented
+    tet_points : (2, T, 4) local point index (0..26) of each tet corner
+    tet_cell_edge : (2, T, 6) cell-edge number of each tet edge
+    edge_points : (2, E, 2) local point indices of each cell edge (sorted)
+    edge_owner : (2, E) owner offset as a 3-bit number (dx << 2 | dy << 1 | dz)
+    edge_slot : (2, E) slot of the edge in its owner
+    slot_points : (S, 2) local point indices of each slot in its owner (sorted)
+    slot_zero_axes : (S,) 3-bit mask of axes where both endpoints have coordinate 0
+    slot_valid : (2, S) 1 where a cell of that parity owns the slot
+    used_points : (P,) local point indices the scheme reads (sorted)
+    """
+
+    tets: np.ndarray
+    tet_points: np.ndarray
+    tet_cell_edge: np.ndarray
+    edge_points: np.ndarray
+    edge_owner: np.ndarray
+    edge_slot: np.ndarray
+    slot_points: np.ndarray
+    slot_zero_axes: np.ndarray
+    slot_valid: np.ndarray
+    used_points: np.ndarray
+
+    @property
+    def n_slots(self) -> int:
+        return len(self.slot_points)
+
+
+def build_tables(by_parity) -> SchemeTables:
+    """Derive the kernel tables from the scheme's tets for parity 0 and 1.
+
+    Checks that the scheme fills the cube (volumes add to 1) and is conforming
+    (every edge a cell assigns to a neighbour is one that neighbour owns).
+    """
+    tets = np.array([[_orient(t) for t in tets] for tets in by_parity])  # (2, T, 4, 3)
+    for parity in range(2):
+        vols = [np.linalg.det((t[1:] - t[0]).astype(float)) / 6 for t in tets[parity]]
+        if not np.isclose(sum(vols), 8.0):  # a cell is 2^3 in doubled units
+            raise ValueError(f"scheme tets fill {sum(vols) / 8:.3f} of the cell, not 1")
+
+    cell_edges = []
+    for parity in range(2):
+        pairs = set()
+        for t in tets[parity]:
+            for u, v in TET_EDGES:
+                pairs.add(tuple(sorted((tuple(t[u]), tuple(t[v])))))
+        cell_edges.append(sorted(pairs))
+    n_edges = len(cell_edges[0])
+    if len(cell_edges[1]) != n_edges:
+        raise ValueError("both cell parities must have the same number of edges")
+
+    slots = sorted({_owner(a, b)[1] for edges in cell_edges for a, b in edges})
+    slot_number = {s: n for n, s in enumerate(slots)}
+    slot_valid = np.zeros((2, len(slots)), dtype=np.int64)
+    for parity in range(2):
+        for a, b in cell_edges[parity]:
+            offset, local = _owner(a, b)
+            if offset == (0, 0, 0):
+                slot_valid[parity, slot_number[local]] = 1
+
+    edge_points = np.zeros((2, n_edges, 2), dtype=np.int64)
+    edge_owner = np.zeros((2, n_edges), dtype=np.int64)
+    edge_slot = np.zeros((2, n_edges), dtype=np.int64)
+    tet_cell_edge = np.zeros((2, tets.shape[1], 6), dtype=np.int64)
+    for parity in range(2):
+        number = {e: n for n, e in enumerate(cell_edges[parity])}
+        for n, (a, b) in enumerate(cell_edges[parity]):
+            offset, local = _owner(a, b)
+            owner_parity = (parity + sum(offset)) % 2
+            if not slot_valid[owner_parity, slot_number[local]]:
+                raise ValueError(f"scheme is not conforming: edge {a}-{b} is not in its owner cell")
+            edge_points[parity, n] = point_index(a), point_index(b)
+            edge_owner[parity, n] = offset[0] << 2 | offset[1] << 1 | offset[2]
+            edge_slot[parity, n] = slot_number[local]
+        for t, tet in enumerate(tets[parity]):
+            for e, (u, v) in enumerate(TET_EDGES):
+                tet_cell_edge[parity, t, e] = number[tuple(sorted((tuple(tet[u]), tuple(tet[v]))))]
+
+    slot_points = np.array([[point_index(a), point_index(b)] for a, b in slots], dtype=np.int64)
+    slot_zero_axes = np.array(
+        [sum(1 << (2 - axis) for axis in range(3) if a[axis] == 0 and b[axis] == 0) for a, b in slots],
+        dtype=np.int64)
+    tet_points = np.array([[[point_index(p) for p in t] for t in tets[parity]] for parity in range(2)],
+                          dtype=np.int64)
+    used = sorted({int(i) for i in tet_points.ravel()})
+    return SchemeTables(tets=tets, tet_points=tet_points, tet_cell_edge=tet_cell_edge,
+                        edge_points=edge_points, edge_owner=edge_owner, edge_slot=edge_slot,
+                        slot_points=slot_points, slot_zero_axes=slot_zero_axes, slot_valid=slot_valid,
+                        used_points=np.array(used, dtype=np.int64))
+
+
+CORNER_OFFSETS = np.array(list(itertools.product((0, 1), repeat=3)), dtype=np.int64)
