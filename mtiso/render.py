@@ -305,12 +305,18 @@ def render_image(meshes, *, captions=None, view="iso", zoom=1.0, focus=None,
                          focus=focus, aspect=panel_width / (cell_height - caption_height))
 
     vtk = _import_vtk()
-    _, _, vtkFiltersCore, vtkRenderingCore, numpy_support = vtk
+    vtkRenderingCore, numpy_support = vtk[3], vtk[4]
     _prefer_headless_window()
+    # One window the size of a panel, rendered once per panel: every panel is drawn at
+    # the same window position, so identical meshes give bit-identical pixels (shaders
+    # round differently at different screen positions).
     window = vtkRenderingCore.vtkRenderWindow()
     window.SetOffScreenRendering(1)
-    window.SetSize(width, height)
-    window.SetMultiSamples(0)  # deterministic pixels: identical meshes, identical panels
+    window.SetSize(panel_width, cell_height)
+    window.SetMultiSamples(0)  # deterministic pixels
+    background_u8 = np.round(np.asarray(background) * 255).astype(np.uint8)
+    pixels = np.empty((height, width, 3), np.uint8)
+    pixels[:] = background_u8  # leftover pixels when the size does not divide evenly
     try:
         problem = _opengl_problem(window)
         if problem:
@@ -323,64 +329,79 @@ def render_image(meshes, *, captions=None, view="iso", zoom=1.0, focus=None,
         camera.SetParallelScale(frame["parallel_scale"])
         camera.SetClippingRange(*frame["clipping_range"])
         light_kit = vtkRenderingCore.vtkLightKit()
-        text_color = (CAPTION_COLOR_ON_LIGHT if sum(background) > 1.5
-                      else CAPTION_COLOR_ON_DARK)
-        keep = []  # VTK objects must outlive the render
+        style = {"background": background, "flat": flat, "edges": edges,
+                 "caption_fraction": caption_height / cell_height,
+                 "font_size": max(10, round(caption_height * 0.6)),
+                 "text_color": (CAPTION_COLOR_ON_LIGHT if sum(background) > 1.5
+                                else CAPTION_COLOR_ON_DARK)}
         for index, ((vertices, faces), caption) in enumerate(zip(arrays, captions)):
+            panel = _render_panel(window, camera, light_kit, vertices, faces, caption,
+                                  style, vtk)
+            if panel.shape != (cell_height, panel_width, 3):
+                raise UnavailableError(source, f"OpenGL rendered {panel.shape[1]}x"
+                                               f"{panel.shape[0]} instead of {panel_width}x"
+                                               f"{cell_height} pixels")
             row, col = divmod(index, cols)
-            # viewports in window fractions of whole pixels, so all panels are the same size
-            x0, x1 = col * panel_width / width, (col + 1) * panel_width / width
-            top = height - row * cell_height
-            y_caption = (top - cell_height) / height
-            y_mesh = (top - cell_height + caption_height) / height
-            scene = vtkRenderingCore.vtkRenderer()
-            scene.SetViewport(x0, y_mesh, x1, top / height)
-            scene.SetBackground(*background)
-            scene.SetActiveCamera(camera)
-            scene.AutomaticLightCreationOff()
-            light_kit.AddLightsToRenderer(scene)
-            if len(faces):
-                polydata = _polydata(vertices, faces, vtk)
-                mapper = vtkRenderingCore.vtkPolyDataMapper()
-                if flat:
-                    # no normals: the OpenGL mapper shades each triangle with its own plane
-                    mapper.SetInputData(polydata)
-                else:
-                    normals = vtkFiltersCore.vtkPolyDataNormals()
-                    normals.SetInputData(polydata)
-                    normals.SplittingOff()
-                    normals.ConsistencyOff()  # extracted meshes are consistently wound
-                    normals.ComputeCellNormalsOff()
-                    mapper.SetInputConnection(normals.GetOutputPort())
-                    keep.append(normals)
-                mapper.ScalarVisibilityOff()
-                actor = vtkRenderingCore.vtkActor()
-                actor.SetMapper(mapper)
-                prop = actor.GetProperty()
-                prop.SetColor(*MESH_COLOR)
-                prop.SetInterpolationToFlat() if flat else prop.SetInterpolationToGouraud()
-                if edges:
-                    prop.EdgeVisibilityOn()
-                    prop.SetEdgeColor(*EDGE_COLOR)
-                scene.AddActor(actor)
-                keep += [polydata, mapper, actor]
-            window.AddRenderer(scene)
+            pixels[row * cell_height:(row + 1) * cell_height,
+                   col * panel_width:(col + 1) * panel_width] = panel
+    finally:
+        window.Finalize()
+    return pixels
 
-            label = vtkRenderingCore.vtkRenderer()
-            label.SetViewport(x0, y_caption, x1, y_mesh)
-            label.SetBackground(*background)
-            text = vtkRenderingCore.vtkTextActor()
-            text.SetInput(caption)
-            props = text.GetTextProperty()
-            props.SetFontSize(max(10, round(caption_height * 0.6)))
-            props.SetColor(*text_color)
-            props.SetJustificationToCentered()
-            props.SetVerticalJustificationToCentered()
-            text.GetPositionCoordinate().SetCoordinateSystemToNormalizedViewport()
-            text.SetPosition(0.5, 0.5)
-            label.AddViewProp(text)
-            window.AddRenderer(label)
-            keep += [scene, label, text]
+
+def _render_panel(window, camera, light_kit, vertices, faces, caption, style, vtk):
+    """One panel (mesh above, caption strip below) as an (h, w, 3) uint8 array."""
+    _, _, vtkFiltersCore, vtkRenderingCore, numpy_support = vtk
+    scene = vtkRenderingCore.vtkRenderer()
+    scene.SetViewport(0.0, style["caption_fraction"], 1.0, 1.0)
+    scene.SetBackground(*style["background"])
+    scene.SetActiveCamera(camera)
+    scene.AutomaticLightCreationOff()
+    light_kit.AddLightsToRenderer(scene)
+    if len(faces):
+        mapper = vtkRenderingCore.vtkPolyDataMapper()
+        polydata = _polydata(vertices, faces, vtk)
+        if style["flat"]:
+            # no normals: the OpenGL mapper shades each triangle with its own plane
+            mapper.SetInputData(polydata)
+        else:
+            normals = vtkFiltersCore.vtkPolyDataNormals()
+            normals.SetInputData(polydata)
+            normals.SplittingOff()
+            normals.ConsistencyOff()  # extracted meshes are consistently wound
+            normals.ComputeCellNormalsOff()
+            mapper.SetInputConnection(normals.GetOutputPort())
+        mapper.ScalarVisibilityOff()
+        actor = vtkRenderingCore.vtkActor()
+        actor.SetMapper(mapper)
+        prop = actor.GetProperty()
+        prop.SetColor(*MESH_COLOR)
+        if style["flat"]:
+            prop.SetInterpolationToFlat()
+        else:
+            prop.SetInterpolationToGouraud()
+        if style["edges"]:
+            prop.EdgeVisibilityOn()
+            prop.SetEdgeColor(*EDGE_COLOR)
+        scene.AddActor(actor)
+
+    label = vtkRenderingCore.vtkRenderer()
+    label.SetViewport(0.0, 0.0, 1.0, style["caption_fraction"])
+    label.SetBackground(*style["background"])
+    text = vtkRenderingCore.vtkTextActor()
+    text.SetInput(caption)
+    text_props = text.GetTextProperty()
+    text_props.SetFontSize(style["font_size"])
+    text_props.SetColor(*style["text_color"])
+    text_props.SetJustificationToCentered()
+    text_props.SetVerticalJustificationToCentered()
+    text.GetPositionCoordinate().SetCoordinateSystemToNormalizedViewport()
+    text.SetPosition(0.5, 0.5)
+    label.AddViewProp(text)
+
+    window.AddRenderer(scene)
+    window.AddRenderer(label)
+    try:
         window.Render()
         grab = vtkRenderingCore.vtkWindowToImageFilter()
         grab.SetInput(window)
@@ -390,18 +411,10 @@ def render_image(meshes, *, captions=None, view="iso", zoom=1.0, focus=None,
         image = grab.GetOutput()
         columns, lines, _ = image.GetDimensions()
         pixels = numpy_support.vtk_to_numpy(image.GetPointData().GetScalars())
-        pixels = pixels.reshape(lines, columns, 3)[::-1].copy()  # VTK's first row is the bottom
+        return pixels.reshape(lines, columns, 3)[::-1].copy()  # VTK's first row is the bottom
     finally:
-        window.Finalize()
-    if (columns, lines) != (width, height):
-        raise UnavailableError(source, f"OpenGL rendered {columns}x{lines} instead of "
-                                       f"{width}x{height} pixels")
-    # whole-pixel leftovers at the right/bottom edge (size not divisible by the grid)
-    # keep the background instead of whatever the context held there
-    background_u8 = np.round(np.asarray(background) * 255).astype(np.uint8)
-    pixels[rows * cell_height:, :] = background_u8
-    pixels[:, cols * panel_width:] = background_u8
-    return pixels
+        window.RemoveRenderer(scene)
+        window.RemoveRenderer(label)
 
 
 def write_png(pixels, path, *, force=False) -> None:
