@@ -1,0 +1,251 @@
+"""The error report of an extracted surface: one JSON-ready dict, and its terminal table."""
+
+from __future__ import annotations
+
+import math
+import shlex
+import sys
+import time
+
+import numpy as np
+
+from mtiso.analysis import calibration
+from mtiso.analysis.mesh import (edge_table, face_components, face_geometry, min_angles,
+                                 weighted_stats)
+from mtiso.analysis.normals import gradient_normals
+
+LISTED_COMPONENTS = 20
+DEGENERATE_AREA = 1e-12  # faces below this area (squared voxel units) count as degenerate
+
+
+def _number(x):
+    """A JSON-safe float (NaN and infinities become None)."""
+    x = float(x)
+    return x if math.isfinite(x) else None
+
+
+def _rel_error(value, truth):
+    return _number(value / truth - 1.0) if truth else None
+
+
+def _angles_between(u, v):
+    return np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", u, v), -1.0, 1.0)))
+
+
+def build_report(volume, surface, *, level, level_method, timing=None, argv=None) -> dict:
+    """Measure a surface against its volume and against the truth where it is known.
+
+    Parameters
+    ----------
+    volume : mtiso.Volume
+        The volume the surface was extracted from. Phantoms carry
+        ``meta["truth"] = {"volume": float, "area": float}`` (world units) and
+        ``meta["normal"]``, a function mapping world points (n, 3) to outward unit
+        normals (n, 3); without it the reference normal is minus the volume's gradient.
+    surface : mtiso.Surface
+        The extracted surface (world coordinates, outward winding).
+    level : float
+        The iso-level used.
+    level_method : str
+        How it was chosen (``"given"``, ``"otsu"``, ``"phantom"``).
+    timing : dict, optional
+        Seconds per earlier step (e.g. ``{"load": 0.1, "extract": 0.5}``); the report
+        adds ``"report"`` (and ``"calibration"`` when a table had to be computed).
+    argv : list of str, optional
+        The command line that produced the surface (default ``sys.argv``).
+
+    Returns
+    -------
+    dict
+        JSON-serialisable: ``input``, ``level``, ``level_method``, ``scheme``, ``aux``,
+        ``closed``, ``mesh``, ``volume``, ``area``, ``voxel_volume``, ``truth`` (or None),
+        ``components``, ``normals``, ``quality``, ``timing``, ``mtiso_version``,
+        ``command_line``. Relative errors are fractions, negative = too small.
+    """
+    import mtiso
+
+    start = time.perf_counter()
+    vertices = np.asarray(surface.vertices, dtype=np.float64)
+    faces = np.asarray(surface.faces, dtype=np.int64)
+    normals, areas = face_geometry(vertices, faces)
+    spacing = volume.spacing
+    unit_area = float(np.prod(spacing)) ** (2.0 / 3.0)
+
+    n_edges, boundary, nonmanifold, pairs = edge_table(faces, len(vertices))
+    labels, n_components = face_components(faces, len(vertices))
+    mesh_volume = surface.volume
+    report = {
+        "input": {"source": str(volume.source), "format": volume.format,
+                  "shape": list(volume.shape), "dtype": str(volume.data.dtype),
+                  "spacing": [float(s) for s in spacing], "space": volume.space},
+        "level": float(level),
+        "level_method": level_method,
+        "scheme": surface.scheme,
+        "aux": surface.aux,
+        "closed": bool(surface.closed),
+        "mesh": {
+            "vertices": int(len(vertices)),
+            "faces": int(len(faces)),
+            "watertight": bool(len(faces) > 0 and boundary == 0 and nonmanifold == 0),
+            "boundary_edges": boundary,
+            "nonmanifold_edges": nonmanifold,
+            "components": n_components,
+            "euler_characteristic": int(len(vertices) - n_edges + len(faces)),
+            "degenerate_faces": int(np.count_nonzero(areas <= DEGENERATE_AREA * unit_area)),
+        },
+        "volume": _number(mesh_volume),
+        "area": _number(areas.sum()),
+        "voxel_volume": _number(np.count_nonzero(volume.data >= level) * volume.voxel_volume),
+        "truth": _truth(volume.meta.get("truth"), mesh_volume, float(areas.sum())),
+    }
+    calibration_start = time.perf_counter()
+    report["components"] = _components(vertices, faces, areas, labels, n_components,
+                                       spacing, surface.scheme, surface.aux)
+    calibration_seconds = time.perf_counter() - calibration_start
+    report["normals"] = _normals(volume, surface, vertices, faces, normals, areas, pairs)
+    report["quality"] = _quality(vertices, faces)
+    report["timing"] = {k: float(v) for k, v in (timing or {}).items()}
+    if report["components"]["calibration"] == "computed":
+        report["timing"]["calibration"] = calibration_seconds
+    report["timing"]["report"] = time.perf_counter() - start
+    report["mtiso_version"] = mtiso.__version__
+    report["command_line"] = shlex.join(sys.argv if argv is None else list(argv))
+    return report
+
+
+def _truth(truth, mesh_volume, mesh_area):
+    if not truth:
+        return None
+    true_volume, true_area = float(truth["volume"]), float(truth["area"])
+    return {"volume": true_volume, "area": true_area,
+            "volume_rel_error": _rel_error(mesh_volume, true_volume),
+            "area_rel_error": _rel_error(mesh_area, true_area)}
+
+
+def _components(vertices, faces, areas, labels, count, spacing, scheme, aux):
+    """The largest components by volume, each with its calibrated error estimate."""
+    if count == 0:
+        return {"count": 0, "listed": [], "rest": 0, "calibration": None}
+    # signed volume per component by the divergence theorem about the component's centroid
+    corners = [vertices[faces[:, k]] for k in range(3)]
+    face_count = np.bincount(labels, minlength=count)
+    centroid = np.stack([np.bincount(labels, weights=corners[0][:, axis], minlength=count)
+                         for axis in range(3)], axis=1) / face_count[:, None]
+    a, b, c = (p - centroid[labels] for p in corners)
+    face_volume = np.einsum("ij,ij->i", a, np.cross(b, c)) / 6.0
+    comp_volume = np.bincount(labels, weights=face_volume, minlength=count)
+    comp_area = np.bincount(labels, weights=areas, minlength=count)
+    order = np.argsort(-np.abs(comp_volume), kind="stable")[:LISTED_COMPONENTS]
+    table = calibration.calibration_table(scheme, aux)
+    voxel_size = float(np.prod(spacing)) ** (1.0 / 3.0)  # geometric-mean spacing
+    listed = []
+    for index in order:
+        radius = (3.0 * abs(comp_volume[index]) / (4.0 * math.pi)) ** (1.0 / 3.0) / voxel_size
+        est = calibration.estimate(table, radius)
+        listed.append({
+            "faces": int(face_count[index]),
+            "volume": _number(comp_volume[index]),
+            "area": _number(comp_area[index]),
+            "equivalent_radius_voxels": _number(radius),
+            "estimated_volume_rel_error": est["volume_bias"],
+            "estimated_volume_rel_rms": est["volume_rms"],
+            "estimated_area_rel_error": est["area_bias"],
+            "estimated_area_rel_rms": est["area_rms"],
+            "unreliable": bool(max(est["volume_rms"], est["area_rms"])
+                               > calibration.UNRELIABLE_ABOVE),
+        })
+    return {"count": int(count), "listed": listed, "rest": int(count - len(listed)),
+            "calibration": table["cached"]}
+
+
+def _normals(volume, surface, vertices, faces, normals, areas, pairs):
+    """Accuracy against the true normal, and smoothness across edges (degrees)."""
+    centroids = (vertices[faces[:, 0]] + vertices[faces[:, 1]] + vertices[faces[:, 2]]) / 3.0
+    normal_fn = volume.meta.get("normal")
+    if normal_fn is not None:
+        reference = np.asarray(normal_fn(centroids), dtype=np.float64)
+        source = "analytic"
+    else:
+        reference = gradient_normals(volume.data, surface.affine, centroids)
+        source = "gradient"
+    usable = np.linalg.norm(reference, axis=1) > 0.5  # skip where the gradient vanishes
+    accuracy = _angles_between(normals, reference)
+    acc_mean, acc_p95 = weighted_stats(accuracy[usable], areas[usable])
+    pair_weight = 0.5 * (areas[pairs[:, 0]] + areas[pairs[:, 1]])
+    smooth_mean, smooth_p95 = weighted_stats(
+        _angles_between(normals[pairs[:, 0]], normals[pairs[:, 1]]), pair_weight)
+    return {"reference": source,
+            "accuracy": {"mean_deg": acc_mean, "p95_deg": acc_p95},
+            "smoothness": {"mean_deg": smooth_mean, "p95_deg": smooth_p95}}
+
+
+def _quality(vertices, faces):
+    angles = min_angles(vertices, faces)
+    if len(angles) == 0:
+        return {"min_angle_p5_deg": None, "min_angle_p50_deg": None,
+                "min_angle_p95_deg": None, "share_under_10deg": None}
+    p5, p50, p95 = np.percentile(angles, [5, 50, 95])
+    return {"min_angle_p5_deg": float(p5), "min_angle_p50_deg": float(p50),
+            "min_angle_p95_deg": float(p95),
+            "share_under_10deg": float(np.count_nonzero(angles < 10.0) / len(angles))}
+
+
+def _pct(x, digits=2):
+    return "n/a" if x is None else f"{100 * x:+.{digits}f} %"
+
+
+def _deg(x):
+    return "n/a" if x is None else f"{x:.2f}°"
+
+
+def format_report(report) -> str:
+    """The report as a short table for the terminal (one line per topic)."""
+    inp, mesh = report["input"], report["mesh"]
+    spacing = "x".join(f"{s:g}" for s in inp["spacing"])
+    shape = "x".join(str(s) for s in inp["shape"])
+    lines = [
+        ("input", f"{inp['source']} ({inp['format']}, {shape}, {inp['dtype']}, "
+                  f"spacing {spacing}, {inp['space']})"),
+        ("extraction", f"level {report['level']:g} ({report['level_method']}), scheme "
+                       f"{report['scheme']}, aux {report['aux']}"),
+        ("mesh", f"{mesh['vertices']} vertices, {mesh['faces']} faces, "
+                 f"{'watertight' if mesh['watertight'] else 'not watertight'}, "
+                 f"{mesh['components']} components, euler {mesh['euler_characteristic']}, "
+                 f"{mesh['boundary_edges']} boundary / {mesh['nonmanifold_edges']} "
+                 f"non-manifold edges, {mesh['degenerate_faces']} degenerate faces"),
+        ("volume", f"{report['volume']:.6g} (voxels >= level: {report['voxel_volume']:.6g})"),
+        ("area", f"{report['area']:.6g}"),
+    ]
+    truth = report["truth"]
+    if truth:
+        lines.append(("truth", f"volume {truth['volume']:.6g} (error "
+                               f"{_pct(truth['volume_rel_error'], 3)}), area "
+                               f"{truth['area']:.6g} (error {_pct(truth['area_rel_error'], 3)})"))
+    normals = report["normals"]
+    acc, smooth = normals["accuracy"], normals["smoothness"]
+    lines.append(("normals", f"accuracy vs {normals['reference']} mean {_deg(acc['mean_deg'])}, "
+                             f"p95 {_deg(acc['p95_deg'])}; smoothness mean "
+                             f"{_deg(smooth['mean_deg'])}, p95 {_deg(smooth['p95_deg'])}"))
+    quality = report["quality"]
+    if quality["min_angle_p5_deg"] is not None:
+        lines.append(("quality", f"min angle p5 {_deg(quality['min_angle_p5_deg'])}, median "
+                                 f"{_deg(quality['min_angle_p50_deg'])}; "
+                                 f"{100 * quality['share_under_10deg']:.1f} % under 10°"))
+    lines.append(("timing", ", ".join(f"{k} {v:.3f} s" for k, v in report["timing"].items())))
+    width = max(len(k) for k, _ in lines)
+    out = [f"{k:<{width}}  {v}" for k, v in lines]
+    comps = report["components"]
+    if comps["listed"]:
+        out.append(f"components (largest {len(comps['listed'])} of {comps['count']}; "
+                   f"estimated errors from the sphere calibration):")
+        out.append(f"  {'#':>3} {'volume':>12} {'area':>12} {'radius vox':>10} "
+                   f"{'est. vol err':>13} {'est. area err':>13}")
+        for n, c in enumerate(comps["listed"], 1):
+            flag = "  unreliable" if c["unreliable"] else ""
+            out.append(f"  {n:>3} {c['volume']:>12.6g} {c['area']:>12.6g} "
+                       f"{c['equivalent_radius_voxels']:>10.2f} "
+                       f"{_pct(c['estimated_volume_rel_error']):>13} "
+                       f"{_pct(c['estimated_area_rel_error']):>13}{flag}")
+        if comps["rest"]:
+            out.append(f"  ... and {comps['rest']} smaller components")
+    return "\n".join(out)
