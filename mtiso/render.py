@@ -11,6 +11,7 @@ panels is a difference between the meshes.
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import tempfile
@@ -181,6 +182,21 @@ def _import_vtk():
     return vtkCommonCore, vtkCommonDataModel, vtkFiltersCore, vtkRenderingCore, numpy_support
 
 
+@contextlib.contextmanager
+def _vtk_silenced(vtkCommonCore):
+    """Keep VTK's own warnings (X server, EGL device probing) off the user's stderr:
+    a failure reaches the user as one UnavailableError line instead."""
+    logger, objects = vtkCommonCore.vtkLogger, vtkCommonCore.vtkObject
+    verbosity, warnings = logger.GetCurrentVerbosityCutoff(), objects.GetGlobalWarningDisplay()
+    logger.SetStderrVerbosity(logger.VERBOSITY_OFF)
+    objects.GlobalWarningDisplayOff()
+    try:
+        yield
+    finally:
+        logger.SetStderrVerbosity(verbosity)
+        objects.SetGlobalWarningDisplay(warnings)
+
+
 def _prefer_headless_window() -> None:
     """Without a display, ask VTK for EGL first (it would try X, warn and fall back)."""
     if not os.environ.get("DISPLAY") and not os.environ.get("WAYLAND_DISPLAY"):
@@ -305,48 +321,59 @@ def render_image(meshes, *, captions=None, view="iso", zoom=1.0, focus=None,
                          focus=focus, aspect=panel_width / (cell_height - caption_height))
 
     vtk = _import_vtk()
-    vtkRenderingCore, numpy_support = vtk[3], vtk[4]
+    vtkCommonCore, vtkRenderingCore = vtk[0], vtk[3]
     _prefer_headless_window()
-    # One window the size of a panel, rendered once per panel: every panel is drawn at
-    # the same window position, so identical meshes give bit-identical pixels (shaders
-    # round differently at different screen positions).
-    window = vtkRenderingCore.vtkRenderWindow()
-    window.SetOffScreenRendering(1)
-    window.SetSize(panel_width, cell_height)
-    window.SetMultiSamples(0)  # deterministic pixels
     background_u8 = np.round(np.asarray(background) * 255).astype(np.uint8)
     pixels = np.empty((height, width, 3), np.uint8)
     pixels[:] = background_u8  # leftover pixels when the size does not divide evenly
-    try:
-        problem = _opengl_problem(window)
-        if problem:
-            raise UnavailableError(source, problem)
-        camera = vtkRenderingCore.vtkCamera()
-        camera.ParallelProjectionOn()  # scale independent of depth: panels compare 1:1
-        camera.SetFocalPoint(*frame["focal_point"])
-        camera.SetPosition(*frame["position"])
-        camera.SetViewUp(*frame["view_up"])
-        camera.SetParallelScale(frame["parallel_scale"])
-        camera.SetClippingRange(*frame["clipping_range"])
-        light_kit = vtkRenderingCore.vtkLightKit()
-        style = {"background": background, "flat": flat, "edges": edges,
-                 "caption_fraction": caption_height / cell_height,
-                 "font_size": max(10, round(caption_height * 0.6)),
-                 "text_color": (CAPTION_COLOR_ON_LIGHT if sum(background) > 1.5
-                                else CAPTION_COLOR_ON_DARK)}
-        for index, ((vertices, faces), caption) in enumerate(zip(arrays, captions)):
-            panel = _render_panel(window, camera, light_kit, vertices, faces, caption,
-                                  style, vtk)
-            if panel.shape != (cell_height, panel_width, 3):
-                raise UnavailableError(source, f"OpenGL rendered {panel.shape[1]}x"
-                                               f"{panel.shape[0]} instead of {panel_width}x"
-                                               f"{cell_height} pixels")
-            row, col = divmod(index, cols)
-            pixels[row * cell_height:(row + 1) * cell_height,
-                   col * panel_width:(col + 1) * panel_width] = panel
-    finally:
-        window.Finalize()
+    with _vtk_silenced(vtkCommonCore):
+        # One window the size of a panel, rendered once per panel: every panel is drawn
+        # at the same window position, so identical meshes give bit-identical pixels
+        # (shaders round differently at different screen positions).
+        window = vtkRenderingCore.vtkRenderWindow()
+        window.SetOffScreenRendering(1)
+        window.SetSize(panel_width, cell_height)
+        window.SetMultiSamples(0)  # deterministic pixels
+        try:
+            _render_grid(window, arrays, captions, frame, pixels, cols, flat=flat,
+                         edges=edges, background=background, caption_height=caption_height,
+                         source=source, vtk=vtk)
+        finally:
+            window.Finalize()
     return pixels
+
+
+def _render_grid(window, arrays, captions, frame, pixels, cols, *, flat, edges, background,
+                 caption_height, source, vtk):
+    """Render every panel into its cell of ``pixels`` (height, width, 3)."""
+    vtkRenderingCore = vtk[3]
+    cell_height, panel_width = window.GetSize()[1], window.GetSize()[0]
+    problem = _opengl_problem(window)
+    if problem:
+        raise UnavailableError(source, problem)
+    camera = vtkRenderingCore.vtkCamera()
+    camera.ParallelProjectionOn()  # scale independent of depth: panels compare 1:1
+    camera.SetFocalPoint(*frame["focal_point"])
+    camera.SetPosition(*frame["position"])
+    camera.SetViewUp(*frame["view_up"])
+    camera.SetParallelScale(frame["parallel_scale"])
+    camera.SetClippingRange(*frame["clipping_range"])
+    light_kit = vtkRenderingCore.vtkLightKit()
+    style = {"background": background, "flat": flat, "edges": edges,
+             "caption_fraction": caption_height / cell_height,
+             "font_size": max(10, round(caption_height * 0.6)),
+             "text_color": (CAPTION_COLOR_ON_LIGHT if sum(background) > 1.5
+                            else CAPTION_COLOR_ON_DARK)}
+    for index, ((vertices, faces), caption) in enumerate(zip(arrays, captions)):
+        panel = _render_panel(window, camera, light_kit, vertices, faces, caption,
+                              style, vtk)
+        if panel.shape != (cell_height, panel_width, 3):
+            raise UnavailableError(source, f"OpenGL rendered {panel.shape[1]}x"
+                                           f"{panel.shape[0]} instead of {panel_width}x"
+                                           f"{cell_height} pixels")
+        row, col = divmod(index, cols)
+        pixels[row * cell_height:(row + 1) * cell_height,
+               col * panel_width:(col + 1) * panel_width] = panel
 
 
 def _render_panel(window, camera, light_kit, vertices, faces, caption, style, vtk):
