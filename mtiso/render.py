@@ -121,6 +121,13 @@ def grid_shape(count: int, size: tuple, caption_height: int) -> tuple:
     return best[1], best[2]
 
 
+def caption_font_size(captions, panel_width: int, caption_height: int) -> int:
+    """One font size for all captions: 60 % of the strip, smaller if the longest
+    caption would not fit the panel width (a sans-serif glyph is ~0.6 em wide)."""
+    longest = max(len(c) for c in captions) or 1
+    return max(8, min(round(caption_height * 0.6), int(0.95 * panel_width / (0.6 * longest))))
+
+
 def camera_frame(points, *, view, space, zoom, focus, aspect) -> dict:
     """The shared camera: focal point, position, view-up, parallel scale, clipping range.
 
@@ -361,7 +368,7 @@ def _render_grid(window, arrays, captions, frame, pixels, cols, *, flat, edges, 
     light_kit = vtkRenderingCore.vtkLightKit()
     style = {"background": background, "flat": flat, "edges": edges,
              "caption_fraction": caption_height / cell_height,
-             "font_size": max(10, round(caption_height * 0.6)),
+             "font_size": caption_font_size(captions, panel_width, caption_height),
              "text_color": (CAPTION_COLOR_ON_LIGHT if sum(background) > 1.5
                             else CAPTION_COLOR_ON_DARK)}
     for index, ((vertices, faces), caption) in enumerate(zip(arrays, captions)):
@@ -466,6 +473,9 @@ def write_png(pixels, path, *, force=False) -> None:
     try:
         with os.fdopen(handle, "wb") as stream:
             Image.fromarray(pixels, "RGB").save(stream, format="PNG")
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(temp, 0o666 & ~umask)  # mkstemp's 0600 would hide the picture from others
         os.replace(temp, path)
     except OSError as exc:
         os.unlink(temp)

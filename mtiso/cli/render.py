@@ -1,0 +1,163 @@
+"""``mtiso render``: meshes (files, or volumes extracted on the fly) side by side in a PNG."""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+
+import click
+
+from mtiso.cli.options import (Progress, TripleType, choose_level, extract_surface,
+                               extraction_options, handle_errors, load_volume)
+from mtiso.errors import InputError, OutputError
+
+MESH_SUFFIXES = (".ply", ".obj", ".stl", ".off")
+VIEW_CHOICES = ("front", "back", "left", "right", "top", "bottom", "iso")
+
+
+class SizeType(click.ParamType):
+    """An image size written ``WIDTHxHEIGHT``."""
+
+    name = "WxH"
+
+    def convert(self, value, param, ctx):
+        if isinstance(value, tuple):
+            return value
+        try:
+            width, height = (int(part) for part in str(value).lower().split("x"))
+        except ValueError:
+            self.fail(f"{value!r} is not a size like 1600x800", param, ctx)
+        if not (16 <= width <= 16384 and 16 <= height <= 16384):
+            self.fail(f"{value!r}: width and height must be 16 to 16384 pixels", param, ctx)
+        return width, height
+
+
+class ColorType(click.ParamType):
+    """A colour name or ``#rrggbb``, checked without importing VTK."""
+
+    name = "COLOR"
+
+    def convert(self, value, param, ctx):
+        from mtiso.render import parse_color
+
+        try:
+            parse_color(value)
+        except ValueError as err:
+            self.fail(str(err), param, ctx)
+        return value
+
+
+def is_mesh_file(path: str) -> bool:
+    return os.path.splitext(str(path))[1].lower() in MESH_SUFFIXES
+
+
+def load_mesh(path: str):
+    """A mesh file as a trimesh.Trimesh, or InputError naming the file."""
+    import trimesh
+
+    if not os.path.exists(path):
+        raise InputError(path, "no such file or directory")
+    try:
+        mesh = trimesh.load(path, force="mesh", process=False)
+    except Exception as err:  # trimesh raises many kinds for a corrupt file
+        raise InputError(path, f"cannot read mesh: {err}") from None
+    if len(getattr(mesh, "faces", ())) == 0:
+        raise InputError(path, "the mesh has no triangles")
+    return mesh
+
+
+def _check_output(path: str, force: bool) -> None:
+    """Fail before any work when the PNG cannot or must not be written."""
+    if os.path.isdir(path):
+        raise OutputError(path, "is a directory")
+    if os.path.exists(path) and not force:
+        raise OutputError(path, "exists (use --force to overwrite)")
+    directory = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(directory):
+        raise OutputError(path, f"directory {directory} does not exist")
+
+
+@click.command()
+@click.argument("inputs", nargs=-1, required=True, metavar="INPUT_OR_MESH...")
+@click.option("-o", "--output", required=True, metavar="PNG", help="The PNG to write.")
+@click.option("--schemes", default=None, metavar="LIST",
+              help="Extract each volume with each of these schemes (e.g. 6,24); "
+                   "overrides --scheme.")
+@click.option("--view", type=click.Choice(VIEW_CHOICES), default="iso", show_default=True,
+              help="Camera direction; anatomical (front = face) in RAS/LPS space.")
+@click.option("--zoom", type=click.FloatRange(min=0, min_open=True), default=1.0,
+              show_default=True, help="Magnification; 1 shows everything.")
+@click.option("--focus", type=TripleType(float), default=None, metavar="X,Y,Z",
+              help="World point (mm) to centre, e.g. an ear for a detail view.")
+@click.option("--size", type=SizeType(), default="1600x800", show_default=True,
+              help="Image size in pixels.")
+@click.option("--flat/--smooth", default=True, show_default=True,
+              help="Flat shading shows the triangles; smooth hides them.")
+@click.option("--edges", is_flag=True, help="Draw triangle edges.")
+@click.option("--background", type=ColorType(), default="white", show_default=True,
+              help="Background colour: a name (white, black, gray, ...) or #rrggbb.")
+@click.option("-f", "--force", is_flag=True, help="Overwrite the PNG if it exists.")
+@extraction_options
+@handle_errors
+def render(inputs, output, schemes, view, zoom, focus, size, flat, edges, background,
+           force, opts):
+    """Render meshes side by side into one PNG, all with the same camera.
+
+    Each INPUT_OR_MESH is a mesh file (PLY, OBJ, STL, OFF) or a volume / phantom,
+    extracted on the fly with the extraction options below. Each panel's caption names
+    the file or scheme/aux and the number of faces.
+
+    \b
+    Examples:
+      mtiso render head.nii.gz --schemes 6,24 --view front -o head.png
+      mtiso render head.nii.gz --schemes 6,24 --focus 70,-10,5 --zoom 4 --edges -o ear.png
+      mtiso render a.ply b.ply --smooth -o ab.png
+    """
+    from mtiso.render import render_meshes
+
+    _check_output(output, force)
+    scheme_list = _parse_schemes(schemes) if schemes else [opts.scheme]
+    volumes = [path for path in inputs if not is_mesh_file(path)]
+    stages = len(inputs) - len(volumes) + len(volumes) * (1 + len(scheme_list)) + 1
+    progress = Progress(stages, quiet=opts.quiet, verbose=opts.verbose)
+    several_inputs = len(inputs) > 1
+    meshes, captions, spaces = [], [], []
+    for path in inputs:
+        name = os.path.basename(str(path).rstrip("/")) or str(path)
+        if is_mesh_file(path):
+            with progress.stage("load", f"load {path}"):
+                mesh = load_mesh(path)
+            meshes.append(mesh)
+            captions.append(f"{name}  {len(mesh.faces):,} faces")
+            continue
+        volume = load_volume(path, opts, progress)
+        spaces.append(volume.space)
+        level, method = choose_level(volume, opts.level)
+        for scheme in scheme_list:
+            scheme_opts = dataclasses.replace(opts, scheme=scheme)
+            with progress.stage("extract", f"extract level {level:g} ({method}), scheme "
+                                           f"{scheme}, aux {opts.aux}"):
+                surface = extract_surface(volume, level, scheme_opts)
+            meshes.append(surface)
+            prefix = f"{name}  " if several_inputs else ""
+            captions.append(f"{prefix}{scheme}/{opts.aux}  {len(surface.faces):,} faces")
+    # the anatomical space: the volumes' (after --space), else --space for mesh files
+    space = spaces[0] if spaces else {"ras": "RAS", "lps": "LPS", "voxel": "voxel",
+                                      None: None}[opts.space]
+    with progress.stage("render", f"render {len(meshes)} panel(s), {size[0]}x{size[1]}, "
+                                  f"view {view}"):
+        render_meshes(meshes, output, captions=captions, view=view, zoom=zoom, focus=focus,
+                      size=size, flat=flat, edges=edges, background=background,
+                      space=space, force=force)
+    progress.note(f"wrote {output}")
+
+
+def _parse_schemes(text: str) -> list:
+    from mtiso.cli.options import SCHEME_CHOICES
+
+    names = [part.strip() for part in text.split(",") if part.strip()]
+    unknown = [name for name in names if name not in SCHEME_CHOICES]
+    if unknown or not names:
+        raise click.BadParameter(f"{text!r}: schemes are a comma list of "
+                                 f"{', '.join(SCHEME_CHOICES)}", param_hint="--schemes")
+    return names
