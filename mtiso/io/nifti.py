@@ -93,7 +93,8 @@ def read_nifti(path, *, volume_index=None):
         _, qform_code = header.get_qform(coded=True)
         meta["affine_source"] = ("sform" if sform_code else "qform" if qform_code
                                  else "none (pixdim only)")
-    return Volume(data=np.ascontiguousarray(data), affine=np.asarray(image.affine, float),
+    data = np.ascontiguousarray(data, dtype=data.dtype.newbyteorder("="))
+    return Volume(data=data, affine=np.asarray(image.affine, float),
                   space="RAS", source=path, format="nifti" if "nifti" in
                   type(image).__name__.lower() else "mgh", meta=meta)
 

@@ -189,6 +189,7 @@ def phantom(spec: str):
         raise InputError(spec, f"the {name} does not fit in a grid of "
                                f"{'x'.join(map(str, size))} points at spacing "
                                f"{'x'.join(f'{s:g}' for s in spacing)}")
+    params["size"] = tuple(int(n) for n in size)
     affine = np.diag([*spacing, 1.0])
     affine[:3, 3] = -(size - 1) / 2 * spacing
     axes = [affine[a, 3] + spacing[a] * np.arange(size[a]) for a in range(3)]

@@ -1,0 +1,385 @@
+"""DICOM series (a folder or a list of files) and multi-frame DICOM files via pydicom.
+
+Slices are grouped by SeriesInstanceUID and ordered by their position along the
+slice normal (ImagePositionPatient . (row x column direction)), never by file name
+or InstanceNumber. The volume is ``data[slice, row, column]`` with an LPS affine
+built from ImageOrientationPatient, ImagePositionPatient and PixelSpacing; the
+slice step comes from the positions themselves.
+"""
+
+from __future__ import annotations
+
+import os
+from collections import defaultdict
+
+import numpy as np
+
+from mtiso.errors import InputError, UnavailableError
+from mtiso.volume import Volume
+
+# angle (radians) between the slice stacking direction and the slice normal above
+# which the stack counts as tilted/sheared (DICOM decimal strings are exact far below)
+TILT_TOLERANCE = 1e-3
+# relative spread of the slice steps above which the spacing counts as non-uniform
+SPACING_TOLERANCE = 1e-3
+
+# transfer syntax UID prefix -> packages that decode it
+_DECODERS = {
+    "1.2.840.10008.1.2.4.5": "pylibjpeg pylibjpeg-libjpeg",  # JPEG baseline/extended
+    "1.2.840.10008.1.2.4.57": "pylibjpeg pylibjpeg-libjpeg",  # JPEG lossless
+    "1.2.840.10008.1.2.4.70": "pylibjpeg pylibjpeg-libjpeg",
+    "1.2.840.10008.1.2.4.8": "pyjpegls",  # JPEG-LS
+    "1.2.840.10008.1.2.4.9": "pylibjpeg pylibjpeg-openjpeg",  # JPEG 2000
+    "1.2.840.10008.1.2.4.20": "pylibjpeg pylibjpeg-openjpeg",  # HTJ2K
+    "1.2.840.10008.1.2.5": "pylibjpeg pylibjpeg-rle",  # RLE
+}
+
+
+def sniff_dicom(path) -> bool:
+    """True when the file has the DICOM preamble and ``DICM`` prefix."""
+    with open(path, "rb") as f:
+        head = f.read(132)
+    return len(head) == 132 and head[128:132] == b"DICM"
+
+
+def _files(path):
+    if isinstance(path, (list, tuple)):
+        return [os.fspath(p) for p in path], False
+    path = os.fspath(path)
+    if not os.path.isdir(path):
+        return [path], False
+    found = []
+    for root, dirs, names in os.walk(path):
+        dirs[:] = sorted(d for d in dirs if not d.startswith("."))
+        found += [os.path.join(root, n) for n in sorted(names)
+                  if not n.startswith(".") and n.upper() != "DICOMDIR"]
+    return found, True
+
+
+def _headers(path):
+    """(file, dataset without pixels) for every image file of ``path``."""
+    import pydicom
+    from pydicom.errors import InvalidDicomError
+
+    files, from_folder = _files(path)
+    headers = []
+    for name in files:
+        if not os.path.exists(name):
+            raise InputError(name, "no such file")
+        try:
+            ds = pydicom.dcmread(name, stop_before_pixels=True)
+        except InvalidDicomError:
+            if from_folder:
+                continue  # folders often hold other files
+            raise InputError(name, "not a DICOM file") from None
+        except Exception as err:
+            raise InputError(name, f"cannot read DICOM header: {err}") from None
+        if "Rows" in ds and "Columns" in ds:
+            headers.append((name, ds))
+        elif not from_folder:
+            raise InputError(name, "DICOM file without an image")
+    if not headers:
+        raise InputError(path if not isinstance(path, list) else ", ".join(path),
+                         "no DICOM image files found")
+    return headers
+
+
+def _group(headers):
+    groups = defaultdict(list)
+    for name, ds in headers:
+        groups[str(ds.get("SeriesInstanceUID", "unknown"))].append((name, ds))
+    return dict(groups)
+
+
+def list_series(path):
+    """The image series found in a DICOM folder or file list.
+
+    Returns
+    -------
+    list of dict
+        One per series: ``uid``, ``description``, ``modality``, ``files`` (count),
+        ``frames`` (total), ``size`` ("rows x columns" of the first image).
+    """
+    series = []
+    for uid, members in _group(_headers(path)).items():
+        ds = members[0][1]
+        series.append({
+            "uid": uid, "description": str(ds.get("SeriesDescription", "")),
+            "modality": str(ds.get("Modality", "")), "files": len(members),
+            "frames": sum(int(m[1].get("NumberOfFrames", 1) or 1) for m in members),
+            "size": f"{ds.Rows}x{ds.Columns}"})
+    return series
+
+
+def _describe(series):
+    return "; ".join(f"{s['uid']} ({s['modality']} {s['description']!r}, {s['files']} files)"
+                     for s in series)
+
+
+def _vector(name, ds, key, length):
+    value = ds.get(key)
+    if value is None or len(value) != length:
+        raise InputError(name, f"missing or malformed {key}: not a volume slice")
+    return np.array([float(v) for v in value])
+
+
+def _decode(name, ds):
+    """``ds.pixel_array``, with a clear error when no decoder is installed."""
+    try:
+        return ds.pixel_array
+    except Exception as err:
+        syntax = ds.file_meta.get("TransferSyntaxUID") if hasattr(ds, "file_meta") else None
+        if syntax is not None and syntax.is_compressed:
+            packages = next((p for prefix, p in _DECODERS.items()
+                             if str(syntax).startswith(prefix)), "pylibjpeg[all] or python-gdcm")
+            raise UnavailableError(name, f"pixel data compressed as {syntax.name}: "
+                                         f"no working decoder; install {packages}") from None
+        raise InputError(name, f"cannot decode pixel data: {str(err).splitlines()[0]}") from None
+
+
+def _rescale(values, slope, intercept):
+    if slope == 1 and intercept == 0:
+        return values
+    return values.astype(np.float32) * np.float32(slope) + np.float32(intercept)
+
+
+class _Plane:
+    """Geometry shared by all slices: orientation, pixel spacing, size."""
+
+    def __init__(self, name, orientation, pixel_spacing, rows, columns):
+        self.row_dir = orientation[:3] / np.linalg.norm(orientation[:3])
+        self.col_dir = orientation[3:] / np.linalg.norm(orientation[3:])
+        if abs(self.row_dir @ self.col_dir) > 1e-3:
+            raise InputError(name, "ImageOrientationPatient row and column directions "
+                                   "are not perpendicular")
+        self.normal = np.cross(self.row_dir, self.col_dir)
+        self.pixel_spacing = pixel_spacing  # (between rows, between columns)
+        self.size = (int(rows), int(columns))
+
+
+def _stack_affine(source, plane, positions, labels):
+    """Order of the slices and the LPS affine of ``data[slice, row, column]``.
+
+    ``positions`` (n, 3) are the ImagePositionPatient of the slices; ``labels`` name
+    them (file names or frame numbers) in messages.
+    """
+    n = len(positions)
+    if n < 2:
+        raise InputError(source, "a single slice is not a volume (need at least 2)")
+    along = positions @ plane.normal
+    order = np.argsort(along, kind="stable")
+    along, positions = along[order], positions[order]
+    steps = np.diff(along)
+    duplicate = np.flatnonzero(steps < 1e-3 * max(float(np.median(steps)), 1e-6) + 1e-6)
+    if duplicate.size:
+        k = duplicate[0]
+        raise InputError(source, f"duplicate slices at position {along[k]:g} mm "
+                                 f"({labels[order[k]]}, {labels[order[k + 1]]})")
+    offsets = np.diff(positions, axis=0)
+    in_plane = offsets - np.outer(steps, plane.normal)
+    tilt = np.arctan2(np.linalg.norm(in_plane, axis=1), steps).max()
+    if tilt > TILT_TOLERANCE:
+        raise InputError(source, f"slices are tilted by {np.degrees(tilt):.3g} degrees "
+                                 f"from the slice normal (gantry tilt or sheared stack): "
+                                 f"resample the series first")
+    step = float(np.min(steps))
+    if np.ptp(steps) > SPACING_TOLERANCE * step:
+        gaps = steps / step
+        missing = np.abs(gaps - np.round(gaps)) < 0.05
+        if np.all(missing):
+            k = int(np.argmax(gaps))
+            lost = int(round(gaps.sum())) - len(steps)
+            raise InputError(source, f"missing slices: {lost} slice(s) of {step:g} mm absent "
+                                     f"(first gap between {along[k]:g} and {along[k + 1]:g} mm)")
+        raise InputError(source, f"non-uniform slice spacing: steps from {steps.min():g} to "
+                                 f"{steps.max():g} mm")
+    affine = np.eye(4)
+    affine[:3, 0] = (positions[-1] - positions[0]) / (n - 1)
+    affine[:3, 1] = plane.col_dir * plane.pixel_spacing[0]
+    affine[:3, 2] = plane.row_dir * plane.pixel_spacing[1]
+    affine[:3, 3] = positions[0]
+    return order, affine
+
+
+def _single_frame_volume(source, members):
+    first_name, first = members[0]
+    orientation = _vector(first_name, first, "ImageOrientationPatient", 6)
+    pixel_spacing = _vector(first_name, first, "PixelSpacing", 2)
+    sizes = defaultdict(int)
+    for name, ds in members:
+        sizes[(int(ds.Rows), int(ds.Columns))] += 1
+        if not np.allclose(_vector(name, ds, "ImageOrientationPatient", 6), orientation,
+                           atol=1e-4):
+            raise InputError(source, f"slices with different orientations ({first_name}, {name})")
+        if not np.allclose(_vector(name, ds, "PixelSpacing", 2), pixel_spacing, rtol=1e-4):
+            raise InputError(source, f"slices with different pixel spacing ({first_name}, {name})")
+    if len(sizes) > 1:
+        listing = ", ".join(f"{r}x{c} ({k} files)" for (r, c), k in sizes.items())
+        raise InputError(source, f"mixed image sizes in one series: {listing}")
+    plane = _Plane(first_name, orientation, pixel_spacing, first.Rows, first.Columns)
+    positions = np.array([_vector(n, ds, "ImagePositionPatient", 3) for n, ds in members])
+    labels = [os.path.basename(n) for n, _ in members]
+    order, affine = _stack_affine(source, plane, positions, labels)
+    import pydicom
+
+    slices = []
+    rescaled = False
+    for index in order:
+        name = members[index][0]
+        try:
+            ds = pydicom.dcmread(name)
+        except Exception as err:
+            raise InputError(name, f"cannot read DICOM file: {err}") from None
+        values = _decode(name, ds)
+        if values.shape != plane.size:
+            raise InputError(name, f"pixel data of shape {values.shape}, not one grey image "
+                                   f"of {plane.size[0]}x{plane.size[1]}")
+        slope = float(ds.get("RescaleSlope", 1) or 1)
+        intercept = float(ds.get("RescaleIntercept", 0) or 0)
+        rescaled |= (slope, intercept) != (1.0, 0.0)
+        slices.append((values, slope, intercept))
+    if rescaled:
+        data = np.empty((len(slices),) + plane.size, dtype=np.float32)
+        for k, (values, slope, intercept) in enumerate(slices):
+            data[k] = _rescale(values, slope, intercept)
+    else:
+        data = np.stack([values for values, _, _ in slices])
+    return data, affine
+
+
+def _item(ds, *path):
+    """``ds.<seq>[0].<seq>[0]...`` or None."""
+    for key in path:
+        seq = ds.get(key) if ds is not None else None
+        if not seq:
+            return None
+        ds = seq[0]
+    return ds
+
+
+def _frame_attr(per_frame, shared, seq, key):
+    for source in (per_frame, shared):
+        item = _item(source, seq)
+        if item is not None and key in item:
+            return item.get(key)
+    return None
+
+
+def _multi_frame_volume(name, ds_header):
+    import pydicom
+
+    try:
+        ds = pydicom.dcmread(name)
+    except Exception as err:
+        raise InputError(name, f"cannot read DICOM file: {err}") from None
+    frames = int(ds.get("NumberOfFrames", 1))
+    values = _decode(name, ds)
+    if values.ndim != 3 or values.shape[0] != frames:
+        raise InputError(name, f"pixel data of shape {values.shape}: not {frames} grey frames")
+    shared = _item(ds, "SharedFunctionalGroupsSequence")
+    per_frame = ds.get("PerFrameFunctionalGroupsSequence")
+    slopes = np.ones(frames)
+    intercepts = np.zeros(frames)
+    if per_frame:  # enhanced multi-frame: geometry in the functional groups
+        positions, orientation, pixel_spacing = [], None, None
+        for k, item in enumerate(per_frame):
+            ipp = _frame_attr(item, shared, "PlanePositionSequence", "ImagePositionPatient")
+            iop = _frame_attr(item, shared, "PlaneOrientationSequence", "ImageOrientationPatient")
+            spacing = _frame_attr(item, shared, "PixelMeasuresSequence", "PixelSpacing")
+            if ipp is None or iop is None or spacing is None:
+                raise InputError(name, f"frame {k + 1} lacks its position, orientation or "
+                                       f"pixel spacing")
+            if orientation is not None and not np.allclose(np.array(iop, float), orientation,
+                                                           atol=1e-4):
+                raise InputError(name, "frames with different orientations")
+            orientation = np.array(iop, float)
+            pixel_spacing = np.array(spacing, float)
+            positions.append(np.array(ipp, float))
+            slope = _frame_attr(item, shared, "PixelValueTransformationSequence", "RescaleSlope")
+            intercept = _frame_attr(item, shared, "PixelValueTransformationSequence",
+                                    "RescaleIntercept")
+            slopes[k] = float(slope) if slope is not None else 1.0
+            intercepts[k] = float(intercept) if intercept is not None else 0.0
+        positions = np.array(positions)
+    else:  # legacy multi-frame (e.g. RT dose): one position plus frame offsets
+        orientation = _vector(name, ds, "ImageOrientationPatient", 6)
+        pixel_spacing = _vector(name, ds, "PixelSpacing", 2)
+        origin = _vector(name, ds, "ImagePositionPatient", 3)
+        offsets = ds.get("GridFrameOffsetVector")
+        if offsets is None or len(offsets) != frames:
+            raise InputError(name, "multi-frame file without per-frame positions "
+                                   "(no functional groups or GridFrameOffsetVector)")
+        plane = _Plane(name, orientation, pixel_spacing, ds.Rows, ds.Columns)
+        positions = origin + np.outer(np.array(offsets, float), plane.normal)
+        slopes[:] = float(ds.get("RescaleSlope", 1) or 1) * float(ds.get("DoseGridScaling", 1) or 1)
+        intercepts[:] = float(ds.get("RescaleIntercept", 0) or 0)
+    plane = _Plane(name, orientation, pixel_spacing, ds.Rows, ds.Columns)
+    order, affine = _stack_affine(name, plane, positions, [f"frame {k + 1}" for k in range(frames)])
+    values = values[order]
+    slopes, intercepts = slopes[order], intercepts[order]
+    if np.any(slopes != 1) or np.any(intercepts != 0):
+        values = (values.astype(np.float32) * slopes[:, None, None].astype(np.float32)
+                  + intercepts[:, None, None].astype(np.float32))
+    return np.ascontiguousarray(values), affine
+
+
+def read_dicom(path, *, series=None):
+    """Read a DICOM series (folder, file list or one multi-frame file).
+
+    Parameters
+    ----------
+    path : str or list of str
+    series : str, optional
+        SeriesInstanceUID to use when several series are present.
+
+    Returns
+    -------
+    Volume
+        ``data[slice, row, column]`` (rescaled: float32 when any RescaleSlope/Intercept
+        is not 1/0, else the stored integer type), ``affine`` LPS index-to-world,
+        ``space="LPS"``, ``meta`` with ``series_uid``, ``series`` (all series found),
+        ``files`` (count), ``modality``, ``description``.
+
+    Raises
+    ------
+    InputError
+        No images; several series and no ``series``; missing geometry; mixed sizes,
+        orientations or pixel spacings; duplicate or missing slices; non-uniform
+        spacing; gantry tilt; undecodable or truncated pixel data.
+    UnavailableError
+        Compressed pixel data with no decoder installed (names the package).
+    """
+    source = ", ".join(map(str, path)) if isinstance(path, (list, tuple)) else os.fspath(path)
+    groups = _group(_headers(path))
+    found = [{"uid": uid, "description": str(m[0][1].get("SeriesDescription", "")),
+              "modality": str(m[0][1].get("Modality", "")), "files": len(m)}
+             for uid, m in groups.items()]
+    if series is None:
+        if len(groups) > 1:
+            raise InputError(source, f"{len(groups)} series found, choose one with --series: "
+                                     f"{_describe(found)}")
+        series = next(iter(groups))
+    elif series not in groups:
+        raise InputError(source, f"no series {series!r}; found: {_describe(found)}")
+    members = groups[series]
+    multi = [m for m in members if int(m[1].get("NumberOfFrames", 1) or 1) > 1]
+    if multi:
+        if len(members) > 1:
+            raise InputError(source, f"series {series} mixes {len(multi)} multi-frame file(s) "
+                                     f"with {len(members) - len(multi)} other(s)")
+        data, affine = _multi_frame_volume(*multi[0])
+    else:
+        data, affine = _single_frame_volume(source, members)
+    if data.dtype.kind not in "biuf":
+        raise InputError(source, f"pixel type {data.dtype} is not a grey value")
+    first = members[0][1]
+    meta = {"series_uid": series, "series": found, "files": len(members),
+            "modality": str(first.get("Modality", "")),
+            "description": str(first.get("SeriesDescription", ""))}
+    return Volume(data=np.ascontiguousarray(data), affine=affine, space="LPS", source=source,
+                  format="dicom", meta=meta)
+
+
+from mtiso.io import Loader  # noqa: E402
+
+LOADERS = [Loader("dicom", (".dcm", ".dicom", ".ima"), sniff_dicom, read_dicom, ("series",))]

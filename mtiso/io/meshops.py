@@ -1,0 +1,133 @@
+"""Mesh clean-up applied before export: largest component, Taubin smoothing, decimation.
+
+Each returns a new :class:`mtiso.Surface` with the level, scheme, aux, affine and
+closed flag of the input.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from mtiso.errors import UnavailableError
+
+
+def _with_mesh(surface, vertices, faces):
+    return dataclasses.replace(surface, vertices=np.ascontiguousarray(vertices, np.float64),
+                               faces=np.ascontiguousarray(faces, np.int64), edge_ids=None)
+
+
+def component_labels(faces, n_vertices):
+    """Connected-component label of every vertex (vertices sharing a triangle connect).
+
+    Union-find by hooking larger roots under smaller ones, with pointer jumping,
+    vectorised over all edges.
+
+    Parameters
+    ----------
+    faces : ndarray of int, shape (m, 3)
+    n_vertices : int
+
+    Returns
+    -------
+    ndarray of int64, shape (n_vertices,)
+        The smallest vertex index of each vertex's component.
+    """
+    parent = np.arange(n_vertices, dtype=np.int64)
+    a = np.concatenate([faces[:, 0], faces[:, 1]])
+    b = np.concatenate([faces[:, 1], faces[:, 2]])
+    while True:
+        ra, rb = parent[a], parent[b]
+        differ = ra != rb
+        if not differ.any():
+            return parent
+        low, high = np.minimum(ra, rb)[differ], np.maximum(ra, rb)[differ]
+        np.minimum.at(parent, high, low)
+        while True:  # jump until every vertex points at its root
+            grand = parent[parent]
+            if np.array_equal(grand, parent):
+                break
+            parent = grand
+
+
+def largest_component(surface):
+    """The connected component with the most triangles.
+
+    Parameters
+    ----------
+    surface : Surface
+
+    Returns
+    -------
+    Surface
+        Only that component's triangles, vertices renumbered in their old order.
+    """
+    if surface.is_empty:
+        return surface
+    labels = component_labels(surface.faces, len(surface.vertices))
+    face_labels = labels[surface.faces[:, 0]]
+    values, counts = np.unique(face_labels, return_counts=True)
+    keep_faces = surface.faces[face_labels == values[np.argmax(counts)]]
+    used = np.unique(keep_faces)
+    renumber = np.full(len(surface.vertices), -1, dtype=np.int64)
+    renumber[used] = np.arange(len(used))
+    return _with_mesh(surface, surface.vertices[used], renumber[keep_faces])
+
+
+def smooth_taubin(surface, *, iterations):
+    """Taubin (lambda|mu) smoothing, which keeps the volume close to the original.
+
+    Parameters
+    ----------
+    surface : Surface
+    iterations : int, keyword-only
+        Number of smoothing passes (>= 1).
+
+    Raises
+    ------
+    ValueError
+        ``iterations`` < 1.
+    UnavailableError
+        scipy (needed by trimesh's smoothing) is not installed.
+    """
+    if int(iterations) < 1:
+        raise ValueError(f"iterations must be at least 1, got {iterations}")
+    try:
+        import scipy.sparse  # noqa: F401  (trimesh.smoothing needs it)
+    except ImportError:
+        raise UnavailableError("--smooth", "needs scipy: pip install scipy") from None
+    import trimesh.smoothing
+
+    mesh = surface.to_trimesh()
+    trimesh.smoothing.filter_taubin(mesh, lamb=0.5, nu=0.53, iterations=int(iterations))
+    return _with_mesh(surface, mesh.vertices, mesh.faces)
+
+
+def decimate(surface, *, reduction):
+    """Quadric-error decimation with fast-simplification.
+
+    Parameters
+    ----------
+    surface : Surface
+    reduction : float, keyword-only
+        Fraction of the triangles to remove, 0 < reduction < 1 (0.9 keeps ~10 %).
+
+    Raises
+    ------
+    ValueError
+        ``reduction`` outside (0, 1).
+    UnavailableError
+        fast-simplification is not installed (extra ``mtiso[decimate]``).
+    """
+    if not 0 < float(reduction) < 1:
+        raise ValueError(f"reduction must be between 0 and 1, got {reduction}")
+    try:
+        import fast_simplification
+    except ImportError:
+        raise UnavailableError("--decimate", "needs fast-simplification: "
+                                             "pip install 'mtiso[decimate]'") from None
+    vertices, faces = fast_simplification.simplify(
+        surface.vertices.astype(np.float32), surface.faces.astype(np.int32),
+        target_reduction=float(reduction))
+    return _with_mesh(surface, vertices, faces)
