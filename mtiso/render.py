@@ -121,6 +121,19 @@ def grid_shape(count: int, size: tuple, caption_height: int) -> tuple:
     return best[1], best[2]
 
 
+def panel_layout(count: int, size: tuple) -> tuple:
+    """Where the panels go: (rows, cols, panel_width, cell_height, caption_height).
+
+    Panel ``i`` occupies rows ``[r * cell_height, (r + 1) * cell_height)`` and columns
+    ``[c * panel_width, (c + 1) * panel_width)`` of the image, ``(r, c) = divmod(i, cols)``;
+    its bottom ``caption_height`` rows are the caption strip.
+    """
+    width, height = size
+    caption_height = max(14, round(0.045 * height))
+    rows, cols = grid_shape(count, size, caption_height)
+    return rows, cols, width // cols, height // rows, caption_height
+
+
 def caption_font_size(captions, panel_width: int, caption_height: int) -> int:
     """One font size for all captions: 60 % of the strip, smaller if the longest
     caption would not fit the panel width (a sans-serif glyph is ~0.6 em wide)."""
@@ -321,9 +334,8 @@ def render_image(meshes, *, captions=None, view="iso", zoom=1.0, focus=None,
     if not drawn:
         raise ValueError("nothing to render: every mesh is empty")
 
-    caption_height = max(14, round(0.045 * height))
-    rows, cols = grid_shape(len(meshes), (width, height), caption_height)
-    panel_width, cell_height = width // cols, height // rows
+    rows, cols, panel_width, cell_height, caption_height = panel_layout(len(meshes),
+                                                                        (width, height))
     frame = camera_frame(np.concatenate(drawn), view=view, space=space, zoom=float(zoom),
                          focus=focus, aspect=panel_width / (cell_height - caption_height))
 
