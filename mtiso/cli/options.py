@@ -108,6 +108,7 @@ class ExtractionOptions:
 
 OPTION_NAMES = tuple(f.name for f in fields(ExtractionOptions))
 
+# declared in the order of the ExtractionOptions fields (OPTION_NAMES)
 _OPTIONS = [
     click.option("-l", "--level", type=LevelType(), default=None,
                  help="Iso-level: a number or 'otsu' (default: the phantom's level, "
@@ -144,6 +145,33 @@ _OPTIONS = [
 ]
 
 
+# the subset that only says how to read the input (for commands like ``info``)
+_LOADER_OPTION_NAMES = ("space", "volume_index", "series", "shape", "dtype", "spacing",
+                        "origin", "byte_order", "header_bytes", "order")
+
+
+def _collecting(command, options, names):
+    @functools.wraps(command)
+    def wrapper(*args, **kwargs):
+        values = {name: kwargs.pop(name) for name in names}
+        return command(*args, opts=ExtractionOptions(**values), **kwargs)
+
+    for option in reversed(options):
+        wrapper = option(wrapper)
+    return wrapper
+
+
+def loader_options(command):
+    """Decorator: add only the options that say how to read the input (and ``--space``).
+
+    The command receives them as ``opts`` (an :class:`ExtractionOptions`, other
+    fields at their defaults).
+    """
+    by_name = dict(zip(OPTION_NAMES, _OPTIONS))
+    chosen = [by_name[name] for name in _LOADER_OPTION_NAMES]
+    return _collecting(command, chosen, _LOADER_OPTION_NAMES)
+
+
 def extraction_options(command):
     """Decorator: add the shared extraction options to a click command.
 
@@ -151,14 +179,7 @@ def extraction_options(command):
     (an :class:`ExtractionOptions`) instead of one argument per option.
     """
 
-    @functools.wraps(command)
-    def wrapper(*args, **kwargs):
-        values = {name: kwargs.pop(name) for name in OPTION_NAMES}
-        return command(*args, opts=ExtractionOptions(**values), **kwargs)
-
-    for option in reversed(_OPTIONS):
-        wrapper = option(wrapper)
-    return wrapper
+    return _collecting(command, _OPTIONS, OPTION_NAMES)
 
 
 def handle_errors(command):

@@ -1,0 +1,134 @@
+"""``mtiso info``: what a volume is and where it lies."""
+
+from __future__ import annotations
+
+import json
+
+import click
+import numpy as np
+
+from mtiso.cli import exitcodes
+from mtiso.cli.options import handle_errors, load_volume, loader_options
+
+EPILOG = """\b
+Examples:
+  mtiso info brain.nii.gz
+  mtiso info ct_series/ --series 1.2.840.113619.2.55.3
+  mtiso info scan.raw --shape 256x256x128 --dtype int16 --json
+
+""" + exitcodes.help_text()
+
+PERCENTILES = (1, 5, 50, 95, 99)
+
+
+def axis_codes(affine, space):
+    """Orientation letters of the index axes (e.g. ``RAS``), or None outside RAS/LPS."""
+    from nibabel.orientations import aff2axcodes
+
+    if space == "RAS":
+        labels = (("L", "R"), ("P", "A"), ("I", "S"))
+    elif space == "LPS":
+        labels = (("R", "L"), ("A", "P"), ("I", "S"))
+    else:
+        return None
+    return "".join(aff2axcodes(affine, labels=labels))
+
+
+def describe(volume) -> dict:
+    """The facts ``mtiso info`` prints, as a JSON-serialisable dict."""
+    from mtiso.io.levels import data_range, otsu_threshold
+
+    data = volume.data
+    corners = np.array(np.meshgrid(*[[0, n - 1] for n in volume.shape], indexing="ij"))
+    corners = corners.reshape(3, -1)
+    world = volume.affine[:3, :3] @ corners + volume.affine[:3, 3:4]
+    low, high = data_range(data, source=volume.source)
+    finite = data if data.dtype.kind in "biu" else data[np.isfinite(data)]
+    facts = {
+        "source": volume.source, "format": volume.format, "shape": list(volume.shape),
+        "dtype": str(data.dtype), "spacing": [round(s, 9) for s in volume.spacing],
+        "space": volume.space, "orientation": axis_codes(volume.affine, volume.space),
+        "affine": volume.affine.round(9).tolist(),
+        "bounding_box": [world.min(axis=1).round(6).tolist(), world.max(axis=1).round(6).tolist()],
+        "range": [low, high],
+        "percentiles": {str(p): float(v) for p, v in
+                        zip(PERCENTILES, np.percentile(finite, PERCENTILES))},
+        "nonfinite": int(data.size - finite.size),
+        "otsu": otsu_threshold(data, source=volume.source) if low < high else None,
+    }
+    for key in ("series_uid", "modality", "description", "files", "volume_index", "volumes",
+                "affine_source", "truth", "level", "phantom"):
+        if key in volume.meta:
+            facts[key] = volume.meta[key]
+    return facts
+
+
+def _print(facts):
+    fmt = lambda values: " x ".join(f"{v:g}" for v in values)  # noqa: E731
+    lines = [
+        ("source", facts["source"]), ("format", facts["format"]),
+        ("shape", " x ".join(map(str, facts["shape"]))), ("dtype", facts["dtype"]),
+        ("spacing (mm)", fmt(facts["spacing"])),
+        ("space", facts["space"] + (f" (from {facts['affine_source']})"
+                                    if "affine_source" in facts else "")),
+        ("orientation", facts["orientation"] or "n/a (no anatomical orientation)"),
+        ("bounding box (mm)", f"{fmt(facts['bounding_box'][0])}  to  "
+                              f"{fmt(facts['bounding_box'][1])}"),
+        ("value range", f"{facts['range'][0]:g} .. {facts['range'][1]:g}"
+                        + (f" ({facts['nonfinite']} non-finite)" if facts["nonfinite"] else "")),
+        ("percentiles", "  ".join(f"{p}%: {v:g}" for p, v in facts["percentiles"].items())),
+        ("otsu threshold", "n/a (constant volume)" if facts["otsu"] is None
+         else f"{facts['otsu']:g}"),
+    ]
+    for key, label in (("series_uid", "DICOM series"), ("modality", "modality"),
+                       ("description", "description"), ("files", "files"),
+                       ("volume_index", "volume index"), ("volumes", "volumes in file"),
+                       ("phantom", "phantom"), ("level", "default level")):
+        if key in facts and facts[key] != "":
+            lines.append((label, facts[key]))
+    if "truth" in facts:
+        lines.append(("analytic", f"volume {facts['truth']['volume']:.10g} mm^3, "
+                                  f"area {facts['truth']['area']:.10g} mm^2"))
+    width = max(len(label) for label, _ in lines)
+    for label, value in lines:
+        click.echo(f"{label + ':':<{width + 2}}{value}")
+    click.echo("affine (index -> world mm):")
+    for row in facts["affine"]:
+        click.echo("  " + " ".join(f"{v:12.6g}" for v in row))
+
+
+def _series_listing(input, opts):
+    """The DICOM series of a folder when it holds several and none was chosen, else None."""
+    import os
+
+    if opts.series is not None or not (isinstance(input, str) and os.path.isdir(input)):
+        return None
+    from mtiso.io.dicom import list_series
+
+    found = list_series(input)
+    return found if len(found) > 1 else None
+
+
+@click.command(epilog=EPILOG, context_settings={"help_option_names": ["-h", "--help"]})
+@click.argument("input", metavar="INPUT")
+@click.option("--json", "json_out", is_flag=True, help="Print the facts as JSON.")
+@loader_options
+@handle_errors
+def info(input, json_out, opts):
+    """Describe INPUT: format, shape, dtype, spacing, orientation, world bounding box,
+    value range, percentiles, Otsu threshold and, for DICOM, the series found."""
+    series = _series_listing(input, opts)
+    if series is not None:
+        if json_out:
+            click.echo(json.dumps({"source": input, "series": series}, indent=2))
+            return
+        click.echo(f"{input}: {len(series)} DICOM series (pick one with --series UID):")
+        for s in series:
+            click.echo(f"  {s['uid']}  {s['modality']:<4} {s['size']:>9}  {s['files']:>4} files"
+                       f"  {s['description']}")
+        return
+    facts = describe(load_volume(input, opts))
+    if json_out:
+        click.echo(json.dumps(facts, indent=2))
+    else:
+        _print(facts)
