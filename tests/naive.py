@@ -1,0 +1,100 @@
+"""Slow, obviously correct references for the kernels (pure numpy, no numba).
+
+* ``doubled_grid``: the value at every doubled-lattice point, built by upsampling
+  one axis at a time (SCHEMES.md's aux rules, independently of the kernels' code).
+* ``enclosed_volume``: the sum over every tet of every cell of the exact volume of
+  ``{linear interpolant >= level}`` in that tet.
+* ``mesh_edges_ok``: every undirected edge used by exactly two faces, every directed
+  edge once (a closed, consistently wound 2-manifold).
+"""
+
+import numpy as np
+
+from mtiso import SCHEMES
+
+
+def _upsample_axis(a, axis, aux):
+    """Insert midpoints along ``axis``: linear means, or Catmull-Rom where 4 taps exist."""
+    a = np.moveaxis(a, axis, 0)
+    n = a.shape[0]
+    out = np.empty((2 * n - 1,) + a.shape[1:])
+    out[0::2] = a
+    for m in range(n - 1):
+        b, c = a[m], a[m + 1]
+        if aux == "cubic" and m - 1 >= 0 and m + 2 <= n - 1:
+            out[2 * m + 1] = (-a[m - 1] + 9 * b + 9 * c - a[m + 2]) / 16
+        else:
+            out[2 * m + 1] = (b + c) / 2
+    return np.moveaxis(out, 0, axis)
+
+
+def doubled_grid(volume, aux):
+    """Values at all doubled-lattice points, shape (2 n0 - 1, 2 n1 - 1, 2 n2 - 1)."""
+    grid = np.asarray(volume, dtype=np.float64)
+    for axis in range(3):
+        grid = _upsample_axis(grid, axis, aux)
+    return grid
+
+
+def _tet_volume(p):
+    return abs(np.linalg.det(p[1:] - p[0])) / 6.0
+
+
+def _cut(pa, pb, fa, fb, level):
+    with np.errstate(invalid="ignore"):
+        t = (level - fa) / (fb - fa)
+    if not 0.0 <= t <= 1.0:  # a NaN (outside) endpoint: mtiso cuts at the midpoint
+        t = 0.5
+    return pa + t * (pb - pa)
+
+
+def tet_inside_volume(points, values, level):
+    """Exact volume of ``{linear interpolant >= level}`` in the tet ``points`` (4, 3)."""
+    inside = [v for v in range(4) if values[v] >= level]
+    outside = [v for v in range(4) if not values[v] >= level]
+    whole = _tet_volume(points)
+    if len(inside) in (0, 4):
+        return whole * (len(inside) == 4)
+    cut = lambda u, v: _cut(points[u], points[v], values[u], values[v], level)  # noqa: E731
+    if len(inside) == 1:
+        a = inside[0]
+        return _tet_volume(np.array([points[a]] + [cut(a, o) for o in outside]))
+    if len(inside) == 3:
+        b = outside[0]
+        return whole - _tet_volume(np.array([points[b]] + [cut(b, i) for i in inside]))
+    # a prism with ends (a, ac, ad) and (b, bc, bd), split into 3 tets
+    (a, b), (c, d) = inside, outside
+    p0, p1, p2 = points[a], cut(a, c), cut(a, d)
+    q0, q1, q2 = points[b], cut(b, c), cut(b, d)
+    return (_tet_volume(np.array([p0, p1, p2, q0])) + _tet_volume(np.array([p1, p2, q0, q1]))
+            + _tet_volume(np.array([p2, q0, q1, q2])))
+
+
+def enclosed_volume(volume, level, scheme, aux):
+    """Sum over all tets of the exact inside volume, in index units."""
+    grid = doubled_grid(volume, aux)
+    tets = {parity: SCHEMES[scheme].tet_points(parity) for parity in (0, 1)}
+    total = 0.0
+    n0, n1, n2 = np.asarray(volume).shape
+    for i in range(n0 - 1):
+        for j in range(n1 - 1):
+            for k in range(n2 - 1):
+                block = grid[2 * i:2 * i + 3, 2 * j:2 * j + 3, 2 * k:2 * k + 3] >= level
+                if block.all() or not block.any():  # the tets fill the cell
+                    total += float(block.all())
+                    continue
+                for tet in tets[(i + j + k) % 2]:
+                    g = tet + 2 * np.array([i, j, k])
+                    vals = grid[g[:, 0], g[:, 1], g[:, 2]]
+                    if (vals >= level).any():  # NaN compares False: outside
+                        total += tet_inside_volume(g / 2.0, vals, level)
+    return total
+
+
+def mesh_edges_ok(faces):
+    """(undirected edges all used twice, directed edges all distinct)."""
+    directed = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    undirected = np.sort(directed, axis=1)
+    _, counts = np.unique(undirected, axis=0, return_counts=True)
+    n_directed = len(np.unique(directed, axis=0))
+    return bool((counts == 2).all()), n_directed == len(directed)

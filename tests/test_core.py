@@ -1,0 +1,284 @@
+"""The core: every scheme x aux is watertight, outward and exact against tests/naive.py."""
+
+import itertools
+import math
+import re
+import warnings
+
+import numpy as np
+import pytest
+
+import mtiso
+from mtiso import SCHEMES
+from mtiso.extract import _pad_with_background
+from naive import enclosed_volume, mesh_edges_ok
+
+SCHEME_NAMES = list(SCHEMES)
+CASES = list(itertools.product(SCHEME_NAMES, ("linear", "cubic")))
+
+
+def smooth_field(shape, seed):
+    """A random smooth field: a few random Gaussian bumps."""
+    rng = np.random.default_rng(seed)
+    grid = np.stack(np.meshgrid(*[np.arange(n, dtype=float) for n in shape], indexing="ij"), -1)
+    field = np.zeros(shape)
+    for _ in range(5):
+        centre = rng.uniform(0, np.array(shape) - 1)
+        width = rng.uniform(1.0, 3.0)
+        field += rng.uniform(-1, 1) * np.exp(-((grid - centre) ** 2).sum(-1) / (2 * width**2))
+    return field
+
+
+def sphere_field(n, radius, centre, dtype=np.float64):
+    grid = np.stack(np.meshgrid(*[np.arange(n, dtype=float)] * 3, indexing="ij"), -1)
+    return (radius - np.linalg.norm(grid - np.asarray(centre, dtype=float), axis=-1)).astype(dtype)
+
+
+def assert_closed_outward(surface, volume, level, scheme, aux):
+    two_faces_per_edge, consistent = mesh_edges_ok(surface.faces)
+    assert two_faces_per_edge, "an edge is not shared by exactly two faces"
+    assert consistent, "winding is not consistent"
+    expected = enclosed_volume(volume, level, scheme, aux) * surface.spacing[0] ** 3
+    assert surface.volume > 0, "winding is inward"
+    assert surface.volume == pytest.approx(expected, rel=1e-9)
+
+
+@pytest.mark.parametrize("scheme,aux", CASES)
+def test_random_smooth_field_closed_and_exact(scheme, aux):
+    volume = smooth_field((7, 8, 9), seed=len(scheme) + (aux == "cubic"))
+    level = float(np.median(volume))
+    surface = mtiso.extract(volume, level, scheme=scheme, aux=aux, close=True)
+    padded = _pad_with_background(volume, level)
+    assert len(surface.faces) > 50
+    assert_closed_outward(surface, padded, level, scheme, aux)
+
+
+@pytest.mark.parametrize("scheme,aux", CASES)
+def test_integer_field_level_on_voxel_values(scheme, aux):
+    # scikit-image issue 8116: holes where the level equals voxel values
+    rng = np.random.default_rng(7)
+    volume = rng.integers(0, 4, size=(7, 6, 8)).astype(np.int16)
+    volume[0], volume[-1], volume[:, 0], volume[:, -1], volume[:, :, 0], volume[:, :, -1] = (0,) * 6
+    surface = mtiso.extract(volume, 2, scheme=scheme, aux=aux)
+    assert len(surface.faces) > 20
+    assert_closed_outward(surface, volume, 2.0, scheme, aux)
+
+
+def test_close_matches_explicit_background_padding():
+    volume = smooth_field((6, 7, 8), seed=3).astype(np.float32)
+    level = float(np.median(volume))
+    closed = mtiso.extract(volume, level, scheme="24", close=True)
+    padded = np.pad(volume, 1, constant_values=volume.min())
+    explicit = mtiso.extract(padded, level, scheme="24", affine=np.eye(4) @ _shift(-1))
+    np.testing.assert_array_equal(closed.faces, explicit.faces)
+    np.testing.assert_allclose(closed.vertices, explicit.vertices, rtol=0, atol=1e-12)
+    assert closed.closed and not explicit.closed
+
+
+def _shift(offset):
+    t = np.eye(4)
+    t[:3, 3] = offset
+    return t
+
+
+# --- the paper's closed-form cases (SCHEMES.md, Fig. 7) -----------------------------------
+
+@pytest.mark.parametrize("scheme,expected_low", [("5o", 1 - 1 / math.pi), ("5e", None), ("24a", None)])
+def test_single_voxel_sphere_closed_forms(scheme, expected_low):
+    radius = 0.6  # below sqrt(2)/2: only the centre is inside
+    volume = sphere_field(5, radius, (2, 2, 2))  # centre (2, 2, 2) is an even lattice point
+    surface = mtiso.extract(volume, 0.0, scheme=scheme)
+    relative_error = surface.volume / (4 / 3 * math.pi * radius**3) - 1
+    paper = {"5o": -0.682, "5e": -0.297, "24a": -0.544}[scheme]
+    assert relative_error == pytest.approx(paper, abs=0.0005)
+    if expected_low is not None:  # the octahedron of case a: volume 4/3 r^3
+        assert -relative_error == pytest.approx(expected_low, rel=1e-12)
+
+
+def test_five_tet_cases_swap_with_centre_parity():
+    odd_centre = sphere_field(5, 0.6, (2, 2, 1))
+    even_centre = sphere_field(5, 0.6, (2, 2, 2))
+    for scheme_a, scheme_b in (("5e", "5o"), ("5o", "5e")):
+        assert mtiso.extract(odd_centre, 0.0, scheme=scheme_a).volume == pytest.approx(
+            mtiso.extract(even_centre, 0.0, scheme=scheme_b).volume, rel=1e-12)
+
+
+def test_48_equals_24_with_linear_aux():
+    volume = sphere_field(24, 8.3, (11.2, 11.7, 10.9))
+    s24 = mtiso.extract(volume, 0.0, scheme="24")
+    s48 = mtiso.extract(volume, 0.0, scheme="48")
+    assert s48.volume == pytest.approx(s24.volume, rel=1e-12)
+    assert s48.area == pytest.approx(s24.area, rel=1e-12)
+    # each 24-tet is cut in two; both halves usually carry surface
+    assert 1.5 < len(s48.faces) / len(s24.faces) < 2.5
+    cubic24 = mtiso.extract(volume, 0.0, scheme="24", aux="cubic")
+    cubic48 = mtiso.extract(volume, 0.0, scheme="48", aux="cubic")
+    assert cubic48.volume != pytest.approx(cubic24.volume, rel=1e-6)
+
+
+@pytest.mark.parametrize("radius", [5.0, 8.5, 13.0, 20.0])
+def test_sphere_volume_errors(radius):
+    rng = np.random.default_rng(int(radius * 10))
+    n = int(2 * radius) + 5
+    centre = (n - 1) / 2 + rng.uniform(-0.5, 0.5, 3)
+    volume = sphere_field(n, radius, centre, np.float32)
+    truth = 4 / 3 * math.pi * radius**3
+    errors = {}
+    for scheme, aux in CASES:
+        errors[scheme, aux] = mtiso.extract(volume, 0.0, scheme=scheme, aux=aux).volume / truth - 1
+    for (scheme, aux), error in errors.items():
+        if aux == "linear":  # r - |x| is concave: its linear interpolant lies below it
+            assert -0.025 <= error < 0, (scheme, error)
+        else:
+            assert abs(error) <= 0.025, (scheme, aux, error)
+    assert abs(errors["48", "cubic"]) * 3 <= abs(errors["6", "linear"])
+
+
+# --- world coordinates -------------------------------------------------------------------
+
+def _rotation(seed):
+    q, _ = np.linalg.qr(np.random.default_rng(seed).normal(size=(3, 3)))
+    return q * np.sign(np.linalg.det(q))
+
+
+def test_spacing_and_reflected_affine_transform_the_index_mesh():
+    volume = sphere_field(16, 5.5, (7.3, 7.6, 8.1))
+    index = mtiso.extract(volume, 0.0, scheme="12")
+    spacing = (0.5, 1.25, 2.0)
+    scaled = mtiso.extract(volume, 0.0, scheme="12", spacing=spacing)
+    np.testing.assert_allclose(scaled.vertices, index.vertices * spacing, atol=1e-12)
+    assert scaled.volume == pytest.approx(index.volume * np.prod(spacing), rel=1e-12)
+
+    linear = _rotation(1) @ np.diag(spacing) @ np.diag([1.0, -1.0, 1.0])  # a reflection
+    affine = np.eye(4)
+    affine[:3, :3], affine[:3, 3] = linear, (10.0, -20.0, 5.0)
+    world = mtiso.extract(volume, 0.0, scheme="12", affine=affine)
+    np.testing.assert_allclose(world.vertices, index.vertices @ linear.T + affine[:3, 3], atol=1e-9)
+    assert world.volume == pytest.approx(index.volume * abs(np.linalg.det(linear)), rel=1e-9)
+    # outward: face normals point away from the sphere's centre
+    centre = affine[:3, :3] @ np.array([7.3, 7.6, 8.1]) + affine[:3, 3]
+    v = world.vertices[world.faces]
+    normals = np.cross(v[:, 1] - v[:, 0], v[:, 2] - v[:, 0])
+    assert (np.einsum("ij,ij->i", normals, v.mean(axis=1) - centre) > 0).all()
+
+
+# --- input handling ----------------------------------------------------------------------
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.int16, np.uint16, np.int32, np.float32, np.float64])
+def test_dtypes_read_in_place_give_the_float64_mesh(dtype):
+    rng = np.random.default_rng(2)
+    volume = rng.integers(0, 50, size=(6, 7, 8)).astype(dtype)
+    reference = mtiso.extract(volume.astype(np.float64), 20.5, scheme="24")
+    surface = mtiso.extract(volume, 20.5, scheme="24")
+    np.testing.assert_array_equal(surface.faces, reference.faces)
+    np.testing.assert_array_equal(surface.vertices, reference.vertices)
+
+
+@pytest.mark.parametrize("dtype", [np.int16, np.float32])
+def test_fortran_order_gives_the_same_mesh(dtype):
+    volume = (smooth_field((9, 8, 7), seed=5) * 100).astype(dtype)
+    level = float(np.median(volume))
+    c_order = mtiso.extract(np.ascontiguousarray(volume), level, scheme="48", aux="cubic")
+    f_order = mtiso.extract(np.asfortranarray(volume), level, scheme="48", aux="cubic")
+    np.testing.assert_array_equal(c_order.faces, f_order.faces)
+    np.testing.assert_array_equal(c_order.vertices, f_order.vertices)
+
+
+def test_nan_counts_as_outside():
+    volume = sphere_field(14, 5.0, (6.5, 6.5, 6.5))
+    volume[6, 6, 6] = np.nan  # a hole in the middle of the ball
+    surface = mtiso.extract(volume, 0.0, scheme="24", aux="cubic")
+    two_faces, consistent = mesh_edges_ok(surface.faces)
+    assert two_faces and consistent
+    solid = mtiso.extract(np.nan_to_num(volume, nan=1.0), 0.0, scheme="24", aux="cubic")
+    assert surface.volume < solid.volume
+    # NaN edges are cut at their midpoint, so a cut quad need not be planar and the mesh's
+    # diagonal choice moves the volume slightly away from the per-tet prism sum
+    assert surface.volume == pytest.approx(enclosed_volume(volume, 0.0, "24", "cubic"), rel=1e-3)
+
+
+def test_same_bytes_for_one_or_two_threads():
+    import numba
+
+    volume = smooth_field((20, 18, 16), seed=9)
+    level = float(np.median(volume))
+    before = numba.get_num_threads()
+    try:
+        meshes = []
+        for threads in (1, 2):
+            numba.set_num_threads(threads)
+            meshes.append(mtiso.extract(volume, level, scheme="24a", aux="cubic"))
+    finally:
+        numba.set_num_threads(before)
+    assert meshes[0].vertices.tobytes() == meshes[1].vertices.tobytes()
+    assert meshes[0].faces.tobytes() == meshes[1].faces.tobytes()
+
+
+def test_no_duplicate_vertices_for_distinct_edges():
+    volume = smooth_field((10, 10, 10), seed=4)
+    surface = mtiso.extract(volume, float(np.median(volume)), scheme="48", close=True)
+    assert len(np.unique(surface.edge_ids)) == len(surface.vertices)
+    assert len(np.unique(surface.faces)) == len(surface.vertices)  # every vertex is used
+
+
+def test_blocks_join_by_edge_ids():
+    from mtiso.extract import _extract_block
+
+    volume = smooth_field((12, 9, 10), seed=6)
+    level = float(np.median(volume))
+    whole = mtiso.extract(volume, level, scheme="24", aux="cubic")
+    shape = np.array(volume.shape) - 1
+    parts = [_extract_block(volume, level, "24", "cubic", np.array(lo), np.array(hi), np.eye(4))
+             for lo, hi in (((0, 0, 0), (5, shape[1], shape[2])), ((5, 0, 0), shape))]
+    # join: map each block's vertices to global edge ids, then compare as sets of triangles
+    joined = {tuple(sorted(ids[f])) for _, faces, ids in parts for f in faces}
+    assert joined == {tuple(sorted(whole.edge_ids[f])) for f in whole.faces}
+    position = {}
+    for vertices, _, ids in parts:
+        for vid, key in enumerate(ids):
+            position.setdefault(key, vertices[vid])
+            np.testing.assert_array_equal(position[key], vertices[vid])
+    np.testing.assert_array_equal(np.array([position[k] for k in whole.edge_ids]), whole.vertices)
+
+
+@pytest.mark.parametrize("kwargs,message", [
+    (dict(volume=np.zeros((4, 4))), "volume must be 3D, got 2D"),
+    (dict(volume=np.zeros((4, 1, 4))), "volume must be at least 2x2x2"),
+    (dict(volume=np.zeros((3, 3, 3), dtype=complex)), "volume must be numeric"),
+    (dict(level=float("nan")), "level must be finite"),
+    (dict(level="high"), "level must be a real number"),
+    (dict(scheme="7"), "unknown scheme '7'"),
+    (dict(aux="quintic"), "unknown aux 'quintic'"),
+    (dict(spacing=(1, 0, 1)), "spacing must be 3 positive numbers"),
+    (dict(spacing=(1, 1)), "spacing must be 3 positive numbers"),
+    (dict(affine=np.eye(3)), "affine must be a 4x4 matrix"),
+    (dict(affine=np.diag([1.0, 0.0, 1.0, 1.0])), "affine is singular"),
+])
+def test_bad_arguments_raise_value_errors(kwargs, message):
+    args = dict(volume=np.zeros((3, 3, 3)), level=0.5)
+    args.update(kwargs)
+    volume, level = args.pop("volume"), args.pop("level")
+    with pytest.raises(ValueError, match=message):
+        mtiso.extract(volume, level, **args)
+
+
+@pytest.mark.parametrize("volume,level,message", [
+    (np.arange(27.0).reshape(3, 3, 3), 100.0, "nothing crosses level 100 (data range 0 to 26)"),
+    (np.arange(27.0).reshape(3, 3, 3), -5.0, "nothing crosses level -5"),
+    (np.full((3, 3, 3), np.nan), 0.0, "the volume holds only NaN"),
+])
+def test_empty_results_warn_and_return_empty(volume, level, message):
+    with pytest.warns(UserWarning, match=re.escape(message)):
+        surface = mtiso.extract(volume, level)
+    assert surface.is_empty and surface.vertices.shape == (0, 3) and surface.faces.shape == (0, 3)
+    assert surface.volume == 0.0 and surface.area == 0.0
+
+
+def test_everything_inside_with_close_gives_the_box():
+    volume = np.ones((3, 4, 5))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        surface = mtiso.extract(volume, 0.5, close=True)
+    assert mesh_edges_ok(surface.faces) == (True, True)
+    padded = _pad_with_background(volume, 0.5)
+    assert surface.volume == pytest.approx(enclosed_volume(padded, 0.5, "6", "linear"), rel=1e-9)
