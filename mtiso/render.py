@@ -463,12 +463,17 @@ def _render_panel(window, camera, light_kit, vertices, faces, caption, style, vt
         window.RemoveRenderer(label)
 
 
-def write_png(pixels, path, *, force=False) -> None:
+def write_png(pixels, path, *, force=False, colors=None) -> None:
     """Write an (h, w, 3) uint8 image to ``path`` atomically (temp file, then rename).
+
+    ``colors`` (2 to 256) stores a palette PNG of that many colours instead of RGB: a
+    single-coloured shaded mesh loses almost nothing and the file shrinks ~2x.
 
     Raises :class:`~mtiso.errors.OutputError` when ``path`` exists and not ``force``, or
     when it cannot be written; no partial file is ever left at ``path``.
     """
+    if colors is not None and not 2 <= int(colors) <= 256:
+        raise ValueError(f"colors must be 2 to 256, got {colors!r}")
     try:
         from PIL import Image
     except ImportError:
@@ -484,7 +489,10 @@ def write_png(pixels, path, *, force=False) -> None:
         raise OutputError(path, f"cannot write: {exc.strerror or exc}") from None
     try:
         with os.fdopen(handle, "wb") as stream:
-            Image.fromarray(pixels, "RGB").save(stream, format="PNG")
+            picture = Image.fromarray(pixels, "RGB")
+            if colors is not None:
+                picture = picture.quantize(int(colors))
+            picture.save(stream, format="PNG", optimize=colors is not None)
         umask = os.umask(0)
         os.umask(umask)
         os.chmod(temp, 0o666 & ~umask)  # mkstemp's 0600 would hide the picture from others
