@@ -82,6 +82,8 @@ def read_nifti(path, *, volume_index=None):
             data = np.asanyarray(image.dataobj[..., int(volume_index)])
         else:
             data = np.asanyarray(image.dataobj).reshape(shape)
+        if _is_scaled(image) and image.get_data_dtype() != np.float64:
+            data = data.astype(np.float32)  # like rescaled DICOM; float32 holds int16 * slope
     except Exception as err:  # truncated data, bad compression stream
         raise InputError(path, f"cannot read the voxel data (truncated or corrupt?): "
                                f"{_reason(err)}") from None
@@ -97,6 +99,13 @@ def read_nifti(path, *, volume_index=None):
     return Volume(data=data, affine=np.asarray(image.affine, float),
                   space="RAS", source=path, format="nifti" if "nifti" in
                   type(image).__name__.lower() else "mgh", meta=meta)
+
+
+def _is_scaled(image):
+    # nibabel moves scl_slope/scl_inter from the header into the array proxy on load
+    slope = getattr(image.dataobj, "slope", 1.0)
+    inter = getattr(image.dataobj, "inter", 0.0)
+    return slope != 1.0 or inter != 0.0
 
 
 def _reason(err):

@@ -1,0 +1,285 @@
+"""DICOM series and world coordinates: NIfTI vs DICOM vs raw of one object."""
+
+import os
+import shutil
+
+import numpy as np
+import pytest
+
+import mtiso
+from mtiso.errors import InputError, UnavailableError
+from mtiso.io.space import to_space
+
+pydicom = pytest.importorskip("pydicom")
+from pydicom.data import get_testdata_file  # noqa: E402
+from pydicom.dataset import Dataset, FileMetaDataset  # noqa: E402
+from pydicom.uid import CTImageStorage, ExplicitVRLittleEndian, generate_uid  # noqa: E402
+from pydicom.valuerep import format_number_as_ds  # noqa: E402
+
+FLIP_XY = np.diag([-1.0, -1.0, 1.0, 1.0])
+
+
+def _ds(values):
+    return [format_number_as_ds(float(v)) for v in values]
+
+
+def write_series(folder, stored, affine_lps, *, slope=1.0, intercept=0.0, series_uid=None,
+                 seed=0, description="test"):
+    """Write ``stored`` (n, rows, cols) int16 as one file per slice, shuffled on disk.
+
+    ``affine_lps`` maps (slice, row, column) to LPS mm like the loader's affine: column 0
+    is the slice step, column 1 the step down the rows, column 2 along a row.
+    File names and InstanceNumber are in a random order, not the slice order.
+    """
+    os.makedirs(folder, exist_ok=True)
+    series_uid = series_uid or generate_uid()
+    study_uid = generate_uid()
+    row_step, col_step = affine_lps[:3, 2], affine_lps[:3, 1]
+    row_dir = row_step / np.linalg.norm(row_step)
+    col_dir = col_step / np.linalg.norm(col_step)
+    n = stored.shape[0]
+    shuffle = np.random.default_rng(seed).permutation(n)
+    paths = []
+    for k in range(n):
+        meta = FileMetaDataset()
+        meta.MediaStorageSOPClassUID = CTImageStorage
+        meta.MediaStorageSOPInstanceUID = generate_uid()
+        meta.TransferSyntaxUID = ExplicitVRLittleEndian
+        ds = Dataset()
+        ds.file_meta = meta
+        ds.SOPClassUID = CTImageStorage
+        ds.SOPInstanceUID = meta.MediaStorageSOPInstanceUID
+        ds.StudyInstanceUID = study_uid
+        ds.SeriesInstanceUID = series_uid
+        ds.SeriesDescription = description
+        ds.Modality = "CT"
+        ds.InstanceNumber = int(shuffle[k]) + 1
+        ds.Rows, ds.Columns = stored.shape[1:]
+        ds.SamplesPerPixel = 1
+        ds.PhotometricInterpretation = "MONOCHROME2"
+        ds.BitsAllocated = ds.BitsStored = 16
+        ds.HighBit = 15
+        ds.PixelRepresentation = 1
+        ds.ImageOrientationPatient = _ds([*row_dir, *col_dir])
+        ds.ImagePositionPatient = _ds(affine_lps[:3, 3] + k * affine_lps[:3, 0])
+        ds.PixelSpacing = _ds([np.linalg.norm(col_step), np.linalg.norm(row_step)])
+        ds.SliceThickness = format_number_as_ds(float(np.linalg.norm(affine_lps[:3, 0])))
+        ds.RescaleSlope = format_number_as_ds(slope)
+        ds.RescaleIntercept = format_number_as_ds(intercept)
+        ds.PixelData = np.ascontiguousarray(stored[k], dtype="<i2").tobytes()
+        path = os.path.join(folder, f"img{shuffle[k]:04d}.dcm")
+        ds.save_as(path, enforce_file_format=True)
+        paths.append(path)
+    return paths
+
+
+def _rotation(axis, degrees):
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    a = np.radians(degrees)
+    k = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + np.sin(a) * k + (1 - np.cos(a)) * k @ k
+
+
+SHAPE = (20, 18, 16)
+SPACING = (1.2, 0.9, 1.1)
+SLOPE, INTERCEPT = 0.5, -1000.0
+CENTRE_RAS = np.array([3.0, -2.0, 5.0])
+
+
+def oblique_ras_affine():
+    """Rotated and flipped (negative determinant) index-to-RAS matrix."""
+    linear = _rotation((1, 2, 3), 25) @ np.diag(SPACING) @ np.diag([1, -1, 1])
+    affine = np.eye(4)
+    affine[:3, :3] = linear
+    index_centre = (np.array(SHAPE) - 1) / 2
+    affine[:3, 3] = CENTRE_RAS + np.array([0.4, -0.3, 0.2]) - linear @ index_centre
+    return affine
+
+
+def stored_object(affine_ras):
+    """int16 samples of a tilted ellipsoid field (world RAS), and their scaled values."""
+    index = np.stack(np.meshgrid(*map(np.arange, SHAPE), indexing="ij"), -1).reshape(-1, 3)
+    world = index @ affine_ras[:3, :3].T + affine_ras[:3, 3]
+    local = (world - CENTRE_RAS) @ _rotation((0, 1, 1), 40).T / np.array([7.0, 5.0, 4.0])
+    field = 1000.0 * (1.0 - np.linalg.norm(local, axis=1))
+    stored = np.round((field - INTERCEPT) / SLOPE).astype(np.int16).reshape(SHAPE)
+    return stored, (stored.astype(np.float32) * np.float32(SLOPE) + np.float32(INTERCEPT))
+
+
+def _outward(surface, centre):
+    v, f = surface.vertices, surface.faces
+    normals = np.cross(v[f[:, 1]] - v[f[:, 0]], v[f[:, 2]] - v[f[:, 0]])
+    proper = np.linalg.norm(normals, axis=1) > 1e-9  # a level at a sample gives slivers
+    facing = np.einsum("ij,ij->i", normals, v[f].mean(axis=1) - centre)[proper]
+    return proper.mean() > 0.9 and np.all(facing > 0)
+
+
+def test_nifti_dicom_raw_coincide_in_world_space(tmp_path):
+    nib = pytest.importorskip("nibabel")
+    affine_ras = oblique_ras_affine()
+    assert np.linalg.det(affine_ras) < 0
+    stored, values = stored_object(affine_ras)
+
+    image = nib.Nifti1Image(stored, affine_ras)
+    image.header.set_slope_inter(SLOPE, INTERCEPT)
+    nib.save(image, tmp_path / "object.nii.gz")
+    write_series(tmp_path / "series", stored, FLIP_XY @ affine_ras, slope=SLOPE,
+                 intercept=INTERCEPT, seed=3)
+    values.astype(">f4").tofile(tmp_path / "object.raw")
+
+    nifti = mtiso.load(str(tmp_path / "object.nii.gz"))
+    dicom = mtiso.load(str(tmp_path / "series"))
+    raw = mtiso.load(str(tmp_path / "object.raw"), shape=SHAPE, dtype="float32",
+                     byte_order="big", spacing=SPACING, origin=(10, 20, 30))
+    assert (nifti.space, dicom.space, raw.space) == ("RAS", "LPS", "physical")
+    np.testing.assert_array_equal(dicom.data, nifti.data)  # slice order from positions
+    np.testing.assert_array_equal(raw.data, nifti.data)
+
+    def surface(volume):
+        return mtiso.extract(volume.data, 0.0, affine=volume.affine, close=True)
+
+    from_nifti = surface(nifti)
+    from_dicom_ras = surface(to_space(dicom, "ras"))
+    from_dicom_lps = surface(dicom)
+    from_raw = surface(raw)
+    assert len(from_nifti.faces) > 500
+    np.testing.assert_allclose(from_dicom_ras.vertices, from_nifti.vertices, rtol=0, atol=1e-4)
+    np.testing.assert_array_equal(from_dicom_ras.faces, from_nifti.faces)
+    lps_of_nifti = from_nifti.vertices * [-1, -1, 1]
+    np.testing.assert_allclose(from_dicom_lps.vertices, lps_of_nifti, rtol=0, atol=1e-4)
+    raw_to_ras = affine_ras @ np.linalg.inv(raw.affine)
+    raw_in_ras = from_raw.vertices @ raw_to_ras[:3, :3].T + raw_to_ras[:3, 3]
+    np.testing.assert_allclose(raw_in_ras, from_nifti.vertices, rtol=0, atol=1e-4)
+
+    centre_raw = np.linalg.inv(raw_to_ras) @ [*CENTRE_RAS, 1]
+    assert _outward(from_nifti, CENTRE_RAS)
+    assert _outward(from_dicom_lps, CENTRE_RAS * [-1, -1, 1])
+    assert _outward(from_raw, centre_raw[:3])
+    for s in (from_dicom_ras, from_dicom_lps, from_raw):
+        assert s.volume == pytest.approx(from_nifti.volume, rel=1e-6)
+    assert from_nifti.volume > 0
+
+
+def _simple_affine(step=2.0):
+    affine = np.eye(4)
+    affine[:3, 0] = (0, 0, step)
+    affine[:3, 1] = (0, 0.8, 0)
+    affine[:3, 2] = (0.7, 0, 0)
+    affine[:3, 3] = (-10, -20, 30)
+    return affine
+
+
+def _stack(n=6, rows=8, cols=9):
+    return (np.arange(n * rows * cols) % 97).astype(np.int16).reshape(n, rows, cols)
+
+
+def test_series_geometry_rescale_and_file_order(tmp_path):
+    stored = _stack()
+    write_series(tmp_path, stored, _simple_affine(), slope=2.0, intercept=-5.0, seed=1)
+    volume = mtiso.load(str(tmp_path))
+    np.testing.assert_array_equal(volume.data, stored * 2.0 - 5.0)
+    np.testing.assert_allclose(volume.affine, _simple_affine(), atol=1e-9)
+    assert volume.spacing == pytest.approx((2.0, 0.8, 0.7))
+    assert volume.meta["files"] == 6 and volume.format == "dicom"
+
+
+def test_file_list_loads_like_the_folder(tmp_path):
+    paths = write_series(tmp_path, _stack(), _simple_affine(), seed=2)
+    from_list = mtiso.load(sorted(paths, reverse=True))
+    np.testing.assert_array_equal(from_list.data, mtiso.load(str(tmp_path)).data)
+    assert from_list.data.dtype == np.int16  # no rescale: stored type kept
+
+
+def _expect(path, pattern, error=InputError, **options):
+    with pytest.raises(error, match=pattern):
+        mtiso.load(str(path), **options)
+
+
+def test_duplicate_slice(tmp_path):
+    paths = write_series(tmp_path, _stack(), _simple_affine())
+    shutil.copy(paths[2], tmp_path / "copy.dcm")
+    _expect(tmp_path, "duplicate slices")
+
+
+def test_missing_slice(tmp_path):
+    paths = write_series(tmp_path, _stack(), _simple_affine(), seed=0)
+    positions = [float(pydicom.dcmread(p).ImagePositionPatient[2]) for p in paths]
+    os.remove(paths[int(np.argsort(positions)[3])])
+    _expect(tmp_path, r"missing slices: 1 slice\(s\) of 2 mm")
+
+
+def test_non_uniform_spacing(tmp_path):
+    paths = write_series(tmp_path, _stack(), _simple_affine())
+    ds = pydicom.dcmread(paths[0])
+    ds.ImagePositionPatient = _ds(np.array(ds.ImagePositionPatient, float) + [0, 0, 0.7])
+    ds.save_as(paths[0])
+    _expect(tmp_path, "non-uniform slice spacing: steps from 1.3 to 2 mm")
+
+
+def test_gantry_tilt(tmp_path):
+    tilted = _simple_affine()
+    tilted[:3, 0] = (0, 0.3, 2.0)  # each slice shifted along the columns
+    write_series(tmp_path, _stack(), tilted)
+    _expect(tmp_path, "tilted by 8.53 degrees")
+
+
+def test_mixed_sizes(tmp_path):
+    write_series(tmp_path, _stack(), _simple_affine(), series_uid="1.2.3.4")
+    smaller = tmp_path / "small"
+    write_series(smaller, _stack(n=1, rows=5), _simple_affine() @ np.diag([1, 1, 1, 1]),
+                 series_uid="1.2.3.4")
+    _expect(tmp_path, r"mixed image sizes in one series: 8x9 \(6 files\), 5x9 \(1 files\)")
+
+
+def test_several_series_listed_and_one_picked(tmp_path):
+    write_series(tmp_path / "a", _stack(), _simple_affine(), series_uid="1.2.3.1",
+                 description="first")
+    write_series(tmp_path / "b", _stack(n=4), _simple_affine(), series_uid="1.2.3.2",
+                 description="second")
+    _expect(tmp_path, r"2 series found, choose one with --series: 1\.2\.3\.1 .*'first'.*1\.2\.3\.2")
+    assert mtiso.load(str(tmp_path), series="1.2.3.2").shape == (4, 8, 9)
+    _expect(tmp_path, "no series '9.9'", series="9.9")
+
+
+def test_single_slice_is_not_a_volume():
+    _expect(get_testdata_file("CT_small.dcm"), "a single slice is not a volume")
+
+
+def test_shipped_multiframe_rt_dose_loads():
+    path = get_testdata_file("rtdose.dcm")
+    ds = pydicom.dcmread(path)
+    volume = mtiso.load(path)
+    assert volume.shape == (int(ds.NumberOfFrames), ds.Rows, ds.Columns)
+    np.testing.assert_allclose(volume.data, ds.pixel_array * float(ds.DoseGridScaling),
+                               rtol=1e-6)
+    offsets = np.array(ds.GridFrameOffsetVector, float)
+    np.testing.assert_allclose(volume.affine[:3, 0], (0, 0, offsets[1] - offsets[0]))
+    np.testing.assert_allclose(volume.affine[:3, 3], np.array(ds.ImagePositionPatient, float))
+
+
+def _copies_at_positions(tmp_path, name, count=3):
+    source = pydicom.dcmread(get_testdata_file(name))
+    for k in range(count):
+        source.ImagePositionPatient = _ds([0, 0, 2.0 * k])
+        source.SOPInstanceUID = generate_uid()
+        source.save_as(tmp_path / f"{k}.dcm")
+
+
+def test_compressed_without_decoder_names_the_package(tmp_path):
+    _copies_at_positions(tmp_path, "MR_small_jpeg_ls_lossless.dcm")
+    try:
+        pydicom.dcmread(tmp_path / "0.dcm").pixel_array
+        pytest.skip("a JPEG-LS decoder is installed")
+    except Exception:
+        pass
+    _expect(tmp_path, "compressed as JPEG-LS Lossless.*install pyjpegls", UnavailableError)
+
+
+def test_truncated_pixel_data(tmp_path):
+    _copies_at_positions(tmp_path, "MR_truncated.dcm")
+    _expect(tmp_path, "cannot decode pixel data")
+
+
+def test_folder_without_dicom(tmp_path):
+    (tmp_path / "notes.txt").write_text("hello")
+    _expect(tmp_path, "no DICOM image files found")
