@@ -453,6 +453,7 @@ def _render_panel(window, camera, light_kit, vertices, faces, caption, style, vt
         grab.SetInput(window)
         grab.SetInputBufferTypeToRGB()
         grab.ReadFrontBufferOff()
+        grab.ShouldRerenderOff()  # just rendered: drawing a million triangles twice costs
         grab.Update()
         image = grab.GetOutput()
         columns, lines, _ = image.GetDimensions()
