@@ -105,7 +105,8 @@ def render(inputs, output, schemes, view, zoom, focus, size, flat, edges, backgr
 
     Each INPUT_OR_MESH is a mesh file (PLY, OBJ, STL, OFF) or a volume / phantom,
     extracted on the fly with the extraction options below. Each panel's caption names
-    the file or scheme/aux and the number of faces.
+    the file or scheme/aux and the number of faces. Views are anatomical in RAS/LPS
+    (a volume's space; for mesh files, say --space ras or lps).
 
     \b
     Examples:
