@@ -197,27 +197,36 @@ def handle_errors(command):
 
 
 class Progress:
-    """Stage lines on stderr (``[1/3] load brain.nii``) and the time of each stage."""
+    """Stage lines on stderr (``[1/3] load brain.nii``) and the time of each stage.
+
+    Stage lines appear when stderr is a terminal or with ``verbose``, so that logs of
+    batch runs hold only the summary and, on failure, the one ``Error:`` line;
+    ``quiet`` silences everything but errors.
+    """
 
     def __init__(self, stages: int, *, quiet=False, verbose=False):
         self.stages = stages
         self.quiet = quiet
-        self.verbose = verbose
+        self.verbose = verbose and not quiet
+        self.live = not quiet and (verbose or sys.stderr.isatty())
         self.done = 0
         self.timing: dict = {}
 
     def note(self, message: str):
+        """A message shown unless quiet (the summary)."""
         if not self.quiet:
             click.echo(message, err=True)
 
     def detail(self, message: str):
-        if self.verbose and not self.quiet:
+        """A message shown only with verbose."""
+        if self.verbose:
             click.echo(message, err=True)
 
     @contextmanager
     def stage(self, key: str, label: str):
         self.done += 1
-        self.note(f"[{self.done}/{self.stages}] {label}")
+        if self.live:
+            click.echo(f"[{self.done}/{self.stages}] {label}", err=True)
         start = time.perf_counter()
         try:
             yield

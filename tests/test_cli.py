@@ -1,0 +1,259 @@
+"""The mtiso extract / info / schemes commands, through CliRunner and a real process."""
+
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+import mtiso
+from mtiso.cli import exitcodes
+from mtiso.cli.main import cli
+
+trimesh = pytest.importorskip("trimesh")
+nib = pytest.importorskip("nibabel")
+NIBABEL_DATA = __import__("nibabel.testing", fromlist=["data_path"]).data_path
+SPHERE = "phantom:sphere:radius=5"
+
+
+def run(*args):
+    return CliRunner().invoke(cli, [str(a) for a in args], catch_exceptions=False)
+
+
+def assert_fails(result, code, pattern, folder=None, allowed=()):
+    """Exit ``code``, one line ``Error: <source>: <problem>`` matching, nothing left behind."""
+    assert result.exit_code == code, result.output
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1, result.stderr
+    assert lines[0].startswith("Error: ") and pattern in lines[0], lines[0]
+    assert "Traceback" not in result.output
+    if folder is not None:
+        assert sorted(os.listdir(folder)) == sorted(allowed)
+
+
+def test_phantom_sphere_report_has_truth_beside_measure(tmp_path):
+    out, report = tmp_path / "s.ply", tmp_path / "r.json"
+    result = run("extract", "phantom:sphere:radius=10", "-o", out, "--report", report)
+    assert result.exit_code == 0, result.output
+    assert "level 0 (phantom)" in result.stderr
+    data = json.loads(report.read_text())
+    mesh = trimesh.load(out, process=False)
+    assert data["truth"]["volume"] == pytest.approx(4 / 3 * np.pi * 1000)
+    assert data["volume"] == pytest.approx(mesh.volume, rel=1e-5)
+    assert data["volume"] == pytest.approx(data["truth"]["volume"], rel=0.02)
+    assert data["space"] == "RAS"
+    assert b"SPACE=RAS" in out.read_bytes()[:100]
+
+
+@pytest.mark.parametrize("name, extra", [("m.ply", []), ("m.ply", ["--ascii"]), ("m.obj", []),
+                                         ("m.stl", []), ("m.stl", ["--ascii"]), ("m.off", []),
+                                         ("m.glb", [])])
+def test_every_format_round_trips(tmp_path, name, extra):
+    result = run("extract", SPHERE, "-o", tmp_path / name, "--json", "-q", *extra)
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.stdout)
+    mesh = trimesh.load(tmp_path / name, process=False, force="mesh")
+    assert len(mesh.faces) == report["mesh"]["faces"]
+    if not name.endswith(".stl"):
+        assert len(mesh.vertices) == report["mesh"]["vertices"]
+    assert mesh.volume == pytest.approx(report["volume"], rel=1e-5)
+    assert result.stderr == ""  # --quiet
+
+
+def test_otsu_is_the_default_for_files_and_is_reported(tmp_path):
+    source = NIBABEL_DATA / "anatomical.nii"
+    result = run("extract", source, "-o", tmp_path / "a.ply")
+    assert result.exit_code == 0, result.output
+    from mtiso.io.levels import otsu_threshold
+
+    otsu = otsu_threshold(mtiso.load(str(source)).data)
+    assert f"level {otsu:g} (otsu)" in result.stderr
+    mesh = trimesh.load(tmp_path / "a.ply", process=False)
+    assert mesh.volume > 0  # outward even though the affine flips x
+
+
+def test_spaces_mirror_the_mesh(tmp_path):
+    meshes = {}
+    for space in ("ras", "lps", "voxel"):
+        result = run("extract", "phantom:ellipsoid:radii=5x4x3,offset=1x2x3,spacing=0.8",
+                     "--space", space, "-o", tmp_path / f"{space}.obj", "-q")
+        assert result.exit_code == 0, result.output
+        meshes[space] = trimesh.load(tmp_path / f"{space}.obj", process=False)
+    np.testing.assert_allclose(meshes["lps"].vertices, meshes["ras"].vertices * [-1, -1, 1],
+                               atol=1e-6)
+    assert meshes["lps"].volume == pytest.approx(meshes["ras"].volume, rel=1e-6)
+    assert meshes["lps"].volume > 0
+    assert meshes["voxel"].volume == pytest.approx(meshes["ras"].volume / 0.8 ** 3, rel=1e-6)
+    assert (tmp_path / "lps.obj").read_text().startswith("# SPACE=LPS")
+
+
+def test_several_inputs_with_template_and_out_dir(tmp_path):
+    np.save(tmp_path / "a.npy", mtiso.load(SPHERE).data)
+    np.save(tmp_path / "b.npy", mtiso.load("phantom:sphere:radius=4").data)
+    inputs = [tmp_path / "a.npy", tmp_path / "b.npy"]
+    result = run("extract", *inputs, "-l", "0", "-s", "24", "-o",
+                 tmp_path / "{stem}_{scheme}_{level}.stl", "-q")
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "a_24_0.stl").exists() and (tmp_path / "b_24_0.stl").exists()
+    result = run("extract", *inputs, "-l", "0", "--out-dir", tmp_path / "meshes", "-q")
+    assert result.exit_code == 0, result.output
+    assert sorted(os.listdir(tmp_path / "meshes")) == ["a.ply", "b.ply"]
+    result = run("extract", *inputs, "-l", "0", "-o", tmp_path / "same.ply")
+    assert result.exit_code == exitcodes.USAGE
+    assert "would write the same" in result.stderr and not (tmp_path / "same.ply").exists()
+
+
+def test_largest_smooth_decimate(tmp_path):
+    x = np.arange(30.0)
+    p = np.stack(np.meshgrid(x, x[:16], x[:16], indexing="ij"), -1)
+    two = np.maximum(6 - np.linalg.norm(p - [8, 8, 8], axis=-1),
+                     3 - np.linalg.norm(p - [22, 8, 8], axis=-1))
+    np.save(tmp_path / "two.npy", two)
+    result = run("extract", tmp_path / "two.npy", "-l", "0", "--largest", "--smooth", "5",
+                 "--decimate", "0.5", "-o", tmp_path / "one.ply", "--json", "-q")
+    assert result.exit_code == 0, result.output
+    mesh = trimesh.load(tmp_path / "one.ply", process=False)
+    assert mesh.body_count == 1
+    assert mesh.volume == pytest.approx(4 / 3 * np.pi * 6 ** 3, rel=0.05)
+    plain = json.loads(run("extract", tmp_path / "two.npy", "-l", "0", "--json").stdout)
+    assert len(mesh.faces) < 0.6 * (plain["mesh"]["faces"])
+
+
+def test_force_overwrites_and_its_absence_refuses(tmp_path):
+    out = tmp_path / "s.ply"
+    out.write_text("precious")
+    assert_fails(run("extract", SPHERE, "-o", out), exitcodes.OUTPUT,
+                 f"Error: {out}: exists (use --force to overwrite)", tmp_path, ["s.ply"])
+    assert out.read_text() == "precious"
+    assert run("extract", SPHERE, "-o", out, "--force", "-q").exit_code == 0
+    assert out.read_bytes().startswith(b"ply")
+
+
+def test_four_d_input_needs_volume_index(tmp_path):
+    source = NIBABEL_DATA / "example4d.nii.gz"
+    assert_fails(run("extract", source, "-o", tmp_path / "x.ply"), exitcodes.INPUT,
+                 "4D image with 2 volumes: choose one with --volume-index 0..1", tmp_path)
+    result = run("extract", source, "--volume-index", "1", "-o", tmp_path / "x.ply", "-q")
+    assert result.exit_code == 0, result.output
+
+
+def _bad_files(tmp_path):
+    (tmp_path / "text.nii").write_text("hello\n" * 100)
+    good = (NIBABEL_DATA / "example4d.nii.gz").read_bytes()
+    (tmp_path / "cut.nii.gz").write_bytes(good[: len(good) // 3])
+    np.zeros(1000, np.int16).tofile(tmp_path / "v.raw")
+    np.save(tmp_path / "nan.npy", np.full((4, 4, 4), np.nan))
+    np.save(tmp_path / "ramp.npy", np.arange(64.0).reshape(4, 4, 4))
+
+
+BAD_INPUTS = [
+    (["missing.nii"], exitcodes.INPUT, "missing.nii: no such file or directory"),
+    (["text.nii"], exitcodes.INPUT, "text.nii: not a nifti file"),
+    (["cut.nii.gz", "--volume-index", "0"], exitcodes.INPUT, "truncated or corrupt"),
+    (["v.raw", "--shape", "10x10x11", "--dtype", "int16"], exitcodes.INPUT,
+     "v.raw: expected 2200 bytes (0 header + 10x10x11 int16), got 2000"),
+    (["nan.npy"], exitcodes.INPUT, "nan.npy: the volume holds no finite values"),
+    (["ramp.npy", "-l", "100"], exitcodes.EMPTY, "level 100 is outside the data range [0, 63]"),
+    (["ramp.npy", "-l", "0", "--no-close"], exitcodes.EMPTY, "empty surface at level 0"),
+    (["phantom:cube"], exitcodes.INPUT, "phantom:cube: unknown phantom 'cube'"),
+]
+
+
+@pytest.mark.parametrize("args, code, message", BAD_INPUTS)
+def test_bad_input_through_cli_runner(tmp_path, args, code, message):
+    _bad_files(tmp_path)
+    before = sorted(os.listdir(tmp_path))
+    first = args[0] if args[0].startswith("phantom:") else tmp_path / args[0]
+    result = run("extract", first, *args[1:], "-o", tmp_path / "out.ply",
+                 "--report", tmp_path / "r.json")
+    assert_fails(result, code, message, tmp_path, before)
+
+
+@pytest.mark.parametrize("args, message", [
+    (["-s", "7"], "Invalid value for '-s' / '--scheme'"),
+    (["-l", "high"], "'high' is neither a number nor 'otsu'"),
+    (["--decimate", "2"], "Invalid value for '--decimate'"),
+    (["--shape", "1x2"], "does not have 3 values"),
+    (["--smooth", "0"], "Invalid value for '--smooth'"),
+])
+def test_bad_option_values_are_usage_errors(tmp_path, args, message):
+    result = run("extract", SPHERE, *args, "-o", tmp_path / "s.ply")
+    assert result.exit_code == exitcodes.USAGE
+    assert message in result.stderr and "Traceback" not in result.output
+    assert os.listdir(tmp_path) == []
+
+
+def test_unwritable_output(tmp_path):
+    assert_fails(run("extract", SPHERE, "-o", tmp_path / "no" / "s.ply"), exitcodes.OUTPUT,
+                 "does not exist", tmp_path)
+    assert_fails(run("extract", SPHERE, "-o", tmp_path / "s.xyz"), exitcodes.OUTPUT,
+                 "unknown mesh format '.xyz'", tmp_path)
+    (tmp_path / "file").write_text("")
+    assert_fails(run("extract", SPHERE, "--out-dir", tmp_path / "file" / "sub"),
+                 exitcodes.OUTPUT, "cannot create folder", tmp_path, ["file"])
+
+
+def test_real_process_bad_input_and_success(tmp_path):
+    env = dict(os.environ, PYTHONWARNINGS="ignore")
+    bad = subprocess.run([sys.executable, "-m", "mtiso", "extract", str(tmp_path / "none.nii"),
+                          "-o", str(tmp_path / "x.ply")], capture_output=True, text=True,
+                         env=env, timeout=120)
+    assert bad.returncode == exitcodes.INPUT
+    assert bad.stderr.strip() == f"Error: {tmp_path / 'none.nii'}: no such file or directory"
+    assert bad.stdout == "" and os.listdir(tmp_path) == []
+    good = subprocess.run([sys.executable, "-m", "mtiso", "extract", SPHERE, "-v", "-o",
+                           str(tmp_path / "s.ply")], capture_output=True, text=True,
+                          env=env, timeout=120)
+    assert good.returncode == 0, good.stderr
+    assert "[1/3] load phantom:sphere:radius=5" in good.stderr
+    assert os.listdir(tmp_path) == ["s.ply"]
+
+
+def test_info_facts(tmp_path):
+    source = NIBABEL_DATA / "anatomical.nii"
+    result = run("info", source, "--json")
+    assert result.exit_code == 0, result.output
+    facts = json.loads(result.stdout)
+    image = nib.load(source)
+    assert facts["shape"] == list(image.shape) and facts["dtype"] == "int16"
+    assert facts["orientation"] == "".join(nib.aff2axcodes(image.affine))
+    assert facts["range"] == [float(image.get_fdata().min()), float(image.get_fdata().max())]
+    text = run("info", source).stdout
+    assert "orientation:" in text and "otsu threshold:" in text
+    lps = json.loads(run("info", source, "--space", "lps", "--json").stdout)
+    assert lps["orientation"] == "".join(nib.aff2axcodes(image.affine))  # same anatomy
+    np.testing.assert_allclose(lps["bounding_box"][0][2], facts["bounding_box"][0][2])
+    phantom = json.loads(run("info", SPHERE, "--json").stdout)
+    assert phantom["truth"]["area"] == pytest.approx(4 * np.pi * 25)
+
+
+def test_info_lists_dicom_series(tmp_path):
+    from test_io_dicom import _simple_affine, _stack, write_series
+
+    write_series(tmp_path / "a", _stack(), _simple_affine(), series_uid="1.2.3.1")
+    write_series(tmp_path / "b", _stack(n=3), _simple_affine(), series_uid="1.2.3.2")
+    result = run("info", tmp_path)
+    assert result.exit_code == 0
+    assert "2 DICOM series" in result.stdout and "1.2.3.2" in result.stdout
+    facts = json.loads(run("info", tmp_path, "--series", "1.2.3.2", "--json").stdout)
+    assert facts["shape"] == [3, 8, 9] and facts["series_uid"] == "1.2.3.2"
+    assert facts["space"] == "LPS"
+
+
+def test_schemes_lists_every_scheme():
+    rows = json.loads(run("schemes", "--json").stdout)
+    assert {r["name"] for r in rows} == set(mtiso.SCHEMES)
+    assert {r["name"]: r["tets"] for r in rows}["48"] == 48
+    text = run("schemes").stdout
+    assert all(name in text for name in mtiso.SCHEMES)
+
+
+@pytest.mark.parametrize("command", ["extract", "info", "schemes"])
+def test_help_has_an_example(command):
+    result = run(command, "--help")
+    assert result.exit_code == 0 and "Example" in result.stdout
+    if command != "schemes":
+        assert "Exit codes" in result.stdout
