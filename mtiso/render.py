@@ -526,6 +526,9 @@ def render_meshes(meshes, path, *, captions=None, view="iso", zoom=1.0, focus=No
     path = os.fspath(path)
     if os.path.exists(path) and not force:
         raise OutputError(path, "exists (use --force to overwrite)")
+    directory = os.path.dirname(os.path.abspath(path))
+    if not os.path.isdir(directory):  # fail before the render, not after it
+        raise OutputError(path, f"directory {directory} does not exist")
     pixels = render_image(meshes, captions=captions, view=view, zoom=zoom, focus=focus,
                           size=size, flat=flat, edges=edges, background=background,
                           space=space, source=path)

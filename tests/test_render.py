@@ -21,7 +21,7 @@ from PIL import Image  # noqa: E402
 from mtiso import render as render_module  # noqa: E402
 from mtiso.cli import exitcodes  # noqa: E402
 from mtiso.cli.main import cli  # noqa: E402
-from mtiso.errors import UnavailableError  # noqa: E402
+from mtiso.errors import OutputError, UnavailableError  # noqa: E402
 from mtiso.render import panel_layout, render_image, render_meshes  # noqa: E402
 
 SIZE = (320, 160)
@@ -244,10 +244,30 @@ def test_cli_reports_bad_mesh_and_empty_surface_without_output(tmp_path, mesh_fi
 
 
 def test_cli_progress_goes_to_stderr_and_quiet_silences_it(tmp_path, mesh_file):
-    loud = CliRunner().invoke(cli, ["render", mesh_file, "-o", str(tmp_path / "a.png"),
-                                    "--size", "64x64"])
-    quiet = CliRunner().invoke(cli, ["render", mesh_file, "-o", str(tmp_path / "b.png"),
-                                     "--size", "64x64", "-q"])
-    assert loud.exit_code == quiet.exit_code == 0
-    assert "[2/2] render" in loud.stderr and loud.stdout == ""
-    assert quiet.stderr == "" and quiet.stdout == ""
+    def run(*flags):
+        out = tmp_path / f"out{len(list(tmp_path.iterdir()))}.png"
+        result = CliRunner().invoke(cli, ["render", mesh_file, "-o", str(out),
+                                          "--size", "64x64", *flags])
+        assert result.exit_code == 0 and result.stdout == ""
+        return result.stderr, out
+
+    verbose, out = run("-v")
+    assert "[1/2] load" in verbose and "[2/2] render" in verbose
+    summary, out = run()
+    assert summary == f"wrote {out}\n"
+    quiet, _ = run("-q")
+    assert quiet == ""
+
+
+def test_library_refuses_existing_output_and_missing_directory(tmp_path, sphere):
+    existing = tmp_path / "keep.png"
+    existing.write_bytes(b"user's file")
+    with pytest.raises(OutputError, match="exists"):
+        render_meshes([sphere], existing, size=SIZE)
+    assert existing.read_bytes() == b"user's file"
+    with pytest.raises(OutputError, match="does not exist"):
+        render_meshes([sphere], tmp_path / "missing" / "out.png", size=SIZE)
+    render_meshes([sphere], existing, size=SIZE, force=True)
+    with Image.open(existing) as png:
+        assert png.size == SIZE
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.png"]  # no temp files left
