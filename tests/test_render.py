@@ -271,3 +271,16 @@ def test_library_refuses_existing_output_and_missing_directory(tmp_path, sphere)
     with Image.open(existing) as png:
         assert png.size == SIZE
     assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.png"]  # no temp files left
+
+
+def test_stl_vertices_are_merged_so_smooth_shading_matches_ply(tmp_path, sphere, mesh_file):
+    # STL stores three vertices per face; unmerged, --smooth would still look faceted
+    stl = tmp_path / "sphere.stl"
+    sphere.export(stl)
+    out = tmp_path / "out.png"
+    result = CliRunner().invoke(cli, ["render", str(stl), mesh_file, "--smooth", "-q",
+                                      "--size", "240x120", "-o", str(out)])
+    assert result.exit_code == 0, result.stderr
+    with Image.open(out) as png:
+        from_stl, from_ply = mesh_areas(np.asarray(png), 2)
+    assert np.array_equal(from_stl, from_ply)

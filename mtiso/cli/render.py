@@ -58,7 +58,7 @@ def load_mesh(path: str):
     if not os.path.exists(path):
         raise InputError(path, "no such file or directory")
     try:
-        mesh = trimesh.load(path, force="mesh", process=False)
+        mesh = trimesh.load(path, force="mesh")  # merges STL's per-face vertices
     except Exception as err:  # trimesh raises many kinds for a corrupt file
         raise InputError(path, f"cannot read mesh: {err}") from None
     if len(getattr(mesh, "faces", ())) == 0:
