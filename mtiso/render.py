@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import contextlib
 import math
+import numbers
 import os
 import tempfile
 
@@ -276,7 +277,7 @@ def render_image(meshes, *, captions=None, view="iso", zoom=1.0, focus=None,
         Magnification (> 0); 1 frames the union of all meshes.
     focus : sequence of 3 floats, optional
         World point at the centre of every panel (e.g. an ear); default: the centre
-        of the union of the meshes' bounding boxes.
+        of everything drawn, as seen from the view.
     size : (int, int)
         Image width and height in pixels.
     flat : bool
@@ -314,7 +315,7 @@ def render_image(meshes, *, captions=None, view="iso", zoom=1.0, focus=None,
                          f"got {len(captions)}")
     if view not in VIEWS:
         raise ValueError(f"view must be one of {list(VIEWS)}, got {view!r}")
-    if not (isinstance(zoom, (int, float)) and math.isfinite(zoom) and zoom > 0):
+    if not (isinstance(zoom, numbers.Real) and math.isfinite(zoom) and zoom > 0):
         raise ValueError(f"zoom must be a finite number > 0, got {zoom!r}")
     if focus is not None:
         focus = np.asarray(focus, dtype=np.float64)
@@ -334,8 +335,8 @@ def render_image(meshes, *, captions=None, view="iso", zoom=1.0, focus=None,
     if not drawn:
         raise ValueError("nothing to render: every mesh is empty")
 
-    rows, cols, panel_width, cell_height, caption_height = panel_layout(len(meshes),
-                                                                        (width, height))
+    _, cols, panel_width, cell_height, caption_height = panel_layout(len(meshes),
+                                                                     (width, height))
     frame = camera_frame(np.concatenate(drawn), view=view, space=space, zoom=float(zoom),
                          focus=focus, aspect=panel_width / (cell_height - caption_height))
 
