@@ -1,0 +1,149 @@
+"""``mtiso study sphere``: the paper's sphere experiments (Charts 1 and 2)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import tempfile
+import time
+from pathlib import Path
+
+import click
+
+from mtiso.cli.options import handle_errors
+from mtiso.errors import OutputError
+
+OUTPUT_NAMES = ("sphere_study.csv", "volume_error.png", "area_error.png")
+
+
+def _split(ctx, param, value):
+    return tuple(v.strip() for v in value.split(",") if v.strip())
+
+
+def _radii(ctx, param, value):
+    from mtiso.study.sphere import parse_radii
+
+    try:
+        return parse_radii(value)
+    except ValueError as err:
+        raise click.BadParameter(str(err)) from None
+
+
+@click.group()
+def study():
+    """Reproducible experiments of the paper."""
+
+
+@study.command()
+@click.option("-o", "--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
+              default=Path("study"), show_default=True, help="Output folder.")
+@click.option("--radii", callback=_radii, default="0.1:20:0.1", show_default=True,
+              help="Sphere radii in voxels, a:b:step (inclusive).")
+@click.option("--values", callback=_split, default="real,int", show_default=True,
+              help="Value types: real (float32 r - d) and/or int (int16 round(s * (r - d))).")
+@click.option("--int-scale", type=click.FloatRange(min=0, min_open=True), default=1.0,
+              show_default=True, help="Scale s of the integer values.")
+@click.option("--center", type=click.Choice(("lattice", "cell", "random")), default="lattice",
+              show_default=True, help="Sphere centre: on an even lattice point (the paper), "
+                                      "a cell centre, or random sub-voxel offsets.")
+@click.option("--samples", type=click.IntRange(min=1), default=8, show_default=True,
+              help="With --center random: offsets per radius (mean and spread).")
+@click.option("--seed", type=int, default=0, show_default=True,
+              help="With --center random: random seed.")
+@click.option("--schemes", callback=_split, default="5e,5o,6,12,24a,24,48", show_default=True,
+              help="Schemes, comma-separated.")
+@click.option("--aux", callback=_split, default="linear,cubic", show_default=True,
+              help="Auxiliary-point rules, comma-separated.")
+@click.option("--with-mc", is_flag=True,
+              help="Add scikit-image marching cubes as a reference (needs scikit-image).")
+@click.option("-f", "--force", is_flag=True, help="Overwrite existing outputs in OUT.")
+@click.option("-q", "--quiet", is_flag=True, help="No progress or summary on stderr.")
+@handle_errors
+def sphere(out_dir, radii, values, int_scale, center, samples, seed, schemes, aux, with_mc,
+           force, quiet):
+    """Relative volume and area error of spheres, r = 0.1 .. 20 voxels.
+
+    Writes OUT/sphere_study.csv, OUT/volume_error.png and OUT/area_error.png.
+
+    \b
+    Example:
+      mtiso study sphere -o study --center random --samples 8
+    """
+    from mtiso.schemes import canonical_scheme
+    from mtiso.study.sphere import run_sphere_study, scene_count
+
+    for value_type in values:
+        if value_type not in ("real", "int"):
+            raise click.BadParameter(f"{value_type!r} is not real or int", param_hint="--values")
+    for rule in aux:
+        if rule not in ("linear", "cubic"):
+            raise click.BadParameter(f"{rule!r} is not linear or cubic", param_hint="--aux")
+    try:
+        schemes = tuple(canonical_scheme(s) for s in schemes)
+    except ValueError as err:
+        raise click.BadParameter(str(err), param_hint="--schemes") from None
+    if with_mc:
+        _require_skimage()
+    _check_outputs(out_dir, force)
+    _require_matplotlib()
+
+    start = time.perf_counter()
+    total = scene_count(radii, values, center, samples)
+    with click.progressbar(length=total, label="sphere study", file=click.get_text_stream(
+            "stderr"), hidden=quiet) as bar:
+        rows = run_sphere_study(radii=radii, values=values, int_scale=int_scale, center=center,
+                                samples=samples, seed=seed, schemes=schemes, aux=aux,
+                                with_mc=with_mc, on_scene=lambda: bar.update(1))
+    elapsed = time.perf_counter() - start
+    paths = _write_outputs(rows, out_dir)
+    if not quiet:
+        click.echo(f"{len(rows)} extractions of {total} scenes in {elapsed:.2f} s", err=True)
+        for path in paths:
+            click.echo(f"wrote {path}", err=True)
+
+
+def _require_matplotlib():
+    from mtiso.study.charts import _pyplot
+
+    _pyplot()
+
+
+def _require_skimage():
+    from mtiso.errors import UnavailableError
+
+    try:
+        import skimage  # noqa: F401
+    except ImportError:
+        raise UnavailableError("--with-mc", "scikit-image is not installed; install it with "
+                                            "pip install 'mtiso[bench]'") from None
+
+
+def _check_outputs(out_dir, force):
+    existing = [out_dir / n for n in OUTPUT_NAMES if (out_dir / n).exists()]
+    if existing and not force:
+        raise OutputError(existing[0], "exists (use --force to overwrite)")
+    try:
+        out_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise OutputError(out_dir, f"cannot create the folder: {err.strerror}") from None
+
+
+def _write_outputs(rows, out_dir):
+    """Write the CSV and charts into a scratch folder in OUT, then move them in place."""
+    from mtiso.study.charts import write_charts
+    from mtiso.study.sphere import write_csv
+
+    try:
+        scratch = Path(tempfile.mkdtemp(prefix=".study-", dir=out_dir))
+    except OSError as err:
+        raise OutputError(out_dir, f"cannot write: {err.strerror}") from None
+    try:
+        write_csv(rows, scratch / OUTPUT_NAMES[0])
+        write_charts(rows, scratch)
+        for name in OUTPUT_NAMES:
+            os.replace(scratch / name, out_dir / name)
+    except OSError as err:
+        raise OutputError(out_dir, f"cannot write: {err.strerror}") from None
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    return [out_dir / n for n in OUTPUT_NAMES]

@@ -1,0 +1,1 @@
+"""Experiments of the paper: the sphere study, the closed-form single-voxel cases, charts."""

@@ -1,0 +1,207 @@
+"""The paper's sphere study (Charts 1 and 2): relative volume and area error vs radius.
+
+Each scene (radius, value type, centre) is sampled once and extracted with every
+scheme and aux rule, so the volume generation is shared by all 14 extractions.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import warnings
+
+import numpy as np
+
+from mtiso.analysis.spheres import VALUE_TYPES, sphere_truth, sphere_volume
+
+COLUMNS = ("radius", "values", "center", "scheme", "aux", "volume", "area", "true_volume",
+           "true_area", "volume_rel_error", "area_rel_error", "faces")
+CENTERS = ("lattice", "cell", "random")
+ALL_SCHEMES = ("5e", "5o", "6", "12", "24a", "24", "48")
+MC = "mc"  # scheme name of the scikit-image marching cubes reference rows
+
+# Mirror symmetries of a scheme's tetrahedra about an even lattice point: 5e, 5o (parity
+# is kept), 24a (its octahedron split lies along an axis), 24 and 48 are invariant under
+# reflection in each axis plane; 6 and 12 (Kuhn diagonals) only under the point
+# inversion, so a half-space suffices for them. Both aux rules are mirror-symmetric.
+SYMMETRY = {"5e": 3, "5o": 3, "24a": 3, "24": 3, "48": 3, "6": 1, "12": 1}
+
+
+def parse_radii(text):
+    """Radii from ``a:b:step`` (inclusive of ``b``), e.g. ``0.1:20:0.1`` -> 200 radii.
+
+    Raises
+    ------
+    ValueError
+        When the text is not three numbers with ``0 <= a <= b`` and ``step > 0``.
+    """
+    try:
+        a, b, step = (float(x) for x in text.split(":"))
+    except ValueError:
+        raise ValueError(f"radii must be a:b:step (e.g. 0.1:20:0.1), got {text!r}") from None
+    if not (0 <= a <= b and step > 0):
+        raise ValueError(f"radii a:b:step needs 0 <= a <= b and step > 0, got {text!r}")
+    count = int(math.floor((b - a) / step + 1e-9)) + 1
+    # round to the step's decimals so 0.1 steps give 0.3, not 0.30000000000000004
+    decimals = max(0, -math.floor(math.log10(step)) + 3)
+    return [round(a + n * step, decimals) for n in range(count)]
+
+
+def center_offsets(center, *, samples=1, seed=0):
+    """Sub-voxel centre offsets for a centre rule.
+
+    Parameters
+    ----------
+    center : {"lattice", "cell", "random"}
+        On an even lattice point (the paper), at a cell's centre, or ``samples``
+        uniform random offsets in the cell (reproducible with ``seed``).
+
+    Returns
+    -------
+    ndarray, shape (s, 3)
+    """
+    if center == "lattice":
+        return np.zeros((1, 3))
+    if center == "cell":
+        return np.full((1, 3), 0.5)
+    if center == "random":
+        if samples < 1:
+            raise ValueError(f"samples must be >= 1, got {samples}")
+        return np.random.default_rng(seed).random((samples, 3))
+    raise ValueError(f"center must be one of {CENTERS}, got {center!r}")
+
+
+def _marching_cubes(data):
+    """Volume and area of scikit-image's marching cubes surface at level 0."""
+    from skimage import measure
+
+    verts, faces, _, _ = measure.marching_cubes(data.astype(np.float32), 0.0)
+    a, b, c = (verts[faces[:, k]].astype(np.float64) for k in range(3))
+    volume = abs(float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum()) / 6.0)
+    return volume, float(measure.mesh_surface_area(verts, faces)), len(faces)
+
+
+def _measure(data, scheme, aux, centre, mirrored_axes):
+    """Volume, area and triangle count of the surface at level 0.
+
+    With ``mirrored_axes = m > 0`` the scene is symmetric under reflection in the first
+    ``m`` axis planes through ``centre`` (an even lattice point), so only the cells on the
+    upper side of those planes are extracted: from two lattice layers below the centre
+    (keeping cell parity and the cubic taps of the cells at the centre), and of the
+    triangles only those whose centroid is not below it. A triangle above a plane stands
+    for itself and its mirror image (weight 2 per plane); one lying in the plane is
+    counted once, since its mirror image is emitted by the cell on the other side. The
+    volume of each piece is its cone from the centre: the mirror planes pass through the
+    centre, so they add no flux and the pieces add up to the enclosed volume exactly.
+    """
+    import mtiso
+
+    if mirrored_axes == 0:
+        surface = mtiso.extract(data, 0.0, scheme=scheme, aux=aux)
+        return surface.volume, surface.area, len(surface.faces)
+    corner = np.zeros(3, dtype=np.int64)
+    corner[:mirrored_axes] = np.rint(centre[:mirrored_axes]).astype(np.int64) - 2
+    block = data[corner[0]:, corner[1]:, corner[2]:]
+    surface = mtiso.extract(block, 0.0, scheme=scheme, aux=aux)
+    if surface.is_empty:
+        return 0.0, 0.0, 0
+    local_centre = centre - corner
+    a, b, c = (surface.vertices[surface.faces[:, k]] - local_centre for k in range(3))
+    centroid = (a + b + c)[:, :mirrored_axes]  # three times the centroid, exact on planes
+    weight = np.where((centroid >= 0).all(axis=1), 2.0 ** (centroid > 0).sum(axis=1), 0.0)
+    cross = np.cross(b - a, c - a)
+    area = 0.5 * float(np.dot(weight, np.linalg.norm(cross, axis=1)))
+    volume = float(np.dot(weight, np.einsum("ij,ij->i", a, np.cross(b, c)))) / 6.0
+    return volume, area, int(round(weight.sum()))
+
+
+def run_sphere_study(*, radii, values=VALUE_TYPES, int_scale=1.0, center="lattice",
+                     samples=1, seed=0, schemes=ALL_SCHEMES, aux=("linear", "cubic"),
+                     with_mc=False, on_scene=None):
+    """Extract spheres of many radii with many schemes; measure volume and area errors.
+
+    Parameters
+    ----------
+    radii : sequence of float
+        Sphere radii in voxels (> 0).
+    values : sequence of {"real", "int"}
+        Value types: float32 ``r - d``, or int16 ``round(int_scale * (r - d))``.
+    int_scale : float
+        Scale of the integer values.
+    center, samples, seed
+        Where the centre lies (see :func:`center_offsets`).
+    schemes : sequence of str
+    aux : sequence of {"linear", "cubic"}
+    with_mc : bool
+        Add scikit-image marching cubes rows (scheme ``"mc"``, aux ``"-"``).
+    on_scene : callable, optional
+        Called with no argument after each scene, for progress bars.
+
+    Returns
+    -------
+    list of dict
+        One row per scene, scheme and aux, with the keys of :data:`COLUMNS`.
+    """
+    from mtiso.schemes import canonical_scheme
+
+    if not radii or min(radii) <= 0:
+        raise ValueError("radii must be a non-empty list of positive numbers")
+    for value_type in values:
+        if value_type not in VALUE_TYPES:
+            raise ValueError(f"values must be among {VALUE_TYPES}, got {value_type!r}")
+    schemes = [canonical_scheme(name) for name in schemes]  # ValueError before any work
+    for rule in aux:
+        if rule not in ("linear", "cubic"):
+            raise ValueError(f"aux must be 'linear' or 'cubic', got {rule!r}")
+    offsets = center_offsets(center, samples=samples, seed=seed)
+    mirrored = SYMMETRY if center == "lattice" else {}
+    rows = []
+    for value_type in values:
+        for radius in radii:
+            true_volume, true_area = sphere_truth(radius)
+            for offset in offsets:
+                data, centre = sphere_volume(radius, offset=offset, values=value_type,
+                                             int_scale=int_scale)
+                results = []
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", UserWarning)  # tiny spheres may be empty
+                    for name in schemes:
+                        for rule in aux:
+                            results.append((name, rule, *_measure(
+                                data, name, rule, centre, mirrored.get(name, 0))))
+                if with_mc:
+                    results.append((MC, "-", *_marching_cubes(data)))
+                for name, rule, volume, area, faces in results:
+                    rows.append({
+                        "radius": radius, "values": value_type, "center": center,
+                        "scheme": name, "aux": rule, "volume": volume, "area": area,
+                        "true_volume": true_volume, "true_area": true_area,
+                        "volume_rel_error": volume / true_volume - 1.0,
+                        "area_rel_error": area / true_area - 1.0, "faces": faces})
+                if on_scene is not None:
+                    on_scene()
+    return rows
+
+
+def scene_count(radii, values, center, samples):
+    """How many scenes :func:`run_sphere_study` will sample (for progress bars)."""
+    return len(radii) * len(values) * (samples if center == "random" else 1)
+
+
+def write_csv(rows, path):
+    """Write study rows with the header :data:`COLUMNS` (floats with 17 digits)."""
+    with open(path, "w", newline="") as handle:
+        writer = csv.DictWriter(handle, fieldnames=COLUMNS)
+        writer.writeheader()
+        for row in rows:
+            writer.writerow({k: (repr(float(v)) if isinstance(v, float) else v)
+                             for k, v in row.items()})
+
+
+def read_csv(path):
+    """Read a study CSV back into rows (numbers as float/int)."""
+    numeric = {"radius", "volume", "area", "true_volume", "true_area", "volume_rel_error",
+               "area_rel_error"}
+    with open(path, newline="") as handle:
+        return [{k: (float(v) if k in numeric else int(v) if k == "faces" else v)
+                 for k, v in row.items()} for row in csv.DictReader(handle)]
