@@ -28,6 +28,17 @@ SIZE = (320, 160)
 WHITE = 255
 
 
+@pytest.fixture(scope="session")
+def opengl():
+    """Skip (with the reason) where this machine has no offscreen OpenGL at all; the
+    failure path itself is tested below by simulation."""
+    square = (np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], float), np.array([[0, 1, 2]]))
+    try:
+        render_image([square], size=(16, 16), captions=[""])
+    except UnavailableError as err:
+        pytest.skip(f"no offscreen OpenGL here: {err}")
+
+
 @pytest.fixture(scope="module")
 def sphere():
     return trimesh.creation.icosphere(subdivisions=3, radius=1.0)
@@ -67,7 +78,7 @@ def centroid(mask):
     return rows.mean(), cols.mean()
 
 
-def test_png_has_requested_size_and_the_sphere_fills_the_expected_disk(tmp_path, sphere):
+def test_png_has_requested_size_and_the_sphere_fills_the_expected_disk(opengl, tmp_path, sphere):
     path = tmp_path / "sphere.png"
     render_meshes([sphere], path, size=SIZE, captions=["sphere"])
     with Image.open(path) as png:
@@ -85,7 +96,7 @@ def test_png_has_requested_size_and_the_sphere_fills_the_expected_disk(tmp_path,
     assert np.abs(cols - centre_col).max() <= radius_px + 1
 
 
-def test_sphere_and_torus_panels_differ_where_the_meshes_differ(sphere, torus):
+def test_sphere_and_torus_panels_differ_where_the_meshes_differ(opengl, sphere, torus):
     image = render_image([sphere, torus], size=SIZE, view="top", captions=["a", "a"])
     sphere_mask, torus_mask = (foreground(a) for a in mesh_areas(image, 2))
     middle = tuple(s // 2 for s in sphere_mask.shape)
@@ -94,7 +105,7 @@ def test_sphere_and_torus_panels_differ_where_the_meshes_differ(sphere, torus):
     assert overlap < 0.7
 
 
-def test_identical_meshes_render_identical_panels(sphere, torus):
+def test_identical_meshes_render_identical_panels(opengl, sphere, torus):
     image = render_image([torus, sphere, torus], size=(480, 160), captions=["x"] * 3,
                          edges=True)
     first, middle, last = mesh_areas(image, 3)
@@ -103,7 +114,7 @@ def test_identical_meshes_render_identical_panels(sphere, torus):
 
 
 @pytest.mark.parametrize("space, patient_right_on_image_left", [("RAS", True), ("LPS", False)])
-def test_front_view_is_anatomical_and_the_camera_is_shared(sphere, space,
+def test_front_view_is_anatomical_and_the_camera_is_shared(opengl, sphere, space,
                                                            patient_right_on_image_left):
     # the second sphere sits at +x: the patient's right in RAS, the left in LPS
     moved = (sphere.vertices + [3.0, 0.0, 0.0], sphere.faces)
@@ -115,7 +126,7 @@ def test_front_view_is_anatomical_and_the_camera_is_shared(sphere, space,
     assert (col_moved < col_still) == patient_right_on_image_left
 
 
-def test_top_view_puts_anterior_up(sphere):
+def test_top_view_puts_anterior_up(opengl, sphere):
     forward = (sphere.vertices + [0.0, 3.0, 0.0], sphere.faces)  # +y is anterior in RAS
     image = render_image([sphere, forward], size=SIZE, view="top", space="RAS",
                          captions=["a", "b"])
@@ -124,7 +135,7 @@ def test_top_view_puts_anterior_up(sphere):
     assert row_forward < row_still - 20
 
 
-def test_focus_centres_the_point_and_zoom_magnifies(sphere):
+def test_focus_centres_the_point_and_zoom_magnifies(opengl, sphere):
     moved = (sphere.vertices + [3.0, 0.0, 0.0], sphere.faces)
     whole = render_image([sphere, moved], size=SIZE, view="front", captions=["a", "b"])
     detail = render_image([sphere, moved], size=SIZE, view="front", captions=["a", "b"],
@@ -136,7 +147,7 @@ def test_focus_centres_the_point_and_zoom_magnifies(sphere):
     assert ratio == pytest.approx(4.0, rel=0.1)
 
 
-def test_edges_and_smooth_shading_change_the_picture(sphere):
+def test_edges_and_smooth_shading_change_the_picture(opengl, sphere):
     flat = mesh_areas(render_image([sphere], size=SIZE, captions=["a"]), 1)[0]
     edged = mesh_areas(render_image([sphere], size=SIZE, captions=["a"], edges=True), 1)[0]
     smooth = mesh_areas(render_image([sphere], size=SIZE, captions=["a"], flat=False), 1)[0]
@@ -205,7 +216,7 @@ def test_broken_egl_without_osmesa_fails_cleanly_instead_of_crashing(tmp_path, m
         assert out.exists()
 
 
-def test_cli_renders_a_volume_per_scheme_and_refuses_to_overwrite(tmp_path):
+def test_cli_renders_a_volume_per_scheme_and_refuses_to_overwrite(opengl, tmp_path):
     out = tmp_path / "schemes.png"
     args = ["render", "phantom:sphere:radius=4", "--schemes", "6,24", "-o", str(out),
             "--size", "200x100", "-q"]
@@ -243,7 +254,7 @@ def test_cli_reports_bad_mesh_and_empty_surface_without_output(tmp_path, mesh_fi
     assert not out.exists()
 
 
-def test_cli_progress_goes_to_stderr_and_quiet_silences_it(tmp_path, mesh_file):
+def test_cli_progress_goes_to_stderr_and_quiet_silences_it(opengl, tmp_path, mesh_file):
     def run(*flags):
         out = tmp_path / f"out{len(list(tmp_path.iterdir()))}.png"
         result = CliRunner().invoke(cli, ["render", mesh_file, "-o", str(out),
@@ -259,7 +270,7 @@ def test_cli_progress_goes_to_stderr_and_quiet_silences_it(tmp_path, mesh_file):
     assert quiet == ""
 
 
-def test_library_refuses_existing_output_and_missing_directory(tmp_path, sphere):
+def test_library_refuses_existing_output_and_missing_directory(opengl, tmp_path, sphere):
     existing = tmp_path / "keep.png"
     existing.write_bytes(b"user's file")
     with pytest.raises(OutputError, match="exists"):
@@ -273,7 +284,8 @@ def test_library_refuses_existing_output_and_missing_directory(tmp_path, sphere)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.png"]  # no temp files left
 
 
-def test_stl_vertices_are_merged_so_smooth_shading_matches_ply(tmp_path, sphere, mesh_file):
+def test_stl_vertices_are_merged_so_smooth_shading_matches_ply(opengl, tmp_path, sphere,
+                                                              mesh_file):
     # STL stores three vertices per face; unmerged, --smooth would still look faceted
     stl = tmp_path / "sphere.stl"
     sphere.export(stl)
