@@ -296,3 +296,23 @@ def test_stl_vertices_are_merged_so_smooth_shading_matches_ply(opengl, tmp_path,
     with Image.open(out) as png:
         from_stl, from_ply = mesh_areas(np.asarray(png), 2)
     assert np.array_equal(from_stl, from_ply)
+
+
+def test_paper_fig8_example_renders_whole_and_detail_rows(opengl, tmp_path):
+    import importlib.util
+
+    script = os.path.join(os.path.dirname(__file__), "..", "examples", "paper_fig8.py")
+    spec = importlib.util.spec_from_file_location("paper_fig8", script)
+    example = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(example)
+    out = tmp_path / "fig8.png"
+    assert example.main(["--size", "240x200", "-o", str(out)]) == 0
+    with Image.open(out) as png:
+        assert png.size == (240, 200)
+        image = np.asarray(png)
+    whole, detail = image[:100], image[100:]
+    for row in (whole, detail):
+        six, twenty_four = mesh_areas(row, 2)
+        assert foreground(six).mean() > 0.2
+        assert not np.array_equal(six, twenty_four)  # the schemes look different
+    assert example.main(["--size", "240x200", "-o", str(out)]) == exitcodes.OUTPUT
