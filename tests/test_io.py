@@ -308,3 +308,17 @@ def test_components_largest_smooth_decimate():
     assert fewer.volume == pytest.approx(big.volume, rel=0.03)
     with pytest.raises(ValueError, match="reduction must be between 0 and 1"):
         decimate(big, reduction=1.5)
+
+
+def test_failed_write_leaves_the_old_file_and_no_temporary(tmp_path, sphere, monkeypatch):
+    path = tmp_path / "s.ply"
+    path.write_bytes(b"old")
+
+    def broken_replace(src, dst):
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(os, "replace", broken_replace)
+    with pytest.raises(OutputError, match="cannot write: No space left on device"):
+        save(sphere, path, force=True)
+    assert path.read_bytes() == b"old"
+    assert os.listdir(tmp_path) == ["s.ply"]

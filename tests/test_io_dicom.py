@@ -283,3 +283,52 @@ def test_truncated_pixel_data(tmp_path):
 def test_folder_without_dicom(tmp_path):
     (tmp_path / "notes.txt").write_text("hello")
     _expect(tmp_path, "no DICOM image files found")
+
+
+def test_enhanced_multiframe_with_functional_groups(tmp_path):
+    """Frames stored out of order, geometry and rescale in the functional groups."""
+    from pydicom.sequence import Sequence
+
+    stored = _stack(n=5)
+    affine = _simple_affine(step=1.5)
+    order = [3, 0, 4, 1, 2]
+    ds = Dataset()
+    ds.file_meta = FileMetaDataset()
+    ds.file_meta.MediaStorageSOPClassUID = "1.2.840.10008.5.1.4.1.1.2.1"  # Enhanced CT
+    ds.file_meta.MediaStorageSOPInstanceUID = generate_uid()
+    ds.file_meta.TransferSyntaxUID = ExplicitVRLittleEndian
+    ds.SOPClassUID = ds.file_meta.MediaStorageSOPClassUID
+    ds.SOPInstanceUID = ds.file_meta.MediaStorageSOPInstanceUID
+    ds.SeriesInstanceUID = generate_uid()
+    ds.Modality = "CT"
+    ds.NumberOfFrames = len(order)
+    ds.Rows, ds.Columns = stored.shape[1:]
+    ds.SamplesPerPixel = 1
+    ds.PhotometricInterpretation = "MONOCHROME2"
+    ds.BitsAllocated = ds.BitsStored = 16
+    ds.HighBit = 15
+    ds.PixelRepresentation = 1
+    shared = Dataset()
+    orientation, measures, transform = Dataset(), Dataset(), Dataset()
+    orientation.ImageOrientationPatient = _ds([*affine[:3, 2] / 0.7, *affine[:3, 1] / 0.8])
+    measures.PixelSpacing = _ds([0.8, 0.7])
+    measures.SliceThickness = "1.5"
+    transform.RescaleSlope, transform.RescaleIntercept = "3", "-7"
+    shared.PlaneOrientationSequence = Sequence([orientation])
+    shared.PixelMeasuresSequence = Sequence([measures])
+    shared.PixelValueTransformationSequence = Sequence([transform])
+    ds.SharedFunctionalGroupsSequence = Sequence([shared])
+    frames = []
+    for k in order:
+        position = Dataset()
+        position.ImagePositionPatient = _ds(affine[:3, 3] + k * affine[:3, 0])
+        item = Dataset()
+        item.PlanePositionSequence = Sequence([position])
+        frames.append(item)
+    ds.PerFrameFunctionalGroupsSequence = Sequence(frames)
+    ds.PixelData = np.ascontiguousarray(stored[order], dtype="<i2").tobytes()
+    ds.save_as(tmp_path / "enhanced.dcm", enforce_file_format=True)
+
+    volume = mtiso.load(str(tmp_path / "enhanced.dcm"))
+    np.testing.assert_array_equal(volume.data, stored * 3.0 - 7.0)
+    np.testing.assert_allclose(volume.affine, affine, atol=1e-9)

@@ -72,8 +72,8 @@ def _print(facts):
         ("space", facts["space"] + (f" (from {facts['affine_source']})"
                                     if "affine_source" in facts else "")),
         ("orientation", facts["orientation"] or "n/a (no anatomical orientation)"),
-        ("bounding box (mm)", f"{fmt(facts['bounding_box'][0])}  to  "
-                              f"{fmt(facts['bounding_box'][1])}"),
+        ("bounding box (mm)", "  to  ".join("(" + ", ".join(f"{v:g}" for v in corner) + ")"
+                                            for corner in facts["bounding_box"])),
         ("value range", f"{facts['range'][0]:g} .. {facts['range'][1]:g}"
                         + (f" ({facts['nonfinite']} non-finite)" if facts["nonfinite"] else "")),
         ("percentiles", "  ".join(f"{p}%: {v:g}" for p, v in facts["percentiles"].items())),
