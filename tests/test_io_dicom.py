@@ -24,7 +24,7 @@ def _ds(values):
 
 
 def write_series(folder, stored, affine_lps, *, slope=1.0, intercept=0.0, series_uid=None,
-                 seed=0, description="test"):
+                 seed=0, description="test", prefix="img"):
     """Write ``stored`` (n, rows, cols) int16 as one file per slice, shuffled on disk.
 
     ``affine_lps`` maps (slice, row, column) to LPS mm like the loader's affine: column 0
@@ -67,7 +67,7 @@ def write_series(folder, stored, affine_lps, *, slope=1.0, intercept=0.0, series
         ds.RescaleSlope = format_number_as_ds(slope)
         ds.RescaleIntercept = format_number_as_ds(intercept)
         ds.PixelData = np.ascontiguousarray(stored[k], dtype="<i2").tobytes()
-        path = os.path.join(folder, f"img{shuffle[k]:04d}.dcm")
+        path = os.path.join(folder, f"{prefix}{shuffle[k]:04d}.dcm")
         ds.save_as(path, enforce_file_format=True)
         paths.append(path)
     return paths
@@ -241,8 +241,9 @@ def test_several_series_listed_and_one_picked(tmp_path):
     _expect(tmp_path, "no series '9.9'", series="9.9")
 
 
-def test_single_slice_is_not_a_volume():
-    _expect(get_testdata_file("CT_small.dcm"), "a single slice is not a volume")
+def test_single_slice_is_not_a_volume(tmp_path):
+    shutil.copy(get_testdata_file("CT_small.dcm"), tmp_path)
+    _expect(tmp_path / "CT_small.dcm", "a single slice is not a volume")
 
 
 def test_shipped_multiframe_rt_dose_loads():
@@ -332,3 +333,10 @@ def test_enhanced_multiframe_with_functional_groups(tmp_path):
     volume = mtiso.load(str(tmp_path / "enhanced.dcm"))
     np.testing.assert_array_equal(volume.data, stored * 3.0 - 7.0)
     np.testing.assert_allclose(volume.affine, affine, atol=1e-9)
+
+
+def test_one_slice_file_loads_its_series_from_the_folder(tmp_path):
+    paths = write_series(tmp_path, _stack(), _simple_affine(), series_uid="1.2.3.9")
+    write_series(tmp_path, _stack(n=3), _simple_affine(), series_uid="1.2.3.8", prefix="other")
+    volume = mtiso.load(paths[2])
+    np.testing.assert_array_equal(volume.data, mtiso.load(str(tmp_path), series="1.2.3.9").data)

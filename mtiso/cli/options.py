@@ -192,6 +192,9 @@ def handle_errors(command):
         except MtisoError as err:
             click.echo(f"Error: {err}", err=True)
             sys.exit(err.exit_code)
+        except KeyboardInterrupt:  # atomic writes have already removed their temporary files
+            click.echo("Error: interrupted", err=True)
+            sys.exit(130)
 
     return wrapper
 

@@ -10,6 +10,7 @@ slice step comes from the positions themselves.
 from __future__ import annotations
 
 import os
+import warnings
 from collections import defaultdict
 
 import numpy as np
@@ -56,9 +57,17 @@ def _files(path):
     return found, True
 
 
-def _headers(path):
-    """(file, dataset without pixels) for every image file of ``path``."""
+def _read(name, **options):
+    """``pydicom.dcmread`` without its warnings (they would break the one-line errors)."""
     import pydicom
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return pydicom.dcmread(name, **options)
+
+
+def _headers(path, *, skip_unreadable=False):
+    """(file, dataset without pixels) for every image file of ``path``."""
     from pydicom.errors import InvalidDicomError
 
     files, from_folder = _files(path)
@@ -67,12 +76,14 @@ def _headers(path):
         if not os.path.exists(name):
             raise InputError(name, "no such file")
         try:
-            ds = pydicom.dcmread(name, stop_before_pixels=True)
+            ds = _read(name, stop_before_pixels=True)
         except InvalidDicomError:
             if from_folder:
                 continue  # folders often hold other files
             raise InputError(name, "not a DICOM file") from None
         except Exception as err:
+            if skip_unreadable:
+                continue
             raise InputError(name, f"cannot read DICOM header: {err}") from None
         if "Rows" in ds and "Columns" in ds:
             headers.append((name, ds))
@@ -220,14 +231,12 @@ def _single_frame_volume(source, members):
     positions = np.array([_vector(n, ds, "ImagePositionPatient", 3) for n, ds in members])
     labels = [os.path.basename(n) for n, _ in members]
     order, affine = _stack_affine(source, plane, positions, labels)
-    import pydicom
-
     slices = []
     rescaled = False
     for index in order:
         name = members[index][0]
         try:
-            ds = pydicom.dcmread(name)
+            ds = _read(name)
         except Exception as err:
             raise InputError(name, f"cannot read DICOM file: {err}") from None
         values = _decode(name, ds)
@@ -265,11 +274,9 @@ def _frame_attr(per_frame, shared, seq, key):
     return None
 
 
-def _multi_frame_volume(name, ds_header):
-    import pydicom
-
+def _multi_frame_volume(name, _header):
     try:
-        ds = pydicom.dcmread(name)
+        ds = _read(name)
     except Exception as err:
         raise InputError(name, f"cannot read DICOM file: {err}") from None
     frames = int(ds.get("NumberOfFrames", 1))
@@ -323,12 +330,23 @@ def _multi_frame_volume(name, ds_header):
     return np.ascontiguousarray(values), affine
 
 
+def _series_of_file(path, groups):
+    """For one single-frame file, its whole series from the same folder (as viewers do)."""
+    (uid, members), = groups.items()
+    if int(members[0][1].get("NumberOfFrames", 1) or 1) > 1:
+        return groups
+    siblings = _group(_headers(os.path.dirname(os.path.abspath(path)), skip_unreadable=True))
+    return {uid: siblings.get(uid, members)}
+
+
 def read_dicom(path, *, series=None):
     """Read a DICOM series (folder, file list or one multi-frame file).
 
     Parameters
     ----------
     path : str or list of str
+        A folder, a list of files, a multi-frame file, or one slice of a series (the
+        files of the same series in its folder are read with it).
     series : str, optional
         SeriesInstanceUID to use when several series are present.
 
@@ -351,6 +369,8 @@ def read_dicom(path, *, series=None):
     """
     source = ", ".join(map(str, path)) if isinstance(path, (list, tuple)) else os.fspath(path)
     groups = _group(_headers(path))
+    if isinstance(path, (str, os.PathLike)) and os.path.isfile(path):
+        groups = _series_of_file(path, groups)
     found = [{"uid": uid, "description": str(m[0][1].get("SeriesDescription", "")),
               "modality": str(m[0][1].get("Modality", "")), "files": len(m)}
              for uid, m in groups.items()]
