@@ -138,10 +138,12 @@ def _extract_one(input, opts, *, output, report_path, ascii, largest, smooth, de
                 write_atomic(report_path, text.encode(), force=force)
     else:
         report = None
-    progress.note(f"{output or input}: {len(surface.vertices)} vertices, {len(surface.faces)} "
-                  f"triangles, level {result.level:g} ({result.level_method}), scheme "
-                  f"{surface.scheme}, aux {surface.aux}, space {result.volume.space}, "
-                  f"volume {surface.volume:.6g} mm^3, area {surface.area:.6g} mm^2")
+    if not opts.quiet:  # the measures cost time on big meshes
+        progress.note(f"{output or input}: {len(surface.vertices)} vertices, "
+                      f"{len(surface.faces)} triangles, level {result.level:g} "
+                      f"({result.level_method}), scheme {surface.scheme}, aux {surface.aux}, "
+                      f"space {result.volume.space}, volume {surface.volume:.6g} mm^3, "
+                      f"area {surface.area:.6g} mm^2")
     return report
 
 
