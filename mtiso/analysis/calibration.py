@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-RADII = (0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0, 16.0)
+RADII = (0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0)
 # sub-voxel centre offsets: the first points of the 3D Halton sequence (bases 2, 3, 5)
 OFFSETS = tuple(tuple(float(x) for x in o) for o in (
     (0.5, 1 / 3, 0.2), (0.25, 2 / 3, 0.4), (0.75, 1 / 9, 0.6), (0.125, 4 / 9, 0.8),

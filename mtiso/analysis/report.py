@@ -102,7 +102,7 @@ def build_report(volume, surface, *, level, level_method, timing=None, argv=None
     report["components"] = _components(vertices, faces, areas, labels, n_components,
                                        spacing, surface.scheme, surface.aux)
     calibration_seconds = time.perf_counter() - calibration_start
-    report["normals"] = _normals(volume, surface, vertices, faces, normals, areas, pairs)
+    report["normals"] = _normals(volume, vertices, faces, normals, areas, pairs)
     report["quality"] = _quality(vertices, faces)
     report["timing"] = {k: float(v) for k, v in (timing or {}).items()}
     if report["components"]["calibration"] == "computed":
@@ -158,7 +158,7 @@ def _components(vertices, faces, areas, labels, count, spacing, scheme, aux):
             "calibration": table["cached"]}
 
 
-def _normals(volume, surface, vertices, faces, normals, areas, pairs):
+def _normals(volume, vertices, faces, normals, areas, pairs):
     """Accuracy against the true normal, and smoothness across edges (degrees)."""
     centroids = (vertices[faces[:, 0]] + vertices[faces[:, 1]] + vertices[faces[:, 2]]) / 3.0
     normal_fn = volume.meta.get("normal")
@@ -166,11 +166,13 @@ def _normals(volume, surface, vertices, faces, normals, areas, pairs):
         reference = np.asarray(normal_fn(centroids), dtype=np.float64)
         source = "analytic"
     else:
-        reference = gradient_normals(volume.data, surface.affine, centroids)
+        reference = gradient_normals(volume.data, volume.affine, centroids)
         source = "gradient"
     usable = np.linalg.norm(reference, axis=1) > 0.5  # skip where the gradient vanishes
     accuracy = _angles_between(normals, reference)
     acc_mean, acc_p95 = weighted_stats(accuracy[usable], areas[usable])
+    # zero-area faces (cuts through a lattice point on the level) have no direction
+    pairs = pairs[(areas[pairs[:, 0]] > 0) & (areas[pairs[:, 1]] > 0)]
     pair_weight = 0.5 * (areas[pairs[:, 0]] + areas[pairs[:, 1]])
     smooth_mean, smooth_p95 = weighted_stats(
         _angles_between(normals[pairs[:, 0]], normals[pairs[:, 1]]), pair_weight)
