@@ -109,7 +109,8 @@ def load(path, **options):
     Returns
     -------
     Volume
-        ``data`` of shape (n0, n1, n2), C-contiguous; ``affine`` index-to-world (mm);
+        ``data`` of shape (n0, n1, n2), native byte order, C- or F-contiguous (NIfTI
+        stays in its Fortran order, uncopied); ``affine`` index-to-world (mm);
         ``space`` ``"RAS"`` (NIfTI, phantoms), ``"LPS"`` (DICOM) or ``"physical"``
         (raw, npy); ``format`` the loader name; ``meta`` loader extras.
 

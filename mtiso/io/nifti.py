@@ -95,7 +95,9 @@ def read_nifti(path, *, volume_index=None):
         _, qform_code = header.get_qform(coded=True)
         meta["affine_source"] = ("sform" if sform_code else "qform" if qform_code
                                  else "none (pixdim only)")
-    data = np.ascontiguousarray(data, dtype=data.dtype.newbyteorder("="))
+    data = data.astype(data.dtype.newbyteorder("="), copy=False)
+    if not (data.flags.c_contiguous or data.flags.f_contiguous):
+        data = np.ascontiguousarray(data)  # NIfTI is Fortran order: kept, extract reads it
     return Volume(data=data, affine=np.asarray(image.affine, float),
                   space="RAS", source=path, format="nifti" if "nifti" in
                   type(image).__name__.lower() else "mgh", meta=meta)
