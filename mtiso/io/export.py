@@ -1,4 +1,4 @@
-"""Writing surfaces: PLY (binary by default), OBJ, STL, OFF and GLB via trimesh.
+"""Writing surfaces: PLY (binary by default; numpy), OBJ, STL, OFF and GLB (trimesh).
 
 Writes are atomic (a temporary file in the target folder, then ``os.replace``), so
 a failure leaves no partial file, and an existing file is only replaced when
@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import os
 import tempfile
+
+import numpy as np
 
 from mtiso.errors import EmptySurfaceError, OutputError
 
@@ -52,19 +54,45 @@ def check_target(path, *, force=False):
         raise OutputError(path, f"folder {folder} is not writable")
 
 
+def encode_ply(vertices, faces, *, ascii=False, comment="mtiso") -> bytes:
+    """PLY bytes: float32 x, y, z per vertex and a uchar-counted int32 list per face.
+
+    Written directly with numpy because the default output format should not pay
+    for importing trimesh (and the scipy it pulls in); trimesh reads it back.
+
+    Parameters
+    ----------
+    vertices : ndarray, shape (n, 3)
+    faces : ndarray of int, shape (m, 3)
+    ascii : bool, keyword-only
+    comment : str, keyword-only
+        One header comment line (e.g. ``SPACE=RAS``).
+    """
+    header = ("ply\nformat {} 1.0\ncomment {}\nelement vertex {}\nproperty float x\n"
+              "property float y\nproperty float z\nelement face {}\n"
+              "property list uchar int vertex_indices\nend_header\n").format(
+        "ascii" if ascii else "binary_little_endian", comment, len(vertices), len(faces))
+    if ascii:
+        vertex_lines = "\n".join(" ".join(f"{c:.8g}" for c in v)
+                                 for v in np.asarray(vertices, np.float32))
+        face_lines = "\n".join("3 %d %d %d" % tuple(f) for f in faces)
+        return (header + vertex_lines + "\n" + face_lines + "\n").encode()
+    face_records = np.empty(len(faces), dtype=[("count", "u1"), ("index", "<i4", (3,))])
+    face_records["count"] = 3
+    face_records["index"] = faces
+    return (header.encode() + np.ascontiguousarray(vertices, dtype="<f4").tobytes()
+            + face_records.tobytes())
+
+
 def _encode(surface, kind, ascii, space):
+    header = f"SPACE={space}" if space in ("RAS", "LPS") else "mtiso"
+    if kind == "ply":
+        return encode_ply(surface.vertices, surface.faces, ascii=ascii, comment=header)
     import trimesh.exchange.obj
     import trimesh.exchange.off
-    import trimesh.exchange.ply
     import trimesh.exchange.stl
 
     mesh = surface.to_trimesh()
-    header = f"SPACE={space}" if space in ("RAS", "LPS") else "mtiso"
-    if kind == "ply":
-        data = trimesh.exchange.ply.export_ply(mesh, encoding="ascii" if ascii else "binary",
-                                               vertex_normal=False)
-        return data.replace(b"comment https://github.com/mikedh/trimesh",
-                            f"comment {header}".encode(), 1)
     if kind == "obj":
         return trimesh.exchange.obj.export_obj(mesh, include_normals=False, include_color=False,
                                                include_texture=False, header=header).encode()
