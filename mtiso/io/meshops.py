@@ -7,6 +7,7 @@ closed flag of the input.
 from __future__ import annotations
 
 import dataclasses
+import importlib.util
 
 import numpy as np
 
@@ -93,10 +94,8 @@ def smooth_taubin(surface, *, iterations):
     """
     if int(iterations) < 1:
         raise ValueError(f"iterations must be at least 1, got {iterations}")
-    try:
-        import scipy.sparse  # noqa: F401  (trimesh.smoothing needs it)
-    except ImportError:
-        raise UnavailableError("--smooth", "needs scipy: pip install scipy") from None
+    if importlib.util.find_spec("scipy") is None:  # trimesh.smoothing needs scipy.sparse
+        raise UnavailableError("--smooth", "needs scipy: pip install scipy")
     import trimesh.smoothing
 
     mesh = surface.to_trimesh()
