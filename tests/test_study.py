@@ -1,0 +1,224 @@
+"""The sphere study: values against a slow per-tet reference, the paper's claims, charts, CLI."""
+
+import math
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from mtiso import SCHEMES
+from mtiso.analysis.spheres import sphere_volume
+from mtiso.cli.main import cli
+from mtiso.study.charts import chart_series, study_figure
+from mtiso.study.sphere import COLUMNS, parse_radii, read_csv, run_sphere_study
+from naive import doubled_grid
+
+ALL = ("5e", "5o", "6", "12", "24a", "24", "48")
+HEADER = ("radius,values,center,scheme,aux,volume,area,true_volume,true_area,volume_rel_error,"
+          "area_rel_error,faces")
+
+
+def _det(u, v, w):
+    return np.einsum("ij,ij->i", u, np.cross(v, w))
+
+
+def _tet_pieces(points, values, level):
+    """Inside volume, surface area and triangle count of many tets (N, 4, 3) / (N, 4).
+
+    Case by case on which corners are inside; cut points interpolated from the inside end.
+    """
+    inside = values >= level
+    pattern = (inside * (1 << np.arange(4))).sum(axis=1)
+    whole = np.abs(_det(*(points[:, m] - points[:, 0] for m in (1, 2, 3)))) / 6.0
+    volume = np.where(pattern == 15, whole, 0.0)
+    area, faces = np.zeros(len(points)), np.zeros(len(points))
+
+    def cut(rows, a, b):  # a inside, b outside
+        t = (level - values[rows, a]) / (values[rows, b] - values[rows, a])
+        return points[rows, a] + t[:, None] * (points[rows, b] - points[rows, a])
+
+    def tet_volume(p, q, r, s):
+        return np.abs(_det(q - p, r - p, s - p)) / 6.0
+
+    def tri_area(p, q, r):
+        return 0.5 * np.linalg.norm(np.cross(q - p, r - p), axis=1)
+
+    for code in range(1, 15):
+        rows = np.flatnonzero(pattern == code)
+        if len(rows) == 0:
+            continue
+        ins = [v for v in range(4) if code >> v & 1]
+        outs = [v for v in range(4) if not code >> v & 1]
+        if len(ins) == 1:
+            a = ins[0]
+            c1, c2, c3 = (cut(rows, a, o) for o in outs)
+            volume[rows] = tet_volume(points[rows, a], c1, c2, c3)
+            area[rows], faces[rows] = tri_area(c1, c2, c3), 1
+        elif len(ins) == 3:
+            b = outs[0]
+            c1, c2, c3 = (cut(rows, i, b) for i in ins)
+            volume[rows] = whole[rows] - tet_volume(points[rows, b], c1, c2, c3)
+            area[rows], faces[rows] = tri_area(c1, c2, c3), 1
+        else:
+            (a, b), (c, d) = ins, outs
+            ac, ad, bc, bd = cut(rows, a, c), cut(rows, a, d), cut(rows, b, c), cut(rows, b, d)
+            pa, pb = points[rows, a], points[rows, b]
+            volume[rows] = (tet_volume(pa, ac, ad, pb) + tet_volume(ac, ad, pb, bc)
+                            + tet_volume(ad, pb, bc, bd))
+            area[rows] = 0.5 * np.linalg.norm(np.cross(ac - bd, ad - bc), axis=1)
+            faces[rows] = 2
+    return volume, area, faces
+
+
+def reference_measures(data, scheme, aux, level=0.0):
+    """Volume, area and triangles summed tet by tet over every cell (index units)."""
+    grid = doubled_grid(data, aux)
+    n = np.array(data.shape) - 1
+    # cells whose 27 doubled points all agree are either wholly inside or hold no surface
+    blocks = np.stack([grid[p0:p0 + 2 * n[0]:2, p1:p1 + 2 * n[1]:2, p2:p2 + 2 * n[2]:2]
+                       for p0 in range(3) for p1 in range(3) for p2 in range(3)])
+    low, high = blocks.min(axis=0), blocks.max(axis=0)
+    total_volume = float(np.count_nonzero(low >= level))
+    active = np.argwhere((high >= level) & (low < level))
+    total_area = total_faces = 0.0
+    for parity in (0, 1):
+        cells = active[active.sum(axis=1) % 2 == parity]
+        for tet in SCHEMES[scheme].tet_points(parity):
+            g = 2 * cells[:, None, :] + tet[None]
+            values = grid[g[..., 0], g[..., 1], g[..., 2]]
+            volume, area, faces = _tet_pieces(g / 2.0, values, level)
+            total_volume += volume.sum()
+            total_area += area.sum()
+            total_faces += faces.sum()
+    return total_volume, total_area, int(total_faces)
+
+
+def _independent_sphere(radius, offset, values):
+    """The study's scene, built here from its definition: r - distance, centre offset."""
+    half = 2 * (math.ceil(radius / 2) + 2)
+    axis = np.arange(2 * half + 1, dtype=np.float64)
+    centre = half + np.asarray(offset, dtype=np.float64)
+    x, y, z = np.meshgrid(axis, axis, axis, indexing="ij")
+    signed = radius - np.sqrt((x - centre[0]) ** 2 + (y - centre[1]) ** 2 + (z - centre[2]) ** 2)
+    return signed.astype(np.float32) if values == "real" else np.rint(signed).astype(np.int16)
+
+
+def _check_rows_against_reference(rows, offsets):
+    checked = 0
+    for row in rows:
+        offset = offsets[row["radius"], row["values"]]
+        data = _independent_sphere(row["radius"], offset, row["values"])
+        np.testing.assert_array_equal(data, sphere_volume(row["radius"], offset=offset,
+                                                          values=row["values"])[0])
+        volume, area, faces = reference_measures(data, row["scheme"], row["aux"])
+        assert row["volume"] == pytest.approx(volume, rel=1e-6, abs=1e-9), row
+        assert row["area"] == pytest.approx(area, rel=1e-6, abs=1e-9), row
+        assert row["faces"] == faces, row
+        true_volume = 4 / 3 * math.pi * row["radius"] ** 3
+        assert row["volume_rel_error"] == pytest.approx(volume / true_volume - 1, rel=1e-6,
+                                                        abs=1e-9)
+        checked += 1
+    return checked
+
+
+def test_study_values_equal_a_per_tet_reference_on_lattice_centres():
+    radii = [0.5, 1.5, 3.0, 10.0]
+    rows = run_sphere_study(radii=radii, values=("real", "int"), schemes=ALL,
+                            aux=("linear", "cubic"))
+    assert len(rows) == len(radii) * 2 * len(ALL) * 2
+    offsets = {(r, v): (0.0, 0.0, 0.0) for r in radii for v in ("real", "int")}
+    assert _check_rows_against_reference(rows, offsets) == len(rows)
+
+
+def test_study_values_equal_the_reference_off_lattice():
+    rows = run_sphere_study(radii=[1.5, 3.0], values=("real",), center="random", samples=1,
+                            seed=3, schemes=("5e", "6", "24a", "48"), aux=("linear", "cubic"))
+    offset = tuple(np.random.default_rng(3).random((1, 3))[0])
+    offsets = {(r, "real"): offset for r in (1.5, 3.0)}
+    assert _check_rows_against_reference(rows, offsets) == len(rows)
+    assert {row["center"] for row in rows} == {"random"}
+
+
+def test_linear_finer_schemes_no_better_cubic_24_48_much_better():
+    radii = list(np.arange(5.0, 20.01, 0.5))
+    rows = run_sphere_study(radii=radii, values=("real",), schemes=("6", "24", "48"),
+                            aux=("linear", "cubic"))
+    error = {(r["scheme"], r["aux"], r["radius"]): abs(r["volume_rel_error"]) for r in rows}
+
+    def mean(scheme, aux):
+        return np.mean([error[scheme, aux, r] for r in radii])
+
+    # the paper: with linear values at the added points, finer is no better in volume
+    for scheme in ("24", "48"):
+        assert mean(scheme, "linear") >= 0.95 * mean("6", "linear")
+    # cubic values carry information: 24 and 48 are >= 2.5x closer than 6 at every radius
+    for radius in radii:
+        for scheme in ("24", "48"):
+            assert error["6", "cubic", radius] >= 2.5 * error[scheme, "cubic", radius], radius
+
+
+def test_charts_draw_one_curve_per_scheme_with_the_csv_values(tmp_path):
+    result = CliRunner().invoke(cli, ["study", "sphere", "-o", str(tmp_path), "--radii",
+                                      "1:4:0.5", "--schemes", "6,24,48", "-q"])
+    assert result.exit_code == 0, result.output
+    csv_text = (tmp_path / "sphere_study.csv").read_text()
+    assert csv_text.splitlines()[0] == HEADER == ",".join(COLUMNS)
+    rows = read_csv(tmp_path / "sphere_study.csv")
+    assert len(rows) == 7 * 2 * 3 * 2
+    from PIL import Image
+
+    for name in ("volume_error.png", "area_error.png"):
+        with Image.open(tmp_path / name) as image:
+            assert image.format == "PNG" and min(image.size) > 400
+    for quantity, column in (("volume", "volume_rel_error"), ("area", "area_rel_error")):
+        fig = study_figure(rows, quantity)
+        axes = [ax for ax in fig.axes if ax.get_lines()]
+        assert len(axes) == 4  # real/int x linear/cubic
+        for ax in axes:
+            assert ax.get_yscale() == "symlog"
+            value_type, aux = ax.get_title().replace(" values, aux", "").split()
+            curves = {line.get_label(): line for line in ax.get_lines() if line.get_label()[0] != "_"}
+            assert sorted(curves) == ["24", "48", "6"]
+            assert [t.get_text() for t in ax.get_legend().get_texts()] == list(curves)
+            for scheme, line in curves.items():
+                expected = sorted((r["radius"], 100 * r[column]) for r in rows
+                                  if (r["scheme"], r["values"], r["aux"]) == (scheme, value_type, aux))
+                np.testing.assert_allclose(line.get_xdata(), [e[0] for e in expected])
+                np.testing.assert_allclose(line.get_ydata(), [e[1] for e in expected])
+    import matplotlib.pyplot as plt
+
+    plt.close("all")
+
+
+def test_chart_series_shows_mean_and_spread_over_random_centres():
+    rows = run_sphere_study(radii=[2.0, 3.0], values=("real",), center="random", samples=3,
+                            schemes=("6",), aux=("linear",))
+    radius, mean, low, high = chart_series(rows, "volume")[("real", "linear")]["6"]
+    errors = np.array([100 * r["volume_rel_error"] for r in rows]).reshape(2, 3)
+    np.testing.assert_allclose(mean, errors.mean(axis=1))
+    np.testing.assert_allclose(low, errors.min(axis=1))
+    assert np.all(high > low)  # different offsets really give different errors
+
+
+def test_cli_refuses_to_overwrite_and_rejects_bad_options(tmp_path):
+    runner = CliRunner()
+    (tmp_path / "sphere_study.csv").write_text("mine\n")
+    args = ["study", "sphere", "-o", str(tmp_path), "--radii", "1:2:1", "--schemes", "6",
+            "--values", "real", "--aux", "linear", "-q"]
+    result = runner.invoke(cli, args)
+    assert result.exit_code == 5
+    assert result.output.startswith("Error: ") and "exists" in result.output
+    assert (tmp_path / "sphere_study.csv").read_text() == "mine\n"
+    assert not (tmp_path / "volume_error.png").exists()
+    result = runner.invoke(cli, args + ["--force"])
+    assert result.exit_code == 0 and len(read_csv(tmp_path / "sphere_study.csv")) == 2
+    for bad in (["--radii", "3:1:1"], ["--values", "complex"], ["--schemes", "7"],
+                ["--aux", "quintic"]):
+        result = runner.invoke(cli, args + ["--force"] + bad)
+        assert result.exit_code == 2, (bad, result.output)
+        assert "Traceback" not in result.output
+
+
+def test_default_radii_are_the_papers_200_scenes():
+    radii = parse_radii("0.1:20:0.1")
+    assert len(radii) == 200 and radii[0] == 0.1 and radii[-1] == 20.0 and radii[2] == 0.3
