@@ -88,35 +88,60 @@ def _extract_block(volume, level, scheme, aux, lo, hi, affine):
     """
     from mtiso.kernels import march
 
-    tables = scheme_tables(scheme)
+    t = scheme_tables(scheme)
     code = _AUX_CODE[aux]
     lo = np.ascontiguousarray(lo, dtype=np.int64)
     hi = np.ascontiguousarray(hi, dtype=np.int64)
-    counts = march.count(volume, level, code, lo, hi, tables.slot_points, tables.slot_zero_axes,
-                         tables.slot_valid, tables.tet_points, tables.used_points, _KIND)
+    chunks = _chunks(int(lo[0]), int(hi[0]), volume)
+
+    counts = np.zeros((hi[0] - lo[0] + 1, 3), dtype=np.int64)
+    owner_chunks = chunks[:-1] + [(chunks[-1][0], chunks[-1][1] + 1)]  # layer hi0 owns edges too
+    _run(owner_chunks, lambda a, b: march.count_layers(
+        volume, level, code, lo, hi, a, b, t.slot_points, t.slot_zero_axes, t.slot_valid,
+        t.tet_points, t.used_points, _KIND, counts))
+
     first_vertex = np.concatenate(([0], np.cumsum(counts[:, 0])))
     first_face = np.concatenate(([0], np.cumsum(counts[:-1, 1])))
-    n_vertices, n_faces = int(first_vertex[-1]), int(first_face[-1])
-    vertices = np.empty((n_vertices, 3), dtype=np.float64)
-    edge_ids = np.empty(n_vertices, dtype=np.int64)
-    faces = np.empty((n_faces, 3), dtype=np.int64)
-    if n_faces:
-        from numba import get_num_threads
-
-        n_layers = int(hi[0] - lo[0])
-        # the chunking only balances work: output is the same for any number of chunks
-        n_chunks = min(n_layers, 4 * get_num_threads())
-        chunk_starts = lo[0] + np.linspace(0, n_layers, n_chunks + 1).round().astype(np.int64)
+    vertices = np.empty((first_vertex[-1], 3), dtype=np.float64)
+    edge_ids = np.empty(first_vertex[-1], dtype=np.int64)
+    faces = np.empty((first_face[-1], 3), dtype=np.int64)
+    if len(faces):
         a3 = affine[:3, :3]
-        march.emit(volume, level, code, lo, hi, tables.slot_points, tables.slot_zero_axes,
-                   tables.slot_valid, tables.tet_points, tables.tet_cell_edge, tables.edge_points,
-                   tables.edge_owner, tables.edge_slot, tables.used_points, _KIND, _CASE_EDGES,
-                   first_vertex, first_face, int(counts[:, 2].max()), chunk_starts, vertices,
-                   edge_ids, faces, np.ascontiguousarray(affine[:3]), np.ascontiguousarray(a3.T @ a3),
-                   int(np.linalg.det(a3) < 0))
-    else:
-        vertices, edge_ids = vertices[:0], edge_ids[:0]
+        affine3 = np.ascontiguousarray(affine[:3])
+        metric = np.ascontiguousarray(a3.T @ a3)
+        flip = int(np.linalg.det(a3) < 0)
+        max_active = int(counts[:, 2].max())
+        _run(chunks, lambda a, b: march.emit_layers(
+            volume, level, code, lo, hi, a, b, t.slot_points, t.slot_zero_axes, t.slot_valid,
+            t.tet_points, t.tet_cell_edge, t.edge_points, t.edge_owner, t.edge_slot,
+            t.used_points, _KIND, _CASE_EDGES, first_vertex, first_face, max_active, vertices,
+            edge_ids, faces, affine3, metric, flip))
     return vertices, faces, edge_ids
+
+
+def _chunks(first, last, volume):
+    """Split cell layers ``first..last-1`` for the threads; the output does not depend on it."""
+    from numba import get_num_threads
+
+    threads = get_num_threads()
+    layer_cells = volume.shape[1] * volume.shape[2]
+    n_chunks = 1 if threads == 1 or (last - first) * layer_cells < 100_000 else 4 * threads
+    n_chunks = max(1, min(n_chunks, last - first))
+    bounds = np.linspace(first, last, n_chunks + 1).round().astype(int)
+    return list(zip(bounds[:-1], bounds[1:]))
+
+
+def _run(chunks, work):
+    """Run ``work(start, stop)`` for every chunk, on threads when there are several."""
+    if len(chunks) == 1:
+        work(*chunks[0])
+        return
+    from concurrent.futures import ThreadPoolExecutor
+    from numba import get_num_threads
+
+    with ThreadPoolExecutor(max_workers=get_num_threads()) as pool:
+        for future in [pool.submit(work, a, b) for a, b in chunks]:
+            future.result()
 
 
 def _check_volume(volume):

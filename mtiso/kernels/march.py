@@ -2,69 +2,124 @@
 
 Two passes over layers of cells along axis 0 (as in VTK's flying edges):
 
-1. ``count``: per layer, the cut edges it owns, the triangles its cells emit and
-   its active cells. Prefix sums give every layer a fixed place in the output.
-2. ``emit``: chunks of layers in parallel. A chunk keeps the vertex ids of two
-   owner layers; each layer's cut edges are numbered in (j, k, slot) order, so ids
-   (and bytes) do not depend on the number of threads.
+1. ``count_layers``: per owner layer, the cut edges it owns, the triangles its
+   cells emit and its active cells. Prefix sums give every layer a fixed place in
+   the output.
+2. ``emit_layers``: a chunk of layers keeps the vertex ids of two owner layers;
+   each layer's cut edges are numbered in (j, k, slot) order, so ids (and bytes) do
+   not depend on how the layers are split between threads.
 
-Kernels assume validated input: a 3D array of a numeric dtype, any layout, and a
-cell range ``lo <= cells < hi`` inside it (owner cells run to ``hi`` inclusive; the
-ones at ``hi`` only own edges on the range's upper faces).
+Both release the GIL, so the caller runs chunks on threads. They assume validated
+input: a 3D array of a numeric dtype, any layout, and a cell range
+``lo <= cell < hi`` inside it (owner cells run to ``hi`` inclusive; those at ``hi``
+only own edges on the range's upper faces).
 """
 
 import numpy as np
-from numba import njit, prange
+from numba import njit
 
 from mtiso.kernels.values import CUBIC, point_value
 
+_JIT = dict(cache=True, nogil=True)
 
-@njit(cache=True)
-def _cubic_may_cross(vol, i, j, k, e0, e1, e2, level, inside):
-    """Could a cubic value in this cell fall on the other side of ``level``?
 
-    Each Catmull-Rom pass maps taps in ``[lo, hi]`` into ``[lo - w/8, hi + w/8]``
-    (``w = hi - lo``); three passes widen by less than ``w/2`` on either side.
+@njit(**_JIT)
+def _window(c, n, real):
+    """Lattice indices a cubic tap around owner coordinate ``c`` can reach on an axis."""
+    if real:
+        return max(c - 1, 0), min(c + 2, n - 1)
+    return c, c
+
+
+@njit(**_JIT)
+def layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch, cells):
+    """List the owner cells of layer i that may hold cut edges.
+
+    Returns their number n; ``cells[:n]`` are ``(j - lo1) * m2 + (k - lo2)`` in
+    increasing order, ``m2 = hi2 - lo2 + 1``.
+
+    With linear aux a cell is active iff its corners (those inside the range) are not
+    all on one side: linear aux values are means of means of corners and never leave
+    their range, even rounded. With cubic aux a cell whose corners agree is still
+    active when its taps could overshoot (see ``_cubic_activity``). ``inside`` is a
+    (n1, n2) uint8 and ``scratch`` a (4, n1, n2) float64 work array.
     """
-    n0, n1, n2 = vol.shape
-    a0, b0 = (max(i - 1, 0), min(i + 2, n0 - 1)) if e0 else (i, i)
-    a1, b1 = (max(j - 1, 0), min(j + 2, n1 - 1)) if e1 else (j, j)
-    a2, b2 = (max(k - 1, 0), min(k + 2, n2 - 1)) if e2 else (k, k)
-    lo = np.inf
-    hi = -np.inf
-    for x in range(a0, b0 + 1):
-        for y in range(a1, b1 + 1):
-            for z in range(a2, b2 + 1):
-                v = float(vol[x, y, z])
-                if v != v:
-                    return True  # NaN taps make NaN (outside) values
-                lo = min(lo, v)
-                hi = max(hi, v)
-    margin = 0.5 * (hi - lo) + 1e-12 * (abs(lo) + abs(hi))
-    if inside:
-        return lo - margin < level
-    return hi + margin >= level
-
-
-@njit(cache=True)
-def _cell_active(vol, i, j, k, e0, e1, e2, level, aux):
-    """Whether owner cell (i, j, k) may hold cut edges; ``e*`` = 0 on a virtual axis."""
-    n_in = 0
-    n = 0
-    for x in range(e0 + 1):
-        for y in range(e1 + 1):
-            for z in range(e2 + 1):
-                n += 1
-                if vol[i + x, j + y, k + z] >= level:
-                    n_in += 1
-    if 0 < n_in < n:
-        return True
+    top = i + 1 if i < hi[0] else i  # a virtual layer counts its one lattice layer twice
+    for j in range(lo[1], hi[1] + 1):
+        for k in range(lo[2], hi[2] + 1):
+            inside[j, k] = (vol[i, j, k] >= level) + (vol[top, j, k] >= level)
+    # corners inside, virtual axes repeating the face: 0 or 8 means all agree
+    for j in range(lo[1], hi[1] + 1):
+        a = inside[j]
+        b = inside[j + 1] if j < hi[1] else a
+        row = active[j - lo[1]]
+        for k in range(lo[2], hi[2]):
+            n_in = a[k] + a[k + 1] + b[k] + b[k + 1]
+            row[k - lo[2]] = 2 * ((n_in != 0) & (n_in != 8)) + (n_in == 8)  # 0 out, 1 in, 2 mixed
+        n_in = 2 * (a[hi[2]] + b[hi[2]])
+        row[hi[2] - lo[2]] = 2 * ((n_in != 0) & (n_in != 8)) + (n_in == 8)
     if aux == CUBIC:
-        return _cubic_may_cross(vol, i, j, k, e0, e1, e2, level, n_in > 0)
-    return False
+        _cubic_activity(vol, level, i, lo, hi, active, scratch)
+    n = 0
+    m2 = active.shape[1]
+    for j in range(active.shape[0]):
+        row = active[j]
+        for k in range(m2):
+            if row[k] == 2:
+                cells[n] = j * m2 + k
+                n += 1
+    return n
 
 
-@njit(cache=True)
+@njit(**_JIT)
+def _cubic_activity(vol, level, i, lo, hi, active, scratch):
+    """Turn agreeing cells active (2) where cubic taps could reach past ``level``."""
+    n0, n1, n2 = vol.shape
+    a0, b0 = _window(i, n0, i < hi[0])
+    ja, jb = max(lo[1] - 1, 0), min(hi[1] + 2, n1 - 1)
+    ka, kb = max(lo[2] - 1, 0), min(hi[2] + 2, n2 - 1)
+    # min/max along axis 0 (scratch 0, 1), then axis 2 (scratch 2, 3), then axis 1
+    for j in range(ja, jb + 1):
+        for k in range(ka, kb + 1):
+            low = np.inf
+            high = -np.inf
+            for x in range(a0, b0 + 1):
+                v = float(vol[x, j, k])
+                if v != v:  # NaN taps make NaN (outside) values: decide nothing here
+                    low = -np.inf
+                    high = np.inf
+                    continue
+                low = min(low, v)
+                high = max(high, v)
+            scratch[0, j, k] = low
+            scratch[1, j, k] = high
+    for j in range(ja, jb + 1):
+        for k in range(lo[2], hi[2] + 1):
+            za, zb = _window(k, n2, k < hi[2])
+            low = scratch[0, j, za]
+            high = scratch[1, j, za]
+            for z in range(za + 1, zb + 1):
+                low = min(low, scratch[0, j, z])
+                high = max(high, scratch[1, j, z])
+            scratch[2, j, k] = low
+            scratch[3, j, k] = high
+    for j in range(lo[1], hi[1] + 1):
+        ya, yb = _window(j, n1, j < hi[1])
+        for k in range(lo[2], hi[2] + 1):
+            state = active[j - lo[1], k - lo[2]]
+            if state == 2:
+                continue
+            low = scratch[2, ya, k]
+            high = scratch[3, ya, k]
+            for y in range(ya + 1, yb + 1):
+                low = min(low, scratch[2, y, k])
+                high = max(high, scratch[3, y, k])
+            margin = 0.5 * (high - low) + 1e-12 * (abs(low) + abs(high))
+            if (state == 1 and not (low - margin >= level)) or (state == 0 and high + margin >= level):
+                active[j - lo[1], k - lo[2]] = 2
+
+
+@njit(**_JIT)
 def _fill_values(vol, i, j, k, e0, e1, e2, aux, used, vals):
     for u in used:
         p0 = u // 9
@@ -72,7 +127,10 @@ def _fill_values(vol, i, j, k, e0, e1, e2, aux, used, vals):
         p2 = u % 3
         if p0 > 2 * e0 or p1 > 2 * e1 or p2 > 2 * e2:
             continue
-        vals[u] = point_value(vol, 2 * i + p0, 2 * j + p1, 2 * k + p2, aux)
+        if (p0 | p1 | p2) & 1:
+            vals[u] = point_value(vol, 2 * i + p0, 2 * j + p1, 2 * k + p2, aux)
+        else:
+            vals[u] = vol[i + (p0 >> 1), j + (p1 >> 1), k + (p2 >> 1)]
 
 
 @njit(inline="always")
@@ -98,20 +156,28 @@ def _edge_point(u, v, fu, fv, level, out, base0, base1, base2):
     out[2] = (base2 + a2) + t * (b2 - a2)
 
 
-@njit(cache=True)
-def _count_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid,
-                 tet_points, used, tri_count, vals):
-    n_vert = 0
-    n_face = 0
-    n_active = 0
-    e0 = 1 if i < hi[0] else 0
-    for j in range(lo[1], hi[1] + 1):
-        e1 = 1 if j < hi[1] else 0
-        for k in range(lo[2], hi[2] + 1):
+@njit(**_JIT)
+def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, slot_valid,
+                 tet_points, used, tri_count, out):
+    """Fill ``out[i - lo0] = (cut owned edges, triangles, active cells)`` for owner layers
+    ``first <= i < last``."""
+    n0, n1, n2 = vol.shape
+    active = np.empty((hi[1] - lo[1] + 1, hi[2] - lo[2] + 1), dtype=np.uint8)
+    inside = np.empty((n1, n2), dtype=np.uint8)
+    scratch = np.empty((4, n1, n2))
+    cells = np.empty(active.size, dtype=np.int32)
+    vals = np.empty(27)
+    m2 = active.shape[1]
+    for i in range(first, last):
+        n_active = layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch, cells)
+        n_vert = 0
+        n_face = 0
+        e0 = 1 if i < hi[0] else 0
+        for cell in cells[:n_active]:
+            j = lo[1] + cell // m2
+            k = lo[2] + cell % m2
+            e1 = 1 if j < hi[1] else 0
             e2 = 1 if k < hi[2] else 0
-            if not _cell_active(vol, i, j, k, e0, e1, e2, level, aux):
-                continue
-            n_active += 1
             _fill_values(vol, i, j, k, e0, e1, e2, aux, used, vals)
             parity = (i + j + k) & 1
             virtual = (1 - e0) << 2 | (1 - e1) << 1 | (1 - e2)
@@ -126,61 +192,55 @@ def _count_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid,
                         if vals[tet_points[parity, t, c]] >= level:
                             mask |= 1 << c
                     n_face += tri_count[mask]
-    return n_vert, n_face, n_active
+        out[i - lo[0], 0] = n_vert
+        out[i - lo[0], 1] = n_face
+        out[i - lo[0], 2] = n_active
 
 
-@njit(parallel=True, cache=True)
-def count(vol, level, aux, lo, hi, slot_points, slot_zero, slot_valid, tet_points, used, tri_count):
-    """Per owner layer ``lo[0]..hi[0]``: (cut owned edges, triangles, active owner cells)."""
-    n_layers = hi[0] - lo[0] + 1
-    out = np.zeros((n_layers, 3), dtype=np.int64)
-    for layer in prange(n_layers):
-        vals = np.empty(27)
-        nv, nf, na = _count_layer(vol, level, aux, lo[0] + layer, lo, hi, slot_points, slot_zero,
-                                  slot_valid, tet_points, used, tri_count, vals)
-        out[layer, 0] = nv
-        out[layer, 1] = nf
-        out[layer, 2] = na
-    return out
-
-
-@njit(cache=True)
+@njit(**_JIT)
 def _vertex_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid, used,
-                  cell_map, cell_ids, first_id, write, vertices, edge_ids, affine, vals, point):
-    """Number the cut edges owned by layer i; write their vertices if ``write``."""
+                  active, inside, scratch, cells, cell_map, cell_ids, first_id, write, vertices,
+                  edge_ids, affine, vals, point):
+    """Number the cut edges owned by layer i; write their vertices if ``write``.
+
+    Lists the layer's active cells in ``cells`` (returns how many) and sets
+    ``cell_map[j - lo1, k - lo2]`` of each to its row in ``cell_ids``, which holds the
+    ids of its slots relative to ``first_id``. Only active cells own cut edges.
+    """
     n0, n1, n2 = vol.shape
     n_slots = slot_points.shape[0]
+    m2 = cell_map.shape[1]
+    n_active = layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch, cells)
     local = 0
-    active = 0
     e0 = 1 if i < hi[0] else 0
-    for j in range(lo[1], hi[1] + 1):
+    for row in range(n_active):
+        jl = cells[row] // m2
+        kl = cells[row] % m2
+        j = lo[1] + jl
+        k = lo[2] + kl
         e1 = 1 if j < hi[1] else 0
-        for k in range(lo[2], hi[2] + 1):
-            e2 = 1 if k < hi[2] else 0
-            if not _cell_active(vol, i, j, k, e0, e1, e2, level, aux):
-                cell_map[j - lo[1], k - lo[2]] = -1
+        e2 = 1 if k < hi[2] else 0
+        cell_map[jl, kl] = row
+        _fill_values(vol, i, j, k, e0, e1, e2, aux, used, vals)
+        parity = (i + j + k) & 1
+        virtual = (1 - e0) << 2 | (1 - e1) << 1 | (1 - e2)
+        for s in range(n_slots):
+            if not (slot_valid[parity, s] and (virtual & ~slot_zero[s]) == 0):
                 continue
-            cell_map[j - lo[1], k - lo[2]] = active
-            _fill_values(vol, i, j, k, e0, e1, e2, aux, used, vals)
-            parity = (i + j + k) & 1
-            virtual = (1 - e0) << 2 | (1 - e1) << 1 | (1 - e2)
-            for s in range(n_slots):
-                if not (slot_valid[parity, s] and (virtual & ~slot_zero[s]) == 0):
-                    continue
-                u = slot_points[s, 0]
-                v = slot_points[s, 1]
-                if (vals[u] >= level) == (vals[v] >= level):
-                    continue
-                cell_ids[active, s] = local
-                if write:
-                    vid = first_id + local
-                    _edge_point(u, v, vals[u], vals[v], level, point, 2 * i, 2 * j, 2 * k)
-                    for r in range(3):
-                        vertices[vid, r] = (affine[r, 0] * point[0] + affine[r, 1] * point[1]
-                                            + affine[r, 2] * point[2]) * 0.5 + affine[r, 3]
-                    edge_ids[vid] = ((i * n1 + j) * n2 + k) * n_slots + s
-                local += 1
-            active += 1
+            u = slot_points[s, 0]
+            v = slot_points[s, 1]
+            if (vals[u] >= level) == (vals[v] >= level):
+                continue
+            cell_ids[row, s] = local
+            if write:
+                vid = first_id + local
+                _edge_point(u, v, vals[u], vals[v], level, point, 2 * i, 2 * j, 2 * k)
+                for r in range(3):
+                    vertices[vid, r] = (affine[r, 0] * point[0] + affine[r, 1] * point[1]
+                                        + affine[r, 2] * point[2]) * 0.5 + affine[r, 3]
+                edge_ids[vid] = ((i * n1 + j) * n2 + k) * n_slots + s
+            local += 1
+    return n_active
 
 
 @njit(inline="always")
@@ -192,84 +252,101 @@ def _dist2(p, q, metric):
             + 2.0 * (metric[0, 1] * d0 * d1 + metric[0, 2] * d0 * d2 + metric[1, 2] * d1 * d2))
 
 
-@njit(cache=True)
+@njit(inline="always")
+def _put(faces, f, flip, a, b, c):
+    faces[f, 0] = a
+    faces[f, 1 + flip] = b
+    faces[f, 2 - flip] = c
+
+
+@njit(**_JIT)
 def _cell_layer(vol, level, aux, i, lo, hi, tet_points, tet_cell_edge, edge_points, edge_owner,
-                edge_slot, used, kind, case_edges, maps, ids, first_ids, first_face, faces,
-                metric, flip, vals, quad):
-    """Emit the triangles of cell layer i; ``maps/ids[0]`` hold layer i, ``[1]`` layer i+1."""
+                edge_slot, used, kind, case_edges, cells, n_cells, map_lo, map_hi, ids_lo, ids_hi,
+                first_lo, first_hi, first_face, faces, metric, flip, vals, quad):
+    """Emit the triangles of cell layer i, whose active cells are ``cells[:n_cells]``
+    (owner layers i and i + 1 are numbered)."""
     f = first_face
     ring = np.empty(4, dtype=np.int64)
-    for j in range(lo[1], hi[1]):
-        for k in range(lo[2], hi[2]):
-            if maps[0][j - lo[1], k - lo[2]] < 0:
+    m2 = map_lo.shape[1]
+    for cell in cells[:n_cells]:
+        j = lo[1] + cell // m2
+        k = lo[2] + cell % m2
+        if j == hi[1] or k == hi[2]:  # a virtual owner, not a cell
+            continue
+        _fill_values(vol, i, j, k, 1, 1, 1, aux, used, vals)
+        parity = (i + j + k) & 1
+        for t in range(tet_points.shape[1]):
+            mask = 0
+            for c in range(4):
+                if vals[tet_points[parity, t, c]] >= level:
+                    mask |= 1 << c
+            if kind[mask] == 0:
                 continue
-            _fill_values(vol, i, j, k, 1, 1, 1, aux, used, vals)
-            parity = (i + j + k) & 1
-            for t in range(tet_points.shape[1]):
-                mask = 0
-                for c in range(4):
-                    if vals[tet_points[parity, t, c]] >= level:
-                        mask |= 1 << c
-                if kind[mask] == 0:
-                    continue
-                n_ring = kind[mask] + 2
-                for q in range(n_ring):
-                    edge = tet_cell_edge[parity, t, case_edges[mask, q]]
-                    owner = edge_owner[parity, edge]
-                    dx = owner >> 2
-                    row = maps[dx][j - lo[1] + (owner >> 1 & 1), k - lo[2] + (owner & 1)]
-                    ring[q] = first_ids[dx] + ids[dx][row, edge_slot[parity, edge]]
-                    if n_ring == 4:
-                        u = edge_points[parity, edge, 0]
-                        v = edge_points[parity, edge, 1]
-                        _edge_point(u, v, vals[u], vals[v], level, quad[q], 0, 0, 0)
-                if n_ring == 3:
-                    faces[f, 0] = ring[0]
-                    faces[f, 1 + flip] = ring[1]
-                    faces[f, 2 - flip] = ring[2]
-                    f += 1
-                    continue
-                # split the planar quad along its shorter diagonal (in world metric)
-                if _dist2(quad[0], quad[2], metric) <= _dist2(quad[1], quad[3], metric):
-                    a0, a1, a2, b0, b1, b2 = 0, 1, 2, 0, 2, 3
+            n_ring = kind[mask] + 2
+            for q in range(n_ring):
+                edge = tet_cell_edge[parity, t, case_edges[mask, q]]
+                owner = edge_owner[parity, edge]
+                jj = j - lo[1] + (owner >> 1 & 1)
+                kk = k - lo[2] + (owner & 1)
+                slot = edge_slot[parity, edge]
+                if owner >> 2:
+                    ring[q] = first_hi + ids_hi[map_hi[jj, kk], slot]
                 else:
-                    a0, a1, a2, b0, b1, b2 = 0, 1, 3, 1, 2, 3
-                faces[f, 0] = ring[a0]
-                faces[f, 1 + flip] = ring[a1]
-                faces[f, 2 - flip] = ring[a2]
-                faces[f + 1, 0] = ring[b0]
-                faces[f + 1, 1 + flip] = ring[b1]
-                faces[f + 1, 2 - flip] = ring[b2]
+                    ring[q] = first_lo + ids_lo[map_lo[jj, kk], slot]
+                if n_ring == 4:
+                    u = edge_points[parity, edge, 0]
+                    v = edge_points[parity, edge, 1]
+                    _edge_point(u, v, vals[u], vals[v], level, quad[q], 0, 0, 0)
+            if n_ring == 3:
+                _put(faces, f, flip, ring[0], ring[1], ring[2])
+                f += 1
+            elif _dist2(quad[0], quad[2], metric) <= _dist2(quad[1], quad[3], metric):
+                # a planar quad, split along its shorter diagonal (in the world metric)
+                _put(faces, f, flip, ring[0], ring[1], ring[2])
+                _put(faces, f + 1, flip, ring[0], ring[2], ring[3])
+                f += 2
+            else:
+                _put(faces, f, flip, ring[0], ring[1], ring[3])
+                _put(faces, f + 1, flip, ring[1], ring[2], ring[3])
                 f += 2
 
 
-@njit(parallel=True, cache=True)
-def emit(vol, level, aux, lo, hi, slot_points, slot_zero, slot_valid, tet_points, tet_cell_edge,
-         edge_points, edge_owner, edge_slot, used, kind, case_edges, first_vertex, first_face,
-         max_active, chunk_starts, vertices, edge_ids, faces, affine, metric, flip):
-    """Write vertices, their edge ids and faces at the places ``count`` assigned."""
-    n1 = hi[1] - lo[1] + 1
-    n2 = hi[2] - lo[2] + 1
+@njit(**_JIT)
+def emit_layers(vol, level, aux, lo, hi, start, stop, slot_points, slot_zero, slot_valid,
+                tet_points, tet_cell_edge, edge_points, edge_owner, edge_slot, used, kind,
+                case_edges, first_vertex, first_face, max_active, vertices, edge_ids, faces,
+                affine, metric, flip):
+    """Write the vertices owned by layers ``start..stop-1`` (and ``hi0`` if ``stop == hi0``)
+    and the faces of cell layers ``start..stop-1``, at the places ``count_layers`` gave."""
+    n0, n1, n2 = vol.shape
+    m1 = hi[1] - lo[1] + 1
+    m2 = hi[2] - lo[2] + 1
     n_slots = slot_points.shape[0]
-    for c in prange(chunk_starts.shape[0] - 1):
-        start = chunk_starts[c]
-        stop = chunk_starts[c + 1]
-        cell_maps = np.empty((2, n1, n2), dtype=np.int32)
-        cell_ids = np.empty((2, max(max_active, 1), n_slots), dtype=np.int32)
-        vals = np.empty(27)
-        point = np.empty(3)
-        quad = np.empty((4, 3))
-        _vertex_layer(vol, level, aux, start, lo, hi, slot_points, slot_zero, slot_valid, used,
-                      cell_maps[start & 1], cell_ids[start & 1], first_vertex[start - lo[0]], True,
-                      vertices, edge_ids, affine, vals, point)
-        for i in range(start, stop):
-            nxt = i + 1
-            _vertex_layer(vol, level, aux, nxt, lo, hi, slot_points, slot_zero, slot_valid, used,
-                          cell_maps[nxt & 1], cell_ids[nxt & 1], first_vertex[nxt - lo[0]],
-                          nxt < stop or nxt == hi[0], vertices, edge_ids, affine, vals, point)
-            maps = (cell_maps[i & 1], cell_maps[nxt & 1])
-            ids = (cell_ids[i & 1], cell_ids[nxt & 1])
-            first_ids = (first_vertex[i - lo[0]], first_vertex[nxt - lo[0]])
-            _cell_layer(vol, level, aux, i, lo, hi, tet_points, tet_cell_edge, edge_points,
-                        edge_owner, edge_slot, used, kind, case_edges, maps, ids, first_ids,
-                        first_face[i - lo[0]], faces, metric, flip, vals, quad)
+    active = np.empty((m1, m2), dtype=np.uint8)
+    inside = np.empty((n1, n2), dtype=np.uint8)
+    scratch = np.empty((4, n1, n2))
+    cells = np.empty((2, m1 * m2), dtype=np.int32)
+    n_cells = np.zeros(2, dtype=np.int64)
+    cell_maps = np.empty((2, m1, m2), dtype=np.int32)
+    cell_ids = np.empty((2, max(max_active, 1), n_slots), dtype=np.int32)
+    vals = np.empty(27)
+    point = np.empty(3)
+    quad = np.empty((4, 3))
+    a = start & 1
+    n_cells[a] = _vertex_layer(vol, level, aux, start, lo, hi, slot_points, slot_zero, slot_valid,
+                               used, active, inside, scratch, cells[a], cell_maps[a], cell_ids[a],
+                               first_vertex[start - lo[0]], True, vertices, edge_ids, affine, vals,
+                               point)
+    for i in range(start, stop):
+        a = i & 1
+        b = 1 - a
+        n_cells[b] = _vertex_layer(vol, level, aux, i + 1, lo, hi, slot_points, slot_zero,
+                                   slot_valid, used, active, inside, scratch, cells[b],
+                                   cell_maps[b], cell_ids[b], first_vertex[i + 1 - lo[0]],
+                                   i + 1 < stop or i + 1 == hi[0], vertices, edge_ids, affine,
+                                   vals, point)
+        _cell_layer(vol, level, aux, i, lo, hi, tet_points, tet_cell_edge, edge_points,
+                    edge_owner, edge_slot, used, kind, case_edges, cells[a], n_cells[a],
+                    cell_maps[a], cell_maps[b], cell_ids[a], cell_ids[b], first_vertex[i - lo[0]],
+                    first_vertex[i + 1 - lo[0]], first_face[i - lo[0]], faces, metric, flip, vals,
+                    quad)
