@@ -159,12 +159,15 @@ def test_linear_finer_schemes_no_better_cubic_24_48_much_better():
 
 def test_charts_draw_one_curve_per_scheme_with_the_csv_values(tmp_path):
     result = CliRunner().invoke(cli, ["study", "sphere", "-o", str(tmp_path), "--radii",
-                                      "1:4:0.5", "--schemes", "6,24,48", "-q"])
+                                      "1:4:0.5", "--schemes", "6,24,48", "-q", "--jobs", "2"])
     assert result.exit_code == 0, result.output
     csv_text = (tmp_path / "sphere_study.csv").read_text()
     assert csv_text.splitlines()[0] == HEADER == ",".join(COLUMNS)
     rows = read_csv(tmp_path / "sphere_study.csv")
     assert len(rows) == 7 * 2 * 3 * 2
+    # the CLI ran worker processes; one process gives the same rows, in the same order
+    assert rows == run_sphere_study(radii=parse_radii("1:4:0.5"), schemes=("6", "24", "48"),
+                                    jobs=1)
     from PIL import Image
 
     for name in ("volume_error.png", "area_error.png"):

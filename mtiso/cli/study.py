@@ -56,11 +56,13 @@ def study():
               help="Auxiliary-point rules, comma-separated.")
 @click.option("--with-mc", is_flag=True,
               help="Add scikit-image marching cubes as a reference (needs scikit-image).")
+@click.option("-j", "--jobs", type=click.IntRange(min=1), default=os.cpu_count() or 1,
+              show_default="the number of CPUs", help="Worker processes.")
 @click.option("-f", "--force", is_flag=True, help="Overwrite existing outputs in OUT.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress or summary on stderr.")
 @handle_errors
 def sphere(out_dir, radii, values, int_scale, center, samples, seed, schemes, aux, with_mc,
-           force, quiet):
+           jobs, force, quiet):
     """Relative volume and area error of spheres, r = 0.1 .. 20 voxels.
 
     Writes OUT/sphere_study.csv, OUT/volume_error.png and OUT/area_error.png.
@@ -93,7 +95,7 @@ def sphere(out_dir, radii, values, int_scale, center, samples, seed, schemes, au
             "stderr"), hidden=quiet) as bar:
         rows = run_sphere_study(radii=radii, values=values, int_scale=int_scale, center=center,
                                 samples=samples, seed=seed, schemes=schemes, aux=aux,
-                                with_mc=with_mc, on_scene=lambda: bar.update(1))
+                                with_mc=with_mc, jobs=jobs, on_scene=bar.update)
     elapsed = time.perf_counter() - start
     paths = _write_outputs(rows, out_dir)
     if not quiet:

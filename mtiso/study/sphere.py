@@ -24,6 +24,7 @@ MC = "mc"  # scheme name of the scikit-image marching cubes reference rows
 # is kept), 24a (its octahedron split lies along an axis), 24 and 48 are invariant under
 # reflection in each axis plane; 6 and 12 (Kuhn diagonals) only under the point
 # inversion, so a half-space suffices for them. Both aux rules are mirror-symmetric.
+CORNERS_ONLY = {"5e", "5o", "6"}  # schemes without auxiliary points
 SYMMETRY = {"5e": 3, "5o": 3, "24a": 3, "24": 3, "48": 3, "6": 1, "12": 1}
 
 
@@ -105,19 +106,56 @@ def _measure(data, scheme, aux, centre, mirrored_axes):
     surface = mtiso.extract(block, 0.0, scheme=scheme, aux=aux)
     if surface.is_empty:
         return 0.0, 0.0, 0
-    local_centre = centre - corner
-    a, b, c = (surface.vertices[surface.faces[:, k]] - local_centre for k in range(3))
+    vertices = surface.vertices - (centre - corner)
+    a, b, c = (vertices[surface.faces[:, k]] for k in range(3))
     centroid = (a + b + c)[:, :mirrored_axes]  # three times the centroid, exact on planes
     weight = np.where((centroid >= 0).all(axis=1), 2.0 ** (centroid > 0).sum(axis=1), 0.0)
     cross = np.cross(b - a, c - a)
-    area = 0.5 * float(np.dot(weight, np.linalg.norm(cross, axis=1)))
-    volume = float(np.dot(weight, np.einsum("ij,ij->i", a, np.cross(b, c)))) / 6.0
+    area = 0.5 * float(np.dot(weight, np.sqrt(np.einsum("ij,ij->i", cross, cross))))
+    # a . (b x c) = a . ((b - a) x (c - a)): the cone volume from the one cross product
+    volume = float(np.dot(weight, np.einsum("ij,ij->i", a, cross))) / 6.0
     return volume, area, int(round(weight.sum()))
+
+
+def _scene_rows(scene, options):
+    """The rows of one scene ``(value type, radius, offset)``, every scheme and aux."""
+    value_type, radius, offset = scene
+    schemes, aux, int_scale, center, with_mc = options
+    mirrored = SYMMETRY if center == "lattice" else {}
+    true_volume, true_area = sphere_truth(radius)
+    data, centre = sphere_volume(radius, offset=offset, values=value_type, int_scale=int_scale)
+    results = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # tiny spheres may be empty
+        for name in schemes:
+            measured = None
+            for rule in aux:
+                # schemes on corners only never see the aux rule: measure once
+                if measured is None or name not in CORNERS_ONLY:
+                    measured = _measure(data, name, rule, centre, mirrored.get(name, 0))
+                results.append((name, rule, *measured))
+    if with_mc:
+        results.append((MC, "-", *_marching_cubes(data)))
+    return [{"radius": radius, "values": value_type, "center": center, "scheme": name,
+             "aux": rule, "volume": volume, "area": area, "true_volume": true_volume,
+             "true_area": true_area, "volume_rel_error": volume / true_volume - 1.0,
+             "area_rel_error": area / true_area - 1.0, "faces": faces}
+            for name, rule, volume, area, faces in results]
+
+
+def _chunk_rows(scenes, options):
+    return [_scene_rows(scene, options) for scene in scenes]
+
+
+def _single_threaded_worker():
+    import numba
+
+    numba.set_num_threads(1)  # the processes share the cores instead
 
 
 def run_sphere_study(*, radii, values=VALUE_TYPES, int_scale=1.0, center="lattice",
                      samples=1, seed=0, schemes=ALL_SCHEMES, aux=("linear", "cubic"),
-                     with_mc=False, on_scene=None):
+                     with_mc=False, jobs=1, on_scene=None):
     """Extract spheres of many radii with many schemes; measure volume and area errors.
 
     Parameters
@@ -134,13 +172,17 @@ def run_sphere_study(*, radii, values=VALUE_TYPES, int_scale=1.0, center="lattic
     aux : sequence of {"linear", "cubic"}
     with_mc : bool
         Add scikit-image marching cubes rows (scheme ``"mc"``, aux ``"-"``).
+    jobs : int
+        Worker processes (>= 1). The scenes are small, so processes beat the kernels'
+        own threads; results do not depend on ``jobs``.
     on_scene : callable, optional
-        Called with no argument after each scene, for progress bars.
+        Called with the number of scenes just finished, for progress bars.
 
     Returns
     -------
     list of dict
-        One row per scene, scheme and aux, with the keys of :data:`COLUMNS`.
+        One row per scene, scheme and aux, with the keys of :data:`COLUMNS`, ordered by
+        value type, radius, centre sample, scheme, aux.
     """
     from mtiso.schemes import canonical_scheme
 
@@ -149,38 +191,39 @@ def run_sphere_study(*, radii, values=VALUE_TYPES, int_scale=1.0, center="lattic
     for value_type in values:
         if value_type not in VALUE_TYPES:
             raise ValueError(f"values must be among {VALUE_TYPES}, got {value_type!r}")
-    schemes = [canonical_scheme(name) for name in schemes]  # ValueError before any work
+    schemes = tuple(canonical_scheme(name) for name in schemes)  # ValueError before any work
     for rule in aux:
         if rule not in ("linear", "cubic"):
             raise ValueError(f"aux must be 'linear' or 'cubic', got {rule!r}")
+    if int(jobs) < 1:
+        raise ValueError(f"jobs must be >= 1, got {jobs!r}")
     offsets = center_offsets(center, samples=samples, seed=seed)
-    mirrored = SYMMETRY if center == "lattice" else {}
-    rows = []
-    for value_type in values:
-        for radius in radii:
-            true_volume, true_area = sphere_truth(radius)
-            for offset in offsets:
-                data, centre = sphere_volume(radius, offset=offset, values=value_type,
-                                             int_scale=int_scale)
-                results = []
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore", UserWarning)  # tiny spheres may be empty
-                    for name in schemes:
-                        for rule in aux:
-                            results.append((name, rule, *_measure(
-                                data, name, rule, centre, mirrored.get(name, 0))))
-                if with_mc:
-                    results.append((MC, "-", *_marching_cubes(data)))
-                for name, rule, volume, area, faces in results:
-                    rows.append({
-                        "radius": radius, "values": value_type, "center": center,
-                        "scheme": name, "aux": rule, "volume": volume, "area": area,
-                        "true_volume": true_volume, "true_area": true_area,
-                        "volume_rel_error": volume / true_volume - 1.0,
-                        "area_rel_error": area / true_area - 1.0, "faces": faces})
-                if on_scene is not None:
-                    on_scene()
-    return rows
+    scenes = [(v, float(r), tuple(float(x) for x in o))
+              for v in values for r in radii for o in offsets]
+    options = (schemes, tuple(aux), float(int_scale), center, bool(with_mc))
+    on_scene = on_scene or (lambda n: None)
+    if int(jobs) == 1 or len(scenes) < 8:
+        rows = []
+        for scene in scenes:
+            rows.extend(_scene_rows(scene, options))
+            on_scene(1)
+        return rows
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    # interleaved chunks: each holds small and large spheres, so the work is balanced
+    n_chunks = min(len(scenes), 8 * int(jobs))
+    chunks = [list(range(k, len(scenes), n_chunks)) for k in range(n_chunks)]
+    by_scene = [None] * len(scenes)
+    with ProcessPoolExecutor(int(jobs), mp_context=multiprocessing.get_context("spawn"),
+                             initializer=_single_threaded_worker) as pool:
+        futures = {pool.submit(_chunk_rows, [scenes[i] for i in chunk], options): chunk
+                   for chunk in chunks}
+        for future in as_completed(futures):
+            for index, scene_rows in zip(futures[future], future.result()):
+                by_scene[index] = scene_rows
+            on_scene(len(futures[future]))
+    return [row for scene_rows in by_scene for row in scene_rows]
 
 
 def scene_count(radii, values, center, samples):
