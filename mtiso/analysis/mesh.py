@@ -122,47 +122,140 @@ def face_components(faces, n_vertices):
     return labels, int(count)
 
 
-def face_geometry(vertices, faces):
-    """Unit normals and areas of the faces.
+@numba.njit(cache=True)
+def _weighted_histogram(angles, weights, n_bins, bin_width):
+    hist = np.zeros(n_bins + 1)
+    total = 0.0
+    weighted_sum = 0.0
+    for i in range(angles.shape[0]):
+        w = weights[i]
+        if w > 0:
+            total += w
+            weighted_sum += w * angles[i]
+            hist[min(int(angles[i] / bin_width), n_bins)] += w
+    return hist, total, weighted_sum
+
+
+def weighted_stats(angles, weights, *, quantiles=(0.95,), bin_width=0.01):
+    """Weighted mean and quantiles of angles in [0, 180] degrees (zero weights skipped).
+
+    The quantiles are read from a weighted histogram (``bin_width`` degrees, upper bin
+    edges), which is linear time where a weighted sort is not.
+
+    Returns
+    -------
+    mean : float or None
+    values : list of float or None
+        One per quantile; None when there is no weight at all.
+    """
+    n_bins = int(round(180 / bin_width))
+    hist, total, weighted_sum = _weighted_histogram(
+        np.ascontiguousarray(angles, dtype=np.float64),
+        np.ascontiguousarray(weights, dtype=np.float64), n_bins, bin_width)
+    if total <= 0:
+        return None, [None] * len(quantiles)
+    cumulative = np.cumsum(hist)
+    values = [(int(np.searchsorted(cumulative, q * total)) + 1) * bin_width for q in quantiles]
+    return weighted_sum / total, values
+
+
+@numba.njit(cache=True, parallel=True)
+def _face_pass(vertices, faces):
+    m = faces.shape[0]
+    normals = np.zeros((m, 3))
+    areas = np.empty(m)
+    min_angle = np.empty(m)
+    centroids = np.empty((m, 3))
+    for f in numba.prange(m):
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        ax, ay, az = vertices[a, 0], vertices[a, 1], vertices[a, 2]
+        bx, by, bz = vertices[b, 0], vertices[b, 1], vertices[b, 2]
+        cx, cy, cz = vertices[c, 0], vertices[c, 1], vertices[c, 2]
+        ux, uy, uz = bx - ax, by - ay, bz - az
+        vx, vy, vz = cx - ax, cy - ay, cz - az
+        nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+        double_area = np.sqrt(nx * nx + ny * ny + nz * nz)
+        areas[f] = 0.5 * double_area
+        if double_area > 0:
+            normals[f, 0] = nx / double_area
+            normals[f, 1] = ny / double_area
+            normals[f, 2] = nz / double_area
+        centroids[f, 0] = (ax + bx + cx) / 3.0
+        centroids[f, 1] = (ay + by + cy) / 3.0
+        centroids[f, 2] = (az + bz + cz) / 3.0
+        # the smallest angle is opposite the shortest side (law of cosines)
+        s0 = np.sqrt((cx - bx) ** 2 + (cy - by) ** 2 + (cz - bz) ** 2)
+        s1 = np.sqrt(vx * vx + vy * vy + vz * vz)
+        s2 = np.sqrt(ux * ux + uy * uy + uz * uz)
+        short = min(s0, min(s1, s2))
+        long_ = max(s0, max(s1, s2))
+        mid = s0 + s1 + s2 - short - long_
+        if mid * long_ > 0:
+            cosine = (mid * mid + long_ * long_ - short * short) / (2.0 * mid * long_)
+            min_angle[f] = np.degrees(np.arccos(min(1.0, max(-1.0, cosine))))
+        else:
+            min_angle[f] = 0.0
+    return normals, areas, min_angle, centroids
+
+
+def face_measures(vertices, faces):
+    """Per-face unit normal, area, smallest angle and centroid, in one parallel pass.
 
     Returns
     -------
     normals : ndarray, shape (m, 3)
-        Unit face normals (zero for degenerate faces).
+        Unit normals (zero for zero-area faces).
     areas : ndarray, shape (m,)
+    min_angles : ndarray, shape (m,)
+        Degrees.
+    centroids : ndarray, shape (m, 3)
     """
-    a, b, c = vertices[faces[:, 0]], vertices[faces[:, 1]], vertices[faces[:, 2]]
-    cross = np.cross(b - a, c - a)
-    double_area = np.linalg.norm(cross, axis=1)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        normals = np.where(double_area[:, None] > 0, cross / double_area[:, None], 0.0)
-    return normals, 0.5 * double_area
+    return _face_pass(np.ascontiguousarray(vertices, dtype=np.float64),
+                      np.ascontiguousarray(faces, dtype=np.int64))
 
 
-def min_angles(vertices, faces):
-    """Smallest interior angle of each triangle, in degrees; shape (m,)."""
-    p = [vertices[faces[:, k]] for k in range(3)]
-    lengths = np.stack([np.linalg.norm(p[(k + 1) % 3] - p[(k + 2) % 3], axis=1)
-                        for k in range(3)], axis=1)  # side opposite corner k
-    # the smallest angle is opposite the shortest side: law of cosines there
-    order = np.sort(lengths, axis=1)
-    short, mid, long_ = order[:, 0], order[:, 1], order[:, 2]
-    with np.errstate(invalid="ignore", divide="ignore"):
-        cosine = (mid * mid + long_ * long_ - short * short) / (2 * mid * long_)
-    return np.degrees(np.arccos(np.clip(np.nan_to_num(cosine, nan=1.0), -1.0, 1.0)))
+@numba.njit(cache=True)
+def _component_sums(vertices, faces, labels, count):
+    """Faces, signed volume (divergence theorem about a point of each component), area."""
+    n_faces = np.zeros(count, np.int64)
+    volume = np.zeros(count)
+    area = np.zeros(count)
+    origin = np.zeros((count, 3))
+    for f in range(faces.shape[0]):
+        k = labels[f]
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        if n_faces[k] == 0:  # a vertex of the component limits cancellation
+            for axis in range(3):
+                origin[k, axis] = vertices[a, axis]
+        n_faces[k] += 1
+        ox, oy, oz = origin[k, 0], origin[k, 1], origin[k, 2]
+        ax, ay, az = vertices[a, 0] - ox, vertices[a, 1] - oy, vertices[a, 2] - oz
+        ux, uy, uz = vertices[b, 0] - ox - ax, vertices[b, 1] - oy - ay, vertices[b, 2] - oz - az
+        vx, vy, vz = vertices[c, 0] - ox - ax, vertices[c, 1] - oy - ay, vertices[c, 2] - oz - az
+        nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+        # a . (b x c) = a . ((b - a) x (c - a))
+        volume[k] += (ax * nx + ay * ny + az * nz) / 6.0
+        area[k] += 0.5 * np.sqrt(nx * nx + ny * ny + nz * nz)
+    return n_faces, volume, area
 
 
-def weighted_stats(angles, weights, *, bin_width=0.01):
-    """Weighted mean and 95th percentile of angles in [0, 180] degrees.
+def component_sums(vertices, faces, labels, count):
+    """Per component: face count, signed enclosed volume, area; arrays of shape (count,)."""
+    return _component_sums(np.ascontiguousarray(vertices, dtype=np.float64),
+                           np.ascontiguousarray(faces, dtype=np.int64), labels, int(count))
 
-    The percentile is read from a weighted histogram (``bin_width`` degrees), which is
-    linear time where a weighted sort is not.
-    """
-    total = float(weights.sum())
-    if len(angles) == 0 or total <= 0:
-        return None, None
-    mean = float(np.dot(angles, weights) / total)
-    bins = np.minimum((angles / bin_width).astype(np.int64), int(180 / bin_width))
-    hist = np.bincount(bins, weights=weights, minlength=int(180 / bin_width) + 1)
-    index = int(np.searchsorted(np.cumsum(hist), 0.95 * total))
-    return mean, (index + 1) * bin_width
+
+@numba.njit(cache=True, parallel=True)
+def _pair_angles(normals, pairs):
+    out = np.empty(pairs.shape[0])
+    for p in numba.prange(pairs.shape[0]):
+        a, b = pairs[p, 0], pairs[p, 1]
+        dot = normals[a, 0] * normals[b, 0] + normals[a, 1] * normals[b, 1] \
+            + normals[a, 2] * normals[b, 2]
+        out[p] = np.degrees(np.arccos(min(1.0, max(-1.0, dot))))
+    return out
+
+
+def pair_angles(normals, pairs):
+    """Angle in degrees between the unit normals of each face pair; shape (p,)."""
+    return _pair_angles(normals, np.ascontiguousarray(pairs, dtype=np.int64))

@@ -10,9 +10,9 @@ import time
 import numpy as np
 
 from mtiso.analysis import calibration
-from mtiso.analysis.mesh import (edge_table, face_components, face_geometry, min_angles,
-                                 weighted_stats)
-from mtiso.analysis.normals import gradient_normals
+from mtiso.analysis.mesh import (component_sums, edge_table, face_components, face_measures,
+                                 pair_angles, weighted_stats)
+from mtiso.analysis.normals import angles_between, gradient_normals
 
 LISTED_COMPONENTS = 20
 DEGENERATE_AREA = 1e-12  # faces below this area (squared voxel units) count as degenerate
@@ -26,10 +26,6 @@ def _number(x):
 
 def _rel_error(value, truth):
     return _number(value / truth - 1.0) if truth else None
-
-
-def _angles_between(u, v):
-    return np.degrees(np.arccos(np.clip(np.einsum("ij,ij->i", u, v), -1.0, 1.0)))
 
 
 def build_report(volume, surface, *, level, level_method, timing=None, argv=None) -> dict:
@@ -67,13 +63,14 @@ def build_report(volume, surface, *, level, level_method, timing=None, argv=None
     start = time.perf_counter()
     vertices = np.asarray(surface.vertices, dtype=np.float64)
     faces = np.asarray(surface.faces, dtype=np.int64)
-    normals, areas = face_geometry(vertices, faces)
+    normals, areas, min_angles, centroids = face_measures(vertices, faces)
     spacing = volume.spacing
     unit_area = float(np.prod(spacing)) ** (2.0 / 3.0)
 
     n_edges, boundary, nonmanifold, pairs = edge_table(faces, len(vertices))
     labels, n_components = face_components(faces, len(vertices))
-    mesh_volume = surface.volume
+    comp_faces, comp_volume, comp_area = component_sums(vertices, faces, labels, n_components)
+    mesh_volume = float(comp_volume.sum())
     report = {
         "input": {"source": str(volume.source), "format": volume.format,
                   "shape": list(volume.shape), "dtype": str(volume.data.dtype),
@@ -99,11 +96,11 @@ def build_report(volume, surface, *, level, level_method, timing=None, argv=None
         "truth": _truth(volume.meta.get("truth"), mesh_volume, float(areas.sum())),
     }
     calibration_start = time.perf_counter()
-    report["components"] = _components(vertices, faces, areas, labels, n_components,
-                                       spacing, surface.scheme, surface.aux)
+    report["components"] = _components(comp_faces, comp_volume, comp_area, spacing,
+                                       surface.scheme, surface.aux)
     calibration_seconds = time.perf_counter() - calibration_start
-    report["normals"] = _normals(volume, vertices, faces, normals, areas, pairs)
-    report["quality"] = _quality(vertices, faces)
+    report["normals"] = _normals(volume, centroids, normals, areas, pairs)
+    report["quality"] = _quality(min_angles)
     report["timing"] = {k: float(v) for k, v in (timing or {}).items()}
     if report["components"]["calibration"] == "computed":
         report["timing"]["calibration"] = calibration_seconds
@@ -122,19 +119,11 @@ def _truth(truth, mesh_volume, mesh_area):
             "area_rel_error": _rel_error(mesh_area, true_area)}
 
 
-def _components(vertices, faces, areas, labels, count, spacing, scheme, aux):
+def _components(face_count, comp_volume, comp_area, spacing, scheme, aux):
     """The largest components by volume, each with its calibrated error estimate."""
+    count = len(face_count)
     if count == 0:
         return {"count": 0, "listed": [], "rest": 0, "calibration": None}
-    # signed volume per component by the divergence theorem about the component's centroid
-    corners = [vertices[faces[:, k]] for k in range(3)]
-    face_count = np.bincount(labels, minlength=count)
-    centroid = np.stack([np.bincount(labels, weights=corners[0][:, axis], minlength=count)
-                         for axis in range(3)], axis=1) / face_count[:, None]
-    a, b, c = (p - centroid[labels] for p in corners)
-    face_volume = np.einsum("ij,ij->i", a, np.cross(b, c)) / 6.0
-    comp_volume = np.bincount(labels, weights=face_volume, minlength=count)
-    comp_area = np.bincount(labels, weights=areas, minlength=count)
     order = np.argsort(-np.abs(comp_volume), kind="stable")[:LISTED_COMPONENTS]
     table = calibration.calibration_table(scheme, aux)
     voxel_size = float(np.prod(spacing)) ** (1.0 / 3.0)  # geometric-mean spacing
@@ -158,9 +147,8 @@ def _components(vertices, faces, areas, labels, count, spacing, scheme, aux):
             "calibration": table["cached"]}
 
 
-def _normals(volume, vertices, faces, normals, areas, pairs):
+def _normals(volume, centroids, normals, areas, pairs):
     """Accuracy against the true normal, and smoothness across edges (degrees)."""
-    centroids = (vertices[faces[:, 0]] + vertices[faces[:, 1]] + vertices[faces[:, 2]]) / 3.0
     normal_fn = volume.meta.get("normal")
     if normal_fn is not None:
         reference = np.asarray(normal_fn(centroids), dtype=np.float64)
@@ -168,28 +156,22 @@ def _normals(volume, vertices, faces, normals, areas, pairs):
     else:
         reference = gradient_normals(volume.data, volume.affine, centroids)
         source = "gradient"
-    usable = np.linalg.norm(reference, axis=1) > 0.5  # skip where the gradient vanishes
-    accuracy = _angles_between(normals, reference)
-    acc_mean, acc_p95 = weighted_stats(accuracy[usable], areas[usable])
-    # zero-area faces (cuts through a lattice point on the level) have no direction
-    pairs = pairs[(areas[pairs[:, 0]] > 0) & (areas[pairs[:, 1]] > 0)]
-    pair_weight = 0.5 * (areas[pairs[:, 0]] + areas[pairs[:, 1]])
-    smooth_mean, smooth_p95 = weighted_stats(
-        _angles_between(normals[pairs[:, 0]], normals[pairs[:, 1]]), pair_weight)
+    # skip faces without a direction: zero area, or where the gradient vanishes
+    weight = np.where(np.einsum("ij,ij->i", reference, reference) > 0.25, areas, 0.0)
+    acc_mean, (acc_p95,) = weighted_stats(angles_between(normals, reference), weight)
+    pair_weight = np.minimum(areas[pairs[:, 0]], areas[pairs[:, 1]])  # 0 for a degenerate face
+    smooth_mean, (smooth_p95,) = weighted_stats(pair_angles(normals, pairs), pair_weight)
     return {"reference": source,
             "accuracy": {"mean_deg": acc_mean, "p95_deg": acc_p95},
             "smoothness": {"mean_deg": smooth_mean, "p95_deg": smooth_p95}}
 
 
-def _quality(vertices, faces):
-    angles = min_angles(vertices, faces)
-    if len(angles) == 0:
-        return {"min_angle_p5_deg": None, "min_angle_p50_deg": None,
-                "min_angle_p95_deg": None, "share_under_10deg": None}
-    p5, p50, p95 = np.percentile(angles, [5, 50, 95])
-    return {"min_angle_p5_deg": float(p5), "min_angle_p50_deg": float(p50),
-            "min_angle_p95_deg": float(p95),
-            "share_under_10deg": float(np.count_nonzero(angles < 10.0) / len(angles))}
+def _quality(angles):
+    """Smallest-angle percentiles (to 0.01 degrees) and the share of slivers under 10 deg."""
+    _, (p5, p50, p95) = weighted_stats(angles, np.ones(len(angles)), quantiles=(0.05, 0.5, 0.95))
+    return {"min_angle_p5_deg": p5, "min_angle_p50_deg": p50, "min_angle_p95_deg": p95,
+            "share_under_10deg": (float(np.count_nonzero(angles < 10.0) / len(angles))
+                                  if len(angles) else None)}
 
 
 def _pct(x, digits=2):
