@@ -32,7 +32,7 @@ def _window(c, n, real):
 
 
 @njit(**_JIT)
-def layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch, cells):
+def layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch, ring_layers, cells):
     """List the owner cells of layer i that may hold cut edges.
 
     Returns their number n; ``cells[:n]`` are ``(j - lo1) * m2 + (k - lo2)`` in
@@ -42,7 +42,8 @@ def layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch, cells):
     all on one side: linear aux values are means of means of corners and never leave
     their range, even rounded. With cubic aux a cell whose corners agree is still
     active when its taps could overshoot (see ``_cubic_activity``). ``inside`` is a
-    (n1, n2) uint8 and ``scratch`` a (4, n1, n2) float64 work array.
+    (n1, n2) uint8 work array; ``scratch`` (7, n1, n2) float64 and ``ring_layers`` (4,)
+    int64 (initially -1) carry cubic curvature from layer to layer.
     """
     top = i + 1 if i < hi[0] else i  # a virtual layer counts its one lattice layer twice
     for j in range(lo[1], hi[1] + 1):
@@ -59,7 +60,7 @@ def layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch, cells):
         n_in = 2 * (a[hi[2]] + b[hi[2]])
         row[hi[2] - lo[2]] = 2 * ((n_in != 0) & (n_in != 8)) + (n_in == 8)
     if aux == CUBIC:
-        _cubic_activity(vol, level, i, lo, hi, active, scratch)
+        _cubic_activity(vol, level, i, lo, hi, active, scratch, ring_layers)
     n = 0
     m2 = active.shape[1]
     for j in range(active.shape[0]):
@@ -72,50 +73,77 @@ def layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch, cells):
 
 
 @njit(**_JIT)
-def _cubic_activity(vol, level, i, lo, hi, active, scratch):
-    """Turn agreeing cells active (2) where cubic taps could reach past ``level``."""
+def _curvature(vol, x, ja, jb, ka, kb, level, out):
+    """Per lattice point of layer x: the largest |second difference| along any axis, plus a
+    rounding allowance; infinite at NaN. Border points, where no cubic tap reaches past,
+    count 0 along that axis."""
+    n0, n1, n2 = vol.shape
+    for j in range(ja, jb + 1):
+        for k in range(ka, kb + 1):
+            v = float(vol[x, j, k])
+            q = 0.0
+            if 0 < x < n0 - 1:
+                q = max(q, abs(float(vol[x - 1, j, k]) - 2.0 * v + float(vol[x + 1, j, k])))
+            if 0 < j < n1 - 1:
+                q = max(q, abs(float(vol[x, j - 1, k]) - 2.0 * v + float(vol[x, j + 1, k])))
+            if 0 < k < n2 - 1:
+                q = max(q, abs(float(vol[x, j, k - 1]) - 2.0 * v + float(vol[x, j, k + 1])))
+            q += 1e-12 * (abs(v) + abs(level))
+            out[j, k] = q if q == q else np.inf
+
+
+@njit(**_JIT)
+def _cubic_activity(vol, level, i, lo, hi, active, scratch, ring_layers):
+    """Turn agreeing cells active (2) where cubic values could cross ``level``.
+
+    A Catmull-Rom midpoint is the linear one minus (second differences at b and c)/16.
+    Applied separably, cubic values in a cell differ from the trilinear ones (which stay
+    within the cell's corner values) by at most (1.25^2 + 1.25 + 1) / 8 < 1/2 of the
+    largest |second difference| Q among the taps. So a cell whose corners all lie at
+    least Q/2 from ``level`` cannot be cut. ``scratch[0:4]`` keep the curvature of four
+    lattice layers (their indices in ``ring_layers``) as the layers advance.
+    """
     n0, n1, n2 = vol.shape
     a0, b0 = _window(i, n0, i < hi[0])
     ja, jb = max(lo[1] - 1, 0), min(hi[1] + 2, n1 - 1)
     ka, kb = max(lo[2] - 1, 0), min(hi[2] + 2, n2 - 1)
-    # min/max along axis 0 (scratch 0, 1), then axis 2 (scratch 2, 3), then axis 1
+    for x in range(a0, b0 + 1):
+        if ring_layers[x & 3] != x:
+            _curvature(vol, x, ja, jb, ka, kb, level, scratch[x & 3])
+            ring_layers[x & 3] = x
+    # largest curvature over the taps: along axis 0 (scratch 4), axis 2 (5), then axis 1
     for j in range(ja, jb + 1):
         for k in range(ka, kb + 1):
-            low = np.inf
-            high = -np.inf
-            for x in range(a0, b0 + 1):
-                v = float(vol[x, j, k])
-                if v != v:  # NaN taps make NaN (outside) values: decide nothing here
-                    low = -np.inf
-                    high = np.inf
-                    continue
-                low = min(low, v)
-                high = max(high, v)
-            scratch[0, j, k] = low
-            scratch[1, j, k] = high
+            q = scratch[a0 & 3, j, k]
+            for x in range(a0 + 1, b0 + 1):
+                q = max(q, scratch[x & 3, j, k])
+            scratch[4, j, k] = q
     for j in range(ja, jb + 1):
         for k in range(lo[2], hi[2] + 1):
             za, zb = _window(k, n2, k < hi[2])
-            low = scratch[0, j, za]
-            high = scratch[1, j, za]
+            q = scratch[4, j, za]
             for z in range(za + 1, zb + 1):
-                low = min(low, scratch[0, j, z])
-                high = max(high, scratch[1, j, z])
-            scratch[2, j, k] = low
-            scratch[3, j, k] = high
+                q = max(q, scratch[4, j, z])
+            scratch[5, j, k] = q
+    # the corners' smallest distance to the level: along axis 0 (scratch 6), then 2 and 1
+    top = i + 1 if i < hi[0] else i
+    for j in range(lo[1], hi[1] + 1):
+        for k in range(lo[2], hi[2] + 1):
+            scratch[6, j, k] = min(abs(float(vol[i, j, k]) - level),
+                                   abs(float(vol[top, j, k]) - level))
     for j in range(lo[1], hi[1] + 1):
         ya, yb = _window(j, n1, j < hi[1])
+        jn = j + 1 if j < hi[1] else j
         for k in range(lo[2], hi[2] + 1):
-            state = active[j - lo[1], k - lo[2]]
-            if state == 2:
+            if active[j - lo[1], k - lo[2]] == 2:
                 continue
-            low = scratch[2, ya, k]
-            high = scratch[3, ya, k]
+            q = scratch[5, ya, k]
             for y in range(ya + 1, yb + 1):
-                low = min(low, scratch[2, y, k])
-                high = max(high, scratch[3, y, k])
-            margin = 0.5 * (high - low) + 1e-12 * (abs(low) + abs(high))
-            if (state == 1 and not (low - margin >= level)) or (state == 0 and high + margin >= level):
+                q = max(q, scratch[5, y, k])
+            kn = k + 1 if k < hi[2] else k
+            gap = min(min(scratch[6, j, k], scratch[6, j, kn]),
+                      min(scratch[6, jn, k], scratch[6, jn, kn]))
+            if gap <= 0.5 * q:
                 active[j - lo[1], k - lo[2]] = 2
 
 
@@ -164,12 +192,14 @@ def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, s
     n0, n1, n2 = vol.shape
     active = np.empty((hi[1] - lo[1] + 1, hi[2] - lo[2] + 1), dtype=np.uint8)
     inside = np.empty((n1, n2), dtype=np.uint8)
-    scratch = np.empty((4, n1, n2))
+    scratch = np.empty((7, n1, n2))
+    ring_layers = np.full(4, -1, dtype=np.int64)
     cells = np.empty(active.size, dtype=np.int32)
     vals = np.empty(27)
     m2 = active.shape[1]
     for i in range(first, last):
-        n_active = layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch, cells)
+        n_active = layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch, ring_layers,
+                                  cells)
         n_vert = 0
         n_face = 0
         e0 = 1 if i < hi[0] else 0
@@ -199,7 +229,7 @@ def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, s
 
 @njit(**_JIT)
 def _vertex_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid, used,
-                  active, inside, scratch, cells, cell_map, cell_ids, first_id, write, vertices,
+                  active, inside, scratch, ring_layers, cells, cell_map, cell_ids, first_id, write, vertices,
                   edge_ids, affine, vals, point):
     """Number the cut edges owned by layer i; write their vertices if ``write``.
 
@@ -210,7 +240,8 @@ def _vertex_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid
     n0, n1, n2 = vol.shape
     n_slots = slot_points.shape[0]
     m2 = cell_map.shape[1]
-    n_active = layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch, cells)
+    n_active = layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch, ring_layers,
+                                  cells)
     local = 0
     e0 = 1 if i < hi[0] else 0
     for row in range(n_active):
@@ -324,7 +355,8 @@ def emit_layers(vol, level, aux, lo, hi, start, stop, slot_points, slot_zero, sl
     n_slots = slot_points.shape[0]
     active = np.empty((m1, m2), dtype=np.uint8)
     inside = np.empty((n1, n2), dtype=np.uint8)
-    scratch = np.empty((4, n1, n2))
+    scratch = np.empty((7, n1, n2))
+    ring_layers = np.full(4, -1, dtype=np.int64)
     cells = np.empty((2, m1 * m2), dtype=np.int32)
     n_cells = np.zeros(2, dtype=np.int64)
     cell_maps = np.empty((2, m1, m2), dtype=np.int32)
@@ -334,14 +366,14 @@ def emit_layers(vol, level, aux, lo, hi, start, stop, slot_points, slot_zero, sl
     quad = np.empty((4, 3))
     a = start & 1
     n_cells[a] = _vertex_layer(vol, level, aux, start, lo, hi, slot_points, slot_zero, slot_valid,
-                               used, active, inside, scratch, cells[a], cell_maps[a], cell_ids[a],
+                               used, active, inside, scratch, ring_layers, cells[a], cell_maps[a], cell_ids[a],
                                first_vertex[start - lo[0]], True, vertices, edge_ids, affine, vals,
                                point)
     for i in range(start, stop):
         a = i & 1
         b = 1 - a
         n_cells[b] = _vertex_layer(vol, level, aux, i + 1, lo, hi, slot_points, slot_zero,
-                                   slot_valid, used, active, inside, scratch, cells[b],
+                                   slot_valid, used, active, inside, scratch, ring_layers, cells[b],
                                    cell_maps[b], cell_ids[b], first_vertex[i + 1 - lo[0]],
                                    i + 1 < stop or i + 1 == hi[0], vertices, edge_ids, affine,
                                    vals, point)
