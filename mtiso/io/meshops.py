@@ -95,7 +95,7 @@ def smooth_taubin(surface, *, iterations):
     if int(iterations) < 1:
         raise ValueError(f"iterations must be at least 1, got {iterations}")
     if importlib.util.find_spec("scipy") is None:  # trimesh.smoothing needs scipy.sparse
-        raise UnavailableError("--smooth", "needs scipy: pip install scipy")
+        raise UnavailableError("--smooth", "needs scipy: pip install 'mtiso[decimate]' (or scipy)")
     import trimesh.smoothing
 
     mesh = surface.to_trimesh()
