@@ -96,9 +96,10 @@ def _extract_block(volume, level, scheme, aux, lo, hi, affine):
 
     counts = np.zeros((hi[0] - lo[0] + 1, 3), dtype=np.int64)
     owner_chunks = chunks[:-1] + [(chunks[-1][0], chunks[-1][1] + 1)]  # layer hi0 owns edges too
-    _run(owner_chunks, lambda a, b: march.count_layers(
+    cells = np.concatenate(_run(owner_chunks, lambda a, b: march.count_layers(
         volume, level, code, lo, hi, a, b, t.slot_points, t.slot_zero_axes, t.slot_valid,
-        t.tet_points, t.used_points, _KIND, counts))
+        t.tet_points, t.used_points, _KIND, counts)))
+    first_cell = np.concatenate(([0], np.cumsum(counts[:, 2])))
 
     first_vertex = np.concatenate(([0], np.cumsum(counts[:, 0])))
     first_face = np.concatenate(([0], np.cumsum(counts[:-1, 1])))
@@ -114,8 +115,8 @@ def _extract_block(volume, level, scheme, aux, lo, hi, affine):
         _run(chunks, lambda a, b: march.emit_layers(
             volume, level, code, lo, hi, a, b, t.slot_points, t.slot_zero_axes, t.slot_valid,
             t.tet_points, t.tet_cell_edge, t.edge_points, t.edge_owner, t.edge_slot,
-            t.used_points, _KIND, _CASE_EDGES, first_vertex, first_face, max_active, vertices,
-            edge_ids, faces, affine3, metric, flip))
+            t.used_points, _KIND, _CASE_EDGES, cells, first_cell, first_vertex, first_face,
+            max_active, vertices, edge_ids, faces, affine3, metric, flip))
     return vertices, faces, edge_ids
 
 
@@ -132,16 +133,14 @@ def _chunks(first, last, volume):
 
 
 def _run(chunks, work):
-    """Run ``work(start, stop)`` for every chunk, on threads when there are several."""
+    """``[work(start, stop) for each chunk]``, on threads when there are several chunks."""
     if len(chunks) == 1:
-        work(*chunks[0])
-        return
+        return [work(*chunks[0])]
     from concurrent.futures import ThreadPoolExecutor
     from numba import get_num_threads
 
     with ThreadPoolExecutor(max_workers=get_num_threads()) as pool:
-        for future in [pool.submit(work, a, b) for a, b in chunks]:
-            future.result()
+        return [future.result() for future in [pool.submit(work, a, b) for a, b in chunks]]
 
 
 def _check_volume(volume):

@@ -187,23 +187,33 @@ def _edge_point(u, v, fu, fv, level, out, base0, base1, base2):
 @njit(**_JIT)
 def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, slot_valid,
                  tet_points, used, tri_count, out):
-    """Fill ``out[i - lo0] = (cut owned edges, triangles, active cells)`` for owner layers
-    ``first <= i < last``."""
+    """Count owner layers ``first <= i < last``: ``out[i - lo0]`` = (cut owned edges,
+    triangles, active cells). Returns the active cells of all those layers, in order
+    (``(j - lo1) * m2 + (k - lo2)``, ``m2 = hi2 - lo2 + 1``), so ``emit_layers`` need
+    not look for them again."""
     n0, n1, n2 = vol.shape
     active = np.empty((hi[1] - lo[1] + 1, hi[2] - lo[2] + 1), dtype=np.uint8)
     inside = np.empty((n1, n2), dtype=np.uint8)
     scratch = np.empty((7, n1, n2))
     ring_layers = np.full(4, -1, dtype=np.int64)
-    cells = np.empty(active.size, dtype=np.int32)
+    layer_cells = np.empty(active.size, dtype=np.int32)
+    found = np.empty(max(16, 4 * active.shape[0]), dtype=np.int32)
+    n_found = 0
     vals = np.empty(27)
     m2 = active.shape[1]
     for i in range(first, last):
-        n_active = layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch, ring_layers,
-                                  cells)
+        n_active = layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch,
+                                  ring_layers, layer_cells)
+        if n_found + n_active > found.size:
+            grown = np.empty(max(2 * found.size, n_found + n_active), dtype=np.int32)
+            grown[:n_found] = found[:n_found]
+            found = grown
+        found[n_found:n_found + n_active] = layer_cells[:n_active]
+        n_found += n_active
         n_vert = 0
         n_face = 0
         e0 = 1 if i < hi[0] else 0
-        for cell in cells[:n_active]:
+        for cell in layer_cells[:n_active]:
             j = lo[1] + cell // m2
             k = lo[2] + cell % m2
             e1 = 1 if j < hi[1] else 0
@@ -225,26 +235,26 @@ def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, s
         out[i - lo[0], 0] = n_vert
         out[i - lo[0], 1] = n_face
         out[i - lo[0], 2] = n_active
+    return found[:n_found].copy()
 
 
 @njit(**_JIT)
 def _vertex_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid, used,
-                  active, inside, scratch, ring_layers, cells, cell_map, cell_ids, first_id, write, vertices,
-                  edge_ids, affine, vals, point):
-    """Number the cut edges owned by layer i; write their vertices if ``write``.
+                  cells, cell_map, cell_ids, cell_vals, first_id, write, vertices, edge_ids,
+                  affine, point):
+    """Number the cut edges owned by the active cells ``cells`` of layer i; write their
+    vertices if ``write``.
 
-    Lists the layer's active cells in ``cells`` (returns how many) and sets
-    ``cell_map[j - lo1, k - lo2]`` of each to its row in ``cell_ids``, which holds the
-    ids of its slots relative to ``first_id``. Only active cells own cut edges.
+    Sets ``cell_map[j - lo1, k - lo2]`` of each active cell to its row in ``cell_ids``
+    (ids of its slots relative to ``first_id``) and ``cell_vals`` (its point values).
+    Only active cells own cut edges, so rows of other cells are never asked for.
     """
     n0, n1, n2 = vol.shape
     n_slots = slot_points.shape[0]
     m2 = cell_map.shape[1]
-    n_active = layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch, ring_layers,
-                                  cells)
     local = 0
     e0 = 1 if i < hi[0] else 0
-    for row in range(n_active):
+    for row in range(cells.size):
         jl = cells[row] // m2
         kl = cells[row] % m2
         j = lo[1] + jl
@@ -252,6 +262,7 @@ def _vertex_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid
         e1 = 1 if j < hi[1] else 0
         e2 = 1 if k < hi[2] else 0
         cell_map[jl, kl] = row
+        vals = cell_vals[row]
         _fill_values(vol, i, j, k, e0, e1, e2, aux, used, vals)
         parity = (i + j + k) & 1
         virtual = (1 - e0) << 2 | (1 - e1) << 1 | (1 - e2)
@@ -271,7 +282,6 @@ def _vertex_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid
                                         + affine[r, 2] * point[2]) * 0.5 + affine[r, 3]
                 edge_ids[vid] = ((i * n1 + j) * n2 + k) * n_slots + s
             local += 1
-    return n_active
 
 
 @njit(inline="always")
@@ -292,19 +302,19 @@ def _put(faces, f, flip, a, b, c):
 
 @njit(**_JIT)
 def _cell_layer(vol, level, aux, i, lo, hi, tet_points, tet_cell_edge, edge_points, edge_owner,
-                edge_slot, used, kind, case_edges, cells, n_cells, map_lo, map_hi, ids_lo, ids_hi,
-                first_lo, first_hi, first_face, faces, metric, flip, vals, quad):
-    """Emit the triangles of cell layer i, whose active cells are ``cells[:n_cells]``
-    (owner layers i and i + 1 are numbered)."""
+                edge_slot, kind, case_edges, cells, cell_vals, map_lo, map_hi, ids_lo, ids_hi,
+                first_lo, first_hi, first_face, faces, metric, flip, quad):
+    """Emit the triangles of cell layer i from its active cells ``cells`` and their point
+    values ``cell_vals`` (owner layers i and i + 1 are numbered)."""
     f = first_face
     ring = np.empty(4, dtype=np.int64)
     m2 = map_lo.shape[1]
-    for cell in cells[:n_cells]:
-        j = lo[1] + cell // m2
-        k = lo[2] + cell % m2
+    for row in range(cells.size):
+        j = lo[1] + cells[row] // m2
+        k = lo[2] + cells[row] % m2
         if j == hi[1] or k == hi[2]:  # a virtual owner, not a cell
             continue
-        _fill_values(vol, i, j, k, 1, 1, 1, aux, used, vals)
+        vals = cell_vals[row]
         parity = (i + j + k) & 1
         for t in range(tet_points.shape[1]):
             mask = 0
@@ -345,40 +355,32 @@ def _cell_layer(vol, level, aux, i, lo, hi, tet_points, tet_cell_edge, edge_poin
 @njit(**_JIT)
 def emit_layers(vol, level, aux, lo, hi, start, stop, slot_points, slot_zero, slot_valid,
                 tet_points, tet_cell_edge, edge_points, edge_owner, edge_slot, used, kind,
-                case_edges, first_vertex, first_face, max_active, vertices, edge_ids, faces,
-                affine, metric, flip):
+                case_edges, cells, first_cell, first_vertex, first_face, max_active, vertices,
+                edge_ids, faces, affine, metric, flip):
     """Write the vertices owned by layers ``start..stop-1`` (and ``hi0`` if ``stop == hi0``)
-    and the faces of cell layers ``start..stop-1``, at the places ``count_layers`` gave."""
-    n0, n1, n2 = vol.shape
+    and the faces of cell layers ``start..stop-1``, at the places ``count_layers`` gave.
+    Layer i's active cells are ``cells[first_cell[i - lo0]:first_cell[i - lo0 + 1]]``."""
     m1 = hi[1] - lo[1] + 1
     m2 = hi[2] - lo[2] + 1
     n_slots = slot_points.shape[0]
-    active = np.empty((m1, m2), dtype=np.uint8)
-    inside = np.empty((n1, n2), dtype=np.uint8)
-    scratch = np.empty((7, n1, n2))
-    ring_layers = np.full(4, -1, dtype=np.int64)
-    cells = np.empty((2, m1 * m2), dtype=np.int32)
-    n_cells = np.zeros(2, dtype=np.int64)
+    rows = max(max_active, 1)
     cell_maps = np.empty((2, m1, m2), dtype=np.int32)
-    cell_ids = np.empty((2, max(max_active, 1), n_slots), dtype=np.int32)
-    vals = np.empty(27)
+    cell_ids = np.empty((2, rows, n_slots), dtype=np.int32)
+    cell_vals = np.empty((2, rows, 27))
     point = np.empty(3)
     quad = np.empty((4, 3))
-    a = start & 1
-    n_cells[a] = _vertex_layer(vol, level, aux, start, lo, hi, slot_points, slot_zero, slot_valid,
-                               used, active, inside, scratch, ring_layers, cells[a], cell_maps[a], cell_ids[a],
-                               first_vertex[start - lo[0]], True, vertices, edge_ids, affine, vals,
-                               point)
-    for i in range(start, stop):
-        a = i & 1
-        b = 1 - a
-        n_cells[b] = _vertex_layer(vol, level, aux, i + 1, lo, hi, slot_points, slot_zero,
-                                   slot_valid, used, active, inside, scratch, ring_layers, cells[b],
-                                   cell_maps[b], cell_ids[b], first_vertex[i + 1 - lo[0]],
-                                   i + 1 < stop or i + 1 == hi[0], vertices, edge_ids, affine,
-                                   vals, point)
-        _cell_layer(vol, level, aux, i, lo, hi, tet_points, tet_cell_edge, edge_points,
-                    edge_owner, edge_slot, used, kind, case_edges, cells[a], n_cells[a],
-                    cell_maps[a], cell_maps[b], cell_ids[a], cell_ids[b], first_vertex[i - lo[0]],
-                    first_vertex[i + 1 - lo[0]], first_face[i - lo[0]], faces, metric, flip, vals,
-                    quad)
+    for i in range(start, stop + 1):
+        b = i & 1
+        layer = i - lo[0]
+        _vertex_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid, used,
+                      cells[first_cell[layer]:first_cell[layer + 1]], cell_maps[b], cell_ids[b],
+                      cell_vals[b], first_vertex[layer], i < stop or i == hi[0], vertices,
+                      edge_ids, affine, point)
+        if i == start:
+            continue
+        a = 1 - b  # cell layer i - 1 emits, with owner layers i - 1 and i numbered
+        _cell_layer(vol, level, aux, i - 1, lo, hi, tet_points, tet_cell_edge, edge_points,
+                    edge_owner, edge_slot, kind, case_edges,
+                    cells[first_cell[layer - 1]:first_cell[layer]], cell_vals[a], cell_maps[a],
+                    cell_maps[b], cell_ids[a], cell_ids[b], first_vertex[layer - 1],
+                    first_vertex[layer], first_face[layer - 1], faces, metric, flip, quad)
