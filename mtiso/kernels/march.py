@@ -42,32 +42,46 @@ def layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch, ring_lay
     all on one side: linear aux values are means of means of corners and never leave
     their range, even rounded. With cubic aux a cell whose corners agree is still
     active when its taps could overshoot (see ``_cubic_activity``). ``inside`` is a
-    (n1, n2) uint8 work array; ``scratch`` (7, n1, n2) float64 and ``ring_layers`` (4,)
+    (n1 + 1, max(n1, n2)) uint8 work array; ``scratch`` (7, n1, n2) float64 and ``ring_layers`` (4,)
     int64 (initially -1) carry cubic curvature from layer to layer.
     """
+    lo1, hi1, lo2, hi2 = lo[1], hi[1], lo[2], hi[2]
     top = i + 1 if i < hi[0] else i  # a virtual layer counts its one lattice layer twice
-    for j in range(lo[1], hi[1] + 1):
-        for k in range(lo[2], hi[2] + 1):
-            inside[j, k] = (vol[i, j, k] >= level) + (vol[top, j, k] >= level)
-    # corners inside, virtual axes repeating the face: 0 or 8 means all agree
-    for j in range(lo[1], hi[1] + 1):
-        a = inside[j]
-        b = inside[j + 1] if j < hi[1] else a
-        row = active[j - lo[1]]
-        for k in range(lo[2], hi[2]):
+    for j in range(lo1, hi1 + 1):
+        below = vol[i, j]
+        above = vol[top, j]
+        row = inside[j]
+        for k in range(lo2, hi2 + 1):
+            row[k] = (below[k] >= level) + (above[k] >= level)
+    # corners inside, virtual axes repeating the face: neither 0 nor 8 means mixed
+    # (zero-based loops over slices, and the row flag in a loop of its own: they vectorize)
+    m2 = hi2 - lo2
+    mixed_rows = inside[inside.shape[0] - 1]  # the extra last row flags rows with mixed cells
+    for j in range(lo1, hi1 + 1):
+        a = inside[j, lo2:hi2 + 1]
+        b = inside[j + 1, lo2:hi2 + 1] if j < hi1 else a
+        row = active[j - lo1]
+        for k in range(m2):
             n_in = a[k] + a[k + 1] + b[k] + b[k + 1]
-            row[k - lo[2]] = 2 * ((n_in != 0) & (n_in != 8)) + (n_in == 8)  # 0 out, 1 in, 2 mixed
-        n_in = 2 * (a[hi[2]] + b[hi[2]])
-        row[hi[2] - lo[2]] = 2 * ((n_in != 0) & (n_in != 8)) + (n_in == 8)
+            row[k] = (n_in != 0) & (n_in != 8)
+        n_in = a[m2] + b[m2]  # the virtual column: the 4 corners of its face
+        row[m2] = (n_in != 0) & (n_in != 4)
+        n_mixed = 0
+        for k in range(m2 + 1):
+            n_mixed += row[k]
+        mixed_rows[j - lo1] = n_mixed > 0
     if aux == CUBIC:
         _cubic_activity(vol, level, i, lo, hi, active, scratch, ring_layers)
+        mixed_rows[: active.shape[0]] = 1
     n = 0
-    m2 = active.shape[1]
+    width = active.shape[1]
     for j in range(active.shape[0]):
+        if mixed_rows[j] == 0:
+            continue
         row = active[j]
-        for k in range(m2):
-            if row[k] == 2:
-                cells[n] = j * m2 + k
+        for k in range(width):
+            if row[k]:
+                cells[n] = j * width + k
                 n += 1
     return n
 
@@ -94,7 +108,7 @@ def _curvature(vol, x, ja, jb, ka, kb, level, out):
 
 @njit(**_JIT)
 def _cubic_activity(vol, level, i, lo, hi, active, scratch, ring_layers):
-    """Turn agreeing cells active (2) where cubic values could cross ``level``.
+    """Turn agreeing cells active where cubic values could cross ``level``.
 
     A Catmull-Rom midpoint is the linear one minus (second differences at b and c)/16.
     Applied separably, cubic values in a cell differ from the trilinear ones (which stay
@@ -135,7 +149,7 @@ def _cubic_activity(vol, level, i, lo, hi, active, scratch, ring_layers):
         ya, yb = _window(j, n1, j < hi[1])
         jn = j + 1 if j < hi[1] else j
         for k in range(lo[2], hi[2] + 1):
-            if active[j - lo[1], k - lo[2]] == 2:
+            if active[j - lo[1], k - lo[2]]:
                 continue
             q = scratch[5, ya, k]
             for y in range(ya + 1, yb + 1):
@@ -144,7 +158,7 @@ def _cubic_activity(vol, level, i, lo, hi, active, scratch, ring_layers):
             gap = min(min(scratch[6, j, k], scratch[6, j, kn]),
                       min(scratch[6, jn, k], scratch[6, jn, kn]))
             if gap <= 0.5 * q:
-                active[j - lo[1], k - lo[2]] = 2
+                active[j - lo[1], k - lo[2]] = 1
 
 
 @njit(**_JIT)
@@ -193,7 +207,7 @@ def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, s
     not look for them again."""
     n0, n1, n2 = vol.shape
     active = np.empty((hi[1] - lo[1] + 1, hi[2] - lo[2] + 1), dtype=np.uint8)
-    inside = np.empty((n1, n2), dtype=np.uint8)
+    inside = np.empty((n1 + 1, max(n1, n2)), dtype=np.uint8)
     scratch = np.empty((7, n1, n2))
     ring_layers = np.full(4, -1, dtype=np.int64)
     layer_cells = np.empty(active.size, dtype=np.int32)
