@@ -163,6 +163,10 @@ def _cubic_activity(vol, level, i, lo, hi, active, scratch, ring_layers):
 
 @njit(**_JIT)
 def _fill_values(vol, i, j, k, e0, e1, e2, aux, used, vals):
+    """Values of the used points of owner cell (i, j, k); ``e*`` = 0 on a virtual axis."""
+    if aux != CUBIC and e0 and e1 and e2 and used.size > 8:
+        _fill_linear(vol, i, j, k, vals)
+        return
     for u in used:
         p0 = u // 9
         p1 = (u // 3) % 3
@@ -173,6 +177,33 @@ def _fill_values(vol, i, j, k, e0, e1, e2, aux, used, vals):
             vals[u] = point_value(vol, 2 * i + p0, 2 * j + p1, 2 * k + p2, aux)
         else:
             vals[u] = vol[i + (p0 >> 1), j + (p1 >> 1), k + (p2 >> 1)]
+
+
+@njit(inline="always")
+def _mean(vals, u, step):
+    vals[u] = (vals[u - step] + vals[u + step]) * 0.5
+
+
+@njit(**_JIT)
+def _fill_linear(vol, i, j, k, vals):
+    """All 27 linear values of a real cell, each from two already computed neighbours.
+
+    ``point_value`` averages along axis 2 first, then 1, then 0; building midpoints in
+    that same order (axis-2 midpoints of corners, then axis-1 midpoints of those, then
+    axis-0) repeats its arithmetic exactly, so the bits agree with every neighbour.
+    """
+    for x in range(2):
+        for y in range(2):
+            for z in range(2):
+                vals[18 * x + 6 * y + 2 * z] = vol[i + x, j + y, k + z]
+    for p0 in (0, 2):
+        for p1 in (0, 2):
+            _mean(vals, 9 * p0 + 3 * p1 + 1, 1)  # odd along axis 2
+        for p2 in (0, 1, 2):
+            _mean(vals, 9 * p0 + 3 + p2, 3)  # odd along axis 1 (then maybe 2)
+    for p1 in (0, 1, 2):
+        for p2 in (0, 1, 2):
+            _mean(vals, 9 + 3 * p1 + p2, 9)  # odd along axis 0 (then maybe 1, 2)
 
 
 @njit(inline="always")
