@@ -96,7 +96,13 @@ def compare(name, v, level, repeat):
 
 
 MEMORY_SCRIPT = textwrap.dedent("""
-    import resource, sys, numpy as np, mtiso
+    import sys, numpy as np, mtiso
+
+    def peak_rss():  # VmHWM: unlike ru_maxrss it does not inherit the parent's peak
+        for line in open("/proc/self/status"):
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) * 1024
+
     n = int(sys.argv[1])
     x = np.arange(n, dtype=np.float32) - n / 2
     v = np.empty((n, n, n), dtype=np.int16)
@@ -104,9 +110,9 @@ MEMORY_SCRIPT = textwrap.dedent("""
         d = np.sqrt(x[i] ** 2 + x[:, None] ** 2 + x[None, :] ** 2)
         v[i] = (1000 * np.cos(d / 9.0)).astype(np.int16)
     mtiso.extract(v[:8, :8, :8], 0.5)
-    base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    base = peak_rss()
     s = mtiso.extract(v, 0.5, scheme=sys.argv[2])
-    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+    peak = peak_rss()
     mesh = s.vertices.nbytes + s.faces.nbytes + s.edge_ids.nbytes
     print(v.nbytes, mesh, base, peak, len(s.faces))
 """)
