@@ -1,6 +1,6 @@
 """mtiso: isosurfaces of volumes by marching tetrahedra, with error estimates.
 
-Public API: :func:`extract`, :func:`load`, :class:`Volume`, :class:`Surface`,
+Public API: :func:`extract`, :func:`measure`, :func:`load`, :class:`Volume`, :class:`Surface`,
 :data:`SCHEMES`.
 """
 
@@ -9,7 +9,7 @@ __version__ = "0.1.0"
 from mtiso.surface import Surface  # noqa: E402
 from mtiso.volume import Volume  # noqa: E402
 from mtiso.schemes import SCHEMES  # noqa: E402
-from mtiso.extract import extract  # noqa: E402
+from mtiso.extract import Measures, extract, measure  # noqa: E402
 
 
 def load(path, **options):
@@ -22,4 +22,4 @@ def load(path, **options):
     return _load(path, **options)
 
 
-__all__ = ["extract", "load", "Volume", "Surface", "SCHEMES", "__version__"]
+__all__ = ["extract", "measure", "Measures", "load", "Volume", "Surface", "SCHEMES", "__version__"]

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import numbers
 import warnings
+from typing import NamedTuple
 
 import numpy as np
 
@@ -76,6 +77,52 @@ def extract(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
         warnings.warn(_empty_message(volume, level), UserWarning, stacklevel=2)
     return Surface(vertices=vertices, faces=faces, level=level, scheme=name, aux=aux,
                    affine=affine, closed=bool(close), edge_ids=edge_ids)
+
+
+class Measures(NamedTuple):
+    """What :func:`measure` returns: the surface's enclosed volume, area and triangle count."""
+
+    volume: float
+    area: float
+    faces: int
+
+
+def measure(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0), affine=None,
+            close=False) -> Measures:
+    """Volume and area of the isosurface :func:`extract` would give, without building it.
+
+    Takes the same arguments as :func:`extract` and walks the same triangles, but keeps
+    only their sums, so it needs no memory for the mesh and runs several times faster:
+    for studies and calibrations that need the numbers, not the mesh. Equal to
+    ``extract(...).volume`` and ``.area`` up to rounding.
+
+    Returns
+    -------
+    Measures
+        ``(volume, area, faces)`` in world units; ``volume`` is the signed enclosed
+        volume (meaningful for a closed surface), ``faces`` the number of triangles.
+    """
+    from mtiso.kernels import march
+
+    volume = _check_volume(volume)
+    level = _check_level(level)
+    name = canonical_scheme(scheme)
+    if aux not in AUX:
+        raise ValueError(f"unknown aux {aux!r}; choose one of {', '.join(AUX)}")
+    affine = _check_affine(affine) if affine is not None else _spacing_affine(spacing)
+    if close:
+        volume = _pad_with_background(volume, level)
+    t = scheme_tables(name)
+    lo = np.zeros(3, dtype=np.int64)
+    hi = np.array(volume.shape, dtype=np.int64) - 1
+    sums = np.zeros((hi[0], 3))
+    linear = np.ascontiguousarray(affine[:3, :3])
+    _run(_chunks(0, int(hi[0]), volume), lambda a, b: march.measure_layers(
+        volume, level, _AUX_CODE[aux], lo, hi, a, b, t.tet_points, t.tet_cell_edge,
+        t.edge_points, t.used_points, _KIND, _CASE_EDGES, linear, sums))
+    six_volume, twice_area, faces = sums.sum(axis=0)
+    sign = -1.0 if np.linalg.det(linear) < 0 else 1.0
+    return Measures(volume=sign * six_volume / 6.0, area=twice_area / 2.0, faces=int(faces))
 
 
 def _extract_block(volume, level, scheme, aux, lo, hi, affine):

@@ -429,3 +429,87 @@ def emit_layers(vol, level, aux, lo, hi, start, stop, slot_points, slot_zero, sl
                     cells[first_cell[layer - 1]:first_cell[layer]], cell_vals[a], cell_maps[a],
                     cell_maps[b], cell_ids[a], cell_ids[b], first_vertex[layer - 1],
                     first_vertex[layer], first_face[layer - 1], faces, metric, flip, quad)
+
+
+@njit(inline="always")
+def _world(affine, p, out):
+    """World position of doubled-lattice point ``p``, relative to the affine's origin."""
+    for r in range(3):
+        out[r] = (affine[r, 0] * p[0] + affine[r, 1] * p[1] + affine[r, 2] * p[2]) * 0.5
+
+
+@njit(inline="always")
+def _length2(p, q):
+    return (p[0] - q[0]) ** 2 + (p[1] - q[1]) ** 2 + (p[2] - q[2]) ** 2
+
+
+@njit(inline="always")
+def _accumulate(a, b, c, sums):
+    """Add triangle (a, b, c)'s 6 x signed volume (about the origin) and 2 x area."""
+    n0 = (b[1] - a[1]) * (c[2] - a[2]) - (b[2] - a[2]) * (c[1] - a[1])
+    n1 = (b[2] - a[2]) * (c[0] - a[0]) - (b[0] - a[0]) * (c[2] - a[2])
+    n2 = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0])
+    sums[0] += a[0] * n0 + a[1] * n1 + a[2] * n2
+    sums[1] += np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+    sums[2] += 1.0
+
+
+@njit(**_JIT)
+def measure_layers(vol, level, aux, lo, hi, first, last, tet_points, tet_cell_edge, edge_points,
+                   used, kind, case_edges, affine, out):
+    """Volume and area of the surface of cell layers ``first..last-1`` without building it.
+
+    ``out[i - lo0]`` = (6 x signed volume, 2 x area, triangles), in the world units of
+    the 3x3 ``affine`` about the centre of cell (lo0, lo1, lo2). The triangles are those
+    ``emit_layers`` would write, so the sums are the mesh's up to rounding (a quad whose
+    diagonals tie within rounding may be split the other way: its area differs by an ulp).
+    """
+    n0, n1, n2 = vol.shape
+    active = np.empty((hi[1] - lo[1] + 1, hi[2] - lo[2] + 1), dtype=np.uint8)
+    inside = np.empty((n1 + 1, max(n1, n2)), dtype=np.uint8)
+    scratch = np.empty((7, n1, n2))
+    ring_layers = np.full(4, -1, dtype=np.int64)
+    cells = np.empty(active.size, dtype=np.int32)
+    vals = np.empty(27)
+    point = np.empty(3)
+    quad = np.empty((4, 3))
+    sums = np.zeros(3)
+    m2 = active.shape[1]
+    for i in range(first, last):
+        n_active = layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch,
+                                  ring_layers, cells)
+        sums[:] = 0.0
+        for cell in cells[:n_active]:
+            j = lo[1] + cell // m2
+            k = lo[2] + cell % m2
+            if j == hi[1] or k == hi[2]:
+                continue
+            _fill_values(vol, i, j, k, 1, 1, 1, aux, used, vals)
+            parity = (i + j + k) & 1
+            for t in range(tet_points.shape[1]):
+                mask = 0
+                for c in range(4):
+                    if vals[tet_points[parity, t, c]] >= level:
+                        mask |= 1 << c
+                if kind[mask] == 0:
+                    continue
+                n_ring = kind[mask] + 2
+                for q in range(n_ring):
+                    edge = tet_cell_edge[parity, t, case_edges[mask, q]]
+                    u = edge_points[parity, edge, 0]
+                    v = edge_points[parity, edge, 1]
+                    _edge_point(u, v, vals[u], vals[v], level, point,
+                                2 * (i - lo[0]) - 1, 2 * (j - lo[1]) - 1, 2 * (k - lo[2]) - 1)
+                    _world(affine, point, quad[q])
+                if n_ring == 3:
+                    _accumulate(quad[0], quad[1], quad[2], sums)
+                elif _length2(quad[0], quad[2]) <= _length2(quad[1], quad[3]):
+                    _accumulate(quad[0], quad[1], quad[2], sums)
+                    _accumulate(quad[0], quad[2], quad[3], sums)
+                else:
+                    _accumulate(quad[0], quad[1], quad[3], sums)
+                    _accumulate(quad[1], quad[2], quad[3], sums)
+        out[i - lo[0], 0] = sums[0]
+        out[i - lo[0], 1] = sums[1]
+        out[i - lo[0], 2] = sums[2]
+
