@@ -16,7 +16,7 @@ from mtiso.surface import Surface
 KERNEL_DTYPES = (np.uint8, np.int16, np.uint16, np.int32, np.float32, np.float64)
 # other numeric dtypes are converted (a copy) to the nearest kernel dtype that holds them
 _WIDEN = {np.dtype(np.bool_): np.uint8, np.dtype(np.int8): np.int16, np.dtype(np.float16): np.float32}
-_KIND, _CASE_EDGES = marching_table()
+_KIND = marching_table()[0]  # triangles per inside-mask of a tet: 0, 1 or 2
 _AUX_CODE = {"linear": 0, "cubic": 1}
 
 
@@ -118,8 +118,9 @@ def measure(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
     sums = np.zeros((hi[0], 3))
     linear = np.ascontiguousarray(affine[:3, :3])
     _run(_chunks(0, int(hi[0]), volume), lambda a, b: march.measure_layers(
-        volume, level, _AUX_CODE[aux], lo, hi, a, b, t.tet_points, t.tet_cell_edge,
-        t.edge_points, t.used_points, _KIND, _CASE_EDGES, linear, sums))
+        volume, level, _AUX_CODE[aux], lo, hi, a, b, t.tet_points, t.ring_edges,
+        t.edge_points, t.used_points, _KIND, linear, np.ascontiguousarray(linear.T @ linear),
+        sums))
     six_volume, twice_area, faces = sums.sum(axis=0)
     sign = -1.0 if np.linalg.det(linear) < 0 else 1.0
     return Measures(volume=sign * six_volume / 6.0, area=twice_area / 2.0, faces=int(faces))
@@ -161,9 +162,9 @@ def _extract_block(volume, level, scheme, aux, lo, hi, affine):
         max_active = int(counts[:, 2].max())
         _run(chunks, lambda a, b: march.emit_layers(
             volume, level, code, lo, hi, a, b, t.slot_points, t.slot_zero_axes, t.slot_valid,
-            t.tet_points, t.tet_cell_edge, t.edge_points, t.edge_owner, t.edge_slot,
-            t.used_points, _KIND, _CASE_EDGES, cells, first_cell, first_vertex, first_face,
-            max_active, vertices, edge_ids, faces, affine3, metric, flip))
+            t.tet_points, t.ring_edges, t.edge_points, t.edge_owner, t.edge_slot,
+            t.used_points, _KIND, cells, first_cell, first_vertex, first_face, max_active,
+            vertices, edge_ids, faces, affine3, metric, flip))
     return vertices, faces, edge_ids
 
 

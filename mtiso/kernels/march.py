@@ -346,62 +346,103 @@ def _put(faces, f, flip, a, b, c):
 
 
 @njit(**_JIT)
-def _cell_layer(vol, level, aux, i, lo, hi, tet_points, tet_cell_edge, edge_points, edge_owner,
-                edge_slot, kind, case_edges, cells, cell_vals, map_lo, map_hi, ids_lo, ids_hi,
-                first_lo, first_hi, first_face, faces, metric, flip, quad):
+def _cell_triangles(vals, level, parity, used, tet_points, ring_edges, kind, edge_points, metric,
+                    positions, known, tris):
+    """The triangles of one cell, as triples of cell-edge numbers in ``tris``; returns how many.
+
+    Quads are split along their shorter diagonal in the ``metric``; the crossings this
+    needs go to ``positions[edge]`` (doubled local coordinates), computed once per cell
+    edge: ``known[edge]`` is set when they are (the caller clears it per cell).
+    """
+    bits = 0
+    for u in used:
+        if vals[u] >= level:
+            bits |= 1 << u
+    n = 0
+    for t in range(tet_points.shape[1]):
+        corners = tet_points[parity, t]
+        mask = ((bits >> corners[0]) & 1 | ((bits >> corners[1]) & 1) << 1
+                | ((bits >> corners[2]) & 1) << 2 | ((bits >> corners[3]) & 1) << 3)
+        if kind[mask] == 0:
+            continue
+        ring = ring_edges[parity, t, mask]
+        if kind[mask] == 1:
+            tris[n, 0] = ring[0]
+            tris[n, 1] = ring[1]
+            tris[n, 2] = ring[2]
+            n += 1
+            continue
+        for q in range(4):
+            edge = ring[q]
+            if not known[edge]:
+                u = edge_points[parity, edge, 0]
+                v = edge_points[parity, edge, 1]
+                _edge_point(u, v, vals[u], vals[v], level, positions[edge], 0, 0, 0)
+                known[edge] = True
+        if _dist2(positions[ring[0]], positions[ring[2]], metric) <= _dist2(
+                positions[ring[1]], positions[ring[3]], metric):
+            a0, a1, a2, b0, b1, b2 = 0, 1, 2, 0, 2, 3
+        else:
+            a0, a1, a2, b0, b1, b2 = 0, 1, 3, 1, 2, 3
+        tris[n, 0] = ring[a0]
+        tris[n, 1] = ring[a1]
+        tris[n, 2] = ring[a2]
+        tris[n + 1, 0] = ring[b0]
+        tris[n + 1, 1] = ring[b1]
+        tris[n + 1, 2] = ring[b2]
+        n += 2
+    return n
+
+
+@njit(**_JIT)
+def _cell_layer(lo, hi, i, level, used, tet_points, ring_edges, kind, edge_points, edge_owner,
+                edge_slot, cells, cell_vals, map_lo, map_hi, ids_lo, ids_hi, first_lo, first_hi,
+                first_face, faces, metric, flip, work):
     """Emit the triangles of cell layer i from its active cells ``cells`` and their point
     values ``cell_vals`` (owner layers i and i + 1 are numbered)."""
+    positions, known, tris, edge_id = work
     f = first_face
-    ring = np.empty(4, dtype=np.int64)
     m2 = map_lo.shape[1]
     for row in range(cells.size):
         j = lo[1] + cells[row] // m2
         k = lo[2] + cells[row] % m2
         if j == hi[1] or k == hi[2]:  # a virtual owner, not a cell
             continue
-        vals = cell_vals[row]
         parity = (i + j + k) & 1
-        for t in range(tet_points.shape[1]):
-            mask = 0
-            for c in range(4):
-                if vals[tet_points[parity, t, c]] >= level:
-                    mask |= 1 << c
-            if kind[mask] == 0:
-                continue
-            n_ring = kind[mask] + 2
-            for q in range(n_ring):
-                edge = tet_cell_edge[parity, t, case_edges[mask, q]]
-                owner = edge_owner[parity, edge]
-                jj = j - lo[1] + (owner >> 1 & 1)
-                kk = k - lo[2] + (owner & 1)
-                slot = edge_slot[parity, edge]
-                if owner >> 2:
-                    ring[q] = first_hi + ids_hi[map_hi[jj, kk], slot]
-                else:
-                    ring[q] = first_lo + ids_lo[map_lo[jj, kk], slot]
-                if n_ring == 4:
-                    u = edge_points[parity, edge, 0]
-                    v = edge_points[parity, edge, 1]
-                    _edge_point(u, v, vals[u], vals[v], level, quad[q], 0, 0, 0)
-            if n_ring == 3:
-                _put(faces, f, flip, ring[0], ring[1], ring[2])
-                f += 1
-            elif _dist2(quad[0], quad[2], metric) <= _dist2(quad[1], quad[3], metric):
-                # a planar quad, split along its shorter diagonal (in the world metric)
-                _put(faces, f, flip, ring[0], ring[1], ring[2])
-                _put(faces, f + 1, flip, ring[0], ring[2], ring[3])
-                f += 2
-            else:
-                _put(faces, f, flip, ring[0], ring[1], ring[3])
-                _put(faces, f + 1, flip, ring[1], ring[2], ring[3])
-                f += 2
+        known[:] = False
+        n = _cell_triangles(cell_vals[row], level, parity, used, tet_points, ring_edges, kind,
+                            edge_points, metric, positions, known, tris)
+        edge_id[:] = -1
+        for r in range(n):
+            for c in range(3):
+                edge = tris[r, c]
+                if edge_id[edge] < 0:
+                    owner = edge_owner[parity, edge]
+                    jj = j - lo[1] + (owner >> 1 & 1)
+                    kk = k - lo[2] + (owner & 1)
+                    slot = edge_slot[parity, edge]
+                    if owner >> 2:
+                        edge_id[edge] = first_hi + ids_hi[map_hi[jj, kk], slot]
+                    else:
+                        edge_id[edge] = first_lo + ids_lo[map_lo[jj, kk], slot]
+            faces[f, 0] = edge_id[tris[r, 0]]
+            faces[f, 1 + flip] = edge_id[tris[r, 1]]
+            faces[f, 2 - flip] = edge_id[tris[r, 2]]
+            f += 1
+
+
+@njit(**_JIT)
+def _work_buffers(n_edges, n_tets):
+    """Per-cell scratch of ``_cell_triangles``: positions, known, triangles, vertex ids."""
+    return (np.empty((n_edges, 3)), np.zeros(n_edges, dtype=np.bool_),
+            np.empty((2 * n_tets, 3), dtype=np.int64), np.empty(n_edges, dtype=np.int64))
 
 
 @njit(**_JIT)
 def emit_layers(vol, level, aux, lo, hi, start, stop, slot_points, slot_zero, slot_valid,
-                tet_points, tet_cell_edge, edge_points, edge_owner, edge_slot, used, kind,
-                case_edges, cells, first_cell, first_vertex, first_face, max_active, vertices,
-                edge_ids, faces, affine, metric, flip):
+                tet_points, ring_edges, edge_points, edge_owner, edge_slot, used, kind, cells,
+                first_cell, first_vertex, first_face, max_active, vertices, edge_ids, faces,
+                affine, metric, flip):
     """Write the vertices owned by layers ``start..stop-1`` (and ``hi0`` if ``stop == hi0``)
     and the faces of cell layers ``start..stop-1``, at the places ``count_layers`` gave.
     Layer i's active cells are ``cells[first_cell[i - lo0]:first_cell[i - lo0 + 1]]``."""
@@ -413,7 +454,7 @@ def emit_layers(vol, level, aux, lo, hi, start, stop, slot_points, slot_zero, sl
     cell_ids = np.empty((2, rows, n_slots), dtype=np.int32)
     cell_vals = np.empty((2, rows, 27))
     point = np.empty(3)
-    quad = np.empty((4, 3))
+    work = _work_buffers(edge_points.shape[1], tet_points.shape[1])
     for i in range(start, stop + 1):
         b = i & 1
         layer = i - lo[0]
@@ -424,11 +465,11 @@ def emit_layers(vol, level, aux, lo, hi, start, stop, slot_points, slot_zero, sl
         if i == start:
             continue
         a = 1 - b  # cell layer i - 1 emits, with owner layers i - 1 and i numbered
-        _cell_layer(vol, level, aux, i - 1, lo, hi, tet_points, tet_cell_edge, edge_points,
-                    edge_owner, edge_slot, kind, case_edges,
-                    cells[first_cell[layer - 1]:first_cell[layer]], cell_vals[a], cell_maps[a],
-                    cell_maps[b], cell_ids[a], cell_ids[b], first_vertex[layer - 1],
-                    first_vertex[layer], first_face[layer - 1], faces, metric, flip, quad)
+        _cell_layer(lo, hi, i - 1, level, used, tet_points, ring_edges, kind, edge_points,
+                    edge_owner, edge_slot, cells[first_cell[layer - 1]:first_cell[layer]],
+                    cell_vals[a], cell_maps[a], cell_maps[b], cell_ids[a], cell_ids[b],
+                    first_vertex[layer - 1], first_vertex[layer], first_face[layer - 1], faces,
+                    metric, flip, work)
 
 
 @njit(inline="always")
@@ -455,14 +496,13 @@ def _accumulate(a, b, c, sums):
 
 
 @njit(**_JIT)
-def measure_layers(vol, level, aux, lo, hi, first, last, tet_points, tet_cell_edge, edge_points,
-                   used, kind, case_edges, affine, out):
+def measure_layers(vol, level, aux, lo, hi, first, last, tet_points, ring_edges, edge_points,
+                   used, kind, affine, metric, out):
     """Volume and area of the surface of cell layers ``first..last-1`` without building it.
 
     ``out[i - lo0]`` = (6 x signed volume, 2 x area, triangles), in the world units of
-    the 3x3 ``affine`` about the centre of cell (lo0, lo1, lo2). The triangles are those
-    ``emit_layers`` would write, so the sums are the mesh's up to rounding (a quad whose
-    diagonals tie within rounding may be split the other way: its area differs by an ulp).
+    the 3x3 ``affine`` (``metric`` = its Gram matrix), about the centre of cell
+    (lo0, lo1, lo2). The triangles are exactly those ``emit_layers`` writes.
     """
     n0, n1, n2 = vol.shape
     active = np.empty((hi[1] - lo[1] + 1, hi[2] - lo[2] + 1), dtype=np.uint8)
@@ -471,8 +511,9 @@ def measure_layers(vol, level, aux, lo, hi, first, last, tet_points, tet_cell_ed
     ring_layers = np.full(4, -1, dtype=np.int64)
     cells = np.empty(active.size, dtype=np.int32)
     vals = np.empty(27)
+    positions, known, tris, _ = _work_buffers(edge_points.shape[1], tet_points.shape[1])
+    world = np.empty((edge_points.shape[1], 3))
     point = np.empty(3)
-    quad = np.empty((4, 3))
     sums = np.zeros(3)
     m2 = active.shape[1]
     for i in range(first, last):
@@ -486,30 +527,26 @@ def measure_layers(vol, level, aux, lo, hi, first, last, tet_points, tet_cell_ed
                 continue
             _fill_values(vol, i, j, k, 1, 1, 1, aux, used, vals)
             parity = (i + j + k) & 1
-            for t in range(tet_points.shape[1]):
-                mask = 0
-                for c in range(4):
-                    if vals[tet_points[parity, t, c]] >= level:
-                        mask |= 1 << c
-                if kind[mask] == 0:
-                    continue
-                n_ring = kind[mask] + 2
-                for q in range(n_ring):
-                    edge = tet_cell_edge[parity, t, case_edges[mask, q]]
-                    u = edge_points[parity, edge, 0]
-                    v = edge_points[parity, edge, 1]
-                    _edge_point(u, v, vals[u], vals[v], level, point,
-                                2 * (i - lo[0]) - 1, 2 * (j - lo[1]) - 1, 2 * (k - lo[2]) - 1)
-                    _world(affine, point, quad[q])
-                if n_ring == 3:
-                    _accumulate(quad[0], quad[1], quad[2], sums)
-                elif _length2(quad[0], quad[2]) <= _length2(quad[1], quad[3]):
-                    _accumulate(quad[0], quad[1], quad[2], sums)
-                    _accumulate(quad[0], quad[2], quad[3], sums)
-                else:
-                    _accumulate(quad[0], quad[1], quad[3], sums)
-                    _accumulate(quad[1], quad[2], quad[3], sums)
+            known[:] = False
+            n = _cell_triangles(vals, level, parity, used, tet_points, ring_edges, kind,
+                                edge_points, metric, positions, known, tris)
+            for r in range(n):  # the crossings the quads did not need yet
+                for c in range(3):
+                    edge = tris[r, c]
+                    if not known[edge]:
+                        u = edge_points[parity, edge, 0]
+                        v = edge_points[parity, edge, 1]
+                        _edge_point(u, v, vals[u], vals[v], level, positions[edge], 0, 0, 0)
+                        known[edge] = True
+            for r in range(n):  # world positions, about the centre of the first cell
+                for c in range(3):
+                    edge = tris[r, c]
+                    p = positions[edge]
+                    point[0] = p[0] + 2 * (i - lo[0]) - 1
+                    point[1] = p[1] + 2 * (j - lo[1]) - 1
+                    point[2] = p[2] + 2 * (k - lo[2]) - 1
+                    _world(affine, point, world[edge])
+                _accumulate(world[tris[r, 0]], world[tris[r, 1]], world[tris[r, 2]], sums)
         out[i - lo[0], 0] = sums[0]
         out[i - lo[0], 1] = sums[1]
         out[i - lo[0], 2] = sums[2]
-

@@ -91,6 +91,8 @@ class SchemeTables:
     slot_zero_axes : (S,) 3-bit mask of axes where both endpoints have coordinate 0
     slot_valid : (2, S) 1 where a cell of that parity owns the slot
     used_points : (P,) local point indices the scheme reads (sorted)
+    ring_edges : (2, T, 16, 4) for tet t and inside-mask m, the cell edges of the
+        marching table's triangle or quad, counter-clockwise from outside (-1 unused)
     """
 
     tets: np.ndarray
@@ -103,6 +105,7 @@ class SchemeTables:
     slot_zero_axes: np.ndarray
     slot_valid: np.ndarray
     used_points: np.ndarray
+    ring_edges: np.ndarray
 
     @property
     def n_slots(self) -> int:
@@ -166,10 +169,13 @@ def build_tables(by_parity) -> SchemeTables:
     tet_points = np.array([[[point_index(p) for p in t] for t in tets[parity]] for parity in range(2)],
                           dtype=np.int64)
     used = sorted({int(i) for i in tet_points.ravel()})
+    _, case_edges = marching_table()
+    ring_edges = np.where(case_edges >= 0, tet_cell_edge[:, :, np.maximum(case_edges, 0)], -1)
     return SchemeTables(tets=tets, tet_points=tet_points, tet_cell_edge=tet_cell_edge,
                         edge_points=edge_points, edge_owner=edge_owner, edge_slot=edge_slot,
                         slot_points=slot_points, slot_zero_axes=slot_zero_axes, slot_valid=slot_valid,
-                        used_points=np.array(used, dtype=np.int64))
+                        used_points=np.array(used, dtype=np.int64),
+                        ring_edges=np.ascontiguousarray(ring_edges, dtype=np.int64))
 
 
 CORNER_OFFSETS = np.array(list(itertools.product((0, 1), repeat=3)), dtype=np.int64)
