@@ -101,6 +101,7 @@ def measure(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
     Measures
         ``(volume, area, faces)`` in world units; ``volume`` is the signed enclosed
         volume (meaningful for a closed surface), ``faces`` the number of triangles.
+        An empty surface measures ``(0.0, 0.0, 0)``, without a warning.
     """
     from mtiso.kernels import march
 

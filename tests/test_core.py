@@ -282,3 +282,22 @@ def test_everything_inside_with_close_gives_the_box():
     assert mesh_edges_ok(surface.faces) == (True, True)
     padded = _pad_with_background(volume, 0.5)
     assert surface.volume == pytest.approx(enclosed_volume(padded, 0.5, "6", "linear"), rel=1e-9)
+
+
+@pytest.mark.parametrize("scheme,aux", CASES)
+def test_measure_equals_the_extracted_mesh(scheme, aux):
+    volume = smooth_field((9, 8, 10), seed=11)
+    level = float(np.median(volume))
+    affine = np.eye(4)
+    affine[:3, :3] = _rotation(3) @ np.diag([0.7, -1.1, 1.3])
+    surface = mtiso.extract(volume, level, scheme=scheme, aux=aux, affine=affine, close=True)
+    measures = mtiso.measure(volume, level, scheme=scheme, aux=aux, affine=affine, close=True)
+    assert measures.faces == len(surface.faces)
+    assert measures.volume == pytest.approx(surface.volume, rel=1e-12)
+    assert measures.area == pytest.approx(surface.area, rel=1e-12)
+
+
+def test_measure_validates_like_extract():
+    with pytest.raises(ValueError, match="unknown scheme"):
+        mtiso.measure(np.zeros((3, 3, 3)), 0.5, scheme="13")
+    assert mtiso.measure(np.zeros((3, 3, 3)), 0.5) == (0.0, 0.0, 0)
