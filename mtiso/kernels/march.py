@@ -164,9 +164,14 @@ def _cubic_activity(vol, level, i, lo, hi, active, scratch, ring_layers):
 @njit(**_JIT)
 def _fill_values(vol, i, j, k, e0, e1, e2, aux, used, vals):
     """Values of the used points of owner cell (i, j, k); ``e*`` = 0 on a virtual axis."""
-    if aux != CUBIC and e0 and e1 and e2 and used.size > 8:
-        _fill_linear(vol, i, j, k, vals)
-        return
+    if e0 and e1 and e2:
+        if used.size == 8:  # corners only
+            _fill_corners(vol, i, j, k, vals)
+            return
+        if aux != CUBIC:
+            _fill_corners(vol, i, j, k, vals)
+            _fill_linear(vals)
+            return
     for u in used:
         p0 = u // 9
         p1 = (u // 3) % 3
@@ -184,18 +189,22 @@ def _mean(vals, u, step):
     vals[u] = (vals[u - step] + vals[u + step]) * 0.5
 
 
+@njit(inline="always")
+def _fill_corners(vol, i, j, k, vals):
+    for x in range(2):
+        for y in range(2):
+            for z in range(2):
+                vals[18 * x + 6 * y + 2 * z] = vol[i + x, j + y, k + z]
+
+
 @njit(**_JIT)
-def _fill_linear(vol, i, j, k, vals):
-    """All 27 linear values of a real cell, each from two already computed neighbours.
+def _fill_linear(vals):
+    """All 27 linear values of a real cell from its corners, each from two neighbours.
 
     ``point_value`` averages along axis 2 first, then 1, then 0; building midpoints in
     that same order (axis-2 midpoints of corners, then axis-1 midpoints of those, then
     axis-0) repeats its arithmetic exactly, so the bits agree with every neighbour.
     """
-    for x in range(2):
-        for y in range(2):
-            for z in range(2):
-                vals[18 * x + 6 * y + 2 * z] = vol[i + x, j + y, k + z]
     for p0 in (0, 2):
         for p1 in (0, 2):
             _mean(vals, 9 * p0 + 3 * p1 + 1, 1)  # odd along axis 2
