@@ -216,6 +216,22 @@ def _fill_linear(vals):
 
 
 @njit(inline="always")
+def _inside_bits(vals, used, level):
+    """Bit u set where point u is inside (``vals[u] >= level``; NaN is outside)."""
+    bits = 0
+    for u in used:
+        bits |= (vals[u] >= level) << u
+    return bits
+
+
+@njit(inline="always")
+def _tet_mask(bits, corners):
+    """The marching-table case of a tet: bit c set where its corner c is inside."""
+    return ((bits >> corners[0]) & 1 | ((bits >> corners[1]) & 1) << 1
+            | ((bits >> corners[2]) & 1) << 2 | ((bits >> corners[3]) & 1) << 3)
+
+
+@njit(inline="always")
 def _crossing(fa, fb, level):
     """Parameter from the inside endpoint a (fa >= level > fb, or fb NaN) towards b."""
     t = (level - fa) / (fb - fa)
@@ -275,17 +291,13 @@ def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, s
             _fill_values(vol, i, j, k, e0, e1, e2, aux, used, vals)
             parity = (i + j + k) & 1
             virtual = (1 - e0) << 2 | (1 - e1) << 1 | (1 - e2)
+            bits = _inside_bits(vals, used, level)
             for s in range(slot_points.shape[0]):
                 if slot_valid[parity, s] and (virtual & ~slot_zero[s]) == 0:
-                    if (vals[slot_points[s, 0]] >= level) != (vals[slot_points[s, 1]] >= level):
-                        n_vert += 1
+                    n_vert += ((bits >> slot_points[s, 0]) ^ (bits >> slot_points[s, 1])) & 1
             if virtual == 0:
                 for t in range(tet_points.shape[1]):
-                    mask = 0
-                    for c in range(4):
-                        if vals[tet_points[parity, t, c]] >= level:
-                            mask |= 1 << c
-                    n_face += tri_count[mask]
+                    n_face += tri_count[_tet_mask(bits, tet_points[parity, t])]
         out[i - lo[0], 0] = n_vert
         out[i - lo[0], 1] = n_face
         out[i - lo[0], 2] = n_active
@@ -320,12 +332,13 @@ def _vertex_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid
         _fill_values(vol, i, j, k, e0, e1, e2, aux, used, vals)
         parity = (i + j + k) & 1
         virtual = (1 - e0) << 2 | (1 - e1) << 1 | (1 - e2)
+        bits = _inside_bits(vals, used, level)
         for s in range(n_slots):
             if not (slot_valid[parity, s] and (virtual & ~slot_zero[s]) == 0):
                 continue
             u = slot_points[s, 0]
             v = slot_points[s, 1]
-            if (vals[u] >= level) == (vals[v] >= level):
+            if not ((bits >> u) ^ (bits >> v)) & 1:
                 continue
             cell_ids[row, s] = local
             if write:
@@ -363,15 +376,10 @@ def _cell_triangles(vals, level, parity, used, tet_points, ring_edges, kind, edg
     needs go to ``positions[edge]`` (doubled local coordinates), computed once per cell
     edge: ``known[edge]`` is set when they are (the caller clears it per cell).
     """
-    bits = 0
-    for u in used:
-        if vals[u] >= level:
-            bits |= 1 << u
+    bits = _inside_bits(vals, used, level)
     n = 0
     for t in range(tet_points.shape[1]):
-        corners = tet_points[parity, t]
-        mask = ((bits >> corners[0]) & 1 | ((bits >> corners[1]) & 1) << 1
-                | ((bits >> corners[2]) & 1) << 2 | ((bits >> corners[3]) & 1) << 3)
+        mask = _tet_mask(bits, tet_points[parity, t])
         if kind[mask] == 0:
             continue
         ring = ring_edges[parity, t, mask]
