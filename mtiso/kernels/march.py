@@ -9,7 +9,9 @@ Two passes over layers of cells along axis 0 (as in VTK's flying edges):
    each layer's cut edges are numbered in (j, k, slot) order, so ids (and bytes) do
    not depend on how the layers are split between threads.
 
-Both release the GIL, so the caller runs chunks on threads. They assume validated
+``measure_layers`` walks the same triangles and only sums their volume and area.
+One per-cell walker (``_cell_triangles``) serves both, so they cannot disagree.
+All release the GIL, so the caller runs chunks on threads. They assume validated
 input: a 3D array of a numeric dtype, any layout, and a cell range
 ``lo <= cell < hi`` inside it (owner cells run to ``hi`` inclusive; those at ``hi``
 only own edges on the range's upper faces).
@@ -42,8 +44,8 @@ def layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch, ring_lay
     all on one side: linear aux values are means of means of corners and never leave
     their range, even rounded. With cubic aux a cell whose corners agree is still
     active when its taps could overshoot (see ``_cubic_activity``). ``inside`` is a
-    (n1 + 1, max(n1, n2)) uint8 work array; ``scratch`` (7, n1, n2) float64 and ``ring_layers`` (4,)
-    int64 (initially -1) carry cubic curvature from layer to layer.
+    (n1 + 1, max(n1, n2)) uint8 work array; ``scratch`` (7, n1, n2) float64 and
+    ``ring_layers`` (4,) int64 (initially -1) carry cubic curvature from layer to layer.
     """
     lo1, hi1, lo2, hi2 = lo[1], hi[1], lo[2], hi[2]
     top = i + 1 if i < hi[0] else i  # a virtual layer counts its one lattice layer twice
@@ -360,13 +362,6 @@ def _dist2(p, q, metric):
             + 2.0 * (metric[0, 1] * d0 * d1 + metric[0, 2] * d0 * d2 + metric[1, 2] * d1 * d2))
 
 
-@njit(inline="always")
-def _put(faces, f, flip, a, b, c):
-    faces[f, 0] = a
-    faces[f, 1 + flip] = b
-    faces[f, 2 - flip] = c
-
-
 @njit(**_JIT)
 def _cell_triangles(vals, level, parity, used, tet_points, ring_edges, kind, edge_points, metric,
                     positions, known, tris):
@@ -494,11 +489,6 @@ def _world(affine, p, out):
     """World position of doubled-lattice point ``p``, relative to the affine's origin."""
     for r in range(3):
         out[r] = (affine[r, 0] * p[0] + affine[r, 1] * p[1] + affine[r, 2] * p[2]) * 0.5
-
-
-@njit(inline="always")
-def _length2(p, q):
-    return (p[0] - q[0]) ** 2 + (p[1] - q[1]) ** 2 + (p[2] - q[2]) ** 2
 
 
 @njit(inline="always")
