@@ -60,16 +60,7 @@ def extract(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
         For a volume that is not 3D or smaller than 2x2x2, a non-finite level, an
         unknown scheme or aux, bad spacing or a bad affine.
     """
-    volume = _check_volume(volume)
-    level = _check_level(level)
-    name = canonical_scheme(scheme)
-    if aux not in AUX:
-        raise ValueError(f"unknown aux {aux!r}; choose one of {', '.join(AUX)}")
-    affine = _check_affine(affine) if affine is not None else _spacing_affine(spacing)
-
-    if close:
-        volume = _pad_with_background(volume, level)
-        affine = affine @ _translation(-1.0)
+    volume, level, name, affine = _prepare(volume, level, scheme, aux, spacing, affine, close)
     shape = np.array(volume.shape, dtype=np.int64)
     vertices, faces, edge_ids = _extract_block(volume, level, name, aux, np.zeros(3, np.int64),
                                                shape - 1, affine)
@@ -105,14 +96,7 @@ def measure(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
     """
     from mtiso.kernels import march
 
-    volume = _check_volume(volume)
-    level = _check_level(level)
-    name = canonical_scheme(scheme)
-    if aux not in AUX:
-        raise ValueError(f"unknown aux {aux!r}; choose one of {', '.join(AUX)}")
-    affine = _check_affine(affine) if affine is not None else _spacing_affine(spacing)
-    if close:
-        volume = _pad_with_background(volume, level)
+    volume, level, name, affine = _prepare(volume, level, scheme, aux, spacing, affine, close)
     t = scheme_tables(name)
     lo = np.zeros(3, dtype=np.int64)
     hi = np.array(volume.shape, dtype=np.int64) - 1
@@ -190,6 +174,20 @@ def _run(chunks, work):
 
     with ThreadPoolExecutor(max_workers=get_num_threads()) as pool:
         return [future.result() for future in [pool.submit(work, a, b) for a, b in chunks]]
+
+
+def _prepare(volume, level, scheme, aux, spacing, affine, close):
+    """Validated (volume, level, canonical scheme, affine), padded for ``close``."""
+    volume = _check_volume(volume)
+    level = _check_level(level)
+    name = canonical_scheme(scheme)
+    if aux not in AUX:
+        raise ValueError(f"unknown aux {aux!r}; choose one of {', '.join(AUX)}")
+    affine = _check_affine(affine) if affine is not None else _spacing_affine(spacing)
+    if close:  # the padded volume's index 0 is index -1 of the user's
+        volume = _pad_with_background(volume, level)
+        affine = affine @ _translation(-1.0)
+    return volume, level, name, affine
 
 
 def _check_volume(volume):
