@@ -17,7 +17,6 @@ import json
 import math
 import os
 import tempfile
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -67,11 +66,9 @@ def compute_table(scheme, aux, *, radii=RADII, offsets=OFFSETS):
         volume_errors, area_errors = [], []
         for offset in offsets:
             data, _ = sphere_volume(radius, offset=offset)
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore", UserWarning)
-                surface = mtiso.extract(data, 0.0, scheme=scheme, aux=aux)
-            volume_errors.append(surface.volume / true_volume - 1.0)
-            area_errors.append(surface.area / true_area - 1.0)
+            measured = mtiso.measure(data, 0.0, scheme=scheme, aux=aux)  # 0 when empty
+            volume_errors.append(measured.volume / true_volume - 1.0)
+            area_errors.append(measured.area / true_area - 1.0)
         for name, errors in (("volume", volume_errors), ("area", area_errors)):
             errors = np.asarray(errors)
             table[f"{name}_bias"].append(float(errors.mean()))
