@@ -56,9 +56,11 @@ def main():
     def extract():
         return mtiso.extract(data, 0.0, scheme=args.scheme, aux=args.aux)
 
-    small = mtiso.extract(data[:32, :32, :32], 0.0, scheme=args.scheme, aux=args.aux)
-    build_report(mtiso.Volume(data=data[:32, :32, :32]), small, level=0.0,
-                 level_method="given")  # compile the kernels and the report's numba code
+    # compile the kernels and the report's numba code on a small copy of the scene (the
+    # corner of the big one is empty, which would leave the per-face code cold)
+    small_data = blobs(32)
+    small = mtiso.extract(small_data, 0.0, scheme=args.scheme, aux=args.aux)
+    build_report(mtiso.Volume(data=small_data), small, level=0.0, level_method="given")
     calibration._memory.clear()
     for path in calibration.cache_dir().glob("*.json"):
         path.unlink()
