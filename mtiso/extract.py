@@ -108,7 +108,8 @@ def measure(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
         sums))
     six_volume, twice_area, faces = sums.sum(axis=0)
     sign = -1.0 if np.linalg.det(linear) < 0 else 1.0
-    return Measures(volume=sign * six_volume / 6.0, area=twice_area / 2.0, faces=int(faces))
+    return Measures(volume=float(sign * six_volume / 6.0), area=float(twice_area / 2.0),
+                    faces=int(faces))
 
 
 def _extract_block(volume, level, scheme, aux, lo, hi, affine):
