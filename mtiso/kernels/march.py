@@ -89,6 +89,15 @@ def layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch, ring_lay
 
 
 @njit(**_JIT)
+def _activity_buffers(vol, lo, hi):
+    """Work arrays of ``layer_activity`` (active, inside, scratch, ring_layers, cells)."""
+    n0, n1, n2 = vol.shape
+    active = np.empty((hi[1] - lo[1] + 1, hi[2] - lo[2] + 1), dtype=np.uint8)
+    return (active, np.empty((n1 + 1, max(n1, n2)), dtype=np.uint8), np.empty((7, n1, n2)),
+            np.full(4, -1, dtype=np.int64), np.empty(active.size, dtype=np.int32))
+
+
+@njit(**_JIT)
 def _curvature(vol, x, ja, jb, ka, kb, level, out):
     """Per lattice point of layer x: the largest |second difference| along any axis, plus a
     rounding allowance; infinite at NaN. Border points, where no cubic tap reaches past,
@@ -263,12 +272,7 @@ def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, s
     triangles, active cells). Returns the active cells of all those layers, in order
     (``(j - lo1) * m2 + (k - lo2)``, ``m2 = hi2 - lo2 + 1``), so ``emit_layers`` need
     not look for them again."""
-    n0, n1, n2 = vol.shape
-    active = np.empty((hi[1] - lo[1] + 1, hi[2] - lo[2] + 1), dtype=np.uint8)
-    inside = np.empty((n1 + 1, max(n1, n2)), dtype=np.uint8)
-    scratch = np.empty((7, n1, n2))
-    ring_layers = np.full(4, -1, dtype=np.int64)
-    layer_cells = np.empty(active.size, dtype=np.int32)
+    active, inside, scratch, ring_layers, layer_cells = _activity_buffers(vol, lo, hi)
     found = np.empty(max(16, 4 * active.shape[0]), dtype=np.int32)
     n_found = 0
     vals = np.empty(27)
@@ -511,12 +515,7 @@ def measure_layers(vol, level, aux, lo, hi, first, last, tet_points, ring_edges,
     the 3x3 ``affine`` (``metric`` = its Gram matrix), about the centre of cell
     (lo0, lo1, lo2). The triangles are exactly those ``emit_layers`` writes.
     """
-    n0, n1, n2 = vol.shape
-    active = np.empty((hi[1] - lo[1] + 1, hi[2] - lo[2] + 1), dtype=np.uint8)
-    inside = np.empty((n1 + 1, max(n1, n2)), dtype=np.uint8)
-    scratch = np.empty((7, n1, n2))
-    ring_layers = np.full(4, -1, dtype=np.int64)
-    cells = np.empty(active.size, dtype=np.int32)
+    active, inside, scratch, ring_layers, cells = _activity_buffers(vol, lo, hi)
     vals = np.empty(27)
     positions, known, tris, _ = _work_buffers(edge_points.shape[1], tet_points.shape[1])
     world = np.empty((edge_points.shape[1], 3))
