@@ -138,7 +138,11 @@ def _extract_one(input, opts, *, output, report_path, ascii, largest, smooth, de
                 write_atomic(report_path, text.encode(), force=force)
     else:
         report = None
-    if not opts.quiet:  # the measures cost time on big meshes
+    if report is not None and not json_out:  # the report as a table on the terminal
+        from mtiso.analysis.report import format_report
+
+        progress.note(format_report(report))
+    elif not opts.quiet:  # the measures cost time on big meshes
         progress.note(f"{output or input}: {len(surface.vertices)} vertices, "
                       f"{len(surface.faces)} triangles, level {result.level:g} "
                       f"({result.level_method}), scheme {surface.scheme}, aux {surface.aux}, "
