@@ -29,7 +29,8 @@ def extract(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
     volume : ndarray, shape (n0, n1, n2)
         Scalar values on the lattice, each axis at least 2 long. uint8, int16,
         uint16, int32, float32 and float64 are read in place, in C or F order;
-        other numeric dtypes are converted first. NaN counts as outside.
+        other numeric dtypes are converted first. NaN counts as outside (an edge
+        from an inside value to NaN is cut at its midpoint).
     level : float
         Iso-level. Inside is ``value >= level``.
     scheme : str, optional
