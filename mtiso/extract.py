@@ -63,12 +63,12 @@ def extract(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
     """
     volume, level, name, affine = _prepare(volume, level, scheme, aux, spacing, affine, close)
     shape = np.array(volume.shape, dtype=np.int64)
-    vertices, faces, edge_ids = _extract_block(volume, level, name, aux, np.zeros(3, np.int64),
-                                               shape - 1, affine)
+    vertices, faces, _ = _extract_block(volume, level, name, aux, np.zeros(3, np.int64),
+                                        shape - 1, affine, with_edge_ids=False)
     if len(faces) == 0:
         warnings.warn(_empty_message(volume, level), UserWarning, stacklevel=2)
     return Surface(vertices=vertices, faces=faces, level=level, scheme=name, aux=aux,
-                   affine=affine, closed=bool(close), edge_ids=edge_ids)
+                   affine=affine, closed=bool(close))
 
 
 class Measures(NamedTuple):
@@ -113,13 +113,14 @@ def measure(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
                     faces=int(faces))
 
 
-def _extract_block(volume, level, scheme, aux, lo, hi, affine):
+def _extract_block(volume, level, scheme, aux, lo, hi, affine, *, with_edge_ids=True):
     """Vertices, faces and global edge ids of the cells ``lo <= cell < hi`` of ``volume``.
 
     Values at auxiliary points use the whole array, so a block of a bigger volume
     yields exactly that region's part of the whole surface. Vertex ``v`` lies on
     lattice edge ``edge_ids[v]``, an identity that is the same from every block, so
-    blocks join by matching ids on their shared faces.
+    blocks join by matching ids on their shared faces. Without ``with_edge_ids`` the
+    ids are not made (an empty array), saving 8 bytes a vertex.
     """
     from mtiso.kernels import march
 
@@ -139,7 +140,7 @@ def _extract_block(volume, level, scheme, aux, lo, hi, affine):
     first_vertex = np.concatenate(([0], np.cumsum(counts[:, 0])))
     first_face = np.concatenate(([0], np.cumsum(counts[:-1, 1])))
     vertices = np.empty((first_vertex[-1], 3), dtype=np.float64)
-    edge_ids = np.empty(first_vertex[-1], dtype=np.int64)
+    edge_ids = np.empty(first_vertex[-1] if with_edge_ids else 0, dtype=np.int64)
     faces = np.empty((first_face[-1], 3), dtype=np.int64)
     if len(faces):
         a3 = affine[:3, :3]

@@ -27,7 +27,8 @@ class Surface:
     closed : bool
         Whether the surface was closed at the volume border (``close=True``).
     edge_ids : ndarray of int64, shape (n,), optional
-        Global identity of the lattice edge each vertex lies on (for block-wise work).
+        Global identity of the lattice edge each vertex lies on, when the surface was
+        made block-wise (``extract`` does not make them).
     """
 
     vertices: np.ndarray

@@ -215,10 +215,17 @@ def test_same_bytes_for_one_or_two_threads():
 
 
 def test_no_duplicate_vertices_for_distinct_edges():
+    from mtiso.extract import _extract_block
+
     volume = smooth_field((10, 10, 10), seed=4)
-    surface = mtiso.extract(volume, float(np.median(volume)), scheme="48", close=True)
-    assert len(np.unique(surface.edge_ids)) == len(surface.vertices)
-    assert len(np.unique(surface.faces)) == len(surface.vertices)  # every vertex is used
+    level = float(np.median(volume))
+    vertices, faces, edge_ids = _extract_block(volume, level, "48", "linear", np.zeros(3),
+                                               np.array(volume.shape) - 1, np.eye(4))
+    assert len(np.unique(edge_ids)) == len(vertices)
+    assert len(np.unique(faces)) == len(vertices)  # every vertex is used
+    surface = mtiso.extract(volume, level, scheme="48")
+    np.testing.assert_array_equal(surface.vertices, vertices)
+    np.testing.assert_array_equal(surface.faces, faces)
 
 
 def test_blocks_join_by_edge_ids():
@@ -226,19 +233,20 @@ def test_blocks_join_by_edge_ids():
 
     volume = smooth_field((12, 9, 10), seed=6)
     level = float(np.median(volume))
-    whole = mtiso.extract(volume, level, scheme="24", aux="cubic")
     shape = np.array(volume.shape) - 1
+    whole_vertices, whole_faces, whole_ids = _extract_block(volume, level, "24", "cubic",
+                                                            np.zeros(3), shape, np.eye(4))
     parts = [_extract_block(volume, level, "24", "cubic", np.array(lo), np.array(hi), np.eye(4))
              for lo, hi in (((0, 0, 0), (5, shape[1], shape[2])), ((5, 0, 0), shape))]
     # join: map each block's vertices to global edge ids, then compare as sets of triangles
     joined = {tuple(sorted(ids[f])) for _, faces, ids in parts for f in faces}
-    assert joined == {tuple(sorted(whole.edge_ids[f])) for f in whole.faces}
+    assert joined == {tuple(sorted(whole_ids[f])) for f in whole_faces}
     position = {}
     for vertices, _, ids in parts:
         for vid, key in enumerate(ids):
             position.setdefault(key, vertices[vid])
             np.testing.assert_array_equal(position[key], vertices[vid])
-    np.testing.assert_array_equal(np.array([position[k] for k in whole.edge_ids]), whole.vertices)
+    np.testing.assert_array_equal(np.array([position[k] for k in whole_ids]), whole_vertices)
 
 
 @pytest.mark.parametrize("kwargs,message", [

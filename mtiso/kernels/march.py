@@ -353,7 +353,8 @@ def _vertex_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid
                 for r in range(3):
                     vertices[vid, r] = (affine[r, 0] * point[0] + affine[r, 1] * point[1]
                                         + affine[r, 2] * point[2]) * 0.5 + affine[r, 3]
-                edge_ids[vid] = ((i * n1 + j) * n2 + k) * n_slots + s
+                if edge_ids.size:
+                    edge_ids[vid] = ((i * n1 + j) * n2 + k) * n_slots + s
             local += 1
 
 
