@@ -19,6 +19,16 @@ from pydicom.valuerep import format_number_as_ds  # noqa: E402
 FLIP_XY = np.diag([-1.0, -1.0, 1.0, 1.0])
 
 
+
+def _describe_int16_pixels(ds, shape):
+    """Pixel module attributes of signed 16-bit greyscale frames of ``shape`` (rows, columns)."""
+    ds.Rows, ds.Columns = shape
+    ds.SamplesPerPixel = 1
+    ds.PhotometricInterpretation = "MONOCHROME2"
+    ds.BitsAllocated = ds.BitsStored = 16
+    ds.HighBit = 15
+    ds.PixelRepresentation = 1
+
 def _ds(values):
     return [format_number_as_ds(float(v)) for v in values]
 
@@ -54,12 +64,7 @@ def write_series(folder, stored, affine_lps, *, slope=1.0, intercept=0.0, series
         ds.SeriesDescription = description
         ds.Modality = "CT"
         ds.InstanceNumber = int(shuffle[k]) + 1
-        ds.Rows, ds.Columns = stored.shape[1:]
-        ds.SamplesPerPixel = 1
-        ds.PhotometricInterpretation = "MONOCHROME2"
-        ds.BitsAllocated = ds.BitsStored = 16
-        ds.HighBit = 15
-        ds.PixelRepresentation = 1
+        _describe_int16_pixels(ds, stored.shape[1:])
         ds.ImageOrientationPatient = _ds([*row_dir, *col_dir])
         ds.ImagePositionPatient = _ds(affine_lps[:3, 3] + k * affine_lps[:3, 0])
         ds.PixelSpacing = _ds([np.linalg.norm(col_step), np.linalg.norm(row_step)])
@@ -303,12 +308,7 @@ def test_enhanced_multiframe_with_functional_groups(tmp_path):
     ds.SeriesInstanceUID = generate_uid()
     ds.Modality = "CT"
     ds.NumberOfFrames = len(order)
-    ds.Rows, ds.Columns = stored.shape[1:]
-    ds.SamplesPerPixel = 1
-    ds.PhotometricInterpretation = "MONOCHROME2"
-    ds.BitsAllocated = ds.BitsStored = 16
-    ds.HighBit = 15
-    ds.PixelRepresentation = 1
+    _describe_int16_pixels(ds, stored.shape[1:])
     shared = Dataset()
     orientation, measures, transform = Dataset(), Dataset(), Dataset()
     orientation.ImageOrientationPatient = _ds([*affine[:3, 2] / 0.7, *affine[:3, 1] / 0.8])
