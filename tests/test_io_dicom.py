@@ -19,7 +19,6 @@ from pydicom.valuerep import format_number_as_ds  # noqa: E402
 FLIP_XY = np.diag([-1.0, -1.0, 1.0, 1.0])
 
 
-
 def _describe_int16_pixels(ds, shape):
     """Pixel module attributes of signed 16-bit greyscale frames of ``shape`` (rows, columns)."""
     ds.Rows, ds.Columns = shape
@@ -28,6 +27,7 @@ def _describe_int16_pixels(ds, shape):
     ds.BitsAllocated = ds.BitsStored = 16
     ds.HighBit = 15
     ds.PixelRepresentation = 1
+
 
 def _ds(values):
     return [format_number_as_ds(float(v)) for v in values]
