@@ -49,11 +49,12 @@ def layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch, ring_lay
     """
     lo1, hi1, lo2, hi2 = lo[1], hi[1], lo[2], hi[2]
     top = i + 1 if i < hi[0] else i  # a virtual layer counts its one lattice layer twice
+    width = hi2 - lo2 + 1
     for j in range(lo1, hi1 + 1):
-        below = vol[i, j]
-        above = vol[top, j]
-        row = inside[j]
-        for k in range(lo2, hi2 + 1):
+        below = vol[i, j, lo2:hi2 + 1]
+        above = vol[top, j, lo2:hi2 + 1]
+        row = inside[j, lo2:hi2 + 1]
+        for k in range(width):
             row[k] = (below[k] >= level) + (above[k] >= level)
     # corners inside, virtual axes repeating the face: neither 0 nor 8 means mixed
     # (zero-based loops over slices, and the row flag in a loop of its own: they vectorize)
@@ -76,7 +77,6 @@ def layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch, ring_lay
         _cubic_activity(vol, level, i, lo, hi, active, scratch, ring_layers)
         mixed_rows[: active.shape[0]] = 1
     n = 0
-    width = active.shape[1]
     for j in range(active.shape[0]):
         if mixed_rows[j] == 0:
             continue
