@@ -228,24 +228,28 @@ def test_no_duplicate_vertices_for_distinct_edges():
     np.testing.assert_array_equal(surface.faces, faces)
 
 
-def test_blocks_join_by_edge_ids():
+@pytest.mark.parametrize("scheme,aux", [("5e", "linear"), ("24", "cubic"), ("48", "cubic")])
+def test_blocks_join_by_edge_ids(scheme, aux):
     from mtiso.extract import _extract_block
 
-    volume = smooth_field((12, 9, 10), seed=6)
+    volume = smooth_field((11, 12, 13), seed=8)
     level = float(np.median(volume))
     shape = np.array(volume.shape) - 1
-    whole_vertices, whole_faces, whole_ids = _extract_block(volume, level, "24", "cubic",
+    whole_vertices, whole_faces, whole_ids = _extract_block(volume, level, scheme, aux,
                                                             np.zeros(3), shape, np.eye(4))
-    parts = [_extract_block(volume, level, "24", "cubic", np.array(lo), np.array(hi), np.eye(4))
-             for lo, hi in (((0, 0, 0), (5, shape[1], shape[2])), ((5, 0, 0), shape))]
-    # join: map each block's vertices to global edge ids, then compare as sets of triangles
-    joined = {tuple(sorted(ids[f])) for _, faces, ids in parts for f in faces}
-    assert joined == {tuple(sorted(whole_ids[f])) for f in whole_faces}
-    position = {}
-    for vertices, _, ids in parts:
+    cuts = [(0, 5, shape[0]), (0, 4, shape[1]), (0, 7, shape[2])]  # 8 blocks
+    joined, position = set(), {}
+    for corner in itertools.product((0, 1), repeat=3):
+        lo = [cuts[axis][c] for axis, c in enumerate(corner)]
+        hi = [cuts[axis][c + 1] for axis, c in enumerate(corner)]
+        vertices, faces, ids = _extract_block(volume, level, scheme, aux, np.array(lo),
+                                              np.array(hi), np.eye(4))
+        # join by global edge id: triangles as sets of ids, one position per id
+        joined |= {tuple(sorted(ids[f])) for f in faces}
         for vid, key in enumerate(ids):
             position.setdefault(key, vertices[vid])
             np.testing.assert_array_equal(position[key], vertices[vid])
+    assert joined == {tuple(sorted(whole_ids[f])) for f in whole_faces}
     np.testing.assert_array_equal(np.array([position[k] for k in whole_ids]), whole_vertices)
 
 
