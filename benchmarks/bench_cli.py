@@ -17,6 +17,8 @@ import time
 
 import numpy as np
 
+from timing import best_of
+
 
 def make_volume(n, seed=0):
     """A CT-like int16 volume: a noisy ellipsoidal 'head' with denser blobs inside."""
@@ -31,15 +33,6 @@ def make_volume(n, seed=0):
         volume[(x - c[0]) ** 2 + (y - c[1]) ** 2 + (z - c[2]) ** 2 < r * r] = 700
     volume += rng.normal(0, 20, volume.shape).astype(np.float32)
     return volume.astype(np.int16)
-
-
-def best_of(repeats, step):
-    times, result = [], None
-    for _ in range(repeats):
-        start = time.perf_counter()
-        result = step()
-        times.append(time.perf_counter() - start)
-    return min(times), result
 
 
 def anchor(path, out, level):
@@ -86,6 +79,7 @@ ANCHOR_SCRIPT = """
 import sys
 import nibabel as nib, numpy as np, trimesh
 from skimage import measure
+
 image = nib.load(sys.argv[1])
 verts, faces, _, _ = measure.marching_cubes(np.asanyarray(image.dataobj), float(sys.argv[3]))
 verts = verts @ image.affine[:3, :3].T + image.affine[:3, 3]

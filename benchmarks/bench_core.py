@@ -14,9 +14,10 @@ import subprocess
 import sys
 import tempfile
 import textwrap
-import time
 
 import numpy as np
+
+from timing import best_of
 
 
 def sphere(n):
@@ -31,15 +32,6 @@ def smooth_random(n, seed=0):
     rng = np.random.default_rng(seed)
     v = gaussian_filter(rng.standard_normal((n, n, n), dtype=np.float32), 4.0)
     return v, float(np.median(v))
-
-
-def best(fn, repeat):
-    times = []
-    for _ in range(repeat):
-        t = time.perf_counter()
-        result = fn()
-        times.append(time.perf_counter() - t)
-    return min(times), result
 
 
 def skimage_mc(v, level):
@@ -81,7 +73,7 @@ def compare(name, v, level, repeat):
     for label, fn in (("skimage lewiner", skimage_mc), ("vtkFlyingEdges3D", vtk_flying_edges),
                       ("PyMCubes", pymcubes)):
         try:
-            anchors[label] = best(lambda: fn(v, level), repeat)
+            anchors[label] = best_of(repeat, lambda: fn(v, level))
         except ImportError:
             print(f"  {label:22s} not installed")
     for label, (t, n) in anchors.items():
@@ -89,7 +81,7 @@ def compare(name, v, level, repeat):
     for scheme, aux in (("6", "linear"), ("5e", "linear"), ("12", "linear"), ("24", "linear"),
                         ("48", "linear"), ("6", "cubic"), ("48", "cubic")):
         mtiso.extract(v[::16, ::16, ::16], level, scheme=scheme, aux=aux)  # JIT warm-up
-        t, s = best(lambda: mtiso.extract(v, level, scheme=scheme, aux=aux), repeat)
+        t, s = best_of(repeat, lambda: mtiso.extract(v, level, scheme=scheme, aux=aux))
         ratios = "  ".join(f"{t / at:5.2f}x {label.split()[0]}" for label, (at, _) in anchors.items())
         print(f"  mtiso {scheme:>3s} {aux:6s}      {t * 1e3:8.1f} ms  {len(s.faces):>10,d} triangles"
               f"   time ratio: {ratios}")

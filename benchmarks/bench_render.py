@@ -12,12 +12,13 @@ from __future__ import annotations
 import argparse
 import os
 import tempfile
-import time
 
 import numpy as np
 
 import mtiso
 from mtiso.render import render_image, write_png
+
+from timing import best_of
 
 
 def _sphere_surface(radius: float):
@@ -34,15 +35,6 @@ def bumpy_sphere(faces: int):
     probe_radius = 20.0  # the triangle count grows as radius squared: calibrate on a small one
     probe = len(_sphere_surface(probe_radius).faces)
     return _sphere_surface(probe_radius * np.sqrt(faces / probe))
-
-
-def best_of(repeat, run):
-    times = []
-    for _ in range(repeat):
-        start = time.perf_counter()
-        result = run()
-        times.append(time.perf_counter() - start)
-    return min(times), result
 
 
 def main(argv=None):

@@ -17,6 +17,8 @@ import time
 
 import numpy as np
 
+from timing import best_of
+
 
 def blobs(size):
     """Three overlapping smooth blobs (a distance-like field, level 0), float32."""
@@ -27,15 +29,6 @@ def blobs(size):
                             ((0.1, 0.4, -0.35), 0.3)):
         field = np.maximum(field, r - np.sqrt((x - cx) ** 2 + (y - cy) ** 2 + (z - cz) ** 2))
     return field * (size / 2)  # in voxels
-
-
-def best(fn, repeat):
-    times = []
-    for _ in range(repeat):
-        start = time.perf_counter()
-        result = fn()
-        times.append(time.perf_counter() - start)
-    return min(times), result
 
 
 def main():
@@ -65,15 +58,15 @@ def main():
     for path in calibration.cache_dir().glob("*.json"):
         path.unlink()
 
-    plain, surface = best(extract, args.repeat)
+    plain, surface = best_of(args.repeat, extract)
     start = time.perf_counter()
     surface = extract()
     build_report(volume, surface, level=0.0, level_method="given")
     cold = time.perf_counter() - start
-    report_only, report = best(lambda: build_report(volume, surface, level=0.0,
-                                                    level_method="given"), args.repeat)
-    warm, _ = best(lambda: build_report(volume, extract(), level=0.0, level_method="given"),
-                   args.repeat)
+    report_only, report = best_of(args.repeat, lambda: build_report(
+        volume, surface, level=0.0, level_method="given"))
+    warm, _ = best_of(args.repeat, lambda: build_report(volume, extract(), level=0.0,
+                                                        level_method="given"))
 
     print(f"volume {args.size}^3 float32, scheme {args.scheme}, aux {args.aux}: "
           f"{report['mesh']['faces']} faces, {report['mesh']['components']} components")
@@ -93,7 +86,7 @@ def main():
             mesh = surface.to_trimesh()
             return mesh.is_watertight, mesh.euler_number, len(mesh.split(only_watertight=False))
 
-        t_tri, _ = best(trimesh_topology, 1)
+        t_tri, _ = best_of(1, trimesh_topology)
         print(f"anchor: trimesh watertight + euler + components only  {t_tri:8.3f} s   "
               f"report/trimesh {report_only / t_tri:.2f}x")
     try:
@@ -101,7 +94,7 @@ def main():
     except ImportError:
         pass
     else:
-        t_mc, _ = best(lambda: measure.marching_cubes(data, 0.0), args.repeat)
+        t_mc, _ = best_of(args.repeat, lambda: measure.marching_cubes(data, 0.0))
         print(f"anchor: scikit-image marching_cubes                   {t_mc:8.3f} s   "
               f"extract/skimage {plain / t_mc:.2f}x")
 
