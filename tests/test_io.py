@@ -12,7 +12,8 @@ from mtiso.errors import EmptySurfaceError, InputError, OutputError
 from mtiso.io import find_loader
 from mtiso.io.export import save
 from mtiso.io.levels import data_range, otsu_threshold
-from mtiso.io.meshops import component_labels, decimate, largest_component, smooth_taubin
+from mtiso.analysis.mesh import face_components
+from mtiso.io.meshops import decimate, largest_component, smooth_taubin
 from mtiso.io.phantom import _ellipsoid_area
 from mtiso.io.space import to_space
 
@@ -287,10 +288,9 @@ def test_components_largest_smooth_decimate():
     field = np.maximum(5 - np.linalg.norm(p - [-5.5, -4, -4], axis=-1),
                        3 - np.linalg.norm(p - [6, -4, -4], axis=-1))
     surface = mtiso.extract(field, 0.0, spacing=(0.75, 0.75, 0.75))
-    labels = component_labels(surface.faces, len(surface.vertices))
-    assert len(np.unique(labels)) == 2
+    assert face_components(surface.faces, len(surface.vertices))[1] == 2
     big = largest_component(surface)
-    assert len(np.unique(component_labels(big.faces, len(big.vertices)))) == 1
+    assert face_components(big.faces, len(big.vertices))[1] == 1
     assert big.volume == pytest.approx(4 / 3 * math.pi * 125, rel=0.05)
     assert len(big.vertices) == len(np.unique(big.faces))  # unused vertices dropped
     centre = np.array([-5.5, -4, -4]) + 12  # index 0 lies at world 0

@@ -19,39 +19,6 @@ def _with_mesh(surface, vertices, faces):
                                faces=np.ascontiguousarray(faces, np.int64), edge_ids=None)
 
 
-def component_labels(faces, n_vertices):
-    """Connected-component label of every vertex (vertices sharing a triangle connect).
-
-    Union-find by hooking larger roots under smaller ones, with pointer jumping,
-    vectorised over all edges.
-
-    Parameters
-    ----------
-    faces : ndarray of int, shape (m, 3)
-    n_vertices : int
-
-    Returns
-    -------
-    ndarray of int64, shape (n_vertices,)
-        The smallest vertex index of each vertex's component.
-    """
-    parent = np.arange(n_vertices, dtype=np.int64)
-    a = np.concatenate([faces[:, 0], faces[:, 1]])
-    b = np.concatenate([faces[:, 1], faces[:, 2]])
-    while True:
-        ra, rb = parent[a], parent[b]
-        differ = ra != rb
-        if not differ.any():
-            return parent
-        low, high = np.minimum(ra, rb)[differ], np.maximum(ra, rb)[differ]
-        np.minimum.at(parent, high, low)
-        while True:  # jump until every vertex points at its root
-            grand = parent[parent]
-            if np.array_equal(grand, parent):
-                break
-            parent = grand
-
-
 def largest_component(surface):
     """The connected component with the most triangles.
 
@@ -66,10 +33,11 @@ def largest_component(surface):
     """
     if surface.is_empty:
         return surface
-    labels = component_labels(surface.faces, len(surface.vertices))
-    face_labels = labels[surface.faces[:, 0]]
-    values, counts = np.unique(face_labels, return_counts=True)
-    keep_faces = surface.faces[face_labels == values[np.argmax(counts)]]
+    from mtiso.analysis.mesh import face_components  # the labelling the report uses
+
+    face_labels, count = face_components(surface.faces, len(surface.vertices))
+    largest = np.argmax(np.bincount(face_labels, minlength=count))
+    keep_faces = surface.faces[face_labels == largest]
     used = np.unique(keep_faces)
     renumber = np.full(len(surface.vertices), -1, dtype=np.int64)
     renumber[used] = np.arange(len(used))
