@@ -104,7 +104,7 @@ def measure(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
     sums = np.zeros((hi[0], 3))
     linear = np.ascontiguousarray(affine[:3, :3])
     _run(_chunks(0, int(hi[0]), volume), lambda a, b: march.measure_layers(
-        volume, level, _AUX_CODE[aux], lo, hi, a, b, t.tet_points, t.ring_edges,
+        volume, level, _kernel_aux(t, aux), lo, hi, a, b, t.tet_points, t.ring_edges,
         t.edge_points, t.used_points, _KIND, linear, np.ascontiguousarray(linear.T @ linear),
         sums))
     six_volume, twice_area, faces = sums.sum(axis=0)
@@ -125,7 +125,7 @@ def _extract_block(volume, level, scheme, aux, lo, hi, affine, *, with_edge_ids=
     from mtiso.kernels import march
 
     t = scheme_tables(scheme)
-    code = _AUX_CODE[aux]
+    code = _kernel_aux(t, aux)
     lo = np.ascontiguousarray(lo, dtype=np.int64)
     hi = np.ascontiguousarray(hi, dtype=np.int64)
     chunks = _chunks(int(lo[0]), int(hi[0]), volume)
@@ -134,7 +134,7 @@ def _extract_block(volume, level, scheme, aux, lo, hi, affine, *, with_edge_ids=
     owner_chunks = chunks[:-1] + [(chunks[-1][0], chunks[-1][1] + 1)]  # layer hi0 owns edges too
     cells = np.concatenate(_run(owner_chunks, lambda a, b: march.count_layers(
         volume, level, code, lo, hi, a, b, t.slot_points, t.slot_zero_axes, t.slot_valid,
-        t.tet_points, t.used_points, _KIND, counts)))
+        t.tet_points, t.used_points, _KIND, t.corner_counts, counts)))
     first_cell = np.concatenate(([0], np.cumsum(counts[:, 2])))
 
     first_vertex = np.concatenate(([0], np.cumsum(counts[:, 0])))
@@ -154,6 +154,11 @@ def _extract_block(volume, level, scheme, aux, lo, hi, affine, *, with_edge_ids=
             t.used_points, _KIND, cells, first_cell, first_vertex, first_face, max_active,
             vertices, edge_ids, faces, affine3, metric, flip))
     return vertices, faces, edge_ids
+
+
+def _kernel_aux(tables, aux):
+    """The kernels' aux code; schemes that read only the corners have no aux points to make."""
+    return _AUX_CODE["linear" if tables.used_points.size == 8 else aux]
 
 
 def _chunks(first, last, volume):

@@ -214,6 +214,29 @@ def test_same_bytes_for_one_or_two_threads():
     assert meshes[0].faces.tobytes() == meshes[1].faces.tobytes()
 
 
+@pytest.mark.parametrize("scheme", ["5e", "5o", "6"])
+def test_corner_case_counts_equal_the_per_cell_counts(scheme):
+    """Schemes that read only corners count from a table; it must agree with the walk."""
+    from mtiso.extract import _KIND
+    from mtiso.kernels import march
+    from mtiso.schemes import scheme_tables
+
+    t = scheme_tables(scheme)
+    volume = np.random.default_rng(3).integers(0, 4, size=(9, 8, 7)).astype(np.int16)
+    for lo, hi in (((0, 0, 0), (8, 7, 6)), ((2, 1, 3), (6, 5, 6))):  # whole, and a block
+        lo, hi = np.array(lo, np.int64), np.array(hi, np.int64)
+        results = []
+        for table in (t.corner_counts, np.zeros((0, 8, 256, 2), np.int64)):
+            counts = np.zeros((hi[0] - lo[0] + 1, 3), np.int64)
+            cells = march.count_layers(volume, 2.0, 0, lo, hi, int(lo[0]), int(hi[0]) + 1,
+                                       t.slot_points, t.slot_zero_axes, t.slot_valid,
+                                       t.tet_points, t.used_points, _KIND, table, counts)
+            results.append((counts, cells))
+        assert results[0][0][:, 1].sum() > 0
+        np.testing.assert_array_equal(results[0][0], results[1][0])
+        np.testing.assert_array_equal(results[0][1], results[1][1])
+
+
 def test_no_duplicate_vertices_for_distinct_edges():
     from mtiso.extract import _extract_block
 

@@ -34,18 +34,21 @@ def _window(c, n, real):
 
 
 @njit(**_JIT)
-def layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch, ring_layers, cells):
+def layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch, ring_layers, cells, cases):
     """List the owner cells of layer i that may hold cut edges.
 
     Returns their number n; ``cells[:n]`` are ``(j - lo1) * m2 + (k - lo2)`` in
-    increasing order, ``m2 = hi2 - lo2 + 1``.
+    increasing order, ``m2 = hi2 - lo2 + 1``, and ``cases[:n]`` their corner cases
+    (bit x + 2y + 4z set where corner (x, y, z) is inside; virtual axes repeat the face).
 
     With linear aux a cell is active iff its corners (those inside the range) are not
     all on one side: linear aux values are means of means of corners and never leave
     their range, even rounded. With cubic aux a cell whose corners agree is still
-    active when its taps could overshoot (see ``_cubic_activity``). ``inside`` is a
-    (n1 + 1, max(n1, n2)) uint8 work array; ``scratch`` (7, n1, n2) float64 and
-    ``ring_layers`` (4,) int64 (initially -1) carry cubic curvature from layer to layer.
+    active when its taps could overshoot (see ``_cubic_activity``); such a cell's case
+    is 1, a marker, so callers that read cases must not ask for cubic aux (schemes
+    that read only the corners do not need it). ``inside`` is a (n1 + 1, max(n1, n2))
+    uint8 work array; ``scratch`` (7, n1, n2) float64 and ``ring_layers`` (4,) int64
+    (initially -1) carry cubic curvature from layer to layer.
     """
     lo1, hi1, lo2, hi2 = lo[1], hi[1], lo[2], hi[2]
     top = i + 1 if i < hi[0] else i  # a virtual layer counts its one lattice layer twice
@@ -55,9 +58,8 @@ def layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch, ring_lay
         above = vol[top, j, lo2:hi2 + 1]
         row = inside[j, lo2:hi2 + 1]
         for k in range(width):
-            row[k] = (below[k] >= level) + (above[k] >= level)
-    # corners inside, virtual axes repeating the face: neither 0 nor 8 means mixed
-    # (zero-based loops over slices, and the row flag in a loop of its own: they vectorize)
+            row[k] = (below[k] >= level) | (above[k] >= level) << 1
+    # zero-based loops over slices, and the row flag in a loop of its own: they vectorize
     m2 = hi2 - lo2
     mixed_rows = inside[inside.shape[0] - 1]  # the extra last row flags rows with mixed cells
     for j in range(lo1, hi1 + 1):
@@ -65,13 +67,11 @@ def layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch, ring_lay
         b = inside[j + 1, lo2:hi2 + 1] if j < hi1 else a
         row = active[j - lo1]
         for k in range(m2):
-            n_in = a[k] + a[k + 1] + b[k] + b[k + 1]
-            row[k] = (n_in != 0) & (n_in != 8)
-        n_in = a[m2] + b[m2]  # the virtual column: the 4 corners of its face
-        row[m2] = (n_in != 0) & (n_in != 4)
+            row[k] = a[k] | b[k] << 2 | a[k + 1] << 4 | b[k + 1] << 6
+        row[m2] = a[m2] | b[m2] << 2 | a[m2] << 4 | b[m2] << 6  # the virtual column
         n_mixed = 0
         for k in range(m2 + 1):
-            n_mixed += row[k]
+            n_mixed += (row[k] != 0) & (row[k] != 255)
         mixed_rows[j - lo1] = n_mixed > 0
     if aux == CUBIC:
         _cubic_activity(vol, level, i, lo, hi, active, scratch, ring_layers)
@@ -82,19 +82,21 @@ def layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch, ring_lay
             continue
         row = active[j]
         for k in range(width):
-            if row[k]:
+            if row[k] != 0 and row[k] != 255:
                 cells[n] = j * width + k
+                cases[n] = row[k]
                 n += 1
     return n
 
 
 @njit(**_JIT)
 def _activity_buffers(vol, lo, hi):
-    """Work arrays of ``layer_activity`` (active, inside, scratch, ring_layers, cells)."""
+    """Work arrays of ``layer_activity`` (active, inside, scratch, ring_layers, cells, cases)."""
     n0, n1, n2 = vol.shape
     active = np.empty((hi[1] - lo[1] + 1, hi[2] - lo[2] + 1), dtype=np.uint8)
     return (active, np.empty((n1 + 1, max(n1, n2)), dtype=np.uint8), np.empty((7, n1, n2)),
-            np.full(4, -1, dtype=np.int64), np.empty(active.size, dtype=np.int32))
+            np.full(4, -1, dtype=np.int64), np.empty(active.size, dtype=np.int32),
+            np.empty(active.size, dtype=np.uint8))
 
 
 @njit(**_JIT)
@@ -160,7 +162,8 @@ def _cubic_activity(vol, level, i, lo, hi, active, scratch, ring_layers):
         ya, yb = _window(j, n1, j < hi[1])
         jn = j + 1 if j < hi[1] else j
         for k in range(lo[2], hi[2] + 1):
-            if active[j - lo[1], k - lo[2]]:
+            case = active[j - lo[1], k - lo[2]]
+            if case != 0 and case != 255:
                 continue
             q = scratch[5, ya, k]
             for y in range(ya + 1, yb + 1):
@@ -169,7 +172,7 @@ def _cubic_activity(vol, level, i, lo, hi, active, scratch, ring_layers):
             gap = min(min(scratch[6, j, k], scratch[6, j, kn]),
                       min(scratch[6, jn, k], scratch[6, jn, kn]))
             if gap <= 0.5 * q:
-                active[j - lo[1], k - lo[2]] = 1
+                active[j - lo[1], k - lo[2]] = 1  # the marker case
 
 
 @njit(**_JIT)
@@ -267,19 +270,21 @@ def _edge_point(u, v, fu, fv, level, out, base0, base1, base2):
 
 @njit(**_JIT)
 def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, slot_valid,
-                 tet_points, used, tri_count, out):
+                 tet_points, used, tri_count, corner_counts, out):
     """Count owner layers ``first <= i < last``: ``out[i - lo0]`` = (cut owned edges,
     triangles, active cells). Returns the active cells of all those layers, in order
     (``(j - lo1) * m2 + (k - lo2)``, ``m2 = hi2 - lo2 + 1``), so ``emit_layers`` need
-    not look for them again."""
-    active, inside, scratch, ring_layers, layer_cells = _activity_buffers(vol, lo, hi)
+    not look for them again. A non-empty ``corner_counts`` table (schemes that read only
+    the corners) replaces the per-cell work by a lookup of the cell's corner case."""
+    active, inside, scratch, ring_layers, layer_cells, layer_cases = _activity_buffers(vol, lo, hi)
     found = np.empty(max(16, 4 * active.shape[0]), dtype=np.int32)
     n_found = 0
     vals = np.empty(27)
     m2 = active.shape[1]
+    by_case = corner_counts.shape[0] > 0
     for i in range(first, last):
         n_active = layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch,
-                                  ring_layers, layer_cells)
+                                  ring_layers, layer_cells, layer_cases)
         if n_found + n_active > found.size:
             grown = np.empty(max(2 * found.size, n_found + n_active), dtype=np.int32)
             grown[:n_found] = found[:n_found]
@@ -289,14 +294,20 @@ def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, s
         n_vert = 0
         n_face = 0
         e0 = 1 if i < hi[0] else 0
-        for cell in layer_cells[:n_active]:
+        for row in range(n_active):
+            cell = layer_cells[row]
             j = lo[1] + cell // m2
             k = lo[2] + cell % m2
             e1 = 1 if j < hi[1] else 0
             e2 = 1 if k < hi[2] else 0
-            _fill_values(vol, i, j, k, e0, e1, e2, aux, used, vals)
             parity = (i + j + k) & 1
             virtual = (1 - e0) << 2 | (1 - e1) << 1 | (1 - e2)
+            if by_case:
+                counts = corner_counts[parity, virtual, layer_cases[row]]
+                n_vert += counts[0]
+                n_face += counts[1]
+                continue
+            _fill_values(vol, i, j, k, e0, e1, e2, aux, used, vals)
             bits = _inside_bits(vals, used, level)
             for s in range(slot_points.shape[0]):
                 if slot_valid[parity, s] and (virtual & ~slot_zero[s]) == 0:
@@ -516,7 +527,7 @@ def measure_layers(vol, level, aux, lo, hi, first, last, tet_points, ring_edges,
     the 3x3 ``affine`` (``metric`` = its Gram matrix), about the centre of cell
     (lo0, lo1, lo2). The triangles are exactly those ``emit_layers`` writes.
     """
-    active, inside, scratch, ring_layers, cells = _activity_buffers(vol, lo, hi)
+    active, inside, scratch, ring_layers, cells, cases = _activity_buffers(vol, lo, hi)
     vals = np.empty(27)
     positions, known, tris, _ = _work_buffers(edge_points.shape[1], tet_points.shape[1])
     world = np.empty((edge_points.shape[1], 3))
@@ -525,7 +536,7 @@ def measure_layers(vol, level, aux, lo, hi, first, last, tet_points, ring_edges,
     m2 = active.shape[1]
     for i in range(first, last):
         n_active = layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch,
-                                  ring_layers, cells)
+                                  ring_layers, cells, cases)
         sums[:] = 0.0
         for cell in cells[:n_active]:
             j = lo[1] + cell // m2
