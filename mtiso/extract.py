@@ -132,9 +132,11 @@ def _extract_block(volume, level, scheme, aux, lo, hi, affine, *, with_edge_ids=
 
     counts = np.zeros((hi[0] - lo[0] + 1, 3), dtype=np.int64)
     owner_chunks = chunks[:-1] + [(chunks[-1][0], chunks[-1][1] + 1)]  # layer hi0 owns edges too
-    cells = np.concatenate(_run(owner_chunks, lambda a, b: march.count_layers(
+    found = _run(owner_chunks, lambda a, b: march.count_layers(
         volume, level, code, lo, hi, a, b, t.slot_points, t.slot_zero_axes, t.slot_valid,
-        t.tet_points, t.used_points, _KIND, t.corner_counts, counts)))
+        t.tet_points, t.used_points, _KIND, t.corner_counts, counts))
+    cells = np.concatenate([chunk_cells for chunk_cells, _ in found])
+    cases = np.concatenate([chunk_cases for _, chunk_cases in found])
     first_cell = np.concatenate(([0], np.cumsum(counts[:, 2])))
 
     first_vertex = np.concatenate(([0], np.cumsum(counts[:, 0])))
@@ -151,8 +153,8 @@ def _extract_block(volume, level, scheme, aux, lo, hi, affine, *, with_edge_ids=
         _run(chunks, lambda a, b: march.emit_layers(
             volume, level, code, lo, hi, a, b, t.slot_points, t.slot_zero_axes, t.slot_valid,
             t.tet_points, t.ring_edges, t.edge_points, t.edge_owner, t.edge_slot,
-            t.used_points, _KIND, cells, first_cell, first_vertex, first_face, max_active,
-            vertices, edge_ids, faces, affine3, metric, flip))
+            t.used_points, _KIND, t.corner_slots, cells, cases, first_cell, first_vertex,
+            first_face, max_active, vertices, edge_ids, faces, affine3, metric, flip))
     return vertices, faces, edge_ids
 
 

@@ -273,11 +273,13 @@ def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, s
                  tet_points, used, tri_count, corner_counts, out):
     """Count owner layers ``first <= i < last``: ``out[i - lo0]`` = (cut owned edges,
     triangles, active cells). Returns the active cells of all those layers, in order
-    (``(j - lo1) * m2 + (k - lo2)``, ``m2 = hi2 - lo2 + 1``), so ``emit_layers`` need
-    not look for them again. A non-empty ``corner_counts`` table (schemes that read only
-    the corners) replaces the per-cell work by a lookup of the cell's corner case."""
+    (``(j - lo1) * m2 + (k - lo2)``, ``m2 = hi2 - lo2 + 1``), and their corner cases,
+    so ``emit_layers`` need not look for them again. A non-empty ``corner_counts`` table
+    (schemes that read only the corners) replaces the per-cell work by a lookup of the
+    cell's corner case."""
     active, inside, scratch, ring_layers, layer_cells, layer_cases = _activity_buffers(vol, lo, hi)
     found = np.empty(max(16, 4 * active.shape[0]), dtype=np.int32)
+    found_cases = np.empty(found.size, dtype=np.uint8)
     n_found = 0
     vals = np.empty(27)
     m2 = active.shape[1]
@@ -286,10 +288,15 @@ def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, s
         n_active = layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch,
                                   ring_layers, layer_cells, layer_cases)
         if n_found + n_active > found.size:
-            grown = np.empty(max(2 * found.size, n_found + n_active), dtype=np.int32)
+            size = max(2 * found.size, n_found + n_active)
+            grown = np.empty(size, dtype=np.int32)
             grown[:n_found] = found[:n_found]
             found = grown
+            grown_cases = np.empty(size, dtype=np.uint8)
+            grown_cases[:n_found] = found_cases[:n_found]
+            found_cases = grown_cases
         found[n_found:n_found + n_active] = layer_cells[:n_active]
+        found_cases[n_found:n_found + n_active] = layer_cases[:n_active]
         n_found += n_active
         n_vert = 0
         n_face = 0
@@ -318,15 +325,16 @@ def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, s
         out[i - lo[0], 0] = n_vert
         out[i - lo[0], 1] = n_face
         out[i - lo[0], 2] = n_active
-    return found[:n_found].copy()
+    return found[:n_found].copy(), found_cases[:n_found].copy()
 
 
 @njit(**_JIT)
 def _vertex_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid, used,
-                  cells, cell_map, cell_ids, cell_vals, first_id, write, vertices, edge_ids,
-                  affine, point):
+                  corner_slots, cells, cases, cell_map, cell_ids, cell_vals, first_id, write,
+                  vertices, edge_ids, affine, point):
     """Number the cut edges owned by the active cells ``cells`` of layer i; write their
-    vertices if ``write``.
+    vertices if ``write``. A non-empty ``corner_slots`` gives the cut owned slots of
+    each corner case (schemes that read only the corners).
 
     Sets ``cell_map[j - lo1, k - lo2]`` of each active cell to its row in ``cell_ids``
     (ids of its slots relative to ``first_id``) and ``cell_vals`` (its point values).
@@ -349,14 +357,19 @@ def _vertex_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid
         _fill_values(vol, i, j, k, e0, e1, e2, aux, used, vals)
         parity = (i + j + k) & 1
         virtual = (1 - e0) << 2 | (1 - e1) << 1 | (1 - e2)
-        bits = _inside_bits(vals, used, level)
+        if corner_slots.shape[0]:
+            cut = corner_slots[parity, virtual, cases[row]]
+        else:
+            bits = _inside_bits(vals, used, level)
+            cut = 0
+            for s in range(n_slots):
+                if slot_valid[parity, s] and (virtual & ~slot_zero[s]) == 0:
+                    cut |= (((bits >> slot_points[s, 0]) ^ (bits >> slot_points[s, 1])) & 1) << s
         for s in range(n_slots):
-            if not (slot_valid[parity, s] and (virtual & ~slot_zero[s]) == 0):
+            if not (cut >> s) & 1:
                 continue
             u = slot_points[s, 0]
             v = slot_points[s, 1]
-            if not ((bits >> u) ^ (bits >> v)) & 1:
-                continue
             cell_ids[row, s] = local
             if write:
                 vid = first_id + local
@@ -468,12 +481,15 @@ def _work_buffers(n_edges, n_tets):
 
 @njit(**_JIT)
 def emit_layers(vol, level, aux, lo, hi, start, stop, slot_points, slot_zero, slot_valid,
-                tet_points, ring_edges, edge_points, edge_owner, edge_slot, used, kind, cells,
-                first_cell, first_vertex, first_face, max_active, vertices, edge_ids, faces,
-                affine, metric, flip):
+                tet_points, ring_edges, edge_points, edge_owner, edge_slot, used, kind,
+                corner_slots, cells, cases, first_cell, first_vertex, first_face, max_active,
+                vertices, edge_ids, faces, affine, metric, flip):
     """Write the vertices owned by layers ``start..stop-1`` (and ``hi0`` if ``stop == hi0``)
     and the faces of cell layers ``start..stop-1``, at the places ``count_layers`` gave.
-    Layer i's active cells are ``cells[first_cell[i - lo0]:first_cell[i - lo0 + 1]]``."""
+    Layer i's active cells and their corner cases are ``cells[first_cell[i - lo0]:
+    first_cell[i - lo0 + 1]]`` and the same slice of ``cases``; a non-empty
+    ``corner_slots`` table (schemes that read only the corners) gives each case's cut
+    owned slots."""
     m1 = hi[1] - lo[1] + 1
     m2 = hi[2] - lo[2] + 1
     n_slots = slot_points.shape[0]
@@ -486,8 +502,9 @@ def emit_layers(vol, level, aux, lo, hi, start, stop, slot_points, slot_zero, sl
     for i in range(start, stop + 1):
         b = i & 1
         layer = i - lo[0]
+        here = slice(first_cell[layer], first_cell[layer + 1])
         _vertex_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid, used,
-                      cells[first_cell[layer]:first_cell[layer + 1]], cell_maps[b], cell_ids[b],
+                      corner_slots, cells[here], cases[here], cell_maps[b], cell_ids[b],
                       cell_vals[b], first_vertex[layer], i < stop or i == hi[0], vertices,
                       edge_ids, affine, point)
         if i == start:

@@ -93,10 +93,14 @@ class SchemeTables:
     used_points : (P,) local point indices the scheme reads (sorted)
     ring_edges : (2, T, 16, 4) for tet t and inside-mask m, the cell edges of the
         marching table's triangle or quad, counter-clockwise from outside (-1 unused)
-    corner_counts : (2, 8, 256, 2) for schemes that read only the cell corners: per
-        parity, virtual-axes mask and corner case, the cut slots the cell owns and the
-        triangles it emits (none on a virtual cell); (0, 8, 256, 2) for the others.
-        Corner case bit x + 2y + 4z is set where corner (x, y, z) is inside.
+
+    For schemes that read only the cell corners, per parity and corner case (bit
+    x + 2y + 4z set where corner (x, y, z) is inside), and virtual-axes mask where it
+    matters; these have a leading axis of length 0 for the other schemes:
+
+    corner_counts : (2, 8, 256, 2) the cut slots the cell owns and the triangles it
+        emits (none on a virtual cell)
+    corner_slots : (2, 8, 256) bit s set where the cell owns slot s and it is cut
     """
 
     tets: np.ndarray
@@ -111,6 +115,7 @@ class SchemeTables:
     used_points: np.ndarray
     ring_edges: np.ndarray
     corner_counts: np.ndarray
+    corner_slots: np.ndarray
 
     @property
     def n_slots(self) -> int:
@@ -141,6 +146,8 @@ def build_tables(by_parity) -> SchemeTables:
         raise ValueError("both cell parities must have the same number of edges")
 
     slots = sorted({_owner(a, b)[1] for edges in cell_edges for a, b in edges})
+    if len(slots) > 62:  # the kernels keep a cell's cut slots as bits of an int64
+        raise ValueError(f"a cell may own at most 62 edges, this scheme's own {len(slots)}")
     slot_number = {s: n for n, s in enumerate(slots)}
     slot_valid = np.zeros((2, len(slots)), dtype=np.int64)
     for parity in range(2):
@@ -176,34 +183,36 @@ def build_tables(by_parity) -> SchemeTables:
     used = sorted({int(i) for i in tet_points.ravel()})
     kind, case_edges = marching_table()
     ring_edges = np.where(case_edges >= 0, tet_cell_edge[:, :, np.maximum(case_edges, 0)], -1)
-    corners_only = len(used) == 8
-    corner_counts = _corner_counts(tet_points, slot_points, slot_zero_axes, slot_valid, kind) \
-        if corners_only else np.zeros((0, 8, 256, 2), dtype=np.int64)
+    corner_tables = _corner_tables(tet_points, slot_points, slot_zero_axes, slot_valid, kind,
+                                   corners_only=len(used) == 8)
     return SchemeTables(tets=tets, tet_points=tet_points, tet_cell_edge=tet_cell_edge,
                         edge_points=edge_points, edge_owner=edge_owner, edge_slot=edge_slot,
                         slot_points=slot_points, slot_zero_axes=slot_zero_axes, slot_valid=slot_valid,
                         used_points=np.array(used, dtype=np.int64),
                         ring_edges=np.ascontiguousarray(ring_edges, dtype=np.int64),
-                        corner_counts=corner_counts)
+                        **corner_tables)
 
 
-def _corner_counts(tet_points, slot_points, slot_zero_axes, slot_valid, kind):
-    """The ``corner_counts`` table: what a cell holds, from its corner case alone."""
-    table = np.zeros((2, 8, 256, 2), dtype=np.int64)
+def _corner_tables(tet_points, slot_points, slot_zero_axes, slot_valid, kind, *, corners_only):
+    """The ``corner_*`` tables: what a cell holds, from its corner case alone."""
+    size = 2 if corners_only else 0
+    counts = np.zeros((size, 8, 256, 2), dtype=np.int64)
+    slots = np.zeros((size, 8, 256), dtype=np.int64)
     corner_point = [point_index(2 * c) for c in CORNER_OFFSETS]
     corner_bit = [c[0] + 2 * c[1] + 4 * c[2] for c in CORNER_OFFSETS]
-    for case in range(256):
+    for case in range(256 if corners_only else 0):
         inside = np.zeros(27, dtype=bool)
         for point, bit in zip(corner_point, corner_bit):
             inside[point] = case >> bit & 1
         cut = inside[slot_points[:, 0]] != inside[slot_points[:, 1]]
         for parity in range(2):
-            masks = (inside[tet_points[parity]] << np.arange(4)).sum(axis=1)
             for virtual in range(8):
-                owned = slot_valid[parity] & ((virtual & ~slot_zero_axes) == 0)
-                table[parity, virtual, case, 0] = np.count_nonzero(cut & (owned == 1))
-            table[parity, 0, case, 1] = kind[masks].sum()
-    return table
+                owned = cut & (slot_valid[parity] == 1) & ((virtual & ~slot_zero_axes) == 0)
+                counts[parity, virtual, case, 0] = np.count_nonzero(owned)
+                slots[parity, virtual, case] = sum(1 << int(s) for s in np.flatnonzero(owned))
+            masks = (inside[tet_points[parity]] << np.arange(4)).sum(axis=1)
+            counts[parity, 0, case, 1] = kind[masks].sum()
+    return dict(corner_counts=counts, corner_slots=slots)
 
 
 CORNER_OFFSETS = np.array(list(itertools.product((0, 1), repeat=3)), dtype=np.int64)
