@@ -14,6 +14,13 @@ from mtiso.errors import UnavailableError
 
 QUANTITIES = {"volume": "volume_rel_error", "area": "area_rel_error"}
 LINEAR_THRESHOLD_PERCENT = 1.0  # symlog: linear within +-1 %, logarithmic beyond
+PANEL_SIZE = (6.5, 4.5)  # inches per panel, margins included
+# fixed margins (inches) instead of a tight layout, which measured every text twice and
+# cost more than drawing the figure: the outer ones hold the tick labels, axis labels
+# and the figure title; between panels, a panel title (inner tick labels are hidden)
+MARGINS = {"left": 0.85, "right": 0.2, "bottom": 0.6, "top": 0.75, "between_x": 0.35,
+           "between_y": 0.45}
+DPI = 110
 
 
 def chart_series(rows, quantity):
@@ -39,11 +46,12 @@ def chart_series(rows, quantity):
     for panel, by_scheme in grouped.items():
         series[panel] = {}
         for scheme, by_radius in by_scheme.items():
-            radius = np.array(sorted(by_radius))
-            errors = [100.0 * np.asarray(by_radius[r]) for r in radius]
-            series[panel][scheme] = (radius, np.array([e.mean() for e in errors]),
-                                     np.array([e.min() for e in errors]),
-                                     np.array([e.max() for e in errors]))
+            radius = sorted(by_radius)
+            errors = [[100.0 * e for e in by_radius[r]] for r in radius]
+            series[panel][scheme] = (np.array(radius),
+                                     np.array([sum(e) / len(e) for e in errors]),
+                                     np.array([min(e) for e in errors]),
+                                     np.array([max(e) for e in errors]))
     return series
 
 
@@ -59,6 +67,25 @@ def _pyplot():
     return plt
 
 
+def _percent_ticks(value, _position):
+    """A y tick label: the percentage as a plain number (no mathtext to lay out)."""
+    return f"{value:g}".replace("-", "\N{MINUS SIGN}")
+
+
+def _adjust(fig, n_rows, n_cols, extra_top=0.0):
+    """Place the panels with the fixed :data:`MARGINS` (``extra_top`` inches more on top)."""
+    width, height = fig.get_size_inches()
+    top = MARGINS["top"] + extra_top
+    panel_w = (width - MARGINS["left"] - MARGINS["right"]
+               - (n_cols - 1) * MARGINS["between_x"]) / n_cols
+    panel_h = (height - MARGINS["bottom"] - top
+               - (n_rows - 1) * MARGINS["between_y"]) / n_rows
+    fig.subplots_adjust(left=MARGINS["left"] / width, right=1 - MARGINS["right"] / width,
+                        bottom=MARGINS["bottom"] / height, top=1 - top / height,
+                        wspace=MARGINS["between_x"] / panel_w,
+                        hspace=MARGINS["between_y"] / panel_h)
+
+
 def study_figure(rows, quantity):
     """A matplotlib figure of one quantity's relative error vs radius.
 
@@ -72,10 +99,14 @@ def study_figure(rows, quantity):
     panels = sorted(series, key=lambda p: (p[0] != "real", p[1] != "linear", p))
     values_types = sorted({p[0] for p in panels}, key=lambda v: v != "real")
     aux_rules = sorted({p[1] for p in panels}, key=lambda a: a != "linear")
-    fig, axes = plt.subplots(len(values_types), len(aux_rules), squeeze=False, sharex=True,
-                             sharey=True, figsize=(6.5 * len(aux_rules), 4.5 * len(values_types)))
+    n_rows, n_cols = len(values_types), len(aux_rules)
+    fig, axes = plt.subplots(n_rows, n_cols, squeeze=False, sharex=True, sharey=True,
+                             figsize=(PANEL_SIZE[0] * n_cols, PANEL_SIZE[1] * n_rows))
+    narrow = n_cols == 1  # the title takes two lines
+    _adjust(fig, n_rows, n_cols, extra_top=0.2 if narrow else 0.0)
     for (value_type, aux), curves in series.items():
-        ax = axes[values_types.index(value_type)][aux_rules.index(aux)]
+        row, col = values_types.index(value_type), aux_rules.index(aux)
+        ax = axes[row][col]
         for scheme, (radius, mean, low, high) in curves.items():
             line, = ax.plot(radius, mean, label=scheme, linewidth=1.2)
             if np.any(high > low):
@@ -83,14 +114,17 @@ def study_figure(rows, quantity):
                                 linewidth=0)
         ax.axhline(0.0, color="black", linewidth=0.6)
         ax.set_yscale("symlog", linthresh=LINEAR_THRESHOLD_PERCENT)
+        ax.yaxis.set_major_formatter(_percent_ticks)  # plain 100, 10, 1, 0, -1, ...
         ax.set_title(f"{value_type} values, aux {aux}")
-        ax.set_xlabel("sphere radius (voxels)")
-        ax.set_ylabel(f"relative {quantity} error (%)")
+        if row == n_rows - 1:
+            ax.set_xlabel("sphere radius (voxels)")
+        if col == 0:
+            ax.set_ylabel(f"relative {quantity} error (%)")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(title="scheme", fontsize=8, ncol=2)
-    fig.suptitle(f"Relative {quantity} error of sphere approximations "
-                 f"(symmetric log scale, linear within ±{LINEAR_THRESHOLD_PERCENT:g} %)")
-    fig.tight_layout()
+    fig.suptitle(f"Relative {quantity} error of sphere approximations"
+                 + ("\n" if narrow else " ")
+                 + f"(symmetric log scale, linear within ±{LINEAR_THRESHOLD_PERCENT:g} %)")
     return fig
 
 
@@ -101,7 +135,7 @@ def write_charts(rows, out_dir):
     for quantity in QUANTITIES:
         fig = study_figure(rows, quantity)
         path = out_dir / f"{quantity}_error.png"
-        fig.savefig(path, dpi=110)
+        fig.savefig(path, dpi=DPI)
         plt.close(fig)
         paths[quantity] = path
     return paths
