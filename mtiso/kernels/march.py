@@ -25,6 +25,7 @@ from mtiso.kernels.values import CUBIC, point_value
 _JIT = dict(cache=True, nogil=True)
 # local point u = 9 p0 + 3 p1 + p2 -> (p0, p1, p2): a lookup is 13 % faster than // and %
 _COORDS = np.array([[u // 9, u // 3 % 3, u % 3] for u in range(27)], dtype=np.int64)
+_ALL_INSIDE = np.uint64(0xFFFF_FFFF_FFFF_FFFF)  # 8 cells of corner case 255
 
 
 @njit(**_JIT)
@@ -48,9 +49,10 @@ def layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch, ring_lay
     their range, even rounded. With cubic aux a cell whose corners agree is still
     active when its taps could overshoot (see ``_cubic_activity``); such a cell's case
     is 1, a marker, so callers that read cases must not ask for cubic aux (schemes
-    that read only the corners do not need it). ``inside`` is a (n1 + 1, max(n1, n2))
-    uint8 work array; ``scratch`` (7, n1, n2) float64 and ``ring_layers`` (4,) int64
-    (initially -1) carry cubic curvature from layer to layer.
+    that read only the corners do not need it). ``active`` is an (m1, m2 rounded up to
+    a multiple of 8) uint8 work array, zero in the padding, and ``inside`` an (n1, n2)
+    one; ``scratch`` (7, n1, n2) float64 and ``ring_layers`` (4,) int64 (initially -1)
+    carry cubic curvature from layer to layer.
     """
     lo1, hi1, lo2, hi2 = lo[1], hi[1], lo[2], hi[2]
     top = i + 1 if i < hi[0] else i  # a virtual layer counts its one lattice layer twice
@@ -61,33 +63,30 @@ def layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch, ring_lay
         row = inside[j, lo2:hi2 + 1]
         for k in range(width):
             row[k] = (below[k] >= level) | (above[k] >= level) << 1
-    # zero-based loops over slices, and the row flag in a loop of its own: they vectorize
     m2 = hi2 - lo2
-    mixed_rows = inside[inside.shape[0] - 1]  # the extra last row flags rows with mixed cells
-    for j in range(lo1, hi1 + 1):
+    for j in range(lo1, hi1 + 1):  # zero-based loops over slices vectorize
         a = inside[j, lo2:hi2 + 1]
         b = inside[j + 1, lo2:hi2 + 1] if j < hi1 else a
         row = active[j - lo1]
         for k in range(m2):
             row[k] = a[k] | b[k] << 2 | a[k + 1] << 4 | b[k + 1] << 6
         row[m2] = a[m2] | b[m2] << 2 | a[m2] << 4 | b[m2] << 6  # the virtual column
-        n_mixed = 0
-        for k in range(m2 + 1):
-            n_mixed += (row[k] != 0) & (row[k] != 255)
-        mixed_rows[j - lo1] = n_mixed > 0
     if aux == CUBIC:
         _cubic_activity(vol, level, i, lo, hi, active, scratch, ring_layers)
-        mixed_rows[: active.shape[0]] = 1
+    # list the mixed cases, skipping 8 agreeing cells (zero padding included) at a time
+    words = active.view(np.uint64)
     n = 0
     for j in range(active.shape[0]):
-        if mixed_rows[j] == 0:
-            continue
-        row = active[j]
-        for k in range(width):
-            if row[k] != 0 and row[k] != 255:
-                cells[n] = j * width + k
-                cases[n] = row[k]
-                n += 1
+        for w in range(words.shape[1]):
+            word = words[j, w]
+            if word == 0 or word == _ALL_INSIDE:
+                continue
+            for k in range(8 * w, min(8 * w + 8, width)):
+                case = active[j, k]
+                if case != 0 and case != 255:
+                    cells[n] = j * width + k
+                    cases[n] = case
+                    n += 1
     return n
 
 
@@ -95,10 +94,11 @@ def layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch, ring_lay
 def _activity_buffers(vol, lo, hi):
     """Work arrays of ``layer_activity`` (active, inside, scratch, ring_layers, cells, cases)."""
     n0, n1, n2 = vol.shape
-    active = np.empty((hi[1] - lo[1] + 1, hi[2] - lo[2] + 1), dtype=np.uint8)
-    return (active, np.empty((n1 + 1, max(n1, n2)), dtype=np.uint8), np.empty((7, n1, n2)),
-            np.full(4, -1, dtype=np.int64), np.empty(active.size, dtype=np.int32),
-            np.empty(active.size, dtype=np.uint8))
+    m1, m2 = hi[1] - lo[1] + 1, hi[2] - lo[2] + 1
+    active = np.zeros((m1, (m2 + 7) // 8 * 8), dtype=np.uint8)  # rows padded to 8 bytes
+    return (active, np.empty((n1, n2), dtype=np.uint8), np.empty((7, n1, n2)),
+            np.full(4, -1, dtype=np.int64), np.empty(m1 * m2, dtype=np.int32),
+            np.empty(m1 * m2, dtype=np.uint8))
 
 
 @njit(**_JIT)
@@ -280,7 +280,7 @@ def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, s
     found_cases = np.empty(found.size, dtype=np.uint8)
     n_found = 0
     vals = np.empty(27)
-    m2 = active.shape[1]
+    m2 = hi[2] - lo[2] + 1
     by_case = corner_counts.shape[0] > 0
     for i in range(first, last):
         n_active = layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch,
@@ -548,7 +548,7 @@ def measure_layers(vol, level, aux, lo, hi, first, last, tet_points, ring_edges,
     world = np.empty((edge_points.shape[1], 3))
     point = np.empty(3)
     sums = np.zeros(3)
-    m2 = active.shape[1]
+    m2 = hi[2] - lo[2] + 1
     for i in range(first, last):
         n_active = layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch,
                                   ring_layers, cells, cases)
