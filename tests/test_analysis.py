@@ -4,12 +4,14 @@ import json
 import math
 import warnings
 
+import numba
 import numpy as np
 import pytest
 
 import mtiso
 from mtiso.analysis import build_report, calibration, format_report
-from mtiso.analysis.mesh import edge_table, face_components
+from mtiso.analysis.mesh import (_degrees_and_bin, count_at_least, edge_table, face_components,
+                                 surface_statistics)
 from mtiso.analysis.normals import gradient_normals
 from mtiso.analysis.spheres import sphere_volume
 
@@ -202,3 +204,163 @@ def test_calibration_is_cached_in_memory_and_on_disk():
     last = first["radius"][-1]
     far = calibration.estimate(first, 2 * last)
     assert far["volume_rms"] == pytest.approx(first["volume_rms"][-1] / 4)
+
+
+def _test_mesh():
+    """An extracted mesh with boundary edges and two components, plus a zero-area face
+    and a face glued onto an edge (three faces on it: non-manifold)."""
+    data, _ = sphere_volume(4.0, offset=(0.3, 0.1, 0.6))
+    opened = np.concatenate([data, np.full((2,) + data.shape[1:], -5, np.float32), data[:8]], 0)
+    surface = mtiso.extract(opened, 0.0, scheme="12")
+    vertices, faces = surface.vertices, surface.faces
+    a, b, c = faces[0]
+    extra = np.array([[a, b, b], [b, a, len(vertices)]])
+    vertices = np.vstack([vertices, vertices[c] + [0.1, 0.2, 0.3]])
+    return np.ascontiguousarray(vertices), np.vstack([faces, extra]), opened
+
+
+def _angle_stats(angles, weights, quantiles):
+    """Weighted mean and upper-edge quantiles of 0.01-degree bins, the slow way."""
+    keep = weights > 0
+    angles, weights = angles[keep], weights[keep]
+    bins = np.minimum((angles / 0.01).astype(np.int64), 18000)
+    cumulative = np.cumsum(np.bincount(bins, weights, minlength=18001))
+    total = weights.sum()
+    return (np.sum(weights * angles) / total,
+            [(np.searchsorted(cumulative, q * total) + 1) * 0.01 for q in quantiles])
+
+
+def test_surface_statistics_match_a_slow_numpy_reference():
+    vertices, faces, data = _test_mesh()
+    stats = surface_statistics(vertices, faces, data=data, affine=np.eye(4),
+                               degenerate_area=1e-12)
+    # topology: edge multiplicities by sorting, components by repeated relabelling
+    n_edges, boundary, nonmanifold = _unique_edge_reference(faces)
+    assert (stats["edges"], stats["boundary_edges"], stats["nonmanifold_edges"]) == (
+        n_edges, boundary, nonmanifold)
+    assert nonmanifold == 1
+    label = np.arange(len(vertices))
+    while True:  # each vertex takes the smallest label of its faces, until nothing moves
+        face_label = label[faces].min(axis=1)
+        new = label.copy()
+        np.minimum.at(new, faces.ravel(), np.repeat(face_label, 3))
+        if np.array_equal(new, label):
+            break
+        label = new
+    roots, first_face, face_component = np.unique(face_label, return_index=True,
+                                                  return_inverse=True)
+    order = np.argsort(first_face)  # components numbered in order of their first face
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    face_component = rank[face_component]
+    assert stats["components"] == len(roots) == 2
+    # measures
+    p, q, r = (vertices[faces[:, k]] for k in range(3))
+    cross = np.cross(q - p, r - p)
+    areas = 0.5 * np.linalg.norm(cross, axis=1)
+    assert stats["area"] == pytest.approx(areas.sum(), rel=1e-12)
+    assert stats["degenerate_faces"] == 1
+    np.testing.assert_array_equal(stats["component_faces"],
+                                  np.bincount(face_component))
+    origin = vertices[faces[first_face[order], 0]][face_component]
+    cone = np.einsum("ij,ij->i", p - origin, cross) / 6.0
+    np.testing.assert_allclose(stats["component_volume"], np.bincount(face_component, cone),
+                               rtol=1e-12)
+    np.testing.assert_allclose(stats["component_area"], np.bincount(face_component, areas),
+                               rtol=1e-12)
+    # angles: accuracy against minus the gradient at the centroid, smoothness over the
+    # two faces of each 2-face edge, smallest angle of each face
+    with np.errstate(invalid="ignore", divide="ignore"):
+        normals = np.where(areas[:, None] > 0, cross / (2 * areas[:, None]), 0.0)
+    reference = gradient_normals(data, np.eye(4), (p + q + r) / 3.0)
+
+    def dot(u, v):  # in the kernels' order: near 0 degrees an ulp of the cosine matters
+        return u[:, 0] * v[:, 0] + u[:, 1] * v[:, 1] + u[:, 2] * v[:, 2]
+
+    accuracy = np.degrees(np.arccos(np.clip(dot(normals, reference), -1, 1)))
+    weight = np.where(np.einsum("ij,ij->i", reference, reference) > 0.25, areas, 0.0)
+    mean, (p95,) = _angle_stats(accuracy, weight, (0.95,))
+    assert stats["accuracy"][0] == pytest.approx(mean, rel=1e-12)
+    assert stats["accuracy"][1] == [pytest.approx(p95)]
+    half = np.sort(np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]]), 1)
+    owner = np.tile(np.arange(len(faces)), 3)
+    _, edge, multiplicity = np.unique(half, axis=0, return_inverse=True, return_counts=True)
+    edge = edge.ravel()
+    shared = np.flatnonzero(multiplicity[edge] == 2)
+    shared = shared[np.argsort(edge[shared], kind="stable")].reshape(-1, 2)
+    a, b = owner[shared[:, 0]], owner[shared[:, 1]]
+    smooth = np.degrees(np.arccos(np.clip(dot(normals[a], normals[b]), -1, 1)))
+    mean, (p95,) = _angle_stats(smooth, np.minimum(areas[a], areas[b]), (0.95,))
+    assert stats["smoothness"][0] == pytest.approx(mean, rel=1e-12)
+    assert stats["smoothness"][1] == [pytest.approx(p95)]
+    sides = np.sort(np.stack([np.linalg.norm(r - q, axis=1), np.linalg.norm(r - p, axis=1),
+                              np.linalg.norm(q - p, axis=1)], axis=1), axis=1)
+    short, mid, long_ = sides.T
+    with np.errstate(invalid="ignore", divide="ignore"):
+        cosine = (mid ** 2 + long_ ** 2 - short ** 2) / (2 * mid * long_)
+    smallest = np.where(mid * long_ > 0, np.degrees(np.arccos(np.clip(cosine, -1, 1))), 0.0)
+    _, quantiles = _angle_stats(smallest, np.ones(len(faces)), (0.05, 0.5, 0.95))
+    share, values = stats["quality"]
+    assert values == [pytest.approx(v) for v in quantiles]
+    assert share == np.count_nonzero(smallest < 10.0) / len(faces)
+
+
+@pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs 2 numba threads")
+def test_surface_statistics_do_not_depend_on_the_thread_count():
+    vertices, faces, data = _test_mesh()
+    results = []
+    before = numba.get_num_threads()
+    try:
+        for threads in (1, 2):
+            numba.set_num_threads(threads)
+            results.append(surface_statistics(vertices, faces, data=data, affine=np.eye(4)))
+    finally:
+        numba.set_num_threads(before)
+    one, two = results
+    assert one.keys() == two.keys()
+    for key in one:
+        if isinstance(one[key], np.ndarray):
+            np.testing.assert_array_equal(one[key], two[key])
+        else:
+            assert one[key] == two[key], key  # the same bits, not just close
+
+
+def test_angle_bins_are_those_of_the_library_arccos():
+    @numba.njit
+    def library(cosines):  # the C library's acos, as the report used to call it
+        out = np.empty(len(cosines))
+        for i in range(len(cosines)):
+            out[i] = np.degrees(np.arccos(min(1.0, max(-1.0, cosines[i]))))
+        return out
+
+    @numba.njit
+    def fast(cosines):
+        angles, bins = np.empty(len(cosines)), np.empty(len(cosines), np.int64)
+        for i in range(len(cosines)):
+            angles[i], bins[i] = _degrees_and_bin(cosines[i])
+        return angles, bins
+
+    rng = np.random.default_rng(3)
+    edges = np.cos(np.radians(np.arange(0, 18001) * 0.01))  # cosines of the bin edges ...
+    near = [edges + k * np.spacing(edges) for k in range(-3, 4)]  # ... and a few ulps off
+    cosines = np.concatenate([rng.uniform(-1, 1, 100_000), 1 - rng.uniform(0, 1e-4, 100_000),
+                              -1 + rng.uniform(0, 1e-4, 10_000), [-1.5, -1, 0, 0.5, 1, 1.5],
+                              *near])
+    expected = library(cosines)
+    angles, bins = fast(cosines)
+    np.testing.assert_array_equal(bins, np.minimum((expected / 0.01).astype(np.int64), 18000))
+    np.testing.assert_allclose(angles, expected, rtol=1e-15, atol=1e-13)
+
+
+def test_count_at_least_is_numpys_count_without_the_mask():
+    rng = np.random.default_rng(5)
+    data = rng.normal(size=(20, 30, 40)).astype(np.float32)
+    data[rng.random(data.shape) < 0.1] = np.nan  # NaN is not >= anything
+    level = 0.1  # not a float32: compared in float64, as extract decides inside
+    expected = np.count_nonzero(data.astype(np.float64) >= level)
+    for array in (data, np.asfortranarray(data), data[:, ::2, 1:]):
+        assert count_at_least(array, level) == np.count_nonzero(
+            array.astype(np.float64) >= level)
+    assert count_at_least(data, level) == expected
+    ints = rng.integers(-1000, 1000, size=(9, 8, 7)).astype(np.int16)
+    assert count_at_least(ints, -300.5) == np.count_nonzero(ints >= -300.5)

@@ -10,9 +10,7 @@ import time
 import numpy as np
 
 from mtiso.analysis import calibration
-from mtiso.analysis.mesh import (component_sums, edge_table, face_components, face_measures,
-                                 pair_angles, weighted_stats)
-from mtiso.analysis.normals import angles_between, gradient_normals
+from mtiso.analysis.mesh import count_at_least, face_centroids, surface_statistics
 
 LISTED_COMPONENTS = 20
 DEGENERATE_AREA = 1e-12  # faces below this area (squared voxel units) count as degenerate
@@ -61,16 +59,18 @@ def build_report(volume, surface, *, level, level_method, timing=None, argv=None
     import mtiso
 
     start = time.perf_counter()
-    vertices = np.asarray(surface.vertices, dtype=np.float64)
-    faces = np.asarray(surface.faces, dtype=np.int64)
-    normals, areas, min_angles, centroids = face_measures(vertices, faces)
+    vertices, faces = surface.vertices, surface.faces
     spacing = volume.spacing
     unit_area = float(np.prod(spacing)) ** (2.0 / 3.0)
-
-    n_edges, boundary, nonmanifold, pairs = edge_table(faces, len(vertices))
-    labels, n_components = face_components(faces, len(vertices))
-    comp_faces, comp_volume, comp_area = component_sums(vertices, faces, labels, n_components)
-    mesh_volume = float(comp_volume.sum())
+    normal_fn = volume.meta.get("normal")
+    if normal_fn is not None:
+        reference = np.asarray(normal_fn(face_centroids(vertices, faces)), dtype=np.float64)
+    else:
+        reference = None
+    stats = surface_statistics(vertices, faces, reference=reference, data=volume.data,
+                               affine=volume.affine,
+                               degenerate_area=DEGENERATE_AREA * unit_area)
+    mesh_volume = float(stats["component_volume"].sum())
     report = {
         "input": {"source": str(volume.source), "format": volume.format,
                   "shape": list(volume.shape), "dtype": str(volume.data.dtype),
@@ -83,24 +83,26 @@ def build_report(volume, surface, *, level, level_method, timing=None, argv=None
         "mesh": {
             "vertices": int(len(vertices)),
             "faces": int(len(faces)),
-            "watertight": bool(len(faces) > 0 and boundary == 0 and nonmanifold == 0),
-            "boundary_edges": boundary,
-            "nonmanifold_edges": nonmanifold,
-            "components": n_components,
-            "euler_characteristic": int(len(vertices) - n_edges + len(faces)),
-            "degenerate_faces": int(np.count_nonzero(areas <= DEGENERATE_AREA * unit_area)),
+            "watertight": bool(len(faces) > 0 and stats["boundary_edges"] == 0
+                               and stats["nonmanifold_edges"] == 0),
+            "boundary_edges": stats["boundary_edges"],
+            "nonmanifold_edges": stats["nonmanifold_edges"],
+            "components": stats["components"],
+            "euler_characteristic": int(len(vertices) - stats["edges"] + len(faces)),
+            "degenerate_faces": stats["degenerate_faces"],
         },
         "volume": _number(mesh_volume),
-        "area": _number(areas.sum()),
-        "voxel_volume": _number(np.count_nonzero(volume.data >= level) * volume.voxel_volume),
-        "truth": _truth(volume.meta.get("truth"), mesh_volume, float(areas.sum())),
+        "area": _number(stats["area"]),
+        "voxel_volume": _number(count_at_least(volume.data, level) * volume.voxel_volume),
+        "truth": _truth(volume.meta.get("truth"), mesh_volume, stats["area"]),
     }
     calibration_start = time.perf_counter()
-    report["components"] = _components(comp_faces, comp_volume, comp_area, spacing,
-                                       surface.scheme, surface.aux)
+    report["components"] = _components(stats["component_faces"], stats["component_volume"],
+                                       stats["component_area"], spacing, surface.scheme,
+                                       surface.aux)
     calibration_seconds = time.perf_counter() - calibration_start
-    report["normals"] = _normals(volume, centroids, normals, areas, pairs)
-    report["quality"] = _quality(min_angles)
+    report["normals"] = _normals(stats, "analytic" if reference is not None else "gradient")
+    report["quality"] = _quality(stats["quality"])
     report["timing"] = {k: float(v) for k, v in (timing or {}).items()}
     if report["components"]["calibration"] == "computed":
         report["timing"]["calibration"] = calibration_seconds
@@ -147,31 +149,19 @@ def _components(face_count, comp_volume, comp_area, spacing, scheme, aux):
             "calibration": table["cached"]}
 
 
-def _normals(volume, centroids, normals, areas, pairs):
+def _normals(stats, source):
     """Accuracy against the true normal, and smoothness across edges (degrees)."""
-    normal_fn = volume.meta.get("normal")
-    if normal_fn is not None:
-        reference = np.asarray(normal_fn(centroids), dtype=np.float64)
-        source = "analytic"
-    else:
-        reference = gradient_normals(volume.data, volume.affine, centroids)
-        source = "gradient"
-    # skip faces without a direction: zero area, or where the gradient vanishes
-    weight = np.where(np.einsum("ij,ij->i", reference, reference) > 0.25, areas, 0.0)
-    acc_mean, (acc_p95,) = weighted_stats(angles_between(normals, reference), weight)
-    pair_weight = np.minimum(areas[pairs[:, 0]], areas[pairs[:, 1]])  # 0 for a degenerate face
-    smooth_mean, (smooth_p95,) = weighted_stats(pair_angles(normals, pairs), pair_weight)
+    (acc_mean, (acc_p95,)), (smooth_mean, (smooth_p95,)) = stats["accuracy"], stats["smoothness"]
     return {"reference": source,
             "accuracy": {"mean_deg": acc_mean, "p95_deg": acc_p95},
             "smoothness": {"mean_deg": smooth_mean, "p95_deg": smooth_p95}}
 
 
-def _quality(angles):
+def _quality(quality):
     """Smallest-angle percentiles (to 0.01 degrees) and the share of slivers under 10 deg."""
-    _, (p5, p50, p95) = weighted_stats(angles, np.ones(len(angles)), quantiles=(0.05, 0.5, 0.95))
+    share, (p5, p50, p95) = quality
     return {"min_angle_p5_deg": p5, "min_angle_p50_deg": p50, "min_angle_p95_deg": p95,
-            "share_under_10deg": (float(np.count_nonzero(angles < 10.0) / len(angles))
-                                  if len(angles) else None)}
+            "share_under_10deg": share}
 
 
 def _pct(x, digits=2):
