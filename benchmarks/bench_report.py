@@ -20,6 +20,7 @@ Prints, in one run:
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import subprocess
 import sys
@@ -162,9 +163,13 @@ def user_level(args, scheme):
             print(f"  {name:13} in process   plain {best['plain']:7.3f} s   --report "
                   f"{best['report']:7.3f} s   {best['report'] / best['plain']:.2f}x "
                   f"(report adds {100 * (best['report'] / best['plain'] - 1):+.1f} %)")
+            with open(report) as handle:  # the last run's stages, as the report has them
+                stages = json.load(handle)["timing"]
+            print(f"  {'':13} stages of the last run: " + ", ".join(
+                f"{stage} {seconds:.3f}" for stage, seconds in stages.items()))
             if args.processes:
-                best = interleaved(max(2, args.repeat // 2),
-                                   {"plain": process(plain), "report": process(reported)})
+                best = interleaved(args.repeat, {"plain": process(plain),
+                                                 "report": process(reported)})
                 print(f"  {name:13} processes    plain {best['plain']:7.3f} s   --report "
                       f"{best['report']:7.3f} s   {best['report'] / best['plain']:.2f}x "
                       f"(report adds {100 * (best['report'] / best['plain'] - 1):+.1f} %)")

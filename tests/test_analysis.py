@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 import mtiso
-from mtiso.analysis import build_report, calibration, format_report
+from mtiso.analysis import build_report, calibration, format_report, mesh
 from mtiso.analysis.mesh import (_degrees_and_bin, count_at_least, edge_table, face_components,
                                  surface_statistics)
 from mtiso.analysis.normals import gradient_normals
@@ -230,7 +230,10 @@ def _angle_stats(angles, weights, quantiles):
             [(np.searchsorted(cumulative, q * total) + 1) * 0.01 for q in quantiles])
 
 
-def test_surface_statistics_match_a_slow_numpy_reference():
+@pytest.mark.parametrize("piece_min", [None, 100])  # one piece; 16 of them
+def test_surface_statistics_match_a_slow_numpy_reference(piece_min, monkeypatch):
+    if piece_min:
+        monkeypatch.setattr(mesh, "PIECE_MIN", piece_min)
     vertices, faces, data = _test_mesh()
     stats = surface_statistics(vertices, faces, data=data, affine=np.eye(4),
                                degenerate_area=1e-12)
@@ -306,8 +309,10 @@ def test_surface_statistics_match_a_slow_numpy_reference():
 
 
 @pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs 2 numba threads")
-def test_surface_statistics_do_not_depend_on_the_thread_count():
+def test_surface_statistics_do_not_depend_on_the_thread_count(monkeypatch):
+    monkeypatch.setattr(mesh, "PIECE_MIN", 100)  # 16 pieces of this small mesh
     vertices, faces, data = _test_mesh()
+    assert len(mesh._bounds(len(faces))) == mesh.PIECES
     results = []
     before = numba.get_num_threads()
     try:
@@ -352,7 +357,8 @@ def test_angle_bins_are_those_of_the_library_arccos():
     np.testing.assert_allclose(angles, expected, rtol=1e-15, atol=1e-13)
 
 
-def test_count_at_least_is_numpys_count_without_the_mask():
+def test_count_at_least_is_numpys_count_without_the_mask(monkeypatch):
+    monkeypatch.setattr(mesh, "PIECE_MIN", 1000)  # 16 pieces
     rng = np.random.default_rng(5)
     data = rng.normal(size=(20, 30, 40)).astype(np.float32)
     data[rng.random(data.shape) < 0.1] = np.nan  # NaN is not >= anything

@@ -1,15 +1,17 @@
 """Topology and shape measures of a triangle mesh: edges, components, angles.
 
 All of it is linear in the number of faces (no sort of the edge list). The work is split
-in :data:`PIECES` fixed pieces, whatever the number of threads, run by a pool of
-``numba.get_num_threads()`` threads (the kernels release the GIL; a thread that the
-machine slows down only delays the pieces it takes, as in :func:`mtiso.extract`); each
-piece keeps its own partial sums and histograms and they are added in piece order, so
-the results do not depend on the thread count.
+in up to :data:`PIECES` pieces of at least :data:`PIECE_MIN` items, fixed by the size of
+the mesh whatever the number of threads, run by a pool of ``numba.get_num_threads()``
+threads (the kernels release the GIL; a thread that the machine slows down only delays
+the pieces it takes, as in :func:`mtiso.extract`); each piece keeps its own partial sums
+and histograms and they are added in piece order, so the results do not depend on the
+thread count.
 """
 
 from __future__ import annotations
 
+import contextlib
 from concurrent.futures import ThreadPoolExecutor
 
 import numba
@@ -17,24 +19,34 @@ import numpy as np
 
 from mtiso.analysis.normals import _cell, _corner_differences, _interpolated_normal
 
-PIECES = 16  # fixed work partition
+PIECES = 16  # the work partition: at most this many pieces ...
+PIECE_MIN = 4096  # ... of at least this many items (faces, vertices, voxels)
 BIN_WIDTH = 0.01  # degrees: the angle histograms the percentiles are read from
 N_BINS = 18000  # 0 to 180 degrees (plus one bin for 180 itself)
 
 
 def _bounds(n):
-    """Edges of the fixed partition of ``range(n)`` into :data:`PIECES` pieces."""
-    return [(piece * n // PIECES, (piece + 1) * n // PIECES) for piece in range(PIECES)]
+    """The pieces ``(lo, hi)`` of ``range(n)``: a function of ``n`` only."""
+    pieces = max(1, min(PIECES, n // PIECE_MIN))
+    return [(piece * n // pieces, (piece + 1) * n // pieces) for piece in range(pieces)]
 
 
-def _pool():
-    return ThreadPoolExecutor(max_workers=numba.get_num_threads())
+def _pool(n):
+    """A pool of ``numba.get_num_threads()`` threads for work on ``n`` items; None (all in
+    this thread) for one thread or a single piece."""
+    threads = numba.get_num_threads()
+    if threads == 1 or len(_bounds(n)) == 1:
+        return contextlib.nullcontext()
+    return ThreadPoolExecutor(max_workers=threads)
 
 
 def _each_piece(pool, work, n):
     """``[work(piece, lo, hi) for each piece lo:hi of range(n)]``, run by ``pool``."""
+    pieces = list(enumerate(_bounds(n)))
+    if pool is None or len(pieces) == 1:
+        return [work(piece, lo, hi) for piece, (lo, hi) in pieces]
     return [future.result() for future in [pool.submit(work, piece, lo, hi)
-                                            for piece, (lo, hi) in enumerate(_bounds(n))]]
+                                            for piece, (lo, hi) in pieces]]
 
 
 @numba.njit(cache=True, nogil=True)
@@ -124,7 +136,7 @@ def _match_edges(pool, start, entry, n_vertices, record, normals, areas):
     (none without ``record``) and the angle histograms per piece.
     """
     pairs = np.empty((len(entry) // 2 if record else 0, 2), np.int64)
-    hist = np.zeros((PIECES, N_BINS + 1))
+    hist = np.zeros((len(_bounds(n_vertices)), N_BINS + 1))
     results = _each_piece(pool, lambda piece, lo, hi: _match_buckets(
         start, entry, lo, hi, pairs, start[lo] // 2, normals, areas, hist[piece]), n_vertices)
     counts = np.array([r[:4] for r in results], dtype=np.int64)
@@ -157,7 +169,7 @@ def edge_table(faces, n_vertices):
     faces = np.ascontiguousarray(faces, dtype=np.int64)
     _check_size(len(faces), n_vertices)
     start, entry = _sort_edges(faces, int(n_vertices))
-    with _pool() as pool:
+    with _pool(n_vertices) as pool:
         counts, pairs, _, _ = _match_edges(pool, start, entry, int(n_vertices), True,
                                            np.empty((0, 3)), np.empty(0))
     n_edges, boundary, nonmanifold, _ = (int(n) for n in counts.sum(axis=0))
@@ -424,18 +436,18 @@ def surface_statistics(vertices, faces, *, reference=None, data=None, affine=Non
         reference = np.ascontiguousarray(reference, dtype=np.float64)
         data, inverse, translation = np.zeros((1, 1, 1)), np.eye(3), np.zeros(3)
     normals, areas, volumes = np.empty((m, 3)), np.empty(m), np.empty(m)
-    quality_hist = np.zeros((PIECES, N_BINS + 1), np.int64)
-    accuracy_hist = np.zeros((PIECES, N_BINS + 1))
-    with _pool() as pool:
+    quality_hist = np.zeros((len(_bounds(m)), N_BINS + 1), np.int64)
+    accuracy_hist = np.zeros((len(_bounds(m)), N_BINS + 1))
+    with _pool(m) as pool:
         # the two serial passes side by side; the faces need the component labels
-        buckets = pool.submit(_sort_edges, faces, n_vertices)
+        buckets = pool and pool.submit(_sort_edges, faces, n_vertices)
         labels, count, first = _face_components(faces, n_vertices)
         origins = vertices[first]
         face_sums = _each_piece(pool, lambda piece, lo, hi: _measure_faces(
             vertices, faces, lo, hi, labels, origins, reference, data, inverse, translation,
             float(degenerate_area), normals, areas, volumes, quality_hist[piece],
             accuracy_hist[piece]), m)
-        start, entry = buckets.result()
+        start, entry = buckets.result() if pool else _sort_edges(faces, n_vertices)
         edge_counts, _, pair_sums, smooth_hist = _match_edges(pool, start, entry, n_vertices,
                                                               False, normals, areas)
     comp_faces, comp_volume, comp_area = _component_sums(labels, count, volumes, areas)
@@ -483,6 +495,6 @@ def count_at_least(data, level):
         data = data.T
     flat = np.ascontiguousarray(data).reshape(-1)
     level = float(level)
-    with _pool() as pool:
+    with _pool(flat.size) as pool:
         return int(sum(_each_piece(pool, lambda _, lo, hi: _count_at_least(flat, level, lo, hi),
                                    flat.size)))
