@@ -32,8 +32,8 @@ def _bounds(n):
 
 
 def _pool(n):
-    """A pool of ``numba.get_num_threads()`` threads for work on ``n`` items; None (all in
-    this thread) for one thread or a single piece."""
+    """A context giving a pool of ``numba.get_num_threads()`` threads for work on ``n``
+    items, or None (all in this thread) for one thread or a single piece."""
     threads = numba.get_num_threads()
     if threads == 1 or len(_bounds(n)) == 1:
         return contextlib.nullcontext()
