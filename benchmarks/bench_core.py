@@ -105,7 +105,7 @@ MEMORY_SCRIPT = textwrap.dedent("""
     base = peak_rss()
     s = mtiso.extract(v, 0.5, scheme=sys.argv[2])
     peak = peak_rss()
-    mesh = s.vertices.nbytes + s.faces.nbytes + s.edge_ids.nbytes
+    mesh = s.vertices.nbytes + s.faces.nbytes
     print(v.nbytes, mesh, base, peak, len(s.faces))
 """)
 
