@@ -277,8 +277,12 @@ def _pad_with_background(volume, level):
     dtype, value = _background_below(volume, level)
     order = "F" if volume.flags.f_contiguous and not volume.flags.c_contiguous else "C"
     padded = np.empty(tuple(n + 2 for n in volume.shape), dtype=dtype, order=order)
-    padded[...] = value
     padded[1:-1, 1:-1, 1:-1] = volume
+    for axis in range(3):  # only the six faces: filling it all first would double the cost
+        border = [slice(None)] * 3
+        for side in (0, -1):
+            border[axis] = side
+            padded[tuple(border)] = value
     return padded
 
 
