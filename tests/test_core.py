@@ -184,6 +184,31 @@ def test_fortran_order_gives_the_same_mesh(dtype):
     np.testing.assert_array_equal(c_order.vertices, f_order.vertices)
 
 
+@pytest.mark.parametrize("scheme", ["6", "24"])
+def test_fortran_order_over_many_layers_chunks_and_blocks(scheme):
+    """Fortran-ordered volumes keep the inside flags of 32 layers at a time: deep enough
+    to refill them, big enough to be split between threads, and as a block."""
+    from mtiso.extract import _extract_block
+
+    rng = np.random.default_rng(12)
+    volume = np.round(smooth_field((75, 40, 41), seed=12) * 40).astype(np.int16)
+    volume[rng.random(volume.shape) < 0.01] += 1  # level-valued voxels scattered around
+    level = float(np.median(volume))
+    c_order, f_order = np.ascontiguousarray(volume), np.asfortranarray(volume)
+    c_mesh = mtiso.extract(c_order, level, scheme=scheme)
+    f_mesh = mtiso.extract(f_order, level, scheme=scheme)
+    assert len(c_mesh.faces) > 1000
+    assert c_mesh.faces.tobytes() == f_mesh.faces.tobytes()
+    assert c_mesh.vertices.tobytes() == f_mesh.vertices.tobytes()
+    assert mtiso.measure(f_order, level, scheme=scheme) == mtiso.measure(c_order, level,
+                                                                         scheme=scheme)
+    lo, hi = np.array([33, 5, 7]), np.array([70, 31, 40])
+    blocks = [_extract_block(v, level, scheme, "linear", lo, hi, np.eye(4))
+              for v in (c_order, f_order)]
+    for c_part, f_part in zip(*blocks):
+        np.testing.assert_array_equal(c_part, f_part)
+
+
 def test_nan_counts_as_outside():
     volume = sphere_field(14, 5.0, (6.5, 6.5, 6.5))
     volume[6, 6, 6] = np.nan  # a hole in the middle of the ball

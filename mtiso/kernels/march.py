@@ -26,6 +26,7 @@ _JIT = dict(cache=True, nogil=True)
 # local point u = 9 p0 + 3 p1 + p2 -> (p0, p1, p2): a lookup is 13 % faster than // and %
 _COORDS = np.array([[u // 9, u // 3 % 3, u % 3] for u in range(27)], dtype=np.int64)
 _ALL_INSIDE = np.uint64(0xFFFF_FFFF_FFFF_FFFF)  # 8 cells of corner case 255
+_FLAG_LAYERS = 32  # lattice layers whose inside flags a Fortran-ordered volume keeps at once
 
 
 @njit(**_JIT)
@@ -37,7 +38,8 @@ def _window(c, n, real):
 
 
 @njit(**_JIT)
-def layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch, ring_layers, cells, cases):
+def layer_activity(vol, level, aux, i, lo, hi, active, inside, flags, flags_base, scratch,
+                   ring_layers, cells, cases):
     """List the owner cells of layer i that may hold cut edges.
 
     Returns their number n; ``cells[:n]`` are ``(j - lo1) * m2 + (k - lo2)`` in
@@ -52,17 +54,30 @@ def layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch, ring_lay
     that read only the corners do not need it). ``active`` is an (m1, m2 rounded up to
     a multiple of 8) uint8 work array, zero in the padding, and ``inside`` an (n1, n2)
     one; ``scratch`` (7, n1, n2) float64 and ``ring_layers`` (4,) int64 (initially -1)
-    carry cubic curvature from layer to layer.
+    carry cubic curvature from layer to layer. For a volume stored along axis 0 first
+    (Fortran order) ``flags`` (n1, n2, B) uint8 keeps the inside flags of B lattice
+    layers from ``flags_base[0]`` on (initially -B); otherwise it is (0, 0, 0).
     """
     lo1, hi1, lo2, hi2 = lo[1], hi[1], lo[2], hi[2]
     top = i + 1 if i < hi[0] else i  # a virtual layer counts its one lattice layer twice
     width = hi2 - lo2 + 1
-    for j in range(lo1, hi1 + 1):
-        below = vol[i, j, lo2:hi2 + 1]
-        above = vol[top, j, lo2:hi2 + 1]
-        row = inside[j, lo2:hi2 + 1]
-        for k in range(width):
-            row[k] = (below[k] >= level) | (above[k] >= level) << 1
+    if flags.shape[2]:
+        base = flags_base[0]
+        if top >= base + flags.shape[2] or i < base:
+            _fill_flags(vol, level, i, lo, hi, flags)
+            base = flags_base[0] = i
+        for j in range(lo1, hi1 + 1):
+            row = inside[j, lo2:hi2 + 1]
+            layer_flags = flags[j, lo2:hi2 + 1]
+            for k in range(width):
+                row[k] = layer_flags[k, i - base] | layer_flags[k, top - base] << 1
+    else:
+        for j in range(lo1, hi1 + 1):
+            below = vol[i, j, lo2:hi2 + 1]
+            above = vol[top, j, lo2:hi2 + 1]
+            row = inside[j, lo2:hi2 + 1]
+            for k in range(width):
+                row[k] = (below[k] >= level) | (above[k] >= level) << 1
     m2 = hi2 - lo2
     for j in range(lo1, hi1 + 1):  # zero-based loops over slices vectorize
         a = inside[j, lo2:hi2 + 1]
@@ -91,12 +106,32 @@ def layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch, ring_lay
 
 
 @njit(**_JIT)
+def _fill_flags(vol, level, first, lo, hi, flags):
+    """``flags[j, k, x - first]`` = vol[x, j, k] >= level for the lattice layers x from
+    ``first`` on that ``flags`` holds (and the range reaches). Reads a Fortran-ordered
+    volume along its contiguous axis: one layer at a time would read a cache line per
+    voxel, and a layer of lines does not stay in cache for the next one."""
+    last = min(first + flags.shape[2], hi[0] + 1)
+    for k in range(lo[2], hi[2] + 1):
+        for j in range(lo[1], hi[1] + 1):
+            column = vol[first:last, j, k]
+            out = flags[j, k]
+            for x in range(last - first):
+                out[x] = column[x] >= level
+
+
+@njit(**_JIT)
 def _activity_buffers(vol, lo, hi):
-    """Work arrays of ``layer_activity`` (active, inside, scratch, ring_layers, cells, cases)."""
+    """Work arrays of ``layer_activity`` (active, inside, flags, flags_base, scratch,
+    ring_layers, cells, cases)."""
     n0, n1, n2 = vol.shape
     m1, m2 = hi[1] - lo[1] + 1, hi[2] - lo[2] + 1
     active = np.zeros((m1, (m2 + 7) // 8 * 8), dtype=np.uint8)  # rows padded to 8 bytes
-    return (active, np.empty((n1, n2), dtype=np.uint8), np.empty((7, n1, n2)),
+    fortran = vol.strides[0] < vol.strides[2]
+    block = _FLAG_LAYERS if fortran else 0
+    return (active, np.empty((n1, n2), dtype=np.uint8),
+            np.empty((n1 if block else 0, n2 if block else 0, block), dtype=np.uint8),
+            np.full(1, -block, dtype=np.int64), np.empty((7, n1, n2)),
             np.full(4, -1, dtype=np.int64), np.empty(m1 * m2, dtype=np.int32),
             np.empty(m1 * m2, dtype=np.uint8))
 
@@ -275,7 +310,8 @@ def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, s
     so ``emit_layers`` need not look for them again. A non-empty ``corner_counts`` table
     (schemes that read only the corners) replaces the per-cell work by a lookup of the
     cell's corner case."""
-    active, inside, scratch, ring_layers, layer_cells, layer_cases = _activity_buffers(vol, lo, hi)
+    active, inside, flags, flags_base, scratch, ring_layers, layer_cells, layer_cases = \
+        _activity_buffers(vol, lo, hi)
     found = np.empty(max(16, 4 * active.shape[0]), dtype=np.int32)
     found_cases = np.empty(found.size, dtype=np.uint8)
     n_found = 0
@@ -283,8 +319,8 @@ def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, s
     m2 = hi[2] - lo[2] + 1
     by_case = corner_counts.shape[0] > 0
     for i in range(first, last):
-        n_active = layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch,
-                                  ring_layers, layer_cells, layer_cases)
+        n_active = layer_activity(vol, level, aux, i, lo, hi, active, inside, flags, flags_base,
+                                  scratch, ring_layers, layer_cells, layer_cases)
         if n_found + n_active > found.size:
             size = max(2 * found.size, n_found + n_active)
             grown = np.empty(size, dtype=np.int32)
@@ -542,7 +578,8 @@ def measure_layers(vol, level, aux, lo, hi, first, last, tet_points, ring_edges,
     the 3x3 ``affine`` (``metric`` = its Gram matrix), about the centre of cell
     (lo0, lo1, lo2). The triangles are exactly those ``emit_layers`` writes.
     """
-    active, inside, scratch, ring_layers, cells, cases = _activity_buffers(vol, lo, hi)
+    active, inside, flags, flags_base, scratch, ring_layers, cells, cases = \
+        _activity_buffers(vol, lo, hi)
     vals = np.empty(27)
     positions, known, tris, _ = _work_buffers(edge_points.shape[1], tet_points.shape[1])
     world = np.empty((edge_points.shape[1], 3))
@@ -550,8 +587,8 @@ def measure_layers(vol, level, aux, lo, hi, first, last, tet_points, ring_edges,
     sums = np.zeros(3)
     m2 = hi[2] - lo[2] + 1
     for i in range(first, last):
-        n_active = layer_activity(vol, level, aux, i, lo, hi, active, inside, scratch,
-                                  ring_layers, cells, cases)
+        n_active = layer_activity(vol, level, aux, i, lo, hi, active, inside, flags, flags_base,
+                                  scratch, ring_layers, cells, cases)
         sums[:] = 0.0
         for cell in cells[:n_active]:
             j = lo[1] + cell // m2
