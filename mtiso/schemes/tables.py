@@ -25,10 +25,6 @@ def point_index(p) -> int:
     return int(p[0]) * 9 + int(p[1]) * 3 + int(p[2])
 
 
-def point_of(index: int) -> tuple:
-    return (index // 9, (index // 3) % 3, index % 3)
-
-
 def _orient(tet):
     """The tet with two corners swapped if needed so that its determinant is positive."""
     p = np.asarray(tet, dtype=np.int64)
