@@ -54,8 +54,8 @@ def check_target(path, *, force=False):
         raise OutputError(path, f"folder {folder} is not writable")
 
 
-def encode_ply(vertices, faces, *, ascii=False, comment="mtiso") -> bytes:
-    """PLY bytes: float32 x, y, z per vertex and a uchar-counted int32 list per face.
+def encode_ply(vertices, faces, *, ascii=False, comment="mtiso") -> list:
+    """A PLY file: float32 x, y, z per vertex and a uchar-counted int32 list per face.
 
     Written directly with numpy because the default output format should not pay
     for importing trimesh (and the scipy it pulls in); trimesh reads it back.
@@ -67,6 +67,12 @@ def encode_ply(vertices, faces, *, ascii=False, comment="mtiso") -> bytes:
     ascii : bool, keyword-only
     comment : str, keyword-only
         One header comment line (e.g. ``SPACE=RAS``).
+
+    Returns
+    -------
+    list of bytes-like
+        The file's contents in order (header, vertices, faces), for
+        :func:`write_atomic`: the binary parts are written without joining them.
     """
     header = ("ply\nformat {} 1.0\ncomment {}\nelement vertex {}\nproperty float x\n"
               "property float y\nproperty float z\nelement face {}\n"
@@ -76,12 +82,11 @@ def encode_ply(vertices, faces, *, ascii=False, comment="mtiso") -> bytes:
         vertex_lines = "\n".join(" ".join(f"{c:.8g}" for c in v)
                                  for v in np.asarray(vertices, np.float32))
         face_lines = "\n".join("3 %d %d %d" % tuple(f) for f in faces)
-        return (header + vertex_lines + "\n" + face_lines + "\n").encode()
-    face_records = np.empty(len(faces), dtype=[("count", "u1"), ("index", "<i4", (3,))])
-    face_records["count"] = 3
-    face_records["index"] = faces
-    return (header.encode() + np.ascontiguousarray(vertices, dtype="<f4").tobytes()
-            + face_records.tobytes())
+        return [(header + vertex_lines + "\n" + face_lines + "\n").encode()]
+    face_records = np.empty((len(faces), 13), np.uint8)  # count, then 3 int32 (unaligned)
+    face_records[:, 0] = 3
+    face_records[:, 1:].view("<i4")[:] = faces
+    return [header.encode(), np.ascontiguousarray(vertices, dtype="<f4"), face_records]
 
 
 def _encode(surface, kind, ascii, space):
@@ -105,8 +110,9 @@ def _encode(surface, kind, ascii, space):
     return mesh.export(file_type="glb")
 
 
-def write_atomic(path, data: bytes, *, force=False):
-    """Write ``data`` to ``path`` through a temporary file in the same folder.
+def write_atomic(path, data, *, force=False):
+    """Write ``data`` (bytes, or a list of bytes-like chunks written in turn) to ``path``
+    through a temporary file in the same folder.
 
     Raises
     ------
@@ -122,7 +128,8 @@ def write_atomic(path, data: bytes, *, force=False):
         handle, temp = tempfile.mkstemp(dir=folder, prefix=f".{os.path.basename(path)}.",
                                         suffix=".part")
         with os.fdopen(handle, "wb") as f:
-            f.write(data)
+            for chunk in data if isinstance(data, list) else [data]:
+                f.write(chunk)
             f.flush()
             os.fsync(f.fileno())
         os.chmod(temp, 0o666 & ~_umask())
