@@ -46,6 +46,23 @@ def test_phantom_sphere_report_has_truth_beside_measure(tmp_path):
     assert data["volume"] == pytest.approx(data["truth"]["volume"], rel=0.02)
     assert data["space"] == "RAS"
     assert b"SPACE=RAS" in out.read_bytes()[:100]
+    # the mesh is written while the report is measured: both stages are timed
+    timing = data["timing"]
+    assert {"load", "extract", "write", "report", "total"} <= timing.keys()
+    assert timing["total"] >= timing["extract"] + max(timing["write"], timing["report"])
+
+
+def test_a_failed_mesh_write_beside_the_report_leaves_no_report(tmp_path, monkeypatch):
+    from mtiso.errors import OutputError
+    from mtiso.io import export
+
+    def failing_save(surface, path, **options):
+        raise OutputError(str(path), "cannot write: No space left on device")
+
+    monkeypatch.setattr(export, "save", failing_save)
+    result = run("extract", SPHERE, "-o", tmp_path / "s.ply", "--report", tmp_path / "r.json")
+    assert_fails(result, exitcodes.OUTPUT, "s.ply: cannot write: No space left on device",
+                 tmp_path)
 
 
 @pytest.mark.parametrize("name, extra", [("m.ply", []), ("m.ply", ["--ascii"]), ("m.obj", []),

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+from concurrent import futures
 import sys
 import time
 
@@ -122,22 +123,37 @@ def _extract_one(input, opts, *, output, report_path, ascii, largest, smooth, de
         surface = _postprocess(surface, largest=largest, smooth=smooth, decimate=decimate,
                                progress=progress)
         result.surface = surface
+    with_report = report_path is not None or json_out
+    writing = None
     if output is not None:
         output = output.replace("{level}", f"{result.level:g}")
-        with progress.stage("write", f"write {output}"):
-            save(surface, output, ascii=ascii, force=force, space=result.volume.space)
-    if report_path is not None or json_out:
-        with progress.stage("report", "report"):
-            timing = dict(progress.timing, total=time.perf_counter() - started)
-            report = _report(result, timing, argv)
-            if output is not None:
-                report.setdefault("output", output)
-            text = json.dumps(report, indent=2, default=_json_default) + "\n"
-            if report_path is not None:
-                report_path = report_path.replace("{level}", f"{result.level:g}")
-                write_atomic(report_path, text.encode(), force=force)
-    else:
-        report = None
+        mesh_options = dict(ascii=ascii, force=force, space=result.volume.space)
+        if with_report:  # the report needs no file: it is measured while the mesh is written
+            writing = progress.background("write", f"write {output}", save, surface, output,
+                                          **mesh_options)
+        else:
+            with progress.stage("write", f"write {output}"):
+                save(surface, output, **mesh_options)
+    report = None
+    try:
+        if with_report:
+            with progress.stage("report", "report"):
+                report = _report(result, dict(progress.timing), argv)
+    finally:
+        if writing is not None:  # an error in the report must not leave it half written
+            futures.wait([writing])
+    if writing is not None:
+        writing.result()  # raises the write's error
+    if with_report:
+        if "write" in progress.timing:
+            report["timing"]["write"] = progress.timing["write"]
+        report["timing"]["total"] = time.perf_counter() - started
+        if output is not None:
+            report.setdefault("output", output)
+        text = json.dumps(report, indent=2, default=_json_default) + "\n"
+        if report_path is not None:
+            report_path = report_path.replace("{level}", f"{result.level:g}")
+            write_atomic(report_path, text.encode(), force=force)
     if report is not None and not json_out:  # the report as a table on the terminal
         from mtiso.analysis.report import format_report
 

@@ -22,6 +22,7 @@ import functools
 import sys
 import time
 import warnings
+from concurrent.futures import Future, ThreadPoolExecutor
 from contextlib import contextmanager
 from dataclasses import dataclass, field, fields
 
@@ -227,16 +228,40 @@ class Progress:
 
     @contextmanager
     def stage(self, key: str, label: str):
-        self.done += 1
-        if self.live:
-            click.echo(f"[{self.done}/{self.stages}] {label}", err=True)
-        start = time.perf_counter()
+        start = self._begin(label)
         try:
             yield
         finally:
-            elapsed = time.perf_counter() - start
-            self.timing[key] = self.timing.get(key, 0.0) + elapsed
-            self.detail(f"      {key}: {elapsed:.3f} s")
+            self._end(key, start)
+
+    def background(self, key: str, label: str, work, *args, **kwargs) -> Future:
+        """The next stage, ``work(*args, **kwargs)``, run in another thread while this
+        one goes on; ``result()`` of the returned future waits for it (and raises its
+        error)."""
+        start = self._begin(label)
+
+        def timed():
+            try:
+                return work(*args, **kwargs)
+            finally:
+                self._end(key, start)
+
+        pool = ThreadPoolExecutor(max_workers=1)
+        try:
+            return pool.submit(timed)
+        finally:
+            pool.shutdown(wait=False)
+
+    def _begin(self, label):
+        self.done += 1
+        if self.live:
+            click.echo(f"[{self.done}/{self.stages}] {label}", err=True)
+        return time.perf_counter()
+
+    def _end(self, key, start):
+        elapsed = time.perf_counter() - start
+        self.timing[key] = self.timing.get(key, 0.0) + elapsed
+        self.detail(f"      {key}: {elapsed:.3f} s")
 
 
 @dataclass
