@@ -63,12 +63,12 @@ def extract(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
     """
     volume, level, name, affine = _prepare(volume, level, scheme, aux, spacing, affine, close)
     shape = np.array(volume.shape, dtype=np.int64)
-    vertices, faces, _ = _extract_block(volume, level, name, aux, np.zeros(3, np.int64),
-                                        shape - 1, affine, with_edge_ids=False)
+    vertices, faces, _, inside = _extract_block(volume, level, name, aux, np.zeros(3, np.int64),
+                                                shape - 1, affine, with_edge_ids=False)
     if len(faces) == 0:
         warnings.warn(_empty_message(volume, level), UserWarning, stacklevel=2)
     return Surface(vertices=vertices, faces=faces, level=level, scheme=name, aux=aux,
-                   affine=affine, closed=bool(close))
+                   affine=affine, closed=bool(close), inside_points=inside)
 
 
 class Measures(NamedTuple):
@@ -114,7 +114,8 @@ def measure(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
 
 
 def _extract_block(volume, level, scheme, aux, lo, hi, affine, *, with_edge_ids=True):
-    """Vertices, faces and global edge ids of the cells ``lo <= cell < hi`` of ``volume``.
+    """Vertices, faces and global edge ids of the cells ``lo <= cell < hi`` of ``volume``,
+    and the number of lattice points ``lo <= point <= hi`` at or above ``level``.
 
     Values at auxiliary points use the whole array, so a block of a bigger volume
     yields exactly that region's part of the whole surface. Vertex ``v`` lies on
@@ -130,7 +131,7 @@ def _extract_block(volume, level, scheme, aux, lo, hi, affine, *, with_edge_ids=
     hi = np.ascontiguousarray(hi, dtype=np.int64)
     chunks = _chunks(int(lo[0]), int(hi[0]), volume)
 
-    counts = np.zeros((hi[0] - lo[0] + 1, 3), dtype=np.int64)
+    counts = np.zeros((hi[0] - lo[0] + 1, 4), dtype=np.int64)
     owner_chunks = chunks[:-1] + [(chunks[-1][0], chunks[-1][1] + 1)]  # layer hi0 owns edges too
     found = _run(owner_chunks, lambda a, b: march.count_layers(
         volume, level, code, lo, hi, a, b, t.slot_points, t.slot_zero_axes, t.slot_valid,
@@ -155,7 +156,7 @@ def _extract_block(volume, level, scheme, aux, lo, hi, affine, *, with_edge_ids=
             t.tet_points, t.ring_edges, t.edge_points, t.edge_owner, t.edge_slot,
             t.used_points, _KIND, t.corner_slots, cells, cases, first_cell, first_vertex,
             first_face, max_active, vertices, edge_ids, faces, affine3, metric, flip))
-    return vertices, faces, edge_ids
+    return vertices, faces, edge_ids, int(counts[:, 3].sum())
 
 
 def _kernel_aux(tables, aux):

@@ -29,6 +29,9 @@ class Surface:
     edge_ids : ndarray of int64, shape (n,), optional
         Global identity of the lattice edge each vertex lies on, when the surface was
         made block-wise (``extract`` does not make them).
+    inside_points : int, optional
+        How many values of the volume are at or above ``level`` (padding for
+        ``closed`` excluded), counted by ``extract`` as it scans them.
     """
 
     vertices: np.ndarray
@@ -39,6 +42,7 @@ class Surface:
     affine: np.ndarray = field(default_factory=lambda: np.eye(4))
     closed: bool = False
     edge_ids: np.ndarray | None = None
+    inside_points: int | None = None
 
     def __len__(self) -> int:
         return len(self.faces)

@@ -209,6 +209,23 @@ def test_fortran_order_over_many_layers_chunks_and_blocks(scheme):
         np.testing.assert_array_equal(c_part, f_part)
 
 
+@pytest.mark.parametrize("order", ["C", "F"])
+@pytest.mark.parametrize("close", [False, True])
+def test_inside_points_are_the_values_at_or_above_the_level(order, close):
+    """The activity scan counts the inside values as it reads them: every lattice layer
+    once, over chunks on threads (75 layers), and in a Fortran-ordered volume's
+    32-layer flag columns; NaN and padding are outside, the level itself inside."""
+    rng = np.random.default_rng(21)
+    volume = np.round(smooth_field((75, 40, 41), seed=21) * 40).astype(np.float32)
+    volume[rng.random(volume.shape) < 0.01] = np.nan
+    level = float(np.nanmedian(volume))
+    volume = np.asarray(volume, order=order)
+    for scheme in ("6", "24"):
+        surface = mtiso.extract(volume, level, scheme=scheme, close=close)
+        assert surface.inside_points == np.count_nonzero(volume >= level)
+        assert np.count_nonzero(volume == level) > 0
+
+
 def test_nan_counts_as_outside():
     volume = sphere_field(14, 5.0, (6.5, 6.5, 6.5))
     volume[6, 6, 6] = np.nan  # a hole in the middle of the ball
@@ -252,7 +269,7 @@ def test_corner_case_counts_equal_the_per_cell_counts(scheme):
         lo, hi = np.array(lo, np.int64), np.array(hi, np.int64)
         results = []
         for table in (t.corner_counts, np.zeros((0, 8, 256, 2), np.int64)):
-            counts = np.zeros((hi[0] - lo[0] + 1, 3), np.int64)
+            counts = np.zeros((hi[0] - lo[0] + 1, 4), np.int64)
             cells = march.count_layers(volume, 2.0, 0, lo, hi, int(lo[0]), int(hi[0]) + 1,
                                        t.slot_points, t.slot_zero_axes, t.slot_valid,
                                        t.tet_points, t.used_points, _KIND, table, counts)
@@ -267,7 +284,7 @@ def test_no_duplicate_vertices_for_distinct_edges():
 
     volume = smooth_field((10, 10, 10), seed=4)
     level = float(np.median(volume))
-    vertices, faces, edge_ids = _extract_block(volume, level, "48", "linear", np.zeros(3),
+    vertices, faces, edge_ids, _ = _extract_block(volume, level, "48", "linear", np.zeros(3),
                                                np.array(volume.shape) - 1, np.eye(4))
     assert len(np.unique(edge_ids)) == len(vertices)
     assert len(np.unique(faces)) == len(vertices)  # every vertex is used
@@ -283,14 +300,14 @@ def test_blocks_join_by_edge_ids(scheme, aux):
     volume = smooth_field((11, 12, 13), seed=8)
     level = float(np.median(volume))
     shape = np.array(volume.shape) - 1
-    whole_vertices, whole_faces, whole_ids = _extract_block(volume, level, scheme, aux,
+    whole_vertices, whole_faces, whole_ids, _ = _extract_block(volume, level, scheme, aux,
                                                             np.zeros(3), shape, np.eye(4))
     cuts = [(0, 5, shape[0]), (0, 4, shape[1]), (0, 7, shape[2])]  # 8 blocks
     joined, position = set(), {}
     for corner in itertools.product((0, 1), repeat=3):
         lo = [cuts[axis][c] for axis, c in enumerate(corner)]
         hi = [cuts[axis][c + 1] for axis, c in enumerate(corner)]
-        vertices, faces, ids = _extract_block(volume, level, scheme, aux, np.array(lo),
+        vertices, faces, ids, _ = _extract_block(volume, level, scheme, aux, np.array(lo),
                                               np.array(hi), np.eye(4))
         # join by global edge id: triangles as sets of ids, one position per id
         joined |= {tuple(sorted(ids[f])) for f in faces}

@@ -93,7 +93,7 @@ def build_report(volume, surface, *, level, level_method, timing=None, argv=None
         },
         "volume": _number(mesh_volume),
         "area": _number(stats["area"]),
-        "voxel_volume": _number(count_at_least(volume.data, level) * volume.voxel_volume),
+        "voxel_volume": _number(_inside_points(volume, surface, level) * volume.voxel_volume),
         "truth": _truth(volume.meta.get("truth"), mesh_volume, stats["area"]),
     }
     calibration_start = time.perf_counter()
@@ -110,6 +110,13 @@ def build_report(volume, surface, *, level, level_method, timing=None, argv=None
     report["mtiso_version"] = mtiso.__version__
     report["command_line"] = shlex.join(sys.argv if argv is None else list(argv))
     return report
+
+
+def _inside_points(volume, surface, level):
+    """Values >= level: as the extraction counted them, else counted again."""
+    if surface.inside_points is not None and surface.level == level:
+        return surface.inside_points
+    return count_at_least(volume.data, level)
 
 
 def _truth(truth, mesh_volume, mesh_area):

@@ -42,7 +42,8 @@ def layer_activity(vol, level, aux, i, lo, hi, active, inside, flags, flags_base
                    ring_layers, cells, cases):
     """List the owner cells of layer i that may hold cut edges.
 
-    Returns their number n; ``cells[:n]`` are ``(j - lo1) * m2 + (k - lo2)`` in
+    Returns their number n and the number of inside points of lattice layer i (in
+    the range); ``cells[:n]`` are ``(j - lo1) * m2 + (k - lo2)`` in
     increasing order, ``m2 = hi2 - lo2 + 1``, and ``cases[:n]`` their corner cases
     (bit x + 2y + 4z set where corner (x, y, z) is inside; virtual axes repeat the face).
 
@@ -61,6 +62,7 @@ def layer_activity(vol, level, aux, i, lo, hi, active, inside, flags, flags_base
     lo1, hi1, lo2, hi2 = lo[1], hi[1], lo[2], hi[2]
     top = i + 1 if i < hi[0] else i  # a virtual layer counts its one lattice layer twice
     width = hi2 - lo2 + 1
+    n_inside = 0
     if flags.shape[2]:
         base = flags_base[0]
         if top >= base + flags.shape[2] or i < base:
@@ -71,6 +73,7 @@ def layer_activity(vol, level, aux, i, lo, hi, active, inside, flags, flags_base
             layer_flags = flags[j, lo2:hi2 + 1]
             for k in range(width):
                 row[k] = layer_flags[k, i - base] | layer_flags[k, top - base] << 1
+                n_inside += row[k] & 1
     else:
         for j in range(lo1, hi1 + 1):
             below = vol[i, j, lo2:hi2 + 1]
@@ -78,6 +81,7 @@ def layer_activity(vol, level, aux, i, lo, hi, active, inside, flags, flags_base
             row = inside[j, lo2:hi2 + 1]
             for k in range(width):
                 row[k] = (below[k] >= level) | (above[k] >= level) << 1
+                n_inside += row[k] & 1
     m2 = hi2 - lo2
     for j in range(lo1, hi1 + 1):  # zero-based loops over slices vectorize
         a = inside[j, lo2:hi2 + 1]
@@ -102,7 +106,7 @@ def layer_activity(vol, level, aux, i, lo, hi, active, inside, flags, flags_base
                     cells[n] = j * width + k
                     cases[n] = case
                     n += 1
-    return n
+    return n, n_inside
 
 
 @njit(**_JIT)
@@ -305,9 +309,9 @@ def _edge_point(u, v, fu, fv, level, out, base0, base1, base2):
 def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, slot_valid,
                  tet_points, used, tri_count, corner_counts, out):
     """Count owner layers ``first <= i < last``: ``out[i - lo0]`` = (cut owned edges,
-    triangles, active cells). Returns the active cells of all those layers, in order
-    (``(j - lo1) * m2 + (k - lo2)``, ``m2 = hi2 - lo2 + 1``), and their corner cases,
-    so ``emit_layers`` need not look for them again. A non-empty ``corner_counts`` table
+    triangles, active cells, inside points of lattice layer i). Returns the active cells
+    of all those layers, in order (``(j - lo1) * m2 + (k - lo2)``, ``m2 = hi2 - lo2 +
+    1``), and their corner cases, so ``emit_layers`` need not look for them again. A non-empty ``corner_counts`` table
     (schemes that read only the corners) replaces the per-cell work by a lookup of the
     cell's corner case."""
     active, inside, flags, flags_base, scratch, ring_layers, layer_cells, layer_cases = \
@@ -319,8 +323,9 @@ def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, s
     m2 = hi[2] - lo[2] + 1
     by_case = corner_counts.shape[0] > 0
     for i in range(first, last):
-        n_active = layer_activity(vol, level, aux, i, lo, hi, active, inside, flags, flags_base,
-                                  scratch, ring_layers, layer_cells, layer_cases)
+        n_active, n_inside = layer_activity(vol, level, aux, i, lo, hi, active, inside, flags,
+                                            flags_base, scratch, ring_layers, layer_cells,
+                                            layer_cases)
         if n_found + n_active > found.size:
             size = max(2 * found.size, n_found + n_active)
             grown = np.empty(size, dtype=np.int32)
@@ -359,6 +364,7 @@ def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, s
         out[i - lo[0], 0] = n_vert
         out[i - lo[0], 1] = n_face
         out[i - lo[0], 2] = n_active
+        out[i - lo[0], 3] = n_inside
     return found[:n_found].copy(), found_cases[:n_found].copy()
 
 
@@ -587,8 +593,8 @@ def measure_layers(vol, level, aux, lo, hi, first, last, tet_points, ring_edges,
     sums = np.zeros(3)
     m2 = hi[2] - lo[2] + 1
     for i in range(first, last):
-        n_active = layer_activity(vol, level, aux, i, lo, hi, active, inside, flags, flags_base,
-                                  scratch, ring_layers, cells, cases)
+        n_active, _ = layer_activity(vol, level, aux, i, lo, hi, active, inside, flags,
+                                     flags_base, scratch, ring_layers, cells, cases)
         sums[:] = 0.0
         for cell in cells[:n_active]:
             j = lo[1] + cell // m2
