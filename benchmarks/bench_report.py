@@ -13,6 +13,9 @@ Prints, in one run:
 * as anchors, trimesh computing just the watertightness, Euler number and components
   of the same mesh, and scikit-image's marching cubes.
 
+The issue's target, "the report adds at most 25 % to the time of a plain extract", is
+checked on the command as users run it (whole processes) and printed at the end.
+
     python benchmarks/bench_report.py [--size 256] [--schemes 6,24,48] [--aux linear]
                                       [--repeat 5] [--no-cli]
 """
@@ -152,6 +155,7 @@ def user_level(args, scheme):
             return lambda: subprocess.run([sys.executable, "-m", "mtiso", *argv], check=True,
                                           capture_output=True)
 
+        verdicts = []
         print(f"user level: mtiso extract IN -o out.ply [--report r.json], {args.size}^3, "
               f"scheme {scheme}, aux {args.aux}, level 0, best of {args.repeat}, warm")
         for name, path in inputs.items():
@@ -170,9 +174,14 @@ def user_level(args, scheme):
             if args.processes:
                 best = interleaved(args.repeat, {"plain": process(plain),
                                                  "report": process(reported)})
+                added = 100 * (best["report"] / best["plain"] - 1)
                 print(f"  {name:13} processes    plain {best['plain']:7.3f} s   --report "
                       f"{best['report']:7.3f} s   {best['report'] / best['plain']:.2f}x "
-                      f"(report adds {100 * (best['report'] / best['plain'] - 1):+.1f} %)")
+                      f"(report adds {added:+.1f} %)")
+                verdicts.append(f"{name} {added:+.1f} % ({'met' if added <= 25 else 'NOT met'})")
+    if verdicts:
+        print("target, the report adds at most 25 % to the command (whole processes): "
+              + ", ".join(verdicts))
 
 
 def _threads():
