@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import json
 import os
-from concurrent import futures
 import sys
 import time
+from concurrent import futures
 
 import click
 

@@ -311,9 +311,9 @@ def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, s
     """Count owner layers ``first <= i < last``: ``out[i - lo0]`` = (cut owned edges,
     triangles, active cells, inside points of lattice layer i). Returns the active cells
     of all those layers, in order (``(j - lo1) * m2 + (k - lo2)``, ``m2 = hi2 - lo2 +
-    1``), and their corner cases, so ``emit_layers`` need not look for them again. A non-empty ``corner_counts`` table
-    (schemes that read only the corners) replaces the per-cell work by a lookup of the
-    cell's corner case."""
+    1``), and their corner cases, so ``emit_layers`` need not look for them again. A
+    non-empty ``corner_counts`` table (schemes that read only the corners) replaces the
+    per-cell work by a lookup of the cell's corner case."""
     active, inside, flags, flags_base, scratch, ring_layers, layer_cells, layer_cases = \
         _activity_buffers(vol, lo, hi)
     found = np.empty(max(16, 4 * active.shape[0]), dtype=np.int32)
