@@ -114,8 +114,8 @@ def _extract_one(input, opts, *, output, report_path, ascii, largest, smooth, de
             check_target(output, force=force)
     if report_path is not None and "{level}" not in report_path:
         check_target(report_path, force=force)
-    stages = 2 + bool(largest or smooth or decimate) + (output is not None) \
-        + (report_path is not None or json_out)
+    with_report = report_path is not None or json_out
+    stages = 2 + bool(largest or smooth or decimate) + (output is not None) + with_report
     progress = Progress(stages, quiet=opts.quiet, verbose=opts.verbose)
     result = run_extraction(input, opts, progress)
     surface = result.surface
@@ -123,7 +123,6 @@ def _extract_one(input, opts, *, output, report_path, ascii, largest, smooth, de
         surface = _postprocess(surface, largest=largest, smooth=smooth, decimate=decimate,
                                progress=progress)
         result.surface = surface
-    with_report = report_path is not None or json_out
     writing = None
     if output is not None:
         output = output.replace("{level}", f"{result.level:g}")
