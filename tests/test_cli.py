@@ -274,3 +274,23 @@ def test_help_has_an_example(command):
     assert result.exit_code == 0 and "Example" in result.stdout
     if command != "schemes":
         assert "Exit codes" in result.stdout
+
+
+def test_every_command_help_works_without_the_editable_install_hook(tmp_path):
+    """A plain ``pip install .`` has no import hook that loads ``importlib.util`` and
+    friends first: import the package from a copy with site processing off (``-S``), so
+    a submodule used through a parent that was never imported fails here too."""
+    import shutil
+    import site
+    from mtiso.cli.main import COMMANDS
+
+    shutil.copytree(os.path.dirname(mtiso.__file__), tmp_path / "mtiso",
+                    ignore=shutil.ignore_patterns("__pycache__"))
+    path = [str(tmp_path)] + site.getsitepackages()
+    for args in [["--help"]] + [[name, "--help"] for name in COMMANDS]:
+        code = (f"import sys; sys.path[:0] = {path!r}; from mtiso.cli.main import main; "
+                f"main({args!r})")
+        done = subprocess.run([sys.executable, "-S", "-c", code], cwd=tmp_path,
+                              capture_output=True, text=True)
+        assert done.returncode == 0, (args, done.stderr)
+        assert "Usage: mtiso" in done.stdout, args
