@@ -5,6 +5,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
+
+_BLOCK = 4096  # faces summed apart before they join the total, to keep rounding pairwise-like
 
 
 @dataclass(eq=False)
@@ -55,18 +58,10 @@ class Surface:
     def spacing(self) -> tuple:
         return tuple(float(s) for s in np.linalg.norm(self.affine[:3, :3], axis=0))
 
-    def _corners(self):
-        v = self.vertices
-        f = self.faces
-        return v[f[:, 0]], v[f[:, 1]], v[f[:, 2]]
-
     @property
     def area(self) -> float:
         """Total triangle area (world units squared)."""
-        if self.is_empty:
-            return 0.0
-        a, b, c = self._corners()
-        return float(0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1).sum())
+        return _area_and_volume(self.vertices, self.faces)[0] if len(self.faces) else 0.0
 
     @property
     def volume(self) -> float:
@@ -75,14 +70,38 @@ class Surface:
         Exact for a closed, outward-wound mesh; for an open one it depends on the origin.
         Computed relative to the vertex centroid to limit cancellation.
         """
-        if self.is_empty:
-            return 0.0
-        origin = self.vertices.mean(axis=0)
-        a, b, c = (x - origin for x in self._corners())
-        return float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum() / 6.0)
+        return _area_and_volume(self.vertices, self.faces)[1] if len(self.faces) else 0.0
 
     def to_trimesh(self):
         """The mesh as a :class:`trimesh.Trimesh` (no processing, vertex order kept)."""
         import trimesh
 
         return trimesh.Trimesh(vertices=self.vertices, faces=self.faces, process=False)
+
+
+@njit(cache=True, nogil=True)
+def _area_and_volume(vertices, faces):
+    """Area and signed volume of a mesh in one pass, with no temporaries of its size."""
+    origin = np.zeros(3)
+    for v in range(vertices.shape[0]):
+        for x in range(3):
+            origin[x] += vertices[v, x]
+    origin /= max(vertices.shape[0], 1)
+    p = np.empty((3, 3))  # the face's corners relative to the origin
+    area = volume = 0.0
+    for start in range(0, faces.shape[0], _BLOCK):
+        block_area = block_volume = 0.0
+        for f in range(start, min(start + _BLOCK, faces.shape[0])):
+            for c in range(3):
+                for x in range(3):
+                    p[c, x] = vertices[faces[f, c], x] - origin[x]
+            (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = p[0], p[1], p[2]
+            u0, u1, u2 = b0 - a0, b1 - a1, b2 - a2
+            w0, w1, w2 = c0 - a0, c1 - a1, c2 - a2
+            n0, n1, n2 = u1 * w2 - u2 * w1, u2 * w0 - u0 * w2, u0 * w1 - u1 * w0
+            block_area += np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)  # |(b - a) x (c - a)|
+            block_volume += (a0 * (b1 * c2 - b2 * c1) + a1 * (b2 * c0 - b0 * c2)
+                             + a2 * (b0 * c1 - b1 * c0))  # a . (b x c)
+        area += block_area
+        volume += block_volume
+    return 0.5 * area, volume / 6.0

@@ -378,3 +378,17 @@ def test_measure_validates_like_extract():
     with pytest.raises(ValueError, match="unknown scheme"):
         mtiso.measure(np.zeros((3, 3, 3)), 0.5, scheme="13")
     assert mtiso.measure(np.zeros((3, 3, 3)), 0.5) == (0.0, 0.0, 0)
+
+
+def test_surface_measures_equal_trimesh_far_from_the_origin():
+    """Area and volume come from one jitted pass; trimesh computes them independently."""
+    trimesh = pytest.importorskip("trimesh")
+    affine = np.diag([0.7, 1.1, 1.3, 1.0])
+    affine[:3, 3] = (1e4, -2e4, 3e4)  # far away: the centroid origin keeps the volume exact
+    surface = mtiso.extract(smooth_field((12, 11, 10), seed=4), 0.1, scheme="24",
+                            affine=affine, close=True)
+    mesh = trimesh.Trimesh(surface.vertices - surface.vertices.mean(axis=0), surface.faces,
+                           process=False)
+    assert surface.area == pytest.approx(mesh.area, rel=1e-12)
+    assert surface.volume == pytest.approx(mesh.volume, rel=1e-9)
+    assert surface.volume > 0
