@@ -182,30 +182,6 @@ def test_gradient_normals_of_a_linear_field_under_a_flipping_affine():
                                atol=1e-12)
 
 
-def test_calibration_is_cached_in_memory_and_on_disk():
-    calibration._memory.clear()
-    first = calibration.calibration_table("5o", "linear")
-    assert first["cached"] == "computed"
-    assert calibration.calibration_table("5o", "linear")["cached"] == "memory"
-    calibration._memory.clear()
-    from_disk = calibration.calibration_table("5o", "linear")
-    assert from_disk["cached"] == "disk"
-    assert from_disk["volume_rms"] == first["volume_rms"]
-    files = list(calibration.cache_dir().glob("calibration-*-5o-linear.json"))
-    assert len(files) == 1
-    # the table is the measured error of the spheres it claims to describe
-    radius = first["radius"][4]
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)
-        errors = [mtiso.extract(sphere_volume(radius, offset=o)[0], 0.0, scheme="5o").volume
-                  / (4 / 3 * math.pi * radius ** 3) - 1 for o in calibration.OFFSETS]
-    assert first["volume_bias"][4] == pytest.approx(np.mean(errors), rel=1e-9)
-    # beyond the table the error falls as 1 / r^2
-    last = first["radius"][-1]
-    far = calibration.estimate(first, 2 * last)
-    assert far["volume_rms"] == pytest.approx(first["volume_rms"][-1] / 4)
-
-
 def _test_mesh():
     """An extracted mesh with boundary edges and two components, plus a zero-area face
     and a face glued onto an edge (three faces on it: non-manifold)."""

@@ -7,15 +7,20 @@ relative volume and area errors are stored per radius. A component of equivalent
 inside the table, and beyond it by the ``1/r^2`` law of a linear interpolant's error on
 a surface of curvature ``1/r``.
 
-Tables are computed on first use and cached in memory and on disk (one small JSON per
-scheme and aux, keyed by the mtiso version), so only the first report pays.
+The tables of every shipped scheme x aux come with the package
+(``calibration.json`` beside this module; ``python scripts/make_calibration.py``
+regenerates it), so a report computes nothing. Any other table is computed on first
+use and cached in memory and on disk (one small JSON per scheme and aux, keyed by the
+mtiso version); a cache file that is not a valid table is rebuilt.
 """
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
+import sys
 import tempfile
 from pathlib import Path
 
@@ -29,6 +34,8 @@ OFFSETS = tuple(tuple(float(x) for x in o) for o in (
 ))
 UNRELIABLE_ABOVE = 0.05  # relative error (fraction) above which a size is flagged
 _FORMAT = 1  # bump when the table's content or meaning changes
+MEASURES = ("volume_bias", "volume_rms", "area_bias", "area_rms")
+SHIPPED = Path(__file__).with_name("calibration.json")
 
 _memory: dict = {}
 
@@ -59,8 +66,7 @@ def compute_table(scheme, aux, *, radii=RADII, offsets=OFFSETS):
     import mtiso
     from mtiso.analysis.spheres import sphere_truth, sphere_volume
 
-    table = {"radius": list(radii), "volume_bias": [], "volume_rms": [],
-             "area_bias": [], "area_rms": []}
+    table = {"radius": list(radii), **{name: [] for name in MEASURES}}
     for radius in radii:
         true_volume, true_area = sphere_truth(radius)
         volume_errors, area_errors = [], []
@@ -76,8 +82,45 @@ def compute_table(scheme, aux, *, radii=RADII, offsets=OFFSETS):
     return table
 
 
+def is_valid_table(table) -> bool:
+    """True when ``table`` has a finite value per radius of :data:`RADII` for every measure."""
+    if not isinstance(table, dict) or table.get("radius") != list(RADII):
+        return False
+    for name in MEASURES:
+        values = table.get(name)
+        if not (isinstance(values, list) and len(values) == len(RADII)
+                and all(isinstance(v, float) and math.isfinite(v) for v in values)):
+            return False
+    return True
+
+
+@functools.lru_cache(maxsize=1)
+def shipped_tables() -> dict:
+    """The tables shipped with the package, ``{(scheme, aux): table}``.
+
+    Empty when the file is missing or was made with other :data:`RADII`,
+    :data:`OFFSETS` or format: then every table is computed (and cached) as needed.
+    """
+    try:
+        document = json.loads(SHIPPED.read_text())
+    except (OSError, ValueError):
+        return {}
+    if not (isinstance(document, dict) and document.get("format") == _FORMAT
+            and document.get("radii") == list(RADII)
+            and document.get("offsets") == [list(o) for o in OFFSETS]
+            and isinstance(document.get("tables"), dict)):
+        return {}
+    tables = {}
+    for key, table in document["tables"].items():
+        scheme, _, aux = key.partition("/")
+        if is_valid_table(table):
+            tables[(scheme, aux)] = {name: table[name] for name in ("radius",) + MEASURES}
+    return tables
+
+
 def calibration_table(scheme, aux):
-    """The table for ``scheme`` and ``aux``, from memory, disk, or computed (then cached).
+    """The table for ``scheme`` and ``aux``: from memory, the package, the disk cache, or
+    computed (then cached).
 
     Parameters
     ----------
@@ -89,19 +132,21 @@ def calibration_table(scheme, aux):
     -------
     dict
         See :func:`compute_table`; plus ``"cached"``: where it came from
-        (``"memory"``, ``"disk"`` or ``"computed"``).
+        (``"memory"``, ``"shipped"``, ``"disk"`` or ``"computed"``).
     """
     key = (scheme, aux)
     if key in _memory:
         return dict(_memory[key], cached="memory")
-    path = _cache_path(scheme, aux)
-    try:
-        table = json.loads(path.read_text())
-        source = "disk"
-    except (OSError, ValueError):
-        table = compute_table(scheme, aux)
-        source = "computed"
-        _write_atomic(path, json.dumps(table))
+    table, source = shipped_tables().get(key), "shipped"
+    if table is None:
+        path = _cache_path(scheme, aux)
+        try:
+            table, source = json.loads(path.read_text()), "disk"
+        except (OSError, ValueError):
+            pass
+        if not is_valid_table(table):  # missing, or valid JSON of the wrong shape
+            table, source = compute_table(scheme, aux), "computed"
+            _write_atomic(path, json.dumps(table))
     _memory[key] = table
     return dict(table, cached=source)
 
@@ -128,7 +173,7 @@ def estimate(table, radius):
     """
     radii = np.asarray(table["radius"])
     out = {}
-    for name in ("volume_bias", "volume_rms", "area_bias", "area_rms"):
+    for name in MEASURES:
         values = np.asarray(table[name])
         if radius > radii[-1]:
             out[name] = float(values[-1] * (radii[-1] / radius) ** 2)
@@ -136,3 +181,23 @@ def estimate(table, radius):
             log_r = math.log(max(radius, radii[0]))
             out[name] = float(np.interp(log_r, np.log(radii), values))
     return out
+
+
+def write_shipped(path=SHIPPED):
+    """Compute the table of every scheme x aux and write them to ``path`` (the package's
+    ``calibration.json``)."""
+    from mtiso.schemes import AUX, SCHEMES
+
+    tables = {}
+    for scheme in SCHEMES:
+        for aux in AUX:
+            print(f"calibrating {scheme}/{aux}", file=sys.stderr)
+            tables[f"{scheme}/{aux}"] = compute_table(scheme, aux)
+    head = {"about": "sphere calibration of mtiso.analysis.calibration; regenerate with "
+                     "python scripts/make_calibration.py",
+            "format": _FORMAT, "radii": list(RADII), "offsets": [list(o) for o in OFFSETS]}
+    # one line per table, so that a regeneration diffs table by table
+    lines = [f" {json.dumps(k)}: {json.dumps(v)}," for k, v in head.items()]
+    rows = [f"  {json.dumps(k)}: {json.dumps(v)}" for k, v in tables.items()]
+    text = "{\n" + "\n".join(lines) + '\n "tables": {\n' + ",\n".join(rows) + "\n }\n}\n"
+    Path(path).write_text(text)
