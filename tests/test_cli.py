@@ -4,7 +4,9 @@ import json
 import os
 import subprocess
 import sys
+from pathlib import Path
 
+import click
 import numpy as np
 import pytest
 from click.testing import CliRunner
@@ -13,6 +15,8 @@ import mtiso
 from mtiso.cli import exitcodes
 from mtiso.cli.main import cli
 
+# click 9 removes what click 8 deprecates: the commands must use none of it
+pytestmark = pytest.mark.filterwarnings("error::DeprecationWarning")
 trimesh = pytest.importorskip("trimesh")
 nib = pytest.importorskip("nibabel")
 NIBABEL_DATA = __import__("nibabel.testing", fromlist=["data_path"]).data_path
@@ -29,6 +33,15 @@ def assert_fails(result, code, pattern, folder=None, allowed=()):
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1, result.stderr
     assert lines[0].startswith("Error: ") and pattern in lines[0], lines[0]
+    assert "Traceback" not in result.output
+    if folder is not None:
+        assert sorted(os.listdir(folder)) == sorted(allowed)
+
+
+def assert_usage_error(result, message, folder=None, allowed=()):
+    """Exit 2, click's usage lines and then exactly ``Error: <message>``; nothing written."""
+    assert result.exit_code == exitcodes.USAGE, result.output
+    assert result.stderr.strip().splitlines()[-1] == f"Error: {message}", result.stderr
     assert "Traceback" not in result.output
     if folder is not None:
         assert sorted(os.listdir(folder)) == sorted(allowed)
@@ -204,13 +217,10 @@ def test_bad_option_values_are_usage_errors(tmp_path, args, message):
 
 
 def test_unwritable_output(tmp_path):
-    assert_fails(run("extract", SPHERE, "-o", tmp_path / "no" / "s.ply"), exitcodes.OUTPUT,
-                 "does not exist", tmp_path)
-    assert_fails(run("extract", SPHERE, "-o", tmp_path / "s.xyz"), exitcodes.OUTPUT,
-                 "unknown mesh format '.xyz'", tmp_path)
     (tmp_path / "file").write_text("")
-    assert_fails(run("extract", SPHERE, "--out-dir", tmp_path / "file" / "sub"),
-                 exitcodes.OUTPUT, "cannot create folder", tmp_path, ["file"])
+    for args in (["--out-dir", tmp_path / "file" / "sub"], ["-o", tmp_path / "file" / "s.ply"]):
+        assert_fails(run("extract", SPHERE, *args), exitcodes.OUTPUT,
+                     f"cannot create folder {tmp_path / 'file'}", tmp_path, ["file"])
 
 
 def test_real_process_bad_input_and_success(tmp_path):
@@ -294,3 +304,288 @@ def test_every_command_help_works_without_the_editable_install_hook(tmp_path):
                               capture_output=True, text=True)
         assert done.returncode == 0, (args, done.stderr)
         assert "Usage: mtiso" in done.stdout, args
+
+
+# --- one language across commands (issue 10, section 4) ---
+
+def NO_SUCH_OPTION(name):  # noqa: N802  click's own message, worded as this click words it
+    return click.NoSuchOption(name).format_message()
+
+
+def _help(*command):
+    result = run(*command, "--help")
+    assert result.exit_code == 0, result.output
+    return " ".join(result.stdout.split())  # click wraps the help text
+
+
+def test_every_command_that_writes_a_folder_calls_it_out_dir():
+    for command in (["extract"], ["study", "sphere"]):
+        assert "--out-dir DIR" in _help(*command)
+
+
+def test_study_writes_into_out_dir_and_creates_it(tmp_path):
+    pytest.importorskip("matplotlib")
+    target = tmp_path / "new" / "study"
+    result = run("study", "sphere", "--out-dir", target, "--radii", "1:2:1", "--schemes", "6",
+                 "--values", "real", "--aux", "linear", "--jobs", "1", "-q")
+    assert result.exit_code == 0, result.output
+    assert sorted(os.listdir(target)) == ["area_error.png", "sphere_study.csv",
+                                          "volume_error.png"]
+    assert_usage_error(run("study", "sphere", "-o", tmp_path / "old"), NO_SUCH_OPTION("-o"))
+
+
+@pytest.mark.parametrize("command", [["extract"], ["render"], ["compare"], ["study", "sphere"]])
+def test_every_command_that_writes_has_f_force(command):
+    assert "-f, --force" in _help(*command)
+
+
+def test_extract_f_overwrites(tmp_path):
+    out = tmp_path / "s.ply"
+    out.write_text("old")
+    assert run("extract", SPHERE, "-o", out, "-f", "-q").exit_code == 0
+    assert out.read_bytes().startswith(b"ply")
+
+
+def test_smooth_means_mesh_smoothing_and_render_says_shading():
+    assert "--smooth N" in _help("extract")
+    text = _help("render")
+    assert "--shading [flat|smooth]" in text and "--smooth" not in text and "--flat" not in text
+    assert_usage_error(run("render", SPHERE, "--smooth", "-o", "x.png"),
+                       NO_SUCH_OPTION("--smooth"))
+    assert_usage_error(run("render", SPHERE, "--shading", "bumpy", "-o", "x.png"),
+                       "Invalid value for '--shading': 'bumpy' is not one of 'flat', 'smooth'.")
+
+
+@pytest.mark.parametrize("args, message", [
+    (["extract", SPHERE, "-o", "x.vtk"], "Invalid value for '-o' / '--output': 'x.vtk': "
+                                         "unknown mesh format '.vtk'; use .ply, .obj, .stl, "
+                                         ".off, .glb"),
+    (["extract", SPHERE, "-o", "x"], "Invalid value for '-o' / '--output': 'x': unknown mesh "
+                                     "format '(no suffix)'; use .ply, .obj, .stl, .off, .glb"),
+    (["extract", SPHERE, "--out-dir", "meshes", "-o", "{stem}.vtk"],
+     "Invalid value for '-o' / '--output': 'meshes/sphere.vtk': unknown mesh format '.vtk'; "
+     "use .ply, .obj, .stl, .off, .glb"),
+    (["render", SPHERE, "-o", "x.jpg"], "Invalid value for '-o' / '--output': 'x.jpg': "
+                                        "unknown image format '.jpg'; use .png"),
+    (["compare", SPHERE, "--render", "x.jpg"], "Invalid value for '--render': 'x.jpg': "
+                                               "unknown image format '.jpg'; use .png"),
+])
+def test_an_unknown_output_suffix_is_a_usage_error_listing_the_formats(tmp_path, monkeypatch,
+                                                                     args, message):
+    monkeypatch.chdir(tmp_path)
+    assert_usage_error(run(*args), message, tmp_path)
+
+
+def test_missing_output_folders_are_created_as_out_dir_does(tmp_path):
+    out, report = tmp_path / "a" / "b" / "s.ply", tmp_path / "c" / "r.json"
+    result = run("extract", SPHERE, "-o", out, "--report", report, "-q")
+    assert result.exit_code == 0, result.output
+    assert out.read_bytes().startswith(b"ply") and json.loads(report.read_text())["mesh"]
+    # made only once there is a surface to write: a failed run leaves no folder
+    result = run("extract", SPHERE, "-l", "100", "-o", tmp_path / "d" / "s.ply")
+    assert_fails(result, exitcodes.EMPTY, "level 100 is outside the data range")
+    assert not (tmp_path / "d").exists()
+
+
+@pytest.mark.parametrize("args, option", [
+    (["-l", "30", "-l", "80"], "'-l' / '--level'"),
+    (["--level=3", "-l3"], "'-l' / '--level'"),
+    (["-s", "6", "--scheme", "24"], "'-s' / '--scheme'"),
+    (["--close", "--no-close"], "'--close' / '--no-close'"),  # a switch: see the message
+    (["--report", "a.json", "--report", "b.json"], "'--report'"),
+    (["-o", "a.ply", "-o", "b.ply"], "'-o' / '--output'"),
+])
+def test_a_repeated_single_valued_option_is_a_usage_error(tmp_path, monkeypatch, args, option):
+    monkeypatch.chdir(tmp_path)
+    result = run("extract", SPHERE, *args, *([] if "-o" in args else ["-o", "s.ply"]))
+    what = "a switch" if "--close" in args else "one value"
+    assert_usage_error(result, f"Option {option} is given more than once (it takes {what}).",
+                       tmp_path)
+
+
+def test_a_repeated_option_of_other_commands_is_a_usage_error(tmp_path):
+    assert_usage_error(run("info", SPHERE, "--series", "1", "--series", "2"),
+                       "Option '--series' is given more than once (it takes one value).")
+    assert_usage_error(run("render", SPHERE, "--size", "64x64", "--size", "32x32",
+                           "-o", tmp_path / "x.png"),
+                       "Option '--size' is given more than once (it takes one value).", tmp_path)
+    assert_usage_error(run("theory", "--radius", "0.3", "--radius", "0.2"),
+                       "Option '--radius' is given more than once (it takes one value).")
+
+
+def test_a_repeated_plain_flag_means_the_same(tmp_path):
+    assert run("extract", SPHERE, "-o", tmp_path / "s.ply", "-q", "-q").exit_code == 0
+
+
+@pytest.mark.parametrize("name, args, message", [
+    ("anatomical.nii", ["--volume-index", "1"],
+     "3D image: --volume-index 1 applies only to 4D images"),
+    ("anatomical.nii", ["--volume-index", "0"],
+     "3D image: --volume-index 0 applies only to 4D images"),
+    ("anatomical.nii", ["--shape", "2x2x2"], "option 'shape' does not apply to nifti input"),
+    ("anatomical.nii", ["--dtype", "int16"], "option 'dtype' does not apply to nifti input"),
+    ("example4d.nii.gz", ["--volume-index", "0", "--byte-order", "big"],
+     "option 'byte_order' does not apply to nifti input"),
+])
+def test_an_option_that_does_not_apply_to_the_input_is_an_error(tmp_path, name, args, message):
+    source = NIBABEL_DATA / name
+    for command in (["extract", source, "-o", tmp_path / "x.ply"], ["info", source]):
+        assert_fails(run(*command, *args), exitcodes.INPUT, f"Error: {source}: {message}",
+                     tmp_path)
+
+
+def test_volume_index_still_picks_a_volume_of_a_4d_image_with_one_volume(tmp_path):
+    image = nib.Nifti1Image(mtiso.load(SPHERE).data[..., None], np.eye(4))
+    image.to_filename(tmp_path / "one.nii")
+    result = run("extract", tmp_path / "one.nii", "--volume-index", "0", "-l", "0", "-o",
+                 tmp_path / "s.ply", "-q")
+    assert result.exit_code == 0, result.output
+    assert_fails(run("info", tmp_path / "one.nii", "--volume-index", "1"), exitcodes.INPUT,
+                 f"Error: {tmp_path / 'one.nii'}: volume index 1 out of range 0..0")
+
+
+def test_ascii_applies_only_to_ply_and_stl(tmp_path):
+    for args in (["-o", tmp_path / "s.obj"], ["--report", tmp_path / "r.json"]):
+        assert_usage_error(run("extract", SPHERE, "--ascii", *args),
+                           "Option '--ascii' applies only to a .ply or .stl output (-o).",
+                           tmp_path)
+
+
+def test_scheme_aliases_are_shown_as_aliases_not_as_choices(tmp_path):
+    names = "|".join(mtiso.SCHEMES)
+    aliases = ", ".join(f"{a} = {s.name}" for s in mtiso.SCHEMES.values() for a in s.aliases)
+    assert aliases == "5 = 5e, 24b = 24"
+    for command in (["extract"], ["render"], ["compare"]):
+        text = _help(*command)
+        if command != ["compare"]:  # compare takes --schemes only
+            assert f"-s, --scheme [{names}]" in text
+            assert f"(aliases {aliases};" in text
+    result = run("extract", SPHERE, "-s", "24b", "--json", "-q")
+    assert json.loads(result.stdout)["scheme"] == "24"
+    assert_usage_error(run("extract", SPHERE, "-s", "7", "-o", tmp_path / "s.ply"),
+                       f"Invalid value for '-s' / '--scheme': '7' is not a scheme: choose one "
+                       f"of {', '.join(mtiso.SCHEMES)} (aliases {aliases})", tmp_path)
+    assert_usage_error(run("compare", SPHERE, "--schemes", "5,7"),
+                       f"Invalid value for '--schemes': '7' is not a scheme: choose from "
+                       f"{', '.join(mtiso.SCHEMES)} (aliases {aliases})")
+
+
+def test_smooth_without_scipy_names_the_extra_that_has_it(tmp_path, monkeypatch):
+    import importlib.util
+
+    tomllib = pytest.importorskip("tomllib")
+    from mtiso.io import meshops
+
+    extras = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())[
+        "project"]["optional-dependencies"]
+    assert any(r.startswith("scipy") for r in extras["smooth"])
+    assert any(r.startswith("fast-simplification") for r in extras["decimate"])
+    real = importlib.util.find_spec
+    for missing, option, message in (
+            ("scipy", ["--smooth", "5"], "--smooth: needs scipy: pip install 'mtiso[smooth]'"),
+            ("fast_simplification", ["--decimate", "0.5"],
+             "--decimate: needs fast-simplification: pip install 'mtiso[decimate]'")):
+        monkeypatch.setattr(meshops.importlib.util, "find_spec",
+                            lambda name, *a, missing=missing: None if name == missing
+                            else real(name, *a))
+        result = run("extract", SPHERE, *option, "-o", tmp_path / "s.ply")
+        assert_fails(result, exitcodes.UNAVAILABLE, f"Error: {message}", tmp_path)
+        assert "[1/" not in result.stderr  # refused before any work
+
+
+@pytest.mark.parametrize("args, message", [
+    (["-o", "x.ply", "--report", "x.ply", "--force"],
+     "--report 'x.ply' is the same file as -o 'x.ply': give different paths"),
+    (["-o", "x.ply", "--report", "./sub/../x.ply"],
+     "--report './sub/../x.ply' is the same file as -o 'x.ply': give different paths"),
+    (["-o", "x.ply", "--report", "link.json", "--force"],
+     "--report 'link.json' is the same file as -o 'x.ply': give different paths"),
+    (["-o", "x.ply", "--report", "hard.json", "--force"],
+     "--report 'hard.json' is the same file as -o 'x.ply': give different paths"),
+    (["-o", "{stem}.ply", "--report", "sphere.ply", "--force"],
+     "--report 'sphere.ply' is the same file as -o 'sphere.ply': give different paths"),
+    (["-o", "x.ply", "--report", "in.npy", "--force"],
+     "--report 'in.npy' is the same file as the input 'in.npy': give different paths"),
+])
+def test_two_outputs_that_are_the_same_file_are_a_usage_error(tmp_path, monkeypatch, args,
+                                                              message):
+    monkeypatch.chdir(tmp_path)
+    os.mkdir("sub")
+    np.save("in.npy", mtiso.load(SPHERE).data)
+    with open("x.ply", "w") as handle:
+        handle.write("mine")
+    os.symlink("x.ply", "link.json")
+    os.link("x.ply", "hard.json")
+    before = sorted(os.listdir())
+    source = "in.npy" if "in.npy" in args else SPHERE
+    assert_usage_error(run("extract", source, "-l", "0", *args), message, tmp_path, before)
+    assert open("x.ply").read() == "mine"
+
+
+def test_an_output_level_template_that_meets_the_report_is_a_usage_error(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert_usage_error(run("extract", SPHERE, "-o", "{level}.ply", "--report", "0.ply"),
+                       "--report '0.ply' is the same file as -o '0.ply': give different paths",
+                       tmp_path)
+
+
+def test_compare_and_render_outputs_must_differ_from_each_other_and_the_inputs(tmp_path,
+                                                                             monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert_usage_error(run("compare", SPHERE, "-o", "c.png", "--render", "c.png"),
+                       "--render 'c.png' is the same file as -o 'c.png': give different paths",
+                       tmp_path)
+    sphere = mtiso.extract(mtiso.load(SPHERE).data, 0.0)
+    sphere.to_trimesh().export("m.ply")
+    os.symlink("m.ply", "m.png")
+    assert_usage_error(run("render", "m.ply", "-o", "m.png", "--force"),
+                       "-o 'm.png' is the same file as the input 'm.ply': give different paths")
+
+
+@pytest.mark.parametrize("template, shown", [
+    ("{stem.__class__}.ply", "{stem.__class__}"),
+    ("{stem.__class__.__init__.__globals__}.ply", "{stem.__class__.__init__.__globals__}"),
+    ("{0}.ply", "{0}"), ("{}.ply", "{}"), ("{stem[0]}.ply", "{stem[0]}"),
+    ("{stem!r}.ply", "{stem!r}"), ("{level:>8}.ply", "{level:>8}"), ("{name}.ply", "{name}"),
+])
+@pytest.mark.parametrize("option", ["-o", "--report"])
+def test_output_templates_allow_only_the_documented_fields(tmp_path, monkeypatch, template,
+                                                           shown, option):
+    monkeypatch.chdir(tmp_path)
+    if option == "--report":
+        template = template.replace(".ply", ".json")
+    hint = "'-o' / '--output'" if option == "-o" else "'--report'"
+    assert_usage_error(run("extract", SPHERE, option, template),
+                       f"Invalid value for {hint}: {template!r}: {shown} is not a field; use "
+                       f"{{stem}}, {{scheme}}, {{level}}", tmp_path)
+
+
+def test_a_broken_template_and_braces_in_a_folder_name(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    assert_usage_error(run("extract", SPHERE, "-o", "{stem.ply"),
+                       "Invalid value for '-o' / '--output': '{stem.ply': expected '}' before "
+                       "end of string (write {{ and }} for braces)", tmp_path)
+    result = run("extract", SPHERE, "--out-dir", "a{b}", "-o", "{stem}_{{x}}.ply", "-q")
+    assert result.exit_code == 0, result.output
+    assert os.listdir("a{b}") == ["sphere_{x}.ply"]
+
+
+@pytest.mark.parametrize("args, message", [
+    (["extract", SPHERE, "-o", "x.vtk"], "Error: Invalid value for '-o' / '--output': 'x.vtk': "
+                                         "unknown mesh format '.vtk'; use .ply, .obj, .stl, "
+                                         ".off, .glb"),
+    (["extract", SPHERE, "-l", "30", "-l", "80", "-o", "x.ply"],
+     "Error: Option '-l' / '--level' is given more than once (it takes one value)."),
+    (["extract", SPHERE, "-o", "x.ply", "--report", "x.ply", "--force"],
+     "Error: --report 'x.ply' is the same file as -o 'x.ply': give different paths"),
+    (["extract", SPHERE, "-o", "{stem.__class__}.ply"],
+     "Error: Invalid value for '-o' / '--output': '{stem.__class__}.ply': {stem.__class__} is "
+     "not a field; use {stem}, {scheme}, {level}"),
+])
+def test_usage_errors_in_a_real_process(tmp_path, args, message):
+    done = subprocess.run([sys.executable, "-W", "error::DeprecationWarning", "-m", "mtiso",
+                           *args], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert done.returncode == exitcodes.USAGE, done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert lines[0].startswith("Usage: mtiso ") and lines[-1] == message, done.stderr
+    assert done.stdout == "" and os.listdir(tmp_path) == []

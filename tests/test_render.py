@@ -218,9 +218,8 @@ def test_broken_egl_without_osmesa_fails_cleanly_instead_of_crashing(tmp_path, m
 
 def test_cli_renders_a_volume_per_scheme_and_refuses_to_overwrite(opengl, tmp_path):
     out = tmp_path / "schemes.png"
-    args = ["render", "phantom:sphere:radius=4", "--schemes", "6,24", "-o", str(out),
-            "--size", "200x100", "-q"]
-    result = CliRunner().invoke(cli, args)
+    args = ["render", "phantom:sphere:radius=4", "--schemes", "6,24", "-o", str(out), "-q"]
+    result = CliRunner().invoke(cli, args + ["--size", "200x100"])
     assert result.exit_code == 0, result.output
     with Image.open(out) as png:
         assert png.size == (200, 100)
@@ -286,11 +285,11 @@ def test_library_refuses_existing_output_and_missing_directory(opengl, tmp_path,
 
 def test_stl_vertices_are_merged_so_smooth_shading_matches_ply(opengl, tmp_path, sphere,
                                                               mesh_file):
-    # STL stores three vertices per face; unmerged, --smooth would still look faceted
+    # STL stores three vertices per face; unmerged, smooth shading would still look faceted
     stl = tmp_path / "sphere.stl"
     sphere.export(stl)
     out = tmp_path / "out.png"
-    result = CliRunner().invoke(cli, ["render", str(stl), mesh_file, "--smooth", "-q",
+    result = CliRunner().invoke(cli, ["render", str(stl), mesh_file, "--shading", "smooth", "-q",
                                       "--size", "240x120", "-o", str(out)])
     assert result.exit_code == 0, result.stderr
     with Image.open(out) as png:

@@ -158,7 +158,7 @@ def test_linear_finer_schemes_no_better_cubic_24_48_much_better():
 
 
 def test_charts_draw_one_curve_per_scheme_with_the_csv_values(tmp_path):
-    result = CliRunner().invoke(cli, ["study", "sphere", "-o", str(tmp_path), "--radii",
+    result = CliRunner().invoke(cli, ["study", "sphere", "--out-dir", str(tmp_path), "--radii",
                                       "1:4:0.5", "--schemes", "6,24,48", "-q", "--jobs", "2"])
     assert result.exit_code == 0, result.output
     csv_text = (tmp_path / "sphere_study.csv").read_text()
@@ -206,19 +206,25 @@ def test_chart_series_shows_mean_and_spread_over_random_centres():
 def test_cli_refuses_to_overwrite_and_rejects_bad_options(tmp_path):
     runner = CliRunner()
     (tmp_path / "sphere_study.csv").write_text("mine\n")
-    args = ["study", "sphere", "-o", str(tmp_path), "--radii", "1:2:1", "--schemes", "6",
-            "--values", "real", "--aux", "linear", "-q"]
-    result = runner.invoke(cli, args)
+    options = {"--radii": "1:2:1", "--schemes": "6", "--values": "real", "--aux": "linear"}
+
+    def args(**bad):  # each option once: a repeated one is an error of its own
+        given = dict(options, **{f"--{k}": v for k, v in bad.items()})
+        return ["study", "sphere", "--out-dir", str(tmp_path), "-q"] + [
+            part for item in given.items() for part in item]
+
+    result = runner.invoke(cli, args())
     assert result.exit_code == 5
     assert result.output.startswith("Error: ") and "exists" in result.output
     assert (tmp_path / "sphere_study.csv").read_text() == "mine\n"
     assert not (tmp_path / "volume_error.png").exists()
-    result = runner.invoke(cli, args + ["--force"])
+    result = runner.invoke(cli, args() + ["--force"])
     assert result.exit_code == 0 and len(read_csv(tmp_path / "sphere_study.csv")) == 2
-    for bad in (["--radii", "3:1:1"], ["--values", "complex"], ["--schemes", "7"],
-                ["--aux", "quintic"]):
-        result = runner.invoke(cli, args + ["--force"] + bad)
+    for bad in ({"radii": "3:1:1"}, {"values": "complex"}, {"schemes": "7"},
+                {"aux": "quintic"}):
+        result = runner.invoke(cli, args(**bad) + ["--force"])
         assert result.exit_code == 2, (bad, result.output)
+        assert "Invalid value for" in result.output, (bad, result.output)
         assert "Traceback" not in result.output
 
 

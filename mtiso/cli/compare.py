@@ -9,8 +9,11 @@ import time
 
 import click
 
-from mtiso.cli.options import (OPTION_NAMES, ExtractionOptions, Progress, choose_level,
-                               extract_surface, extraction_options, handle_errors, load_volume)
+from mtiso.cli.options import (OPTION_NAMES, Command, ExtractionOptions, Progress,
+                               check_distinct, check_new_file, check_suffix, choose_level,
+                               extract_surface, extraction_options, handle_errors, load_volume,
+                               make_folder, scheme_list_option)
+from mtiso.schemes import AUX
 
 
 def _shared_options_except(*excluded):
@@ -61,10 +64,11 @@ def format_comparison(reports):
     return "\n".join(lines)
 
 
-@click.command()
+@click.command(cls=Command)
 @click.argument("input")
-@click.option("--schemes", callback=_split, default="6,24,48", show_default=True,
-              help="Schemes to compare, comma-separated.")
+@click.option("--schemes", callback=scheme_list_option,
+              default="6,24,48", show_default=True,
+              help="Schemes to compare, comma-separated (aliases allowed).")
 @click.option("--aux", callback=_split, default="linear,cubic", show_default=True,
               help="Auxiliary-point rules to compare, comma-separated.")
 @click.option("-o", "--output", "output", type=click.Path(dir_okay=False), default=None,
@@ -86,21 +90,19 @@ def compare(input, schemes, aux, output, as_json, render_path, force, **options)
       mtiso compare phantom:sphere:radius=3 --schemes 6,24,48 --aux linear,cubic
     """
     from mtiso.analysis.report import build_report
-    from mtiso.io.export import check_target, write_atomic
-    from mtiso.schemes import canonical_scheme
+    from mtiso.io.export import write_atomic
 
-    try:
-        schemes = tuple(canonical_scheme(s) for s in schemes)
-    except ValueError as err:
-        raise click.BadParameter(str(err), param_hint="--schemes") from None
     for rule in aux:
-        if rule not in ("linear", "cubic"):
-            raise click.BadParameter(f"{rule!r} is not linear or cubic", param_hint="--aux")
-    if not schemes or not aux:
-        raise click.UsageError("give at least one scheme and one aux rule")
+        if rule not in AUX:
+            raise click.BadParameter(f"{rule!r} is not {' or '.join(AUX)}", param_hint="--aux")
+    if not aux:
+        raise click.UsageError("give at least one aux rule")
+    if render_path is not None:
+        check_suffix(render_path, (".png",), ["--render"], "image")
+    check_distinct([("-o", output), ("--render", render_path)], [input])
     for path in (output, render_path):
         if path is not None:
-            check_target(path, force=force)
+            check_new_file(path, force=force)
     opts = ExtractionOptions(**{n: options[n] for n in OPTION_NAMES if n in options})
     runs = [(s, a) for s in schemes for a in aux]
     progress = Progress(1 + len(runs) + (render_path is not None), quiet=opts.quiet,
@@ -119,6 +121,9 @@ def compare(input, schemes, aux, output, as_json, render_path, force, **options)
             reports.append(build_report(volume, surface, level=level, level_method=method,
                                         timing=timing, argv=argv))
             surfaces.append(surface)
+    for path in (output, render_path):
+        if path is not None:
+            make_folder(path)
     if render_path is not None:
         with progress.stage("render", f"render {render_path}"):
             _render(surfaces, [f"{s} / {a}" for s, a in runs], render_path, force)

@@ -11,8 +11,10 @@ from concurrent import futures
 import click
 
 from mtiso.cli import exitcodes
-from mtiso.cli.options import Progress, extraction_options, handle_errors, run_extraction
-from mtiso.errors import OutputError, UnavailableError
+from mtiso.cli.options import (Command, Progress, check_distinct, check_new_file, check_suffix,
+                               check_template, extraction_options, handle_errors, make_folder,
+                               run_extraction)
+from mtiso.errors import UnavailableError
 
 EPILOG = """\b
 Examples:
@@ -38,32 +40,39 @@ def input_stem(input) -> str:
     return name
 
 
-def output_path(template, input, *, scheme, level=None) -> str:
-    """``template`` with ``{stem}``, ``{scheme}`` and ``{level}`` filled in."""
-    values = {"stem": input_stem(input), "scheme": scheme,
-              "level": "{level}" if level is None else f"{level:g}"}
-    try:
-        return template.format(**values)
-    except (KeyError, IndexError, ValueError) as err:
-        raise click.UsageError(f"bad output template {template!r}: use {{stem}}, {{scheme}}, "
-                               f"{{level}} ({err})") from None
+def output_path(template, input, *, scheme) -> str:
+    """``template`` (checked by :func:`check_template`) with ``{stem}`` and ``{scheme}``
+    filled in; ``{level}`` stays until the level is known."""
+    return template.format(stem=input_stem(input), scheme=scheme, level="{level}")
 
 
-def _plan_outputs(inputs, output, out_dir, report, json_out, scheme):
-    """Output and report templates per input; usage errors before any work."""
+def _plan_outputs(inputs, *, output, out_dir, report, json_out, ascii, scheme):
+    """The mesh and report path (templates) of each input; usage errors before any work."""
     if output is None and out_dir is None and report is None and not json_out:
         raise click.UsageError("nothing to write: give -o OUTPUT, --out-dir, --report or --json")
-    if out_dir is not None:
-        output = os.path.join(out_dir, output or "{stem}.ply")
-    if len(inputs) > 1:
-        for name, template in (("-o/--out-dir", output), ("--report", report)):
-            if template is not None:
-                paths = [output_path(template, i, scheme=scheme) for i in inputs]
-                if len(set(paths)) < len(paths):
-                    raise click.UsageError(
-                        f"{len(inputs)} inputs would write the same {name} file {paths[0]!r}: "
-                        f"use a template with {{stem}} or --out-dir")
-    return output, report
+    for hint, template in ((["-o", "--output"], output), (["--report"], report)):
+        if template is not None:
+            check_template(template, hint)
+    if out_dir is not None:  # a brace in the folder's name is no field
+        output = os.path.join(out_dir.replace("{", "{{").replace("}", "}}"),
+                              output or "{stem}.ply")
+    plan = [(None if output is None else output_path(output, i, scheme=scheme),
+             None if report is None else output_path(report, i, scheme=scheme)) for i in inputs]
+    if output is not None:
+        from mtiso.io.export import FORMATS
+
+        check_suffix(plan[0][0], FORMATS, ["-o", "--output"], "mesh")
+    if ascii and (output is None or os.path.splitext(output)[1].lower() not in (".ply", ".stl")):
+        raise click.UsageError("Option '--ascii' applies only to a .ply or .stl output (-o).")
+    for name, column in (("-o/--out-dir", 0), ("--report", 1)):
+        paths = [row[column] for row in plan]
+        if len(inputs) > 1 and paths[0] is not None and len(set(paths)) < len(paths):
+            raise click.UsageError(
+                f"{len(inputs)} inputs would write the same {name} file {paths[0]!r}: "
+                f"use a template with {{stem}} or --out-dir")
+    check_distinct([(name, path) for row in plan for name, path in zip(("-o", "--report"), row)],
+                   inputs)
+    return plan
 
 
 def _json_default(value):
@@ -105,15 +114,12 @@ def _postprocess(surface, *, largest, smooth, decimate, progress):
 
 def _extract_one(input, opts, *, output, report_path, ascii, largest, smooth, decimate,
                  json_out, force, argv):
-    from mtiso.io.export import check_target, mesh_format, save, write_atomic
+    from mtiso.io.export import save, write_atomic
 
     started = time.perf_counter()
-    if output is not None:
-        mesh_format(output)
-        if "{level}" not in output:
-            check_target(output, force=force)
-    if report_path is not None and "{level}" not in report_path:
-        check_target(report_path, force=force)
+    for path in (output, report_path):
+        if path is not None and "{level}" not in path:
+            check_new_file(path, force=force)
     with_report = report_path is not None or json_out
     stages = 2 + bool(largest or smooth or decimate) + (output is not None) + with_report
     progress = Progress(stages, quiet=opts.quiet, verbose=opts.verbose)
@@ -123,9 +129,18 @@ def _extract_one(input, opts, *, output, report_path, ascii, largest, smooth, de
         surface = _postprocess(surface, largest=largest, smooth=smooth, decimate=decimate,
                                progress=progress)
         result.surface = surface
+    if "{level}" in (output or "") + (report_path or ""):
+        output, report_path = (path and path.replace("{level}", f"{result.level:g}")
+                               for path in (output, report_path))
+        check_distinct([("-o", output), ("--report", report_path)], [input])
+        for path in (output, report_path):
+            if path is not None:
+                check_new_file(path, force=force)
+    for path in (output, report_path):
+        if path is not None:
+            make_folder(path)  # missing folders are made once the surface exists
     writing = None
     if output is not None:
-        output = output.replace("{level}", f"{result.level:g}")
         mesh_options = dict(ascii=ascii, force=force, space=result.volume.space)
         if with_report:  # the report needs no file: it is measured while the mesh is written
             writing = progress.background("write", f"write {output}", save, surface, output,
@@ -151,7 +166,6 @@ def _extract_one(input, opts, *, output, report_path, ascii, largest, smooth, de
             report.setdefault("output", output)
         text = json.dumps(report, indent=2, default=_json_default) + "\n"
         if report_path is not None:
-            report_path = report_path.replace("{level}", f"{result.level:g}")
             write_atomic(report_path, text.encode(), force=force)
     if report is not None and not json_out:  # the report as a table on the terminal
         from mtiso.analysis.report import format_report
@@ -166,14 +180,16 @@ def _extract_one(input, opts, *, output, report_path, ascii, largest, smooth, de
     return report
 
 
-@click.command(epilog=EPILOG, context_settings={"help_option_names": ["-h", "--help"]})
+@click.command(cls=Command, epilog=EPILOG, context_settings={"help_option_names": ["-h", "--help"]})
 @click.argument("inputs", nargs=-1, required=True, metavar="INPUT...")
 @click.option("-o", "--output", default=None, metavar="PATH",
               help="Mesh file; the suffix picks the format: .ply (binary) .obj .stl .off .glb. "
-                   "With several inputs a template with {stem}, {scheme}, {level}.")
-@click.option("--out-dir", type=click.Path(file_okay=False), default=None,
-              help="Folder for the meshes ({stem}.ply, or the -o template inside it).")
-@click.option("--ascii", is_flag=True, help="Text PLY/STL instead of binary.")
+                   "With several inputs a template with {stem}, {scheme}, {level}. "
+                   "Missing folders are created.")
+@click.option("--out-dir", type=click.Path(file_okay=False), default=None, metavar="DIR",
+              help="Folder for the meshes ({stem}.ply, or the -o template inside it); "
+                   "created if missing.")
+@click.option("--ascii", is_flag=True, help="Text PLY/STL instead of binary (.ply, .stl).")
 @click.option("--largest", is_flag=True, help="Keep only the largest connected component.")
 @click.option("--smooth", type=click.IntRange(min=1), default=None, metavar="N",
               help="N passes of Taubin smoothing (keeps the volume).")
@@ -181,9 +197,9 @@ def _extract_one(input, opts, *, output, report_path, ascii, largest, smooth, de
               default=None, metavar="FRACTION",
               help="Remove this fraction of the triangles by quadric decimation (0.9 keeps 10%).")
 @click.option("--report", "report_path", default=None, metavar="PATH.json",
-              help="Write the accuracy report (JSON).")
+              help="Write the accuracy report (JSON); a template like -o.")
 @click.option("--json", "json_out", is_flag=True, help="Print the report (JSON) to stdout.")
-@click.option("--force", is_flag=True, help="Overwrite existing output files.")
+@click.option("-f", "--force", is_flag=True, help="Overwrite existing output files.")
 @extraction_options
 @handle_errors
 def extract(inputs, output, out_dir, ascii, largest, smooth, decimate, report_path, json_out,
@@ -195,19 +211,14 @@ def extract(inputs, output, out_dir, ascii, largest, smooth, decimate, report_pa
     (sphere, ellipsoid, torus; e.g. phantom:sphere:radius=10,spacing=0.5).
     Vertices are in millimetres in the chosen --space, triangles wound outward.
     """
-    output, report_path = _plan_outputs(inputs, output, out_dir, report_path, json_out,
-                                        opts.scheme)
-    if out_dir is not None and not os.path.isdir(out_dir):
-        try:
-            os.makedirs(out_dir)
-        except OSError as err:
-            raise OutputError(out_dir, f"cannot create folder: {err.strerror}") from None
+    from mtiso.io.meshops import check_available
+
+    plan = _plan_outputs(inputs, output=output, out_dir=out_dir, report=report_path,
+                         json_out=json_out, ascii=ascii, scheme=opts.scheme)
+    check_available(smooth=bool(smooth), decimate=bool(decimate))
     argv = list(sys.argv)
     reports = []
-    for input in inputs:
-        target = None if output is None else output_path(output, input, scheme=opts.scheme)
-        report_target = (None if report_path is None
-                         else output_path(report_path, input, scheme=opts.scheme))
+    for input, (target, report_target) in zip(inputs, plan):
         reports.append(_extract_one(input, opts, output=target, report_path=report_target,
                                     ascii=ascii, largest=largest, smooth=smooth,
                                     decimate=decimate, json_out=json_out, force=force,

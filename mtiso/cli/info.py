@@ -8,7 +8,7 @@ import click
 import numpy as np
 
 from mtiso.cli import exitcodes
-from mtiso.cli.options import handle_errors, load_volume, loader_options
+from mtiso.cli.options import Command, handle_errors, load_volume, loader_options
 
 EPILOG = """\b
 Examples:
@@ -109,7 +109,7 @@ def _series_listing(input, opts):
     return found if len(found) > 1 else None
 
 
-@click.command(epilog=EPILOG, context_settings={"help_option_names": ["-h", "--help"]})
+@click.command(cls=Command, epilog=EPILOG, context_settings={"help_option_names": ["-h", "--help"]})
 @click.argument("input", metavar="INPUT")
 @click.option("--json", "json_out", is_flag=True, help="Print the facts as JSON.")
 @loader_options

@@ -19,6 +19,8 @@ on stderr and the exit code of :mod:`mtiso.cli.exitcodes` only in :func:`handle_
 from __future__ import annotations
 
 import functools
+import os
+import string
 import sys
 import time
 import warnings
@@ -28,10 +30,160 @@ from dataclasses import dataclass, field, fields
 
 import click
 
-from mtiso.errors import EmptySurfaceError, InputError, MtisoError
+from mtiso.errors import EmptySurfaceError, InputError, MtisoError, OutputError
+from mtiso.schemes import AUX, SCHEMES, canonical_scheme
 
-SCHEME_CHOICES = ("5e", "5", "5o", "6", "12", "24a", "24", "24b", "48")
 SPACE_CHOICES = ("ras", "lps", "voxel")
+
+
+class Command(click.Command):
+    """A click command that refuses an option given twice (``-l 30 -l 80``) unless it
+    collects values (``multiple``, ``count``) or is a plain flag, where a repeat means
+    the same."""
+
+    def parse_args(self, ctx, args):
+        _, _, order = self.make_parser(ctx).parse_args(args=list(args))
+        seen = set()
+        for param in order:
+            repeatable = (param.multiple or getattr(param, "count", False)
+                          or (getattr(param, "is_flag", False) and not param.secondary_opts))
+            if param in seen and not repeatable:
+                names = " / ".join(repr(name) for name in param.opts + param.secondary_opts)
+                what = "a switch" if getattr(param, "is_flag", False) else "one value"
+                raise click.UsageError(f"Option {names} is given more than once (it takes "
+                                       f"{what}).", ctx)
+            seen.add(param)
+        return super().parse_args(ctx, args)
+
+
+def _scheme_aliases() -> str:
+    return ", ".join(f"{alias} = {s.name}" for s in SCHEMES.values() for alias in s.aliases)
+
+
+class SchemeType(click.ParamType):
+    """A scheme name of :data:`mtiso.SCHEMES`; an alias (``5``, ``24b``) gives its name."""
+
+    name = "scheme"
+
+    def get_metavar(self, param, ctx=None):
+        return "[" + "|".join(SCHEMES) + "]"
+
+    def convert(self, value, param, ctx):
+        try:
+            return canonical_scheme(value)
+        except ValueError:
+            self.fail(f"{value!r} is not a scheme: choose one of {', '.join(SCHEMES)} "
+                      f"(aliases {_scheme_aliases()})", param, ctx)
+
+
+def scheme_list_option(ctx, param, value):
+    """click callback: comma-separated scheme names or aliases as a tuple of canonical
+    names (None stays None); a usage error for an unknown one or an empty list."""
+    if value is None:
+        return None
+    names = [part.strip() for part in str(value).split(",") if part.strip()]
+    if not names:
+        raise click.BadParameter(f"{value!r}: give a comma list of schemes")
+    schemes = []
+    for name in names:
+        try:
+            schemes.append(canonical_scheme(name))
+        except ValueError:
+            raise click.BadParameter(f"{name!r} is not a scheme: choose from "
+                                     f"{', '.join(SCHEMES)} (aliases {_scheme_aliases()})"
+                                     ) from None
+    return tuple(schemes)
+
+
+TEMPLATE_FIELDS = ("stem", "scheme", "level")
+
+
+def check_template(template, param_hint):
+    """Usage error unless every ``{...}`` in ``template`` is one of :data:`TEMPLATE_FIELDS`
+    as it is (no attribute, index, conversion or format: ``str.format`` would run them)."""
+    try:
+        parts = list(string.Formatter().parse(template))
+    except ValueError as err:
+        raise click.BadParameter(f"{template!r}: {err} (write {{{{ and }}}} for braces)",
+                                 param_hint=param_hint) from None
+    for _, name, spec, conversion in parts:
+        if name is not None and (name not in TEMPLATE_FIELDS or spec or conversion):
+            shown = "{" + name + (f"!{conversion}" if conversion else "") + (
+                f":{spec}" if spec else "") + "}"
+            raise click.BadParameter(
+                f"{template!r}: {shown} is not a field; use "
+                f"{', '.join('{' + f + '}' for f in TEMPLATE_FIELDS)}", param_hint=param_hint)
+
+
+def check_suffix(path, suffixes, param_hint, what):
+    """Usage error when ``path`` does not end in one of ``suffixes`` (e.g. ``-o x.vtk``)."""
+    suffix = os.path.splitext(str(path))[1].lower()
+    if suffix not in suffixes:
+        raise click.BadParameter(f"{str(path)!r}: unknown {what} format "
+                                 f"{suffix or '(no suffix)'!r}; use {', '.join(suffixes)}",
+                                 param_hint=param_hint)
+
+
+def check_distinct(outputs, inputs=()):
+    """Usage error when two outputs of one command, or an output and an input, are the
+    same file (also through symbolic links, hard links and relative paths).
+
+    Parameters
+    ----------
+    outputs : list of (option, path)
+        Paths not given are None.
+    inputs : list of str
+        Input paths (phantom specs are skipped).
+    """
+    named = ([("the input", p) for p in inputs if not str(p).startswith("phantom:")]
+             + [(name, path) for name, path in outputs if path is not None])
+    for i, (name, path) in enumerate(named):
+        for other_name, other in named[:i]:
+            if name != "the input" and _same_file(path, other):
+                raise click.UsageError(f"{name} {str(path)!r} is the same file as "
+                                       f"{other_name} {str(other)!r}: give different paths")
+
+
+def _same_file(a, b) -> bool:
+    if os.path.realpath(a) == os.path.realpath(b):
+        return True
+    try:
+        return os.path.samefile(a, b)
+    except OSError:  # one of them does not exist yet
+        return False
+
+
+def check_new_file(path, *, force=False):
+    """Before any work: ``path`` can be written, its folder (created at write time by
+    :func:`make_folder`, as ``--out-dir`` is) may be missing.
+
+    Raises
+    ------
+    OutputError
+        As :func:`mtiso.io.export.check_target`; or the nearest existing parent of a
+        missing folder is not a writable folder.
+    """
+    from mtiso.io.export import check_target
+
+    folder = os.path.dirname(os.path.abspath(path))
+    if os.path.isdir(folder):
+        return check_target(path, force=force)
+    parent = folder
+    while not os.path.lexists(parent):
+        parent = os.path.dirname(parent)
+    if not os.path.isdir(parent):
+        raise OutputError(path, f"cannot create folder {folder}: {parent} is not a folder")
+    if not os.access(parent, os.W_OK):
+        raise OutputError(path, f"cannot create folder {folder}: {parent} is not writable")
+
+
+def make_folder(path):
+    """Create the folder of the file ``path`` if it is missing."""
+    folder = os.path.dirname(os.path.abspath(path))
+    try:
+        os.makedirs(folder, exist_ok=True)
+    except OSError as err:
+        raise OutputError(path, f"cannot create folder {folder}: {err.strerror}") from None
 
 
 class LevelType(click.ParamType):
@@ -114,9 +266,10 @@ _OPTIONS = [
     click.option("-l", "--level", type=LevelType(), default=None, metavar="NUMBER|otsu",
                  help="Iso-level: a number or 'otsu' (default: the phantom's level, "
                       "else Otsu's threshold)."),
-    click.option("-s", "--scheme", type=click.Choice(SCHEME_CHOICES), default="6",
-                 show_default=True, help="Tetrahedronization scheme (see 'mtiso schemes')."),
-    click.option("--aux", type=click.Choice(("linear", "cubic")), default="linear",
+    click.option("-s", "--scheme", type=SchemeType(), default="6", show_default=True,
+                 help=f"Tetrahedronization scheme (aliases {_scheme_aliases()}; see "
+                      f"'mtiso schemes')."),
+    click.option("--aux", type=click.Choice(AUX), default="linear",
                  show_default=True, help="Values at auxiliary points."),
     click.option("--space", type=click.Choice(SPACE_CHOICES), default=None,
                  help="World space of the vertices (mm): default ras for NIfTI, lps for "

@@ -7,9 +7,11 @@ import os
 
 import click
 
-from mtiso.cli.options import (Progress, TripleType, choose_level, extract_surface,
-                               extraction_options, handle_errors, load_volume)
-from mtiso.errors import InputError, OutputError
+from mtiso.cli.options import (Command, Progress, TripleType, check_distinct, check_new_file,
+                               check_suffix, choose_level, extract_surface, extraction_options,
+                               handle_errors, load_volume, make_folder,
+                               scheme_list_option)
+from mtiso.errors import InputError
 
 MESH_SUFFIXES = (".ply", ".obj", ".stl", ".off")
 VIEW_CHOICES = ("front", "back", "left", "right", "top", "bottom", "iso")
@@ -66,21 +68,11 @@ def load_mesh(path: str):
     return mesh
 
 
-def _check_output(path: str, force: bool) -> None:
-    """Fail before any work when the PNG cannot or must not be written."""
-    if os.path.isdir(path):
-        raise OutputError(path, "is a directory")
-    if os.path.exists(path) and not force:
-        raise OutputError(path, "exists (use --force to overwrite)")
-    directory = os.path.dirname(os.path.abspath(path))
-    if not os.path.isdir(directory):
-        raise OutputError(path, f"directory {directory} does not exist")
-
-
-@click.command()
+@click.command(cls=Command)
 @click.argument("inputs", nargs=-1, required=True, metavar="INPUT_OR_MESH...")
-@click.option("-o", "--output", required=True, metavar="PNG", help="The PNG to write.")
-@click.option("--schemes", default=None, metavar="LIST",
+@click.option("-o", "--output", required=True, metavar="PNG",
+              help="The PNG to write (missing folders are created).")
+@click.option("--schemes", default=None, metavar="LIST", callback=scheme_list_option,
               help="Extract each volume with each of these schemes (e.g. 6,24); "
                    "overrides --scheme.")
 @click.option("--view", type=click.Choice(VIEW_CHOICES), default="iso", show_default=True,
@@ -91,15 +83,15 @@ def _check_output(path: str, force: bool) -> None:
               help="World point (mm) to centre, e.g. an ear for a detail view.")
 @click.option("--size", type=SizeType(), default="1600x800", show_default=True,
               help="Image size in pixels.")
-@click.option("--flat/--smooth", default=True, show_default=True,
-              help="Flat shading shows the triangles; smooth hides them.")
+@click.option("--shading", type=click.Choice(("flat", "smooth")), default="flat",
+              show_default=True, help="flat shows the triangles; smooth hides them.")
 @click.option("--edges", is_flag=True, help="Draw triangle edges.")
 @click.option("--background", type=ColorType(), default="white", show_default=True,
               help="Background colour: a name (white, black, gray, ...) or #rrggbb.")
 @click.option("-f", "--force", is_flag=True, help="Overwrite the PNG if it exists.")
 @extraction_options
 @handle_errors
-def render(inputs, output, schemes, view, zoom, focus, size, flat, edges, background,
+def render(inputs, output, schemes, view, zoom, focus, size, shading, edges, background,
            force, opts):
     """Render meshes side by side into one PNG, all with the same camera.
 
@@ -112,14 +104,16 @@ def render(inputs, output, schemes, view, zoom, focus, size, flat, edges, backgr
     Examples:
       mtiso render head.nii.gz --schemes 6,24 --view front -o head.png
       mtiso render head.nii.gz --schemes 6,24 --focus 70,-10,5 --zoom 4 --edges -o ear.png
-      mtiso render a.ply b.ply --smooth -o ab.png
+      mtiso render a.ply b.ply --shading smooth -o ab.png
     """
     from mtiso.render import render_meshes
 
-    _check_output(output, force)
-    scheme_list = _parse_schemes(schemes) if schemes else [opts.scheme]
+    check_suffix(output, (".png",), ["-o", "--output"], "image")
+    check_distinct([("-o", output)], inputs)
+    check_new_file(output, force=force)
+    schemes = schemes or [opts.scheme]
     volumes = [path for path in inputs if not is_mesh_file(path)]
-    stages = len(inputs) - len(volumes) + len(volumes) * (1 + len(scheme_list)) + 1
+    stages = len(inputs) - len(volumes) + len(volumes) * (1 + len(schemes)) + 1
     progress = Progress(stages, quiet=opts.quiet, verbose=opts.verbose)
     several_inputs = len(inputs) > 1
     meshes, captions, spaces = [], [], []
@@ -134,7 +128,7 @@ def render(inputs, output, schemes, view, zoom, focus, size, flat, edges, backgr
         volume = load_volume(path, opts, progress)
         spaces.append(volume.space)
         level, method = choose_level(volume, opts.level)
-        for scheme in scheme_list:
+        for scheme in schemes:
             scheme_opts = dataclasses.replace(opts, scheme=scheme)
             with progress.stage("extract", f"extract level {level:g} ({method}), scheme "
                                            f"{scheme}, aux {opts.aux}"):
@@ -145,20 +139,11 @@ def render(inputs, output, schemes, view, zoom, focus, size, flat, edges, backgr
     # the anatomical space: the volumes' (after --space), else --space for mesh files
     space = spaces[0] if spaces else {"ras": "RAS", "lps": "LPS", "voxel": "voxel",
                                       None: None}[opts.space]
+    make_folder(output)
     with progress.stage("render", f"render {len(meshes)} panel(s), {size[0]}x{size[1]}, "
                                   f"view {view}"):
         render_meshes(meshes, output, captions=captions, view=view, zoom=zoom, focus=focus,
-                      size=size, flat=flat, edges=edges, background=background,
+                      size=size, flat=shading == "flat", edges=edges, background=background,
                       space=space, force=force)
     progress.note(f"wrote {output}")
 
-
-def _parse_schemes(text: str) -> list:
-    from mtiso.cli.options import SCHEME_CHOICES
-
-    names = [part.strip() for part in text.split(",") if part.strip()]
-    unknown = [name for name in names if name not in SCHEME_CHOICES]
-    if unknown or not names:
-        raise click.BadParameter(f"{text!r}: schemes are a comma list of "
-                                 f"{', '.join(SCHEME_CHOICES)}", param_hint="--schemes")
-    return names

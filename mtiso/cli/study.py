@@ -4,13 +4,15 @@ from __future__ import annotations
 
 import os
 import shutil
+import sys
 import tempfile
 import time
 from pathlib import Path
 
 import click
 
-from mtiso.cli.options import handle_errors
+from mtiso.cli.options import Command, handle_errors, scheme_list_option
+from mtiso.schemes import AUX, SCHEMES
 from mtiso.errors import OutputError
 
 OUTPUT_NAMES = ("sphere_study.csv", "volume_error.png", "area_error.png")
@@ -34,9 +36,10 @@ def study():
     """Reproducible experiments of the paper."""
 
 
-@study.command()
-@click.option("-o", "--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
-              default=Path("study"), show_default=True, help="Output folder.")
+@study.command(cls=Command)
+@click.option("--out-dir", type=click.Path(file_okay=False, path_type=Path), metavar="DIR",
+              default=Path("study"), show_default=True,
+              help="Output folder (created if missing).")
 @click.option("--radii", callback=_radii, default="0.1:20:0.1", show_default=True,
               help="Sphere radii in voxels, a:b:step (inclusive).")
 @click.option("--values", callback=_split, default="real,int", show_default=True,
@@ -50,40 +53,36 @@ def study():
               help="With --center random: offsets per radius (mean and spread).")
 @click.option("--seed", type=int, default=0, show_default=True,
               help="With --center random: random seed.")
-@click.option("--schemes", callback=_split, default="5e,5o,6,12,24a,24,48", show_default=True,
-              help="Schemes, comma-separated.")
+@click.option("--schemes", callback=scheme_list_option,
+              default=",".join(SCHEMES), show_default=True,
+              help="Schemes, comma-separated (aliases allowed).")
 @click.option("--aux", callback=_split, default="linear,cubic", show_default=True,
               help="Auxiliary-point rules, comma-separated.")
 @click.option("--with-mc", is_flag=True,
               help="Add scikit-image marching cubes as a reference (needs scikit-image).")
 @click.option("-j", "--jobs", type=click.IntRange(min=1), default=os.cpu_count() or 1,
               show_default="the number of CPUs", help="Worker processes.")
-@click.option("-f", "--force", is_flag=True, help="Overwrite existing outputs in OUT.")
+@click.option("-f", "--force", is_flag=True, help="Overwrite existing outputs in DIR.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress or summary on stderr.")
 @handle_errors
 def sphere(out_dir, radii, values, int_scale, center, samples, seed, schemes, aux, with_mc,
            jobs, force, quiet):
     """Relative volume and area error of spheres, r = 0.1 .. 20 voxels.
 
-    Writes OUT/sphere_study.csv, OUT/volume_error.png and OUT/area_error.png.
+    Writes DIR/sphere_study.csv, DIR/volume_error.png and DIR/area_error.png.
 
     \b
     Example:
-      mtiso study sphere -o study --center random --samples 8
+      mtiso study sphere --out-dir study --center random --samples 8
     """
-    from mtiso.schemes import canonical_scheme
     from mtiso.study.sphere import run_sphere_study, scene_count
 
     for value_type in values:
         if value_type not in ("real", "int"):
             raise click.BadParameter(f"{value_type!r} is not real or int", param_hint="--values")
     for rule in aux:
-        if rule not in ("linear", "cubic"):
-            raise click.BadParameter(f"{rule!r} is not linear or cubic", param_hint="--aux")
-    try:
-        schemes = tuple(canonical_scheme(s) for s in schemes)
-    except ValueError as err:
-        raise click.BadParameter(str(err), param_hint="--schemes") from None
+        if rule not in AUX:
+            raise click.BadParameter(f"{rule!r} is not {' or '.join(AUX)}", param_hint="--aux")
     if with_mc:
         _require_skimage()
     _check_outputs(out_dir, force)
@@ -91,8 +90,8 @@ def sphere(out_dir, radii, values, int_scale, center, samples, seed, schemes, au
 
     start = time.perf_counter()
     total = scene_count(radii, values, center, samples)
-    with click.progressbar(length=total, label="sphere study", file=click.get_text_stream(
-            "stderr"), hidden=quiet) as bar:
+    with click.progressbar(length=total, label="sphere study", file=sys.stderr,
+                           hidden=quiet) as bar:
         rows = run_sphere_study(radii=radii, values=values, int_scale=int_scale, center=center,
                                 samples=samples, seed=seed, schemes=schemes, aux=aux,
                                 with_mc=with_mc, jobs=jobs, on_scene=bar.update)

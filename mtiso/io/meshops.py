@@ -19,6 +19,21 @@ def _with_mesh(surface, vertices, faces):
                                faces=np.ascontiguousarray(faces, np.int64), edge_ids=None)
 
 
+# option -> (module it needs, the package that has it, the extra that installs it)
+_NEEDS = {"smooth": ("scipy", "scipy", "smooth"),  # trimesh's Taubin filter uses scipy.sparse
+          "decimate": ("fast_simplification", "fast-simplification", "decimate")}
+
+
+def check_available(*, smooth=False, decimate=False):
+    """Raise :class:`UnavailableError` (naming the extra to install) when a package that
+    the chosen steps need is missing; cheap, so it can run before any work."""
+    for option, wanted in (("smooth", smooth), ("decimate", decimate)):
+        module, package, extra = _NEEDS[option]
+        if wanted and importlib.util.find_spec(module) is None:
+            raise UnavailableError(f"--{option}", f"needs {package}: pip install "
+                                                  f"'mtiso[{extra}]'")
+
+
 def largest_component(surface):
     """The connected component with the most triangles.
 
@@ -62,8 +77,7 @@ def smooth_taubin(surface, *, iterations):
     """
     if int(iterations) < 1:
         raise ValueError(f"iterations must be at least 1, got {iterations}")
-    if importlib.util.find_spec("scipy") is None:  # trimesh.smoothing needs scipy.sparse
-        raise UnavailableError("--smooth", "needs scipy: pip install 'mtiso[decimate]' (or scipy)")
+    check_available(smooth=True)
     import trimesh.smoothing
 
     mesh = surface.to_trimesh()
@@ -89,11 +103,9 @@ def decimate(surface, *, reduction):
     """
     if not 0 < float(reduction) < 1:
         raise ValueError(f"reduction must be between 0 and 1, got {reduction}")
-    try:
-        import fast_simplification
-    except ImportError:
-        raise UnavailableError("--decimate", "needs fast-simplification: "
-                                             "pip install 'mtiso[decimate]'") from None
+    check_available(decimate=True)
+    import fast_simplification
+
     vertices, faces = fast_simplification.simplify(
         surface.vertices.astype(np.float32), surface.faces.astype(np.int32),
         target_reduction=float(reduction))

@@ -77,6 +77,11 @@ def read_nifti(path, *, volume_index=None):
         meta.update(volume_index=int(volume_index), volumes=int(shape[3]))
     elif len(shape) != 3:
         raise InputError(path, f"not a 3D volume (shape {image.shape})")
+    elif volume_index is not None and len(image.shape) == 3:
+        raise InputError(path, f"3D image: --volume-index {volume_index} applies only to "
+                               f"4D images")
+    elif volume_index not in (None, 0):
+        raise InputError(path, f"volume index {volume_index} out of range 0..0")
     try:
         if len(shape) == 4:
             data = np.asanyarray(image.dataobj[..., int(volume_index)])
