@@ -4,8 +4,8 @@ Prints, in one run:
 
 * library level, per scheme: ``mtiso.extract`` alone, ``build_report`` alone on its
   surface, and their ratio (the report's share of an extract + report); for the first
-  scheme also extract + report with a cold calibration cache (first use of a
-  scheme/aux on a machine) and with the cache warm (every later report);
+  scheme also extract + report with an empty calibration cache (the first report in a
+  process reads the shipped calibration) and with the cache warm (every later report);
 * user level: the command ``mtiso extract IN -o out.ply`` against the same with
   ``--report r.json``, on the volume saved as float32 ``.npy`` and as int16 ``.nii.gz``,
   in this process (the command's own time, warm) and as whole processes (start-up,
@@ -96,7 +96,7 @@ def library_level(args, schemes):
         print(f"    plain extract                 {plain:8.3f} s   1.00x")
         if n == 0:
             print(f"    extract + report, cold cache  {cold:8.3f} s   {cold / plain:.2f}x  "
-                  f"(computes the sphere calibration once)")
+                  f"(reads the shipped sphere calibration)")
         print(f"    extract + report, warm cache  {both:8.3f} s   {both / plain:.2f}x  "
               f"(report adds {100 * (both / plain - 1):+.1f} %)")
         print(f"    report alone                  {alone:8.3f} s   {alone / plain:.2f}x  "
