@@ -42,6 +42,8 @@ class Command(click.Command):
     the same."""
 
     def parse_args(self, ctx, args):
+        if ctx.resilient_parsing:  # shell completion: nothing to refuse
+            return super().parse_args(ctx, args)
         _, _, order = self.make_parser(ctx).parse_args(args=list(args))
         seen = set()
         for param in order:
