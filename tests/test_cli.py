@@ -583,8 +583,11 @@ def test_a_broken_template_and_braces_in_a_folder_name(tmp_path, monkeypatch):
      "not a field; use {stem}, {scheme}, {level}"),
 ])
 def test_usage_errors_in_a_real_process(tmp_path, args, message):
+    # run from an empty folder, importing the package under test wherever it is installed
+    env = dict(os.environ, PYTHONPATH=str(Path(mtiso.__file__).parents[1]))
     done = subprocess.run([sys.executable, "-W", "error::DeprecationWarning", "-m", "mtiso",
-                           *args], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+                           *args], cwd=tmp_path, env=env, capture_output=True, text=True,
+                          timeout=120)
     assert done.returncode == exitcodes.USAGE, done.stderr
     lines = done.stderr.strip().splitlines()
     assert lines[0].startswith("Usage: mtiso ") and lines[-1] == message, done.stderr

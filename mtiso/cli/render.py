@@ -146,4 +146,3 @@ def render(inputs, output, schemes, view, zoom, focus, size, shading, edges, bac
                       size=size, flat=shading == "flat", edges=edges, background=background,
                       space=space, force=force)
     progress.note(f"wrote {output}")
-
