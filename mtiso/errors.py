@@ -38,3 +38,14 @@ class UnavailableError(MtisoError):
     """An optional package or system component (e.g. OpenGL) is missing."""
 
     exit_code = 6
+
+
+class Interrupted(KeyboardInterrupt):
+    """A signal (SIGINT, SIGTERM or SIGHUP) stopped the work.
+
+    A KeyboardInterrupt, so that code which cleans up on Ctrl-C does so on all three.
+    """
+
+    def __init__(self, signum=2):
+        self.signum = int(signum)
+        super().__init__(signum)

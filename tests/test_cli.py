@@ -72,7 +72,7 @@ def test_a_failed_mesh_write_beside_the_report_leaves_no_report(tmp_path, monkey
     def failing_save(surface, path, **options):
         raise OutputError(str(path), "cannot write: No space left on device")
 
-    monkeypatch.setattr(export, "save", failing_save)
+    monkeypatch.setattr(export, "stage_mesh", failing_save)
     result = run("extract", SPHERE, "-o", tmp_path / "s.ply", "--report", tmp_path / "r.json")
     assert_fails(result, exitcodes.OUTPUT, "s.ply: cannot write: No space left on device",
                  tmp_path)

@@ -105,7 +105,10 @@ def _postprocess(surface, *, largest, smooth, decimate, progress):
         if largest:
             surface = meshops.largest_component(surface)
         if smooth:
-            surface = meshops.smooth_taubin(surface, iterations=smooth)
+            try:
+                surface = meshops.smooth_taubin(surface, iterations=smooth)
+            except ValueError as err:
+                raise click.BadParameter(str(err), param_hint="'--smooth'") from None
         if decimate:
             surface = meshops.decimate(surface, reduction=decimate)
     progress.detail(f"      now {len(surface.vertices)} vertices, {len(surface.faces)} triangles")
@@ -114,7 +117,7 @@ def _postprocess(surface, *, largest, smooth, decimate, progress):
 
 def _extract_one(input, opts, *, output, report_path, ascii, largest, smooth, decimate,
                  json_out, force, argv):
-    from mtiso.io.export import save, write_atomic
+    from mtiso.io.export import stage, stage_mesh
 
     started = time.perf_counter()
     for path in (output, report_path):
@@ -140,33 +143,40 @@ def _extract_one(input, opts, *, output, report_path, ascii, largest, smooth, de
         if path is not None:
             make_folder(path)  # missing folders are made once the surface exists
     writing = None
-    if output is not None:
-        mesh_options = dict(ascii=ascii, force=force, space=result.volume.space)
-        if with_report:  # the report needs no file: it is measured while the mesh is written
-            writing = progress.background("write", f"write {output}", save, surface, output,
-                                          **mesh_options)
-        else:
-            with progress.stage("write", f"write {output}"):
-                save(surface, output, **mesh_options)
-    report = None
+    staged = []  # outputs in temporary files, put in place only once all are written
     try:
-        if with_report:
-            with progress.stage("report", "report"):
-                report = _report(result, dict(progress.timing), argv)
-    finally:
-        if writing is not None:  # an error in the report must not leave it half written
-            futures.wait([writing])
-    if writing is not None:
-        writing.result()  # raises the write's error
-    if with_report:
-        if "write" in progress.timing:
-            report["timing"]["write"] = progress.timing["write"]
-        report["timing"]["total"] = time.perf_counter() - started
         if output is not None:
-            report.setdefault("output", output)
-        text = json.dumps(report, indent=2, default=_json_default) + "\n"
-        if report_path is not None:
-            write_atomic(report_path, text.encode(), force=force)
+            mesh_options = dict(ascii=ascii, force=force, space=result.volume.space)
+            if with_report:  # the report needs no file: it is measured while the mesh is written
+                writing = progress.background("write", f"write {output}", stage_mesh, surface,
+                                              output, **mesh_options)
+            else:
+                with progress.stage("write", f"write {output}"):
+                    staged.append(stage_mesh(surface, output, **mesh_options))
+        report = None
+        try:
+            if with_report:
+                with progress.stage("report", "report"):
+                    report = _report(result, dict(progress.timing), argv)
+        finally:
+            if writing is not None:  # an error in the report must not leave it half written
+                futures.wait([writing])
+        if writing is not None:
+            staged.append(writing.result())  # raises the write's error
+        if with_report:
+            if "write" in progress.timing:
+                report["timing"]["write"] = progress.timing["write"]
+            report["timing"]["total"] = time.perf_counter() - started
+            if output is not None:
+                report.setdefault("output", output)
+            text = json.dumps(report, indent=2, default=_json_default) + "\n"
+            if report_path is not None:
+                staged.append(stage(report_path, text.encode(), force=force))
+        for pending in staged:
+            pending.commit()
+    finally:
+        for pending in staged:  # a step failed: no temporary file of this input is left
+            pending.discard()
     if report is not None and not json_out:  # the report as a table on the terminal
         from mtiso.analysis.report import format_report
 

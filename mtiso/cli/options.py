@@ -20,8 +20,10 @@ from __future__ import annotations
 
 import functools
 import os
+import signal
 import string
 import sys
+import threading
 import time
 import warnings
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -30,10 +32,12 @@ from dataclasses import dataclass, field, fields
 
 import click
 
-from mtiso.errors import EmptySurfaceError, InputError, MtisoError, OutputError
+from mtiso.errors import EmptySurfaceError, InputError, Interrupted, MtisoError, OutputError
 from mtiso.schemes import AUX, SCHEMES, canonical_scheme
 
 SPACE_CHOICES = ("ras", "lps", "voxel")
+# largest world coordinate (mm) whose cube, a volume, is still a float64
+MEASURABLE = 1e100
 
 
 class Command(click.Command):
@@ -339,20 +343,74 @@ def extraction_options(command):
 
 
 def handle_errors(command):
-    """Decorator: turn library errors into ``Error: <file>: <problem>`` and an exit code."""
+    """Decorator: turn library errors into ``Error: <file>: <problem>`` and an exit code,
+    and SIGINT, SIGTERM and SIGHUP into ``Error: interrupted`` (exit 128 + signal
+    number) with every output of the run removed (SIGKILL cannot be caught)."""
 
     @functools.wraps(command)
     def wrapper(*args, **kwargs):
+        previous = _catch_signals()
         try:
             return command(*args, **kwargs)
         except MtisoError as err:
             click.echo(f"Error: {err}", err=True)
             sys.exit(err.exit_code)
-        except KeyboardInterrupt:  # atomic writes have already removed their temporary files
-            click.echo("Error: interrupted", err=True)
-            sys.exit(130)
+        except KeyboardInterrupt as err:
+            _stop(err)
+        except SystemError as err:
+            # a signal handled inside a numba dispatcher call surfaces wrapped
+            if isinstance(err.__cause__, KeyboardInterrupt):
+                _stop(err.__cause__)
+            raise
+        finally:
+            for signum, handler in previous.items():
+                signal.signal(signum, handler)
 
     return wrapper
+
+
+_CAUGHT_SIGNALS = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP")
+                        if hasattr(signal, name))
+
+
+def _catch_signals() -> dict:
+    """Raise :class:`Interrupted` on SIGINT, SIGTERM and SIGHUP, after stopping the
+    writes in progress; signals that are ignored (``nohup``) stay ignored. Returns
+    the handlers to restore."""
+    if threading.current_thread() is not threading.main_thread():
+        return {}
+    from mtiso.io.export import cancel_writes
+
+    def on_signal(signum, frame):
+        for caught in _CAUGHT_SIGNALS:  # a second signal must not break the clean-up
+            signal.signal(caught, signal.SIG_IGN)
+        cancel_writes()
+        raise Interrupted(signum)
+
+    previous = {}
+    for signum in _CAUGHT_SIGNALS:
+        handler = signal.getsignal(signum)
+        if handler in (signal.SIG_DFL, signal.default_int_handler):
+            previous[signum] = signal.signal(signum, on_signal)
+    return previous
+
+
+def _stop(err):
+    """Remove this run's outputs in progress, say so in one line, exit 128 + signal."""
+    from mtiso.io.export import cancel_writes, resume_writes
+
+    for signum in _CAUGHT_SIGNALS:
+        signal.signal(signum, signal.SIG_IGN)
+    if cancel_writes(wait=10.0):  # writes on other threads stop at their next piece
+        resume_writes()
+    signum = getattr(err, "signum", signal.SIGINT)
+    name = "interrupted" if signum == signal.SIGINT else \
+        f"terminated by {signal.Signals(signum).name}"
+    try:
+        click.echo(f"Error: {name}", err=True)
+    except OSError:  # SIGHUP: the terminal may be gone
+        pass
+    sys.exit(128 + signum)
 
 
 class Progress:
@@ -445,8 +503,9 @@ def load_volume(input, opts: ExtractionOptions, progress: Progress | None = None
     with progress.stage("load", f"load {input}"):
         volume = load(input, **opts.load_options())
         volume = to_space(volume, opts.space)
-    progress.detail(f"      shape {volume.shape}, dtype {volume.data.dtype}, "
-                    f"spacing {tuple(round(s, 6) for s in volume.spacing)}, space {volume.space}")
+    if progress.verbose:
+        progress.detail(f"      shape {volume.shape}, dtype {volume.data.dtype}, spacing "
+                        f"{tuple(round(s, 6) for s in volume.spacing)}, space {volume.space}")
     return volume
 
 
@@ -500,6 +559,26 @@ def extract_surface(volume, level: float, opts: ExtractionOptions):
     return surface
 
 
+def check_measurable(volume):
+    """Refuse a volume whose world coordinates (padding for ``close`` included) reach
+    :data:`MEASURABLE`, before the work: its mesh's volume and area would overflow.
+
+    Raises
+    ------
+    InputError
+    """
+    import numpy as np
+
+    corners = np.array(np.meshgrid(*[[-1, n] for n in volume.shape], indexing="ij"))
+    with np.errstate(over="ignore", invalid="ignore"):
+        world = volume.affine[:3, :3] @ corners.reshape(3, -1) + volume.affine[:3, 3:4]
+        largest = float(np.abs(world).max())  # NaN when any is NaN
+    if not largest < MEASURABLE:
+        raise InputError(volume.source, f"world coordinates up to {largest:.3g} mm: too large "
+                                        f"to measure (volume and area overflow); check the "
+                                        f"affine or --spacing")
+
+
 def run_extraction(input, opts: ExtractionOptions, progress: Progress | None = None
                    ) -> ExtractionResult:
     """Load ``input``, choose the level, map to the world space and extract the surface.
@@ -521,6 +600,7 @@ def run_extraction(input, opts: ExtractionOptions, progress: Progress | None = N
     """
     progress = progress or Progress(2, quiet=True)
     volume = load_volume(input, opts, progress)
+    check_measurable(volume)
     start = time.perf_counter()
     level, method = choose_level(volume, opts.level)
     progress.timing["level"] = time.perf_counter() - start

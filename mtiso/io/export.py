@@ -1,19 +1,27 @@
 """Writing surfaces: PLY (binary by default; numpy), OBJ, STL, OFF and GLB (trimesh).
 
-Writes are atomic (a temporary file in the target folder, then ``os.replace``), so
-a failure leaves no partial file, and an existing file is only replaced when
-``force`` is given. PLY and OBJ files state the world space in a header comment
+Writes are atomic: a temporary file in the target folder, synced, then linked to
+a new name (which fails if another process made it meanwhile) or, with ``force``,
+renamed over an existing regular file. A failure or a signal leaves no partial
+file. Targets that are not regular files are never replaced: character devices
+(``/dev/null``), FIFOs and the file behind stdout/stderr (``/dev/stdout``) are
+written in place; folders, block devices, sockets and dangling symbolic links are
+refused. PLY and OBJ files state the world space in a header comment
 (``SPACE=RAS`` or ``SPACE=LPS``) as 3D Slicer does.
 """
 
 from __future__ import annotations
 
+import atexit
+import errno
 import os
+import stat
 import tempfile
+import threading
 
 import numpy as np
 
-from mtiso.errors import EmptySurfaceError, OutputError
+from mtiso.errors import EmptySurfaceError, Interrupted, OutputError
 
 FORMATS = (".ply", ".obj", ".stl", ".off", ".glb")
 
@@ -33,25 +41,74 @@ def mesh_format(path) -> str:
     return suffix[1:]
 
 
-def check_target(path, *, force=False):
-    """Check before any work that ``path`` can be written.
+def check_target(path, *, force=False) -> str:
+    """Check before any work that ``path`` can be written, and say how it will be.
+
+    Returns
+    -------
+    str
+        ``"new"`` (nothing there: created, never over a file made meanwhile),
+        ``"replace"`` (a regular file, or a symbolic link to one, with ``force``: the
+        file is replaced atomically, a link keeps pointing to it), or ``"stream"`` (a
+        character device such as ``/dev/null``, a FIFO, or the file this process's
+        stdout or stderr goes to, as ``/dev/stdout`` is: written in place, no
+        ``force`` needed, never replaced).
 
     Raises
     ------
     OutputError
-        ``path`` exists and ``force`` is false, is a folder, or its folder is missing
+        ``path`` exists and ``force`` is false; is a folder, a dangling symbolic link,
+        a block device, a socket or a FIFO without a reader; or its folder is missing
         or not writable.
     """
     path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    if os.path.isdir(path):
+    try:
+        entry = os.lstat(path)
+    except FileNotFoundError:
+        _check_folder(path)
+        return "new"
+    except OSError as err:
+        raise OutputError(path, f"cannot write: {err.strerror or err}") from None
+    try:
+        target = os.stat(path) if stat.S_ISLNK(entry.st_mode) else entry
+    except FileNotFoundError:
+        raise OutputError(path, f"is a dangling symbolic link (to {os.readlink(path)!r}): "
+                                f"not replaced, remove it or write elsewhere") from None
+    except OSError as err:
+        raise OutputError(path, f"cannot write: {err.strerror or err}") from None
+    mode = target.st_mode
+    if stat.S_ISDIR(mode):
         raise OutputError(path, "is a folder")
-    if os.path.exists(path) and not force:
+    if stat.S_ISCHR(mode) or stat.S_ISFIFO(mode) or _is_own_output(target):
+        return "stream"
+    if not stat.S_ISREG(mode):
+        kind = "a block device" if stat.S_ISBLK(mode) else (
+            "a socket" if stat.S_ISSOCK(mode) else "not a regular file")
+        raise OutputError(path, f"is {kind}: not written")
+    if not force:
         raise OutputError(path, "exists (use --force to overwrite)")
+    _check_folder(os.path.realpath(path))
+    return "replace"
+
+
+def _check_folder(path):
+    folder = os.path.dirname(os.path.abspath(path))
     if not os.path.isdir(folder):
         raise OutputError(path, f"folder {folder} does not exist")
     if not os.access(folder, os.W_OK):
         raise OutputError(path, f"folder {folder} is not writable")
+
+
+def _is_own_output(status):
+    """True when ``status`` is the file behind this process's stdout or stderr."""
+    for fd in (1, 2):
+        try:
+            own = os.fstat(fd)
+        except OSError:
+            continue
+        if (own.st_dev, own.st_ino) == (status.st_dev, status.st_ino):
+            return True
+    return False
 
 
 def encode_ply(vertices, faces, *, ascii=False, comment="mtiso") -> list:
@@ -110,9 +167,108 @@ def _encode(surface, kind, ascii, space):
     return mesh.export(file_type="glb")
 
 
+class StagedWrite:
+    """An output written to a temporary file (or held, for a stream) but not yet in place.
+
+    :meth:`commit` puts it in place; :meth:`discard` drops it. Made by :func:`stage`.
+    """
+
+    def __init__(self, path, how, data=None, temp=None):
+        self.path, self.how, self.data, self.temp = path, how, data, temp
+
+    def commit(self):
+        """Put the output in place: link a new file (fails if one appeared meanwhile),
+        replace a regular file (through a symbolic link: the link stays), or write a
+        stream in place.
+
+        Raises
+        ------
+        OutputError
+            The target appeared meanwhile (without ``force``) or cannot be written;
+            nothing is left behind.
+        """
+        try:
+            if self.how == "stream":
+                _write_stream(self.path, self.data)
+            elif self.how == "new":
+                _link_new(self.temp, self.path)
+            else:
+                os.replace(self.temp, os.path.realpath(self.path))
+        except OSError as err:
+            raise OutputError(self.path, f"cannot write: {err.strerror or err}") from None
+        finally:
+            self.discard()
+
+    def discard(self):
+        """Remove the temporary file, if any (nothing was put in place)."""
+        self.data = None
+        if self.temp is not None:
+            _remove(self.temp)
+            self.temp = None
+
+
+def stage(path, data, *, force=False) -> StagedWrite:
+    """Write ``data`` (bytes, or a list of bytes-like chunks written in turn) to a
+    temporary file beside ``path`` (synced to disk), to be put in place by
+    :meth:`StagedWrite.commit`.
+
+    Targets that are not regular files (``/dev/null``, ``/dev/stdout``, a FIFO) are
+    written in place at commit and never replaced; see :func:`check_target`.
+
+    Raises
+    ------
+    OutputError
+        The target exists (without ``force``), is not writable, or the write failed;
+        nothing is left behind.
+    Interrupted
+        :func:`cancel_writes` was called while writing (the temporary file is removed).
+    """
+    how = check_target(path, force=force)
+    path = os.fspath(path)
+    chunks = data if isinstance(data, list) else [data]
+    if how == "stream":
+        return StagedWrite(path, how, data=chunks)
+    real = os.path.realpath(path) if how == "replace" else os.path.abspath(path)
+    temp = None
+    with _LOCK:
+        _ACTIVE[0] += 1
+    try:
+        _check_cancelled()
+        handle, temp = tempfile.mkstemp(dir=os.path.dirname(real),
+                                        prefix=f".{os.path.basename(real)}.", suffix=".part")
+        with _LOCK:
+            _TEMPORARY.add(temp)
+        with os.fdopen(handle, "wb") as f:
+            _write_chunks(f, chunks)
+            f.flush()
+            _check_cancelled()
+            os.fsync(f.fileno())
+        _check_cancelled()
+        os.chmod(temp, 0o666 & ~_umask())
+    except OSError as err:
+        if temp is not None:
+            _remove(temp)
+        raise OutputError(path, f"cannot write: {err.strerror or err}") from None
+    except BaseException:
+        if temp is not None:
+            _remove(temp)
+        raise
+    finally:
+        with _LOCK:
+            _ACTIVE[0] -= 1
+            _LOCK.notify_all()
+    return StagedWrite(path, how, temp=temp)
+
+
 def write_atomic(path, data, *, force=False):
     """Write ``data`` (bytes, or a list of bytes-like chunks written in turn) to ``path``
-    through a temporary file in the same folder.
+    through a temporary file in the same folder: :func:`stage`, then commit.
+
+    An existing regular file is only replaced with ``force``; a new file is linked in
+    place, which fails if another process created it meanwhile (no-clobber holds for
+    concurrent runs). Device files, FIFOs and this process's own stdout/stderr are
+    written in place, never replaced; block devices, sockets, folders and dangling
+    symbolic links are refused.
 
     Raises
     ------
@@ -120,28 +276,121 @@ def write_atomic(path, data, *, force=False):
         The target exists (without ``force``) or cannot be written; nothing is left
         behind.
     """
-    check_target(path, force=force)
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    temp = None
+    staged = stage(path, data, force=force)
+    staged.commit()
+
+
+# Temporary files of this process not yet committed or removed, the number of
+# writes in progress, and the flag that stops them (see cancel_writes).
+_LOCK = threading.Condition()
+_TEMPORARY: set = set()
+_ACTIVE = [0]
+_CANCELLED = threading.Event()
+_PIECE = 1 << 23  # bytes written between two looks at the cancel flag
+
+
+def cancel_writes(*, wait=0.0) -> bool:
+    """Stop writes in progress (in any thread) and remove every temporary file of
+    this process that is not yet committed.
+
+    The command line calls it on SIGINT, SIGTERM and SIGHUP (SIGKILL cannot be caught:
+    its temporary ``.NAME.XXXXXXXX.part`` file stays). Writes fail with
+    :class:`~mtiso.errors.Interrupted` until :func:`resume_writes`.
+
+    Parameters
+    ----------
+    wait : float, keyword-only
+        Seconds to wait for the writes in progress to stop (0: do not wait, as in a
+        signal handler that may have interrupted a write of its own thread).
+
+    Returns
+    -------
+    bool
+        True when no write is in progress any more.
+    """
+    _CANCELLED.set()
+    with _LOCK:
+        stopped = _LOCK.wait_for(lambda: _ACTIVE[0] == 0, timeout=wait)
+        leftovers = list(_TEMPORARY)
+    for temp in leftovers:
+        _remove(temp)
+    return stopped
+
+
+def resume_writes():
+    """Let writes run again after :func:`cancel_writes` (the next command run in the
+    same process)."""
+    _CANCELLED.clear()
+
+
+def _remove_leftovers():
+    with _LOCK:
+        leftovers = list(_TEMPORARY)
+    for temp in leftovers:
+        _remove(temp)
+
+
+atexit.register(_remove_leftovers)  # staged outputs never committed
+
+
+def _check_cancelled():
+    if _CANCELLED.is_set():
+        raise Interrupted()
+
+
+def _write_chunks(f, chunks):
+    for chunk in chunks:
+        view = memoryview(chunk).cast("B")
+        for start in range(0, len(view), _PIECE):
+            _check_cancelled()
+            f.write(view[start:start + _PIECE])
+
+
+def _link_new(temp, path):
+    """Put ``temp`` at ``path`` only if nothing is there (atomic no-clobber)."""
     try:
-        handle, temp = tempfile.mkstemp(dir=folder, prefix=f".{os.path.basename(path)}.",
-                                        suffix=".part")
-        with os.fdopen(handle, "wb") as f:
-            for chunk in data if isinstance(data, list) else [data]:
-                f.write(chunk)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(temp, 0o666 & ~_umask())
-        if not force and os.path.exists(path):
-            raise OutputError(path, "exists (use --force to overwrite)")
-        os.replace(temp, path)
-        temp = None
+        os.link(temp, path)
+    except FileExistsError:
+        raise OutputError(path, "exists (use --force to overwrite)") from None
     except OSError as err:
-        raise OutputError(path, f"cannot write: {err.strerror or err}") from None
+        if err.errno not in (errno.EPERM, errno.EOPNOTSUPP, errno.ENOTSUP, errno.EMLINK,
+                             errno.ENOSYS, errno.EXDEV):
+            raise
+        # no hard links here (FAT, some network file systems): claim the name
+        # exclusively, then rename the finished file over that empty claim
+        try:
+            os.close(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600))
+        except FileExistsError:
+            raise OutputError(path, "exists (use --force to overwrite)") from None
+        os.replace(temp, path)
+
+
+def _write_stream(path, chunks):
+    """Write in place to a character device, a FIFO (which must have a reader: never
+    wait for one) or the file behind stdout/stderr (appended, as the shell would)."""
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_APPEND | os.O_NONBLOCK)
+    except OSError as err:
+        if err.errno == errno.ENXIO:
+            raise OutputError(path, "is a FIFO without a reader: not written") from None
+        raise
+    try:
+        os.set_blocking(fd, True)
+        with os.fdopen(fd, "wb", closefd=True) as f:
+            fd = None
+            _write_chunks(f, chunks)
     finally:
-        if temp is not None and os.path.exists(temp):
-            os.unlink(temp)
+        if fd is not None:
+            os.close(fd)
+
+
+def _remove(temp):
+    with _LOCK:
+        _TEMPORARY.discard(temp)
+    try:
+        os.unlink(temp)
+    except FileNotFoundError:
+        pass
 
 
 def _umask():
@@ -159,24 +408,52 @@ def save(surface, path, *, ascii=False, force=False, space=None):
         Vertices (n, 3) in world mm, faces (m, 3) wound outward; written as they are.
     path : str or path-like
         ``.ply`` (binary, or text with ``ascii``), ``.obj``, ``.stl`` (binary, or text
-        with ``ascii``), ``.off`` or ``.glb``.
+        with ``ascii``), ``.off`` or ``.glb``. A device or FIFO is written in place.
     ascii : bool, keyword-only
         Text PLY/STL instead of binary (OBJ and OFF are always text, GLB binary).
     force : bool, keyword-only
-        Replace an existing file.
+        Replace an existing regular file.
     space : {"RAS", "LPS", None}, keyword-only
         Stated as ``SPACE=...`` in the PLY/OBJ header comment.
 
     Raises
     ------
     OutputError
-        Unknown suffix, existing file without ``force``, or a write failure (nothing
-        is left behind).
+        Unknown suffix, existing file without ``force``, a target that must not be
+        replaced (see :func:`check_target`), coordinates that are not finite or do not
+        fit the format's 32-bit floats, or a write failure (nothing is left behind).
     EmptySurfaceError
         The surface has no triangles.
     """
+    stage_mesh(surface, path, ascii=ascii, force=force, space=space).commit()
+
+
+def stage_mesh(surface, path, *, ascii=False, force=False, space=None) -> StagedWrite:
+    """:func:`save` up to the last step: the encoded mesh in a temporary file (see
+    :func:`stage`), put in place by ``commit()`` of the result, so that a command
+    can write it while it computes something else and commit all its outputs at the
+    end. Parameters and errors are those of :func:`save`."""
     kind = mesh_format(path)
     check_target(path, force=force)
     if surface.is_empty:
         raise EmptySurfaceError(path, "the surface is empty: nothing written")
-    write_atomic(path, _encode(surface, kind, ascii, space), force=force)
+    _check_coordinates(surface.vertices, kind, path)
+    return stage(path, _encode(surface, kind, ascii, space), force=force)
+
+
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
+def _check_coordinates(vertices, kind, path):
+    """Refuse coordinates that would be written as inf or NaN (PLY, STL and GLB store
+    32-bit floats; OBJ and OFF text holds any float64)."""
+    bad = int(np.count_nonzero(~np.isfinite(vertices).all(axis=1)))
+    if bad:
+        raise OutputError(path, f"{bad} of {len(vertices)} vertices have coordinates that "
+                                f"are not finite (an affine or spacing too large?): "
+                                f"nothing written")
+    largest = float(np.abs(vertices).max(initial=0.0))
+    if kind in ("ply", "stl", "glb") and largest > _FLOAT32_MAX:
+        raise OutputError(path, f"coordinates up to {largest:.3g} mm do not fit the 32-bit "
+                                f"floats of .{kind} (at most {_FLOAT32_MAX:.3g}): "
+                                f"nothing written")

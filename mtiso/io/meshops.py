@@ -59,6 +59,14 @@ def largest_component(surface):
     return _with_mesh(surface, surface.vertices[used], renumber[keep_faces])
 
 
+# Taubin smoothing slightly amplifies the smoothest shapes at every pass (its gain
+# peaks at 1.0008 for lambda 0.5, mu -0.53), so many passes inflate a mesh without
+# bound. It counts as diverging once a vertex leaves the input's bounding box grown
+# by this fraction of its diagonal, checked every SMOOTH_CHECK passes.
+SMOOTH_GROWTH = 0.05
+SMOOTH_CHECK = 10
+
+
 def smooth_taubin(surface, *, iterations):
     """Taubin (lambda|mu) smoothing, which keeps the volume close to the original.
 
@@ -71,7 +79,9 @@ def smooth_taubin(surface, *, iterations):
     Raises
     ------
     ValueError
-        ``iterations`` < 1.
+        ``iterations`` < 1, or so many that the smoothing diverges: a vertex leaves
+        the input's bounding box grown by 5 % of its diagonal (a sphere of radius 5 voxels
+        gets there after about 1500 passes).
     UnavailableError
         scipy (needed by trimesh's smoothing) is not installed.
     """
@@ -81,7 +91,23 @@ def smooth_taubin(surface, *, iterations):
     import trimesh.smoothing
 
     mesh = surface.to_trimesh()
-    trimesh.smoothing.filter_taubin(mesh, lamb=0.5, nu=0.53, iterations=int(iterations))
+    if surface.is_empty:
+        return _with_mesh(surface, mesh.vertices, mesh.faces)
+    low, high = surface.vertices.min(axis=0), surface.vertices.max(axis=0)
+    margin = SMOOTH_GROWTH * float(np.linalg.norm(high - low))
+    low, high = low - margin, high + margin
+    laplacian = trimesh.smoothing.laplacian_calculation(mesh)
+    done = 0
+    while done < int(iterations):
+        passes = min(SMOOTH_CHECK, int(iterations) - done)
+        trimesh.smoothing.filter_taubin(mesh, lamb=0.5, nu=0.53, iterations=passes,
+                                        laplacian_operator=laplacian)
+        done += passes
+        vertices = mesh.vertices
+        if not (np.all(vertices >= low) and np.all(vertices <= high)):
+            raise ValueError(f"smoothing diverges: after {done} of {int(iterations)} passes "
+                             f"the mesh has grown beyond its bounds (by more than "
+                             f"{SMOOTH_GROWTH:.0%} of their diagonal); use fewer passes")
     return _with_mesh(surface, mesh.vertices, mesh.faces)
 
 
