@@ -340,3 +340,103 @@ def test_one_slice_file_loads_its_series_from_the_folder(tmp_path):
     write_series(tmp_path, _stack(n=3), _simple_affine(), series_uid="1.2.3.8", prefix="other")
     volume = mtiso.load(paths[2])
     np.testing.assert_array_equal(volume.data, mtiso.load(str(tmp_path), series="1.2.3.9").data)
+
+
+def _info(*args):
+    from click.testing import CliRunner
+
+    from mtiso.cli.main import cli
+
+    return CliRunner().invoke(cli, ["info", *map(str, args)], catch_exceptions=False)
+
+
+def _fails(result, code, message):
+    """Exit ``code`` with exactly ``Error: <message>`` on stderr, no traceback."""
+    assert result.exit_code == code, result.output
+    assert result.stderr == f"Error: {message}\n"
+
+
+def _by_position(paths):
+    return [paths[k] for k in np.argsort([float(pydicom.dcmread(p).ImagePositionPatient[2])
+                                          for p in paths])]
+
+
+@pytest.mark.parametrize("which", [-1, 5])
+@pytest.mark.parametrize("size, inside", [(300, "ImplementationClassUID"),
+                                          (600, "SeriesInstanceUID")])
+def test_a_truncated_slice_is_an_error_naming_it(tmp_path, which, size, inside):
+    """The last slice cut short used to vanish (11 of 12 slices, exit 0), a middle one
+    to show up as "missing slices"; from the folder or from another slice alike."""
+    paths = _by_position(write_series(tmp_path, _stack(n=12), _simple_affine()))
+    cut = paths[which]
+    with open(cut, "r+b") as f:
+        f.truncate(size)
+    for named in (tmp_path, paths[0]):
+        _fails(_info(named), 3, f"{cut}: truncated DICOM file: it ends inside {inside} "
+                                f"({size} bytes)")
+
+
+def test_an_image_file_without_its_image_attributes_is_named(tmp_path):
+    paths = write_series(tmp_path, _stack(), _simple_affine())
+    ds = pydicom.dcmread(paths[1])
+    del ds.Rows, ds.Columns, ds.PixelData
+    ds.save_as(paths[1])
+    _fails(_info(tmp_path), 3, f"{paths[1]}: truncated or corrupt DICOM file: a CT Image "
+                               f"Storage without its image attributes (Rows, Columns)")
+
+
+def test_one_named_file_is_read_whatever_its_neighbours(tmp_path):
+    """pydicom's rtdose_1frame.dcm sits beside badVR.dcm (NumberOfFrames "1A") and other
+    copies of the same instance: it is read on its own, and it is one frame."""
+    folder = os.path.dirname(get_testdata_file("rtdose_1frame.dcm"))
+    assert os.path.exists(os.path.join(folder, "badVR.dcm"))
+    _fails(_info(os.path.join(folder, "rtdose_1frame.dcm")), 3,
+           f"{os.path.join(folder, 'rtdose_1frame.dcm')}: a single slice is not a volume "
+           f"(need at least 2)")
+    # a slice of a good series beside unreadable and unrelated DICOM files
+    paths = write_series(tmp_path, _stack(), _simple_affine())
+    for name in ("badVR.dcm", "UN_sequence.dcm", "rtdose.dcm"):
+        shutil.copy(get_testdata_file(name), tmp_path)
+    (tmp_path / "junk.dcm").write_bytes(b"\0" * 128 + b"DICM" + b"\xff" * 40)
+    assert mtiso.load(paths[3]).shape == (6, 8, 9)
+
+
+def _edit(paths, key, value):
+    """Store ``value`` as the raw text of ``key`` (pydicom refuses to set bad numbers)."""
+    for path in paths:
+        ds = pydicom.dcmread(path)
+        ds[key]._value = value
+        ds.save_as(path)
+
+
+@pytest.mark.parametrize("key, value, every, problem", [
+    ("RescaleSlope", "abc", False, "malformed RescaleSlope 'abc': not a number"),
+    ("ImagePositionPatient", ["nan", "0", "0"], False,
+     "ImagePositionPatient [nan, 0.0, 0.0] is not finite"),
+    ("ImageOrientationPatient", ["0"] * 6, True,
+     "ImageOrientationPatient [0.0, 0.0, 0.0, 0.0, 0.0, 0.0] has a zero row direction: "
+     "the slice has no orientation"),
+    ("PixelSpacing", ["0", "0.7"], True, "PixelSpacing [0.0, 0.7] is not positive"),
+    ("ImageOrientationPatient", ["1", "0", "0", "1", "0", "0"], True,
+     "ImageOrientationPatient row and column directions are not perpendicular"),
+])
+def test_bad_geometry_and_rescale_say_what_is_wrong(tmp_path, key, value, every, problem):
+    paths = sorted(write_series(tmp_path, _stack(), _simple_affine()))
+    _edit(paths if every else paths[2:3], key, value)
+    _fails(_info(tmp_path), 3, f"{paths[0] if every else paths[2]}: {problem}")
+
+
+def test_malformed_number_of_frames(tmp_path):
+    shutil.copy(get_testdata_file("badVR.dcm"), tmp_path)
+    _fails(_info(tmp_path / "badVR.dcm"), 3,
+           f"{tmp_path / 'badVR.dcm'}: malformed NumberOfFrames '1A': not a whole number")
+
+
+def test_dicomdir_reads_the_series_it_references():
+    dicomdir = get_testdata_file("DICOMDIR")
+    result = _info(dicomdir)
+    assert result.exit_code == 3
+    assert result.stderr.startswith(f"Error: {dicomdir}: 13 series found, choose one with "
+                                    f"--series: ")
+    volume = mtiso.load(dicomdir, series="1.3.6.1.4.1.5962.1.1.0.0.0.1194734704.16302.0.6")
+    assert volume.shape == (5, 16, 16) and volume.meta["files"] == 5

@@ -43,11 +43,16 @@ def sniff_dicom(path) -> bool:
     return len(head) == 132 and head[128:132] == b"DICM"
 
 
+DICOMDIR_CLASS = "1.2.840.10008.1.3.10"  # Media Storage Directory Storage
+
+
 def _files(path):
     if isinstance(path, (list, tuple)):
         return [os.fspath(p) for p in path], False
     path = os.fspath(path)
     if not os.path.isdir(path):
+        if os.path.basename(path).upper() == "DICOMDIR":
+            return _dicomdir_files(path), False
         return [path], False
     found = []
     for root, dirs, names in os.walk(path):
@@ -55,6 +60,28 @@ def _files(path):
         found += [os.path.join(root, n) for n in sorted(names)
                   if not n.startswith(".") and n.upper() != "DICOMDIR"]
     return found, True
+
+
+def _dicomdir_files(path):
+    """The image files a DICOMDIR references (paths relative to its folder)."""
+    try:
+        ds = _read(path)
+        records = ds.get("DirectoryRecordSequence") or []
+    except Exception as err:
+        raise InputError(path, f"cannot read DICOMDIR: {str(err).splitlines()[0]}") from None
+    if str(ds.file_meta.get("MediaStorageSOPClassUID", "")) != DICOMDIR_CLASS:
+        return [path]  # an ordinary file that happens to be called DICOMDIR
+    folder = os.path.dirname(os.path.abspath(path))
+    files = []
+    for record in records:
+        parts = record.get("ReferencedFileID")
+        if parts is None or str(record.get("DirectoryRecordType", "")).upper() != "IMAGE":
+            continue
+        parts = [parts] if isinstance(parts, str) else list(parts)
+        files.append(os.path.join(folder, *map(str, parts)))
+    if not files:
+        raise InputError(path, "DICOMDIR references no image files")
+    return files
 
 
 def _read(name, **options):
@@ -66,8 +93,31 @@ def _read(name, **options):
         return pydicom.dcmread(name, **options)
 
 
-def _headers(path, *, skip_unreadable=False):
-    """(file, dataset without pixels) for every image file of ``path``."""
+def _sop_class(ds):
+    meta = getattr(ds, "file_meta", None)
+    uid = (meta.get("MediaStorageSOPClassUID") if meta is not None else None) \
+        or ds.get("SOPClassUID")
+    return str(uid) if uid else None
+
+
+def _image_class(uid) -> bool:
+    """True for SOP classes that hold pixels (CT/MR/... Image Storage, RT Dose)."""
+    from pydicom.uid import UID
+
+    name = UID(uid).name if uid else ""
+    return "Image Storage" in name or name == "RT Dose Storage"
+
+
+def _headers(path, *, siblings_of=None):
+    """(file, dataset without pixels) for every image file of ``path``.
+
+    A file of an image SOP class without image attributes (Rows, Columns: a
+    truncated file) is kept too, to fail when its series is read (:func:`_broken`);
+    without a SeriesInstanceUID it fails at once, since it may belong to any series.
+    With ``siblings_of`` (a SOP class: the folder of one named file), unreadable files
+    and those without a series are skipped, and truncated ones only count when they
+    are of that class.
+    """
     from pydicom.errors import InvalidDicomError
 
     files, from_folder = _files(path)
@@ -82,17 +132,58 @@ def _headers(path, *, skip_unreadable=False):
                 continue  # folders often hold other files
             raise InputError(name, "not a DICOM file") from None
         except Exception as err:
-            if skip_unreadable:
+            if siblings_of is not None:
                 continue
             raise InputError(name, f"cannot read DICOM header: {err}") from None
-        if "Rows" in ds and "Columns" in ds:
+        kind = _sop_class(ds)
+        short = _cut_short(ds)
+        if short is not None:
+            if siblings_of in (None, kind):
+                raise InputError(name, f"truncated DICOM file: it ends inside {short} "
+                                       f"({os.path.getsize(name)} bytes)")
+            continue
+        if "Rows" in ds and "Columns" in ds or _image_class(kind) and "SeriesInstanceUID" in ds:
             headers.append((name, ds))
+        elif _image_class(kind) and siblings_of is None:
+            _broken(name, ds)
         elif not from_folder:
+            if kind == DICOMDIR_CLASS:
+                raise InputError(name, "a DICOMDIR: name it DICOMDIR, or pass its folder")
             raise InputError(name, "DICOM file without an image")
     if not headers:
         raise InputError(path if not isinstance(path, list) else ", ".join(path),
                          "no DICOM image files found")
     return headers
+
+
+def _cut_short(ds):
+    """The name of the first element whose value the file ends inside, or None.
+
+    pydicom reads what there is of a truncated file without a word; the elements it
+    has not converted yet still know their declared length.
+    """
+    from pydicom.dataelem import RawDataElement
+    from pydicom.datadict import keyword_for_tag
+
+    for part in (getattr(ds, "file_meta", None), ds):
+        for tag in (part.keys() if part is not None else ()):
+            raw = part.get_item(tag)
+            if isinstance(raw, RawDataElement) and raw.length != 0xFFFFFFFF \
+                    and raw.value is not None and len(raw.value) < raw.length:
+                return keyword_for_tag(tag) or str(tag)
+    return None
+
+
+def _broken(name, ds):
+    """Fail for an image file without its image attributes (truncated or corrupt)."""
+    raise InputError(name, f"truncated or corrupt DICOM file: a {_class_name(_sop_class(ds))} "
+                           f"without its image attributes (Rows, Columns)")
+
+
+def _class_name(uid):
+    from pydicom.uid import UID
+
+    return UID(uid).name
 
 
 def _group(headers):
@@ -113,12 +204,12 @@ def list_series(path):
     """
     series = []
     for uid, members in _group(_headers(path)).items():
-        ds = members[0][1]
+        ds = next((d for _, d in members if "Rows" in d), members[0][1])
         series.append({
             "uid": uid, "description": str(ds.get("SeriesDescription", "")),
             "modality": str(ds.get("Modality", "")), "files": len(members),
-            "frames": sum(int(m[1].get("NumberOfFrames", 1) or 1) for m in members),
-            "size": f"{ds.Rows}x{ds.Columns}"})
+            "frames": sum(_frame_count(*m) for m in members),
+            "size": f"{ds.get('Rows', '?')}x{ds.get('Columns', '?')}"})
     return series
 
 
@@ -127,11 +218,57 @@ def _describe(series):
                      for s in series)
 
 
+def _attribute(name, ds, key):
+    """``ds.get(key)``; a value pydicom cannot convert is an error naming the file."""
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return ds.get(key) if ds is not None else None
+    except Exception as err:  # pydicom raises ValueError, OverflowError, ... on bad values
+        raise InputError(name, f"malformed {key}: {str(err).splitlines()[0]}") from None
+
+
 def _vector(name, ds, key, length):
-    value = ds.get(key)
-    if value is None or len(value) != length:
+    value = _attribute(name, ds, key)
+    if value is None or isinstance(value, (str, bytes)) or not hasattr(value, "__len__") \
+            or len(value) != length:
         raise InputError(name, f"missing or malformed {key}: not a volume slice")
-    return np.array([float(v) for v in value])
+    return _numbers(name, key, value)
+
+
+def _numbers(name, key, values):
+    """``values`` as finite floats, or an error naming the attribute."""
+    try:
+        numbers = np.array([float(v) for v in values])
+    except (TypeError, ValueError):
+        text = "\\".join(str(v) for v in values)
+        raise InputError(name, f"malformed {key} {text!r}: not a number") from None
+    if not np.isfinite(numbers).all():
+        raise InputError(name, f"{key} {numbers.tolist()} is not finite")
+    return numbers
+
+
+def _number(name, ds, key, default):
+    """A numeric attribute (e.g. RescaleSlope), ``default`` when absent or empty."""
+    value = _attribute(name, ds, key)
+    if value is None or value == "":
+        return default
+    return float(_numbers(name, key, [value])[0])
+
+
+def _frame_count(name, ds) -> int:
+    """NumberOfFrames (1 when absent), or an error naming the file."""
+    value = _attribute(name, ds, "NumberOfFrames")
+    if value is None or value == "":
+        return 1
+    try:
+        frames = int(str(value).strip())
+    except ValueError:
+        raise InputError(name, f"malformed NumberOfFrames {str(value)!r}: not a whole "
+                               f"number") from None
+    if frames < 1:
+        raise InputError(name, f"NumberOfFrames {frames}: no image")
+    return frames
 
 
 def _decode(name, ds):
@@ -158,8 +295,15 @@ class _Plane:
     """Geometry shared by all slices: orientation, pixel spacing, size."""
 
     def __init__(self, name, orientation, pixel_spacing, rows, columns):
-        self.row_dir = orientation[:3] / np.linalg.norm(orientation[:3])
-        self.col_dir = orientation[3:] / np.linalg.norm(orientation[3:])
+        lengths = np.linalg.norm(orientation[:3]), np.linalg.norm(orientation[3:])
+        if min(lengths) < 1e-6:
+            which = "row" if lengths[0] < 1e-6 else "column"
+            raise InputError(name, f"ImageOrientationPatient {orientation.tolist()} has a "
+                                   f"zero {which} direction: the slice has no orientation")
+        if min(pixel_spacing) <= 0:
+            raise InputError(name, f"PixelSpacing {pixel_spacing.tolist()} is not positive")
+        self.row_dir = orientation[:3] / lengths[0]
+        self.col_dir = orientation[3:] / lengths[1]
         if abs(self.row_dir @ self.col_dir) > 1e-3:
             raise InputError(name, "ImageOrientationPatient row and column directions "
                                    "are not perpendicular")
@@ -243,8 +387,8 @@ def _single_frame_volume(source, members):
         if values.shape != plane.size:
             raise InputError(name, f"pixel data of shape {values.shape}, not one grey image "
                                    f"of {plane.size[0]}x{plane.size[1]}")
-        slope = float(ds.get("RescaleSlope", 1) or 1)
-        intercept = float(ds.get("RescaleIntercept", 0) or 0)
+        slope = _number(name, ds, "RescaleSlope", 1.0)
+        intercept = _number(name, ds, "RescaleIntercept", 0.0)
         rescaled |= (slope, intercept) != (1.0, 0.0)
         slices.append((values, slope, intercept))
     if rescaled:
@@ -279,7 +423,7 @@ def _multi_frame_volume(name, _header):
         ds = _read(name)
     except Exception as err:
         raise InputError(name, f"cannot read DICOM file: {err}") from None
-    frames = int(ds.get("NumberOfFrames", 1))
+    frames = _frame_count(name, ds)
     values = _decode(name, ds)
     if values.ndim != 3 or values.shape[0] != frames:
         raise InputError(name, f"pixel data of shape {values.shape}: not {frames} grey frames")
@@ -296,17 +440,17 @@ def _multi_frame_volume(name, _header):
             if ipp is None or iop is None or spacing is None:
                 raise InputError(name, f"frame {k + 1} lacks its position, orientation or "
                                        f"pixel spacing")
-            if orientation is not None and not np.allclose(np.array(iop, float), orientation,
-                                                           atol=1e-4):
+            iop = _numbers(name, "ImageOrientationPatient", iop)
+            if orientation is not None and not np.allclose(iop, orientation, atol=1e-4):
                 raise InputError(name, "frames with different orientations")
-            orientation = np.array(iop, float)
-            pixel_spacing = np.array(spacing, float)
-            positions.append(np.array(ipp, float))
-            slope = _frame_attr(item, shared, "PixelValueTransformationSequence", "RescaleSlope")
-            intercept = _frame_attr(item, shared, "PixelValueTransformationSequence",
-                                    "RescaleIntercept")
-            slopes[k] = float(slope) if slope is not None else 1.0
-            intercepts[k] = float(intercept) if intercept is not None else 0.0
+            orientation = iop
+            pixel_spacing = _numbers(name, "PixelSpacing", spacing)
+            positions.append(_numbers(name, "ImagePositionPatient", ipp))
+            transform = _item(item, "PixelValueTransformationSequence")
+            if transform is None:
+                transform = _item(shared, "PixelValueTransformationSequence")
+            slopes[k] = _number(name, transform, "RescaleSlope", 1.0)
+            intercepts[k] = _number(name, transform, "RescaleIntercept", 0.0)
         positions = np.array(positions)
     else:  # legacy multi-frame (e.g. RT dose): one position plus frame offsets
         orientation = _vector(name, ds, "ImageOrientationPatient", 6)
@@ -317,9 +461,11 @@ def _multi_frame_volume(name, _header):
             raise InputError(name, "multi-frame file without per-frame positions "
                                    "(no functional groups or GridFrameOffsetVector)")
         plane = _Plane(name, orientation, pixel_spacing, ds.Rows, ds.Columns)
-        positions = origin + np.outer(np.array(offsets, float), plane.normal)
-        slopes[:] = float(ds.get("RescaleSlope", 1) or 1) * float(ds.get("DoseGridScaling", 1) or 1)
-        intercepts[:] = float(ds.get("RescaleIntercept", 0) or 0)
+        offsets = _numbers(name, "GridFrameOffsetVector", offsets)
+        positions = origin + np.outer(offsets, plane.normal)
+        slopes[:] = (_number(name, ds, "RescaleSlope", 1.0)
+                     * _number(name, ds, "DoseGridScaling", 1.0))
+        intercepts[:] = _number(name, ds, "RescaleIntercept", 0.0)
     plane = _Plane(name, orientation, pixel_spacing, ds.Rows, ds.Columns)
     order, affine = _stack_affine(name, plane, positions, [f"frame {k + 1}" for k in range(frames)])
     values = values[order]
@@ -331,12 +477,26 @@ def _multi_frame_volume(name, _header):
 
 
 def _series_of_file(path, groups):
-    """For one single-frame file, its whole series from the same folder (as viewers do)."""
+    """For one single-frame file, its whole series from the same folder (as viewers do):
+    the single-frame files of that series, each instance once (other files of the
+    named file's own SOPInstanceUID are copies of it, not slices)."""
     (uid, members), = groups.items()
-    if int(members[0][1].get("NumberOfFrames", 1) or 1) > 1:
+    name, ds = members[0]
+    if _frame_count(name, ds) > 1:
         return groups
-    siblings = _group(_headers(os.path.dirname(os.path.abspath(path)), skip_unreadable=True))
-    return {uid: siblings.get(uid, members)}
+    seen = {str(ds.get("SOPInstanceUID", ""))}
+    series = [(name, ds)]
+    folder = os.path.dirname(os.path.abspath(path))
+    for other, sibling in _headers(folder, siblings_of=_sop_class(ds)):
+        if os.path.samefile(other, name) or str(sibling.get("SeriesInstanceUID", "unknown")) != uid:
+            continue
+        instance = str(sibling.get("SOPInstanceUID", ""))
+        if instance in seen and instance:
+            continue
+        if _frame_count(other, sibling) == 1:
+            seen.add(instance)
+            series.append((other, sibling))
+    return {uid: series}
 
 
 def read_dicom(path, *, series=None):
@@ -369,7 +529,8 @@ def read_dicom(path, *, series=None):
     """
     source = ", ".join(map(str, path)) if isinstance(path, (list, tuple)) else os.fspath(path)
     groups = _group(_headers(path))
-    if isinstance(path, (str, os.PathLike)) and os.path.isfile(path):
+    if isinstance(path, (str, os.PathLike)) and os.path.isfile(path) and \
+            _files(path)[0] == [os.fspath(path)]:  # one file, not a DICOMDIR
         groups = _series_of_file(path, groups)
     found = [{"uid": uid, "description": str(m[0][1].get("SeriesDescription", "")),
               "modality": str(m[0][1].get("Modality", "")), "files": len(m)}
@@ -382,7 +543,10 @@ def read_dicom(path, *, series=None):
     elif series not in groups:
         raise InputError(source, f"no series {series!r}; found: {_describe(found)}")
     members = groups[series]
-    multi = [m for m in members if int(m[1].get("NumberOfFrames", 1) or 1) > 1]
+    for name, ds in members:
+        if "Rows" not in ds or "Columns" not in ds:
+            _broken(name, ds)
+    multi = [m for m in members if _frame_count(*m) > 1]
     if multi:
         if len(members) > 1:
             raise InputError(source, f"series {series} mixes {len(multi)} multi-frame file(s) "
