@@ -12,10 +12,10 @@ panels is a difference between the meshes.
 from __future__ import annotations
 
 import contextlib
+import io
 import math
 import numbers
 import os
-import tempfile
 
 import numpy as np
 
@@ -481,30 +481,15 @@ def write_png(pixels, path, *, force=False, colors=None) -> None:
     except ImportError:
         raise UnavailableError(path, "writing PNG needs Pillow: pip install "
                                      "'mtiso[render]'") from None
-    path = os.fspath(path)
-    if os.path.exists(path) and not force:
-        raise OutputError(path, "exists (use --force to overwrite)")
-    directory = os.path.dirname(os.path.abspath(path))
-    try:
-        handle, temp = tempfile.mkstemp(suffix=".png.part", dir=directory)
-    except OSError as exc:
-        raise OutputError(path, f"cannot write: {exc.strerror or exc}") from None
-    try:
-        with os.fdopen(handle, "wb") as stream:
-            picture = Image.fromarray(pixels, "RGB")
-            if colors is not None:
-                picture = picture.quantize(int(colors))
-            picture.save(stream, format="PNG", optimize=colors is not None)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(temp, 0o666 & ~umask)  # mkstemp's 0600 would hide the picture from others
-        os.replace(temp, path)
-    except OSError as exc:
-        os.unlink(temp)
-        raise OutputError(path, f"cannot write: {exc.strerror or exc}") from None
-    except BaseException:
-        os.unlink(temp)
-        raise
+    from mtiso.io.export import check_target, write_atomic
+
+    check_target(path, force=force)
+    picture = Image.fromarray(pixels, "RGB")
+    if colors is not None:
+        picture = picture.quantize(int(colors))
+    stream = io.BytesIO()
+    picture.save(stream, format="PNG", optimize=colors is not None)
+    write_atomic(path, stream.getvalue(), force=force)  # never replaces a non-regular file
 
 
 def render_meshes(meshes, path, *, captions=None, view="iso", zoom=1.0, focus=None,

@@ -276,3 +276,13 @@ def test_smoothing_that_diverges_is_refused(tmp_path):
     assert result.exit_code == 0, result.output
     volume = json.loads(result.stdout)["volume"]
     assert volume == pytest.approx(4 / 3 * np.pi * 4 ** 3, rel=0.1)
+
+
+def test_png_writer_never_replaces_a_device_link(tmp_path):
+    pytest.importorskip("PIL")
+    from mtiso.render import write_png
+
+    picture = tmp_path / "p.png"
+    picture.symlink_to(os.devnull)
+    write_png(np.zeros((4, 4, 3), np.uint8), picture, force=True)
+    assert os.readlink(picture) == os.devnull and os.listdir(tmp_path) == ["p.png"]

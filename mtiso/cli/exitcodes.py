@@ -10,6 +10,7 @@ INPUT = 3  # input missing, unreadable, corrupt or not a volume
 EMPTY = 4  # the surface is empty (level outside the data range, nothing inside)
 OUTPUT = 5  # output exists (without --force), or cannot be written
 UNAVAILABLE = 6  # an optional component is missing (e.g. no OpenGL for render)
+SIGNALLED = 128  # + the signal number: stopped by SIGINT (130), SIGTERM (143), SIGHUP (129)
 
 TABLE = (
     (OK, "success"),
@@ -19,6 +20,7 @@ TABLE = (
     (EMPTY, "empty surface: nothing at or above the level"),
     (OUTPUT, "output exists (use --force) or cannot be written"),
     (UNAVAILABLE, "optional component unavailable (missing package or OpenGL)"),
+    (f"{SIGNALLED}+N", "stopped by signal N (130 Ctrl-C, 143 SIGTERM), outputs removed"),
 )
 
 

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field, fields
 
 import click
 
+from mtiso.cli import exitcodes
 from mtiso.errors import EmptySurfaceError, InputError, Interrupted, MtisoError, OutputError
 from mtiso.schemes import AUX, SCHEMES, canonical_scheme
 
@@ -410,7 +411,7 @@ def _stop(err):
         click.echo(f"Error: {name}", err=True)
     except OSError:  # SIGHUP: the terminal may be gone
         pass
-    sys.exit(128 + signum)
+    sys.exit(exitcodes.SIGNALLED + signum)
 
 
 class Progress:
