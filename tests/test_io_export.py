@@ -54,9 +54,9 @@ def test_force_writes_through_devices_fifos_and_links_never_replacing_them(tmp_p
     assert json.loads(received[0])["mesh"]["watertight"] is True
     assert stat.S_ISFIFO(os.lstat(fifo).st_mode)
     # no reader: refused at once, never waiting, the FIFO kept
-    one_error_line(run("extract", SPHERE, "--report", fifo, "--force", "-q"), exitcodes.OUTPUT,
-                   "report.fifo: is a FIFO without a reader: not written")
-    assert stat.S_ISFIFO(os.lstat(fifo).st_mode)
+    one_error_line(run("extract", SPHERE, "--report", fifo, "-o", tmp_path / "m.ply", "-q"),
+                   exitcodes.OUTPUT, "report.fifo: is a FIFO without a reader: not written")
+    assert stat.S_ISFIFO(os.lstat(fifo).st_mode)  # and the mesh was not left either
 
     mine = tmp_path / "mine.ply"
     mine.write_text("keep")
@@ -286,3 +286,23 @@ def test_png_writer_never_replaces_a_device_link(tmp_path):
     picture.symlink_to(os.devnull)
     write_png(np.zeros((4, 4, 3), np.uint8), picture, force=True)
     assert os.readlink(picture) == os.devnull and os.listdir(tmp_path) == ["p.png"]
+
+
+def test_a_cancelled_write_is_never_committed(tmp_path):
+    """Where numba swallows the exception a signal handler raised, the cancel flag the
+    handler set still stops the run at its next write or commit."""
+    from mtiso.errors import Interrupted
+
+    staged = export.stage(tmp_path / "m.json", b"{}")
+    export.cancel_writes(signum=signal.SIGTERM)
+    try:
+        with pytest.raises(Interrupted) as caught:
+            staged.commit()
+        assert caught.value.signum == signal.SIGTERM
+        with pytest.raises(Interrupted):
+            export.write_atomic(tmp_path / "n.json", b"{}")
+    finally:
+        export.resume_writes()
+    assert os.listdir(tmp_path) == []
+    export.write_atomic(tmp_path / "n.json", b"{}")
+    assert os.listdir(tmp_path) == ["n.json"]

@@ -172,8 +172,8 @@ def _extract_one(input, opts, *, output, report_path, ascii, largest, smooth, de
             text = json.dumps(report, indent=2, default=_json_default) + "\n"
             if report_path is not None:
                 staged.append(stage(report_path, text.encode(), force=force))
-        for pending in staged:
-            pending.commit()
+        for pending in sorted(staged, key=lambda s: s.how != "stream"):
+            pending.commit()  # streams first: a FIFO without a reader fails before any file
     finally:
         for pending in staged:  # a step failed: no temporary file of this input is left
             pending.discard()

@@ -357,11 +357,11 @@ def handle_errors(command):
             click.echo(f"Error: {err}", err=True)
             sys.exit(err.exit_code)
         except KeyboardInterrupt as err:
-            _stop(err)
+            _stop(err, previous)
         except SystemError as err:
-            # a signal handled inside a numba dispatcher call surfaces wrapped
+            # a signal handled inside a numba dispatcher call can surface wrapped
             if isinstance(err.__cause__, KeyboardInterrupt):
-                _stop(err.__cause__)
+                _stop(err.__cause__, previous)
             raise
         finally:
             for signum, handler in previous.items():
@@ -383,9 +383,9 @@ def _catch_signals() -> dict:
     from mtiso.io.export import cancel_writes
 
     def on_signal(signum, frame):
-        for caught in _CAUGHT_SIGNALS:  # a second signal must not break the clean-up
-            signal.signal(caught, signal.SIG_IGN)
-        cancel_writes()
+        # the flag stays set even where numba swallows the exception raised here (a
+        # signal handled inside its type dispatch): the next write or commit raises
+        cancel_writes(signum=signum)
         raise Interrupted(signum)
 
     previous = {}
@@ -396,15 +396,18 @@ def _catch_signals() -> dict:
     return previous
 
 
-def _stop(err):
-    """Remove this run's outputs in progress, say so in one line, exit 128 + signal."""
+def _stop(err, caught):
+    """Remove this run's outputs in progress, say so in one line, exit 128 + signal.
+
+    ``caught``: the signals whose handler :func:`_catch_signals` set (ignored now, so
+    that a second Ctrl-C does not break the clean-up; the caller restores them)."""
     from mtiso.io.export import cancel_writes, resume_writes
 
-    for signum in _CAUGHT_SIGNALS:
+    for signum in caught:
         signal.signal(signum, signal.SIG_IGN)
-    if cancel_writes(wait=10.0):  # writes on other threads stop at their next piece
-        resume_writes()
     signum = getattr(err, "signum", signal.SIGINT)
+    if cancel_writes(wait=10.0, signum=signum):  # other threads stop at their next piece
+        resume_writes()
     name = "interrupted" if signum == signal.SIGINT else \
         f"terminated by {signal.Signals(signum).name}"
     try:

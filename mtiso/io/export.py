@@ -188,6 +188,7 @@ class StagedWrite:
             nothing is left behind.
         """
         try:
+            _check_cancelled()
             if self.how == "stream":
                 _write_stream(self.path, self.data)
             elif self.how == "new":
@@ -286,10 +287,11 @@ _LOCK = threading.Condition()
 _TEMPORARY: set = set()
 _ACTIVE = [0]
 _CANCELLED = threading.Event()
+_CANCEL_SIGNAL = [2]  # SIGINT
 _PIECE = 1 << 23  # bytes written between two looks at the cancel flag
 
 
-def cancel_writes(*, wait=0.0) -> bool:
+def cancel_writes(*, wait=0.0, signum=2) -> bool:
     """Stop writes in progress (in any thread) and remove every temporary file of
     this process that is not yet committed.
 
@@ -302,12 +304,15 @@ def cancel_writes(*, wait=0.0) -> bool:
     wait : float, keyword-only
         Seconds to wait for the writes in progress to stop (0: do not wait, as in a
         signal handler that may have interrupted a write of its own thread).
+    signum : int, keyword-only
+        The signal that the stopped writes report (:class:`~mtiso.errors.Interrupted`).
 
     Returns
     -------
     bool
         True when no write is in progress any more.
     """
+    _CANCEL_SIGNAL[0] = int(signum)
     _CANCELLED.set()
     with _LOCK:
         stopped = _LOCK.wait_for(lambda: _ACTIVE[0] == 0, timeout=wait)
@@ -335,7 +340,7 @@ atexit.register(_remove_leftovers)  # staged outputs never committed
 
 def _check_cancelled():
     if _CANCELLED.is_set():
-        raise Interrupted()
+        raise Interrupted(_CANCEL_SIGNAL[0])
 
 
 def _write_chunks(f, chunks):
