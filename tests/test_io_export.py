@@ -306,3 +306,14 @@ def test_a_cancelled_write_is_never_committed(tmp_path):
     assert os.listdir(tmp_path) == []
     export.write_atomic(tmp_path / "n.json", b"{}")
     assert os.listdir(tmp_path) == ["n.json"]
+
+
+def test_a_file_that_became_a_fifo_meanwhile_is_not_replaced(tmp_path):
+    target = tmp_path / "r.json"
+    target.write_text("old")
+    staged = export.stage(target, b"{}", force=True)
+    target.unlink()
+    os.mkfifo(target)
+    with pytest.raises(OutputError, match="r.json: is no longer a regular file: not replaced"):
+        staged.commit()
+    assert stat.S_ISFIFO(os.lstat(target).st_mode) and os.listdir(tmp_path) == ["r.json"]

@@ -58,8 +58,8 @@ def check_target(path, *, force=False) -> str:
     ------
     OutputError
         ``path`` exists and ``force`` is false; is a folder, a dangling symbolic link,
-        a block device, a socket or a FIFO without a reader; or its folder is missing
-        or not writable.
+        a block device or a socket; or its folder is missing or not writable. (A FIFO
+        without a reader is refused when written.)
     """
     path = os.fspath(path)
     try:
@@ -194,7 +194,10 @@ class StagedWrite:
             elif self.how == "new":
                 _link_new(self.temp, self.path)
             else:
-                os.replace(self.temp, os.path.realpath(self.path))
+                real = os.path.realpath(self.path)
+                if os.path.lexists(real) and not stat.S_ISREG(os.lstat(real).st_mode):
+                    raise OutputError(self.path, "is no longer a regular file: not replaced")
+                os.replace(self.temp, real)
         except OSError as err:
             raise OutputError(self.path, f"cannot write: {err.strerror or err}") from None
         finally:
@@ -367,7 +370,11 @@ def _link_new(temp, path):
             os.close(os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600))
         except FileExistsError:
             raise OutputError(path, "exists (use --force to overwrite)") from None
-        os.replace(temp, path)
+        try:
+            os.replace(temp, path)
+        except BaseException:
+            os.unlink(path)  # our empty claim
+            raise
 
 
 def _write_stream(path, chunks):
