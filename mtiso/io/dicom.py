@@ -51,8 +51,6 @@ def _files(path):
         return [os.fspath(p) for p in path], False
     path = os.fspath(path)
     if not os.path.isdir(path):
-        if os.path.basename(path).upper() == "DICOMDIR":
-            return _dicomdir_files(path), False
         return [path], False
     found = []
     for root, dirs, names in os.walk(path):
@@ -62,18 +60,11 @@ def _files(path):
     return found, True
 
 
-def _dicomdir_files(path):
-    """The image files a DICOMDIR references (paths relative to its folder)."""
-    try:
-        ds = _read(path)
-        records = ds.get("DirectoryRecordSequence") or []
-    except Exception as err:
-        raise InputError(path, f"cannot read DICOMDIR: {str(err).splitlines()[0]}") from None
-    if str(ds.file_meta.get("MediaStorageSOPClassUID", "")) != DICOMDIR_CLASS:
-        return [path]  # an ordinary file that happens to be called DICOMDIR
+def _dicomdir_files(path, ds):
+    """The image files the DICOMDIR ``ds`` references (paths relative to its folder)."""
     folder = os.path.dirname(os.path.abspath(path))
     files = []
-    for record in records:
+    for record in _attribute(path, ds, "DirectoryRecordSequence") or []:
         parts = record.get("ReferencedFileID")
         if parts is None or str(record.get("DirectoryRecordType", "")).upper() != "IMAGE":
             continue
@@ -108,7 +99,7 @@ def _image_class(uid) -> bool:
     return "Image Storage" in name or name == "RT Dose Storage"
 
 
-def _headers(path, *, siblings_of=None):
+def _headers(path, *, siblings_of=None, directories=True):
     """(file, dataset without pixels) for every image file of ``path``.
 
     A file of an image SOP class without image attributes (Rows, Columns: a
@@ -116,7 +107,8 @@ def _headers(path, *, siblings_of=None):
     without a SeriesInstanceUID it fails at once, since it may belong to any series.
     With ``siblings_of`` (a SOP class: the folder of one named file), unreadable files
     and those without a series are skipped, and truncated ones only count when they
-    are of that class.
+    are of that class. A DICOMDIR named (when ``directories``) stands for the image
+    files it references.
     """
     from pydicom.errors import InvalidDicomError
 
@@ -147,9 +139,9 @@ def _headers(path, *, siblings_of=None):
         elif _image_class(kind) and siblings_of is None:
             _broken(name, ds)
         elif not from_folder:
-            if kind == DICOMDIR_CLASS:
-                raise InputError(name, "a DICOMDIR: name it DICOMDIR, or pass its folder")
-            raise InputError(name, "DICOM file without an image")
+            if kind != DICOMDIR_CLASS or not directories:
+                raise InputError(name, "DICOM file without an image")
+            headers += _headers(_dicomdir_files(name, ds), directories=False)
     if not headers:
         raise InputError(path if not isinstance(path, list) else ", ".join(path),
                          "no DICOM image files found")
@@ -528,10 +520,10 @@ def read_dicom(path, *, series=None):
         Compressed pixel data with no decoder installed (names the package).
     """
     source = ", ".join(map(str, path)) if isinstance(path, (list, tuple)) else os.fspath(path)
-    groups = _group(_headers(path))
-    if isinstance(path, (str, os.PathLike)) and os.path.isfile(path) and \
-            _files(path)[0] == [os.fspath(path)]:  # one file, not a DICOMDIR
-        groups = _series_of_file(path, groups)
+    headers = _headers(path)
+    groups = _group(headers)
+    if isinstance(path, (str, os.PathLike)) and [n for n, _ in headers] == [os.fspath(path)]:
+        groups = _series_of_file(path, groups)  # one image file named (not a DICOMDIR)
     found = [{"uid": uid, "description": str(m[0][1].get("SeriesDescription", "")),
               "modality": str(m[0][1].get("Modality", "")), "files": len(m)}
              for uid, m in groups.items()]
