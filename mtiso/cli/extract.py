@@ -161,8 +161,10 @@ def _extract_one(input, opts, *, output, report_path, ascii, largest, smooth, de
         finally:
             if writing is not None:  # an error in the report must not leave it half written
                 futures.wait([writing])
+                if writing.exception() is None:
+                    staged.append(writing.result())
         if writing is not None:
-            staged.append(writing.result())  # raises the write's error
+            writing.result()  # raises the write's error
         if with_report:
             if "write" in progress.timing:
                 report["timing"]["write"] = progress.timing["write"]
