@@ -376,6 +376,14 @@ def test_a_truncated_slice_is_an_error_naming_it(tmp_path, which, size, inside):
                                 f"({size} bytes)")
 
 
+def test_an_empty_slice_file_is_an_error_naming_it(tmp_path):
+    """Disk full leaves empty files: an empty .dcm in a series folder is not skipped."""
+    paths = _by_position(write_series(tmp_path, _stack(n=12), _simple_affine()))
+    open(paths[-1], "wb").close()
+    (tmp_path / "notes.txt").write_text("other files are skipped")
+    _fails(_info(tmp_path), 3, f"{paths[-1]}: not a DICOM file (0 bytes: truncated?)")
+
+
 def test_an_image_file_without_its_image_attributes_is_named(tmp_path):
     paths = write_series(tmp_path, _stack(), _simple_affine())
     ds = pydicom.dcmread(paths[1])

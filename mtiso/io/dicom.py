@@ -44,6 +44,7 @@ def sniff_dicom(path) -> bool:
 
 
 DICOMDIR_CLASS = "1.2.840.10008.1.3.10"  # Media Storage Directory Storage
+SUFFIXES = (".dcm", ".dicom", ".ima")
 
 
 def _files(path):
@@ -120,9 +121,12 @@ def _headers(path, *, siblings_of=None, directories=True):
         try:
             ds = _read(name, stop_before_pixels=True)
         except InvalidDicomError:
-            if from_folder:
-                continue  # folders often hold other files
-            raise InputError(name, "not a DICOM file") from None
+            if not from_folder:
+                raise InputError(name, "not a DICOM file") from None
+            if siblings_of is None and name.lower().endswith(SUFFIXES):  # a slice cut short?
+                raise InputError(name, f"not a DICOM file ({os.path.getsize(name)} bytes: "
+                                       f"truncated?)") from None
+            continue  # folders often hold other files
         except Exception as err:
             if siblings_of is not None:
                 continue
@@ -558,4 +562,4 @@ def read_dicom(path, *, series=None):
 
 from mtiso.io import Loader  # noqa: E402
 
-LOADERS = [Loader("dicom", (".dcm", ".dicom", ".ima"), sniff_dicom, read_dicom, ("series",))]
+LOADERS = [Loader("dicom", SUFFIXES, sniff_dicom, read_dicom, ("series",))]
