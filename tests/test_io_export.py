@@ -181,7 +181,7 @@ def test_hard_links_unavailable_falls_back_to_an_exclusive_claim(tmp_path, monke
 # A command whose writes are slow (each fsync sleeps), so that a signal arrives
 # while a temporary file exists.
 SLOW_WRITES = ("import os, sys, time; sync = os.fsync; "
-               "os.fsync = lambda fd: (time.sleep(3), sync(fd)); "
+               "os.fsync = lambda fd: (time.sleep(1.5), sync(fd)); "
                "from mtiso.cli.main import main; main(sys.argv[1:])")
 
 
