@@ -11,9 +11,9 @@ from concurrent import futures
 import click
 
 from mtiso.cli import exitcodes
-from mtiso.cli.options import (Command, Progress, check_distinct, check_new_file, check_suffix,
-                               check_template, extraction_options, handle_errors, make_folder,
-                               run_extraction)
+from mtiso.cli.options import (Command, FiniteFloatRange, Progress, check_distinct,
+                               check_new_file, check_suffix, check_template, extraction_options,
+                               handle_errors, make_folder, run_extraction)
 from mtiso.errors import UnavailableError
 
 EPILOG = """\b
@@ -205,7 +205,7 @@ def _extract_one(input, opts, *, output, report_path, ascii, largest, smooth, de
 @click.option("--largest", is_flag=True, help="Keep only the largest connected component.")
 @click.option("--smooth", type=click.IntRange(min=1), default=None, metavar="N",
               help="N passes of Taubin smoothing (keeps the volume).")
-@click.option("--decimate", type=click.FloatRange(0, 1, min_open=True, max_open=True),
+@click.option("--decimate", type=FiniteFloatRange(0, 1, min_open=True, max_open=True),
               default=None, metavar="FRACTION",
               help="Remove this fraction of the triangles by quadric decimation (0.9 keeps 10%).")
 @click.option("--report", "report_path", default=None, metavar="PATH.json",

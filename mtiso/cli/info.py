@@ -44,6 +44,10 @@ def describe(volume) -> dict:
     world = volume.affine[:3, :3] @ corners + volume.affine[:3, 3:4]
     low, high = data_range(data, source=volume.source)
     finite = data if data.dtype.kind in "biu" else data[np.isfinite(data)]
+    nonfinite = int(data.size - finite.size)
+    # a copy may be sorted in place, and is gone before Otsu makes its own
+    percentiles = np.percentile(finite, PERCENTILES, overwrite_input=finite is not data)
+    del finite
     facts = {
         "source": volume.source, "format": volume.format, "shape": list(volume.shape),
         "dtype": str(data.dtype), "spacing": [round(s, 9) for s in volume.spacing],
@@ -51,9 +55,8 @@ def describe(volume) -> dict:
         "affine": volume.affine.round(9).tolist(),
         "bounding_box": [world.min(axis=1).round(6).tolist(), world.max(axis=1).round(6).tolist()],
         "range": [low, high],
-        "percentiles": {str(p): float(v) for p, v in
-                        zip(PERCENTILES, np.percentile(finite, PERCENTILES))},
-        "nonfinite": int(data.size - finite.size),
+        "percentiles": {str(p): float(v) for p, v in zip(PERCENTILES, percentiles)},
+        "nonfinite": nonfinite,
         "otsu": otsu_threshold(data, source=volume.source) if low < high else None,
     }
     for key in ("series_uid", "modality", "description", "files", "volume_index", "volumes",

@@ -19,6 +19,7 @@ on stderr and the exit code of :mod:`mtiso.cli.exitcodes` only in :func:`handle_
 from __future__ import annotations
 
 import functools
+import math
 import os
 import signal
 import string
@@ -233,9 +234,21 @@ class TripleType(click.ParamType):
             numbers = numbers * 3
         if len(numbers) != 3:
             self.fail(f"{value!r} does not have 3 values", param, ctx)
+        if not all(math.isfinite(n) for n in numbers):
+            self.fail(f"{value!r} is not finite", param, ctx)
         if self.positive and min(numbers) <= 0:
             self.fail(f"{value!r} must be positive", param, ctx)
         return numbers
+
+
+class FiniteFloatRange(click.FloatRange):
+    """A :class:`click.FloatRange` that also refuses NaN (no bound compares with it) and inf."""
+
+    def convert(self, value, param, ctx):
+        number = super().convert(value, param, ctx)
+        if not math.isfinite(number):
+            self.fail(f"{value!r} is not a finite number", param, ctx)
+        return number
 
 
 @dataclass
@@ -356,6 +369,12 @@ def handle_errors(command):
         except MtisoError as err:
             click.echo(f"Error: {err}", err=True)
             sys.exit(err.exit_code)
+        except MemoryError as err:  # a big input or mesh: say what did not fit, and what helps
+            from mtiso.io.sizes import out_of_memory
+
+            params = click.get_current_context().params
+            click.echo(f"Error: {out_of_memory(err, params)}", err=True)
+            sys.exit(InputError.exit_code)
         except KeyboardInterrupt as err:
             _stop(err, previous)
         except SystemError as err:

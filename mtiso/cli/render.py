@@ -7,9 +7,9 @@ import os
 
 import click
 
-from mtiso.cli.options import (Command, Progress, TripleType, check_distinct, check_new_file,
-                               check_suffix, choose_level, extract_surface, extraction_options,
-                               handle_errors, load_volume, make_folder,
+from mtiso.cli.options import (Command, FiniteFloatRange, Progress, TripleType, check_distinct,
+                               check_new_file, check_suffix, choose_level, extract_surface,
+                               extraction_options, handle_errors, load_volume, make_folder,
                                scheme_list_option)
 from mtiso.errors import InputError
 
@@ -77,7 +77,7 @@ def load_mesh(path: str):
                    "overrides --scheme.")
 @click.option("--view", type=click.Choice(VIEW_CHOICES), default="iso", show_default=True,
               help="Camera direction; anatomical (front = face) in RAS/LPS space.")
-@click.option("--zoom", type=click.FloatRange(min=0, min_open=True), default=1.0,
+@click.option("--zoom", type=FiniteFloatRange(min=0, min_open=True), default=1.0,
               show_default=True, help="Magnification; 1 shows everything.")
 @click.option("--focus", type=TripleType(float), default=None, metavar="X,Y,Z",
               help="World point (mm) to centre, e.g. an ear for a detail view.")

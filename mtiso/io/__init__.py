@@ -10,8 +10,11 @@ each can sniff its format, so a file with an unknown or wrong suffix still loads
 from __future__ import annotations
 
 import os
+import stat
 from dataclasses import dataclass
 from typing import Callable
+
+import numpy as np
 
 from mtiso.errors import InputError
 
@@ -70,8 +73,11 @@ def find_loader(path) -> Loader:
         return _loader_named("phantom")
     if not os.path.exists(path):
         raise InputError(path, "no such file or directory")
-    if os.path.isdir(path):
+    mode = os.stat(path).st_mode
+    if stat.S_ISDIR(mode):
         return _loader_named("dicom")
+    if not stat.S_ISREG(mode):  # reading a FIFO or a device blocks or never ends
+        raise InputError(path, f"not a regular file (a {_file_kind(mode)})")
     if not os.access(path, os.R_OK):
         raise InputError(path, "permission denied")
     by_suffix = _suffix_loader(path)
@@ -85,6 +91,12 @@ def find_loader(path) -> Loader:
     known = ", ".join(s for entry in REGISTRY for s in entry.suffixes)
     raise InputError(path, f"not a volume mtiso can read (known: {known}, a DICOM folder, "
                            f"phantom:NAME)")
+
+
+def _file_kind(mode):
+    kinds = ((stat.S_ISFIFO, "FIFO"), (stat.S_ISCHR, "character device"),
+             (stat.S_ISBLK, "block device"), (stat.S_ISSOCK, "socket"))
+    return next((kind for test, kind in kinds if test(mode)), "special file")
 
 
 def load(path, **options):
@@ -134,7 +146,35 @@ def load(path, **options):
     stray = sorted(set(given) - set(loader.options))
     if stray:
         raise InputError(source, f"option {stray[0]!r} does not apply to {loader.name} input")
-    return loader.read(path, **given)
+    volume = loader.read(path, **given)
+    _check_affine(volume)
+    volume.data = _kernel_dtype(volume.data)
+    return volume
+
+
+# types no kernel, histogram or report handles, widened to the nearest one that holds
+# them; long double beyond float64's range becomes inf, i.e. outside any level
+_WIDEN = {np.dtype(np.bool_): np.uint8, np.dtype(np.float16): np.float32,
+          np.dtype(np.longdouble): np.float64}
+
+
+def _kernel_dtype(data):
+    return data.astype(_WIDEN[data.dtype]) if data.dtype in _WIDEN else data
+
+
+def _check_affine(volume):
+    """Every volume maps index to world one to one: no NaN, no collapsed axis."""
+    affine = volume.affine
+    origin = volume.meta.get("affine_source")
+    origin = origin if origin in ("sform", "qform") else "affine"
+    if not np.isfinite(affine).all():
+        raise InputError(volume.source, f"the {origin} holds NaN or infinite values")
+    columns = np.linalg.norm(affine[:3, :3], axis=0)
+    determinant = abs(np.linalg.det(affine[:3, :3]))
+    if not determinant > 1e-9 * np.prod(columns):  # relative: any voxel size is fine
+        raise InputError(volume.source, f"the {origin} is singular (its 3x3 part has "
+                                        f"determinant {determinant:g}): no world position "
+                                        f"for the voxels")
 
 
 def _register_builtin():

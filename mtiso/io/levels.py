@@ -74,12 +74,15 @@ def otsu_threshold(data, *, bins=256, source="<array>") -> float:
         raise InputError(source, f"all values are {low:g}: no threshold separates them")
     data = np.asarray(data)
     values = data.ravel() if data.dtype.kind in "biu" else data[np.isfinite(data)]
+    if values.dtype == np.float16:  # float16 bin edges are too coarse, and overflow
+        values = values.astype(np.float32)
     if data.dtype.kind in "biu" and high - low + 1 <= bins:
         counts = np.bincount((values.astype(np.int64) - int(low)), minlength=int(high - low) + 1)
         centres = low + np.arange(len(counts), dtype=np.float64)
         edges_after = centres + 0.5  # threshold between value c and c + 1
     else:
         counts, edges = np.histogram(values, bins=int(bins), range=(low, high))
+        edges = edges.astype(np.float64)  # the sums below overflow near float32's maximum
         centres = 0.5 * (edges[:-1] + edges[1:])
         edges_after = edges[1:]
     counts = counts.astype(np.float64)

@@ -3,15 +3,19 @@
 from __future__ import annotations
 
 import gzip
+import math
 import os
 import struct
 
 import numpy as np
 
 from mtiso.errors import InputError
+from mtiso.io.sizes import check_memory, describe_claim, format_bytes
 from mtiso.volume import Volume
 
 _NIFTI_MAGIC = (b"n+1\0", b"ni1\0", b"n+2\0", b"ni2\0")
+# deflate stores at most 258 bytes in a 2-bit code: no gzip file expands by more
+_DEFLATE_MAX_RATIO = 1032
 
 
 def _head(path, size):
@@ -64,6 +68,10 @@ def read_nifti(path, *, volume_index=None):
     except Exception as err:  # nibabel raises many types for corrupt headers
         raise InputError(path, f"cannot read as NIfTI/MGH: {_reason(err)}") from None
     shape = image.shape
+    bad = next(((axis, n) for axis, n in enumerate(shape, 1) if n < 1), None)
+    if bad is not None:  # dim 0xFFFF is -1 as the header's int16
+        raise InputError(path, f"the header gives dim[{bad[0]}] = {bad[1]}: sizes must be "
+                               f"at least 1 (a corrupt header?)")
     meta = {}
     if len(shape) == 4 and shape[3] == 1:
         shape = shape[:3]
@@ -82,18 +90,25 @@ def read_nifti(path, *, volume_index=None):
                                f"4D images")
     elif volume_index not in (None, 0):
         raise InputError(path, f"volume index {volume_index} out of range 0..0")
+    stored = image.dataobj.dtype
+    if stored.kind not in "biuf":
+        raise InputError(path, f"voxel type {stored} is not a scalar number")
+    gzipped = _check_claim(path, image, math.prod(shape[:3]))
+    index = int(volume_index) if len(shape) == 4 else 0
     try:
-        if len(shape) == 4:
-            data = np.asanyarray(image.dataobj[..., int(volume_index)])
+        if gzipped:
+            data = _scaled(image.dataobj, _gzip_voxels(path, image.dataobj, index))
+        elif len(shape) == 4:
+            data = np.asanyarray(image.dataobj[..., index])
         else:
             data = np.asanyarray(image.dataobj).reshape(shape)
-        if _is_scaled(image) and image.get_data_dtype() != np.float64:
+        if _is_scaled(image) and stored != np.float64:
             data = data.astype(np.float32)  # like rescaled DICOM; float32 holds int16 * slope
+    except InputError:
+        raise
     except Exception as err:  # truncated data, bad compression stream
         raise InputError(path, f"cannot read the voxel data (truncated or corrupt?): "
                                f"{_reason(err)}") from None
-    if data.dtype.kind not in "biuf":
-        raise InputError(path, f"voxel type {data.dtype} is not a scalar number")
     header = image.header
     if hasattr(header, "get_sform"):
         _, sform_code = header.get_sform(coded=True)
@@ -106,6 +121,74 @@ def read_nifti(path, *, volume_index=None):
     return Volume(data=data, affine=np.asarray(image.affine, float),
                   space="RAS", source=path, format="nifti" if "nifti" in
                   type(image).__name__.lower() else "mgh", meta=meta)
+
+
+def _check_claim(path, image, voxels):
+    """Refuse a header whose data the file cannot hold, or this machine cannot, before
+    anything is read (nibabel allocates the claimed size, then finds the data short).
+
+    Returns whether the data are gzipped: those are read by :func:`_gzip_voxels`.
+    """
+    proxy = image.dataobj
+    data_file, offset = getattr(proxy, "file_like", None), int(getattr(proxy, "offset", 0))
+    if not isinstance(data_file, str):
+        return False
+    header_size = getattr(image.header, "single_vox_offset", 0)
+    if image.header.get("magic", b"") == getattr(image.header, "single_magic", None) \
+            and offset < header_size:  # nibabel reads vox_offset 0 as the header's own bytes
+        raise InputError(path, f"vox_offset {offset} lies inside the {header_size}-byte "
+                               f"header (a corrupt header?)")
+    needed = math.prod(proxy.shape) * proxy.dtype.itemsize
+    claimed = f"the header claims {describe_claim(proxy.shape, proxy.dtype)}"
+    size = os.path.getsize(data_file)
+    with open(data_file, "rb") as f:
+        gzipped = f.read(2) == b"\x1f\x8b"
+    if not gzipped and size < offset + needed:
+        raise InputError(path, f"{claimed} but the file holds "
+                               f"{format_bytes(max(size - offset, 0))} of data "
+                               f"(truncated, or a corrupt header)")
+    if gzipped and offset + needed > _DEFLATE_MAX_RATIO * size:
+        raise InputError(path, f"{claimed} but {format_bytes(size)} of gzip data cannot "
+                               f"hold more than {format_bytes(_DEFLATE_MAX_RATIO * size)} "
+                               f"(a corrupt header?)")
+    scaled = 8 if _is_scaled(image) else 0  # the scaled copy beside the stored values
+    check_memory(path, voxels * (proxy.dtype.itemsize + scaled),
+                 f"{'x'.join(map(str, proxy.shape[:3]))} {proxy.dtype.name} voxels")
+    return gzipped
+
+
+def _gzip_voxels(path, proxy, index, piece=1 << 24):
+    """The stored values of volume ``index`` of a gzipped image, decompressed in pieces
+    into an array whose memory is committed only as the data arrive: a stream shorter
+    than its header claims (the gzip trailer's length can lie) stops at its end."""
+    shape = tuple(int(n) for n in proxy.shape[:3])
+    count = math.prod(shape) * proxy.dtype.itemsize
+    buffer = np.empty(count, dtype=np.uint8)
+    view, done = memoryview(buffer), 0
+    with gzip.open(proxy.file_like, "rb") as f:
+        f.seek(int(proxy.offset) + index * count)  # decompresses what it skips, in pieces
+        while done < count:
+            read = f.readinto(view[done:done + piece])
+            if not read:
+                break
+            done += read
+    if done < count:
+        part = f"volume {index}" if len(proxy.shape) == 4 else "voxel data"
+        raise InputError(path, f"the header claims {'x'.join(map(str, proxy.shape))} "
+                               f"{proxy.dtype.name} ({format_bytes(count)} per volume) but the "
+                               f"file decompresses to only {format_bytes(done)} of {part} "
+                               f"(truncated, or a corrupt header)")
+    return buffer.view(proxy.dtype).reshape(shape, order=proxy.order)
+
+
+def _scaled(proxy, stored):
+    """``stored * slope + inter`` as nibabel's array proxy makes it (same types)."""
+    from nibabel.volumeutils import apply_read_scaling
+
+    slope, inter = np.asanyarray(proxy.slope), np.asanyarray(proxy.inter)
+    if np.can_cast(inter, slope.dtype):
+        inter = inter.astype(slope.dtype)
+    return apply_read_scaling(stored, slope, inter)
 
 
 def _is_scaled(image):

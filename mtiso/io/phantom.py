@@ -23,6 +23,7 @@ import math
 import numpy as np
 
 from mtiso.errors import InputError
+from mtiso.io.sizes import check_memory
 from mtiso.volume import Volume
 
 
@@ -107,12 +108,23 @@ class _Torus:
 
 
 SHAPES = {"sphere": _Sphere, "ellipsoid": _Ellipsoid, "torus": _Torus}
+_SLAB_POINTS = 1 << 21  # lattice points sampled at a time
 _COMMON = {"offset": (0.0, 0.0, 0.0), "spacing": (1.0, 1.0, 1.0), "size": None}
 
 
-def _parse_value(text):
+_SCALARS = ("radius", "major", "minor")  # one length each; the others take 1 or 3 values
+
+
+def _parse_value(spec, key, text):
     parts = text.lower().split("x")
-    numbers = [float(p) for p in parts]
+    try:
+        numbers = [float(p) for p in parts]
+    except ValueError:
+        raise InputError(spec, f"{key}={text!r} is not a number (or AxBxC)") from None
+    if not all(math.isfinite(n) for n in numbers):
+        raise InputError(spec, f"{key}={text} is not a finite number")
+    if key in _SCALARS and len(numbers) != 1:
+        raise InputError(spec, f"{key} takes one number, got {text}")
     return numbers[0] if len(numbers) == 1 else tuple(numbers)
 
 
@@ -137,10 +149,7 @@ def parse_spec(spec: str):
         if not sep or key not in params:
             raise InputError(spec, f"unknown phantom parameter {item!r} "
                                    f"(known: {', '.join(params)})")
-        try:
-            params[key] = _parse_value(value)
-        except ValueError:
-            raise InputError(spec, f"{key}={value!r} is not a number (or AxBxC)") from None
+        params[key] = _parse_value(spec, key, value)
     return name, params
 
 
@@ -174,27 +183,37 @@ def phantom(spec: str):
         shape = SHAPES[name](**shape_params)
     except (TypeError, ValueError) as err:
         raise InputError(spec, str(err)) from None
+    except OverflowError:  # its volume or area beyond float64
+        raise InputError(spec, f"the {name} is too large to measure in float64") from None
     offset = _vector(spec, "offset", params["offset"])
     spacing = _vector(spec, "spacing", params["spacing"])
     if spacing.min() <= 0:
         raise InputError(spec, f"spacing must be positive, got {params['spacing']}")
     reach = np.asarray(shape.extent) + np.abs(offset)
-    if params["size"] is None:
-        size = (2 * np.ceil(reach / spacing) + 7).astype(int)
+    if params["size"] is None:  # Python ints: a huge radius must not wrap around
+        size = [2 * math.ceil(r / s) + 7 for r, s in zip(reach, spacing)]
     else:
-        size = _vector(spec, "size", params["size"]).astype(int)
-        if size.min() < 2 or np.any(size != _vector(spec, "size", params["size"])):
+        wanted = _vector(spec, "size", params["size"])
+        if wanted.min() < 2 or np.any(wanted != np.round(wanted)):
             raise InputError(spec, f"size must be integers >= 2, got {params['size']}")
-    if np.any(reach >= (size - 1) / 2 * spacing):
-        raise InputError(spec, f"the {name} does not fit in a grid of "
-                               f"{'x'.join(map(str, size))} points at spacing "
-                               f"{'x'.join(f'{s:g}' for s in spacing)}")
-    params["size"] = tuple(int(n) for n in size)
+        size = [int(n) for n in wanted]
+    grid = "x".join(str(n) if n < 10 ** 9 else f"{n:.3g}" for n in size)
+    rows = max(1, _SLAB_POINTS // (size[1] * size[2]))
+    check_memory(spec, 8 * math.prod(size) + 40 * rows * size[1] * size[2],
+                 f"a {grid} float64 phantom")
+    if any(r >= (n - 1) / 2 * s for r, n, s in zip(reach, size, spacing)):
+        raise InputError(spec, f"the {name} does not fit in a grid of {grid} points at "
+                               f"spacing {'x'.join(f'{s:g}' for s in spacing)}")
+    params["size"] = tuple(size)
+    size = np.array(size)
     affine = np.diag([*spacing, 1.0])
     affine[:3, 3] = -(size - 1) / 2 * spacing
     axes = [affine[a, 3] + spacing[a] * np.arange(size[a]) for a in range(3)]
-    points = np.stack(np.meshgrid(*axes, indexing="ij"), axis=-1)
-    data = np.ascontiguousarray(shape.field(points - offset))
+    data = np.empty(tuple(size))
+    for first in range(0, size[0], rows):  # in slabs: the points take 3x the field's memory
+        slab = np.stack(np.meshgrid(axes[0][first:first + rows], axes[1], axes[2],
+                                    indexing="ij"), axis=-1)
+        data[first:first + rows] = shape.field(slab - offset)
 
     def normal(world_points):
         return shape.normal(np.asarray(world_points, float) - offset)

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import math
 import os
 
 import numpy as np
 
 from mtiso.errors import InputError
+from mtiso.io.sizes import check_memory, describe_claim, format_bytes
 from mtiso.volume import Volume
 
 
@@ -84,11 +86,15 @@ def read_raw(path, *, shape=None, dtype=None, spacing=None, origin=None, byte_or
     if header_bytes < 0:
         raise InputError(path, f"header bytes must be >= 0, got {header_bytes}")
     voxel_type = voxel_type.newbyteorder("<" if byte_order == "little" else ">")
-    expected = header_bytes + int(np.prod(shape)) * voxel_type.itemsize
+    voxels = math.prod(shape)  # a Python int: no wrap-around for absurd shapes
+    expected = header_bytes + voxels * voxel_type.itemsize
     actual = os.path.getsize(path)
     if actual != expected:
         raise InputError(path, f"expected {expected} bytes ({header_bytes} header + "
                                f"{'x'.join(map(str, shape))} {voxel_type.name}), got {actual}")
+    copies = 1 + (order == "F" or not voxel_type.isnative)  # read, then made C and native
+    check_memory(path, copies * voxels * voxel_type.itemsize,
+                 f"{'x'.join(map(str, shape))} {voxel_type.name} voxels")
     data = np.fromfile(path, dtype=voxel_type, offset=header_bytes).reshape(shape, order=order)
     data = np.ascontiguousarray(data, dtype=voxel_type.newbyteorder("="))
     spacing = _triple(path, "spacing", spacing, (1.0, 1.0, 1.0))
@@ -113,6 +119,7 @@ def read_npy(path, *, spacing=None, origin=None):
     origin : 3 floats, default 0
     """
     path = os.fspath(path)
+    _check_npy_claim(path)
     try:
         data = np.load(path, allow_pickle=False)
     except Exception as err:  # truncated file, bad header, object arrays
@@ -126,6 +133,30 @@ def read_npy(path, *, spacing=None, origin=None):
     data = np.ascontiguousarray(data, dtype=data.dtype.newbyteorder("="))
     return Volume(data=data, affine=physical_affine(spacing, origin), space="physical",
                   source=path, format="npy")
+
+
+def _check_npy_claim(path):
+    """Refuse a header whose array the file cannot hold, or this machine cannot."""
+    from numpy.lib import format as npy
+
+    readers = {(1, 0): npy.read_array_header_1_0, (2, 0): npy.read_array_header_2_0}
+    try:
+        with open(path, "rb") as f:
+            shape, _, dtype = readers[npy.read_magic(f)](f)
+            offset = f.tell()
+    except Exception:  # other versions, bad headers: np.load names the problem
+        return
+    if dtype.hasobject:
+        return
+    if any(n < 1 for n in shape):
+        raise InputError(path, f"the header gives shape {shape}: sizes must be at least 1")
+    held = os.path.getsize(path) - offset
+    if held < math.prod(shape) * dtype.itemsize:
+        raise InputError(path, f"the header claims {describe_claim(shape, dtype)} but the "
+                               f"file holds {format_bytes(held)} of data (truncated, or a "
+                               f"corrupt header)")
+    check_memory(path, math.prod(shape) * dtype.itemsize,
+                 f"{'x'.join(map(str, shape))} {dtype.name} voxels")
 
 
 from mtiso.io import Loader  # noqa: E402

@@ -31,7 +31,7 @@ def to_space(volume, space):
     Raises
     ------
     ValueError
-        An unknown space.
+        An unknown space, or ``voxel`` for a singular affine.
     """
     if space is None:
         return volume
@@ -41,7 +41,10 @@ def to_space(volume, space):
     if target == volume.space:
         return volume
     if target == "voxel":
-        change = np.linalg.inv(volume.affine)
+        try:
+            change = np.linalg.inv(volume.affine)
+        except np.linalg.LinAlgError:
+            raise ValueError("the affine is singular: there is no voxel space") from None
     elif volume.space in ("RAS", "LPS"):
         change = _FLIP_XY
     else:  # physical or voxel coordinates, labelled with the space asked for
