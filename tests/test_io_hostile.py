@@ -280,3 +280,18 @@ def test_non_finite_option_values_are_usage_errors(tmp_path, args, line):
 ])
 def test_phantom_values_say_what_is_wrong(spec, problem):
     assert_error(run("info", spec), exitcodes.INPUT, f"Error: {spec}: {problem}")
+
+
+def test_a_level_at_the_maximum_with_nothing_above_is_an_empty_surface(tmp_path):
+    np.save(tmp_path / "ramp.npy", np.arange(27, dtype=np.float32).reshape(3, 3, 3))
+    out = tmp_path / "m.ply"
+    assert_error(run("extract", tmp_path / "ramp.npy", "-l", "26", "-o", out), exitcodes.EMPTY,
+                 f"Error: {tmp_path / 'ramp.npy'}: empty surface at level 26: only isolated "
+                 f"points are at that level, enclosing nothing (a level below the maximum?)")
+    assert not out.exists()
+    plateau = np.zeros((8, 8, 8), np.int16)
+    plateau[2:6, 2:6, 2:6] = 5  # at the maximum too, but a block: 3^3 between its points
+    np.save(tmp_path / "plateau.npy", plateau)
+    result = run("extract", tmp_path / "plateau.npy", "-l", "5", "-o", out)
+    assert result.exit_code == 0, result.output
+    assert "volume 27 mm^3" in result.stderr

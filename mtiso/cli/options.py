@@ -579,6 +579,12 @@ def extract_surface(volume, level: float, opts: ExtractionOptions):
     if surface.is_empty:
         raise EmptySurfaceError(volume.source, f"empty surface at level {level:g} "
                                                f"(nothing inside the volume at that level)")
+    from mtiso.io.levels import encloses_nothing
+
+    if encloses_nothing(surface.vertices, surface.faces):  # level = the data's maximum
+        raise EmptySurfaceError(volume.source, f"empty surface at level {level:g}: only "
+                                               f"isolated points are at that level, enclosing "
+                                               f"nothing (a level below the maximum?)")
     return surface
 
 

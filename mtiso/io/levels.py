@@ -94,3 +94,25 @@ def otsu_threshold(data, *, bins=256, source="<array>") -> float:
     between = weight_below * weight_above * (mean_below - mean_above) ** 2
     best = np.flatnonzero(between == between.max())
     return float(0.5 * (edges_after[best[0]] + edges_after[best[-1]]))
+
+
+def encloses_nothing(vertices, faces, *, chunk=1 << 14) -> bool:
+    """True when every triangle has zero area, so the surface encloses no volume.
+
+    That is the surface at a level equal to the data maximum with no plateau there:
+    the points inside are isolated points at the level, every crossing sits on one of
+    them. The scan stops at the first triangle with an area, in the first chunk for
+    any ordinary surface.
+
+    Parameters
+    ----------
+    vertices : ndarray, shape (n, 3)
+    faces : ndarray, shape (m, 3)
+    chunk : int, keyword-only
+        Triangles tested at a time.
+    """
+    for start in range(0, len(faces), chunk):
+        corners = vertices[faces[start:start + chunk]]
+        if np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]).any():
+            return False
+    return True
