@@ -25,9 +25,12 @@ def run(*args):
 
 
 def assert_error(result, code, line):
-    """Exit ``code`` and stderr exactly the one line ``line``."""
+    """Exit ``code`` and stderr exactly the one line ``line`` (after click's usage lines
+    for a usage error)."""
     assert result.exit_code == code, result.output
-    assert result.stderr.strip().splitlines()[-1:] == [line], result.stderr
+    lines = result.stderr.strip().splitlines()
+    assert lines[-1:] == [line], result.stderr
+    assert len(lines) == 1 or code == exitcodes.USAGE and lines[0].startswith("Usage:"), lines
     assert "Traceback" not in result.output
 
 
@@ -202,10 +205,27 @@ def test_npy_claims_are_checked_against_the_file(tmp_path):
     ({"dim": [3, 5, 5, 0, 1, 1, 1, 1]}, "the header gives dim[3] = 0: sizes must be at least 1 "
                                         "(a corrupt header?)"),
     ({"vox_offset": 0}, "vox_offset 0 lies inside the 352-byte header (a corrupt header?)"),
+    ({"dim": [9, 5, 5, 5, 1, 1, 1, 1]}, "the header gives dim[0] = 9: the number of dimensions "
+                                        "must be 1 to 7 (a corrupt header?)"),
+    ({"sform_code": 0, "qform_code": 0, "pixdim": [1, np.nan, 1, 1, 1, 1, 1, 1]},
+     "the pixdim holds NaN or infinite values"),
 ])
 def test_corrupt_nifti_headers(tmp_path, fields, problem):
     path = write(tmp_path / "bad.nii", **fields)
     assert_error(run("info", path), exitcodes.INPUT, f"Error: {path}: {problem}")
+
+
+@pytest.mark.parametrize("fields, problem", [
+    ({"datatype": 1, "bitpix": 1}, "cannot read as NIfTI/MGH: data code 1 not supported"),
+    ({"vox_offset": -100}, "cannot read as NIfTI/MGH: vox offset -100 too low for single file "
+                           "nifti1"),
+])
+def test_nibabel_says_nothing_of_its_own_on_stderr(tmp_path, fields, problem):
+    path = write(tmp_path / "bad.nii", **fields)  # nibabel logs to the stderr of the process
+    done = subprocess.run([sys.executable, "-m", "mtiso", "info", str(path)], capture_output=True,
+                          text=True, timeout=60, env={**os.environ, "PYTHONPATH": ROOT})
+    assert done.returncode == exitcodes.INPUT
+    assert done.stderr.strip() == f"Error: {path}: {problem}"
 
 
 def test_singular_affine_in_voxel_space(tmp_path):

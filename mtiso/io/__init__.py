@@ -165,8 +165,8 @@ def _kernel_dtype(data):
 def _check_affine(volume):
     """Every volume maps index to world one to one: no NaN, no collapsed axis."""
     affine = volume.affine
-    origin = volume.meta.get("affine_source")
-    origin = origin if origin in ("sform", "qform") else "affine"
+    origin = {"sform": "sform", "qform": "qform", "none (pixdim only)": "pixdim"}.get(
+        volume.meta.get("affine_source"), "affine")
     if not np.isfinite(affine).all():
         raise InputError(volume.source, f"the {origin} holds NaN or infinite values")
     columns = np.linalg.norm(affine[:3, :3], axis=0)

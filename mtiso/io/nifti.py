@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import gzip
+import logging
 import math
 import os
 import struct
@@ -62,11 +63,18 @@ def read_nifti(path, *, volume_index=None):
     """
     import nibabel as nib
 
+    from nibabel.imageglobals import logger
+
     path = os.fspath(path)
+    _check_dimensions(path)
+    level = logger.level
+    logger.setLevel(logging.CRITICAL + 1)  # nibabel's notes on the header: one line is ours
     try:
         image = nib.load(path)
     except Exception as err:  # nibabel raises many types for corrupt headers
         raise InputError(path, f"cannot read as NIfTI/MGH: {_reason(err)}") from None
+    finally:
+        logger.setLevel(level)
     shape = image.shape
     bad = next(((axis, n) for axis, n in enumerate(shape, 1) if n < 1), None)
     if bad is not None:  # dim 0xFFFF is -1 as the header's int16
@@ -121,6 +129,20 @@ def read_nifti(path, *, volume_index=None):
     return Volume(data=data, affine=np.asarray(image.affine, float),
                   space="RAS", source=path, format="nifti" if "nifti" in
                   type(image).__name__.lower() else "mgh", meta=meta)
+
+
+def _check_dimensions(path):
+    """Name a dim[0] outside 1..7: nibabel takes it as the other byte order, then
+    complains about the data type."""
+    head = _head(path, 540)
+    for order in "<>":
+        for size, dim, kind in ((348, 40, "h"), (540, 16, "q")):
+            if len(head) >= dim + 8 and struct.unpack(order + "i", head[:4])[0] == size:
+                ndim = struct.unpack(order + kind, head[dim:dim + struct.calcsize(kind)])[0]
+                if not 1 <= ndim <= 7:
+                    raise InputError(path, f"the header gives dim[0] = {ndim}: the number of "
+                                           f"dimensions must be 1 to 7 (a corrupt header?)")
+                return
 
 
 def _check_claim(path, image, voxels):
