@@ -57,6 +57,7 @@ def test_format_bytes():
                                             5_488_000_000, 10 ** 12, 8 * 10 ** 21, 10 ** 30)] \
         == ["0 bytes", "999 bytes", "1 kB", "1.1 kB", "999 kB", "1 MB", "5.49 GB", "1 TB",
             "8 ZB", "1e+09 ZB"]
+    assert sizes.format_bytes(10 ** 400) == "1e+379 ZB"  # beyond float64: no OverflowError
 
 
 # --- section 3: claims bigger than the file, or than the memory ----------------------
@@ -137,6 +138,9 @@ def test_sizes_beyond_the_memory_say_how_much(monkeypatch, tmp_path):
     assert_error(run("info", "phantom:sphere:size=5000"), exitcodes.INPUT,
                  "Error: phantom:sphere:size=5000: a 5000x5000x5000 float64 phantom would take "
                  "1 TB of memory; 8 GB is available")
+    assert_error(run("info", "phantom:sphere:offset=1e308"), exitcodes.INPUT,
+                 "Error: phantom:sphere:offset=1e308: a 2e+308x2e+308x2e+308 float64 phantom "
+                 "would take 6.4e+904 ZB of memory; 8 GB is available")
     assert_error(run("info", "phantom:sphere:radius=1000"), exitcodes.INPUT,
                  "Error: phantom:sphere:radius=1000: a 2007x2007x2007 float64 phantom would "
                  "take 64.8 GB of memory; 8 GB is available")
@@ -297,6 +301,8 @@ def test_non_finite_option_values_are_usage_errors(tmp_path, args, line):
     ("phantom:torus:minor=1x2", "minor takes one number, got 1x2"),
     ("phantom:ellipsoid:radii=4x-inf", "radii=4x-inf is not a finite number"),
     ("phantom:sphere:radius=1e300", "the sphere is too large to measure in float64"),
+    ("phantom:sphere:radius=10,radius=5", "radius is given twice"),
+    ("phantom:sphere:center=1,offset=2", "offset is given twice"),
 ])
 def test_phantom_values_say_what_is_wrong(spec, problem):
     assert_error(run("info", spec), exitcodes.INPUT, f"Error: {spec}: {problem}")

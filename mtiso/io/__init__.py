@@ -169,9 +169,9 @@ def _check_affine(volume):
         volume.meta.get("affine_source"), "affine")
     if not np.isfinite(affine).all():
         raise InputError(volume.source, f"the {origin} holds NaN or infinite values")
-    columns = np.linalg.norm(affine[:3, :3], axis=0)
-    determinant = abs(np.linalg.det(affine[:3, :3]))
-    if not determinant > 1e-9 * np.prod(columns):  # relative: any voxel size is fine
+    scale = np.abs(affine[:3, :3]).max(axis=0)  # per column: any voxel size is fine
+    if not (scale > 0).all() or not abs(np.linalg.det(affine[:3, :3] / scale)) > 1e-9:
+        determinant = abs(np.linalg.det(affine[:3, :3]))
         raise InputError(volume.source, f"the {origin} is singular (its 3x3 part has "
                                         f"determinant {determinant:g}): no world position "
                                         f"for the voxels")

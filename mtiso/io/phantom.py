@@ -23,7 +23,7 @@ import math
 import numpy as np
 
 from mtiso.errors import InputError
-from mtiso.io.sizes import check_memory
+from mtiso.io.sizes import check_memory, short_number
 from mtiso.volume import Volume
 
 
@@ -141,6 +141,7 @@ def parse_spec(spec: str):
     if name not in SHAPES:
         raise InputError(spec, f"unknown phantom {name!r} (known: {', '.join(SHAPES)})")
     params = dict(SHAPES[name].defaults) | _COMMON
+    given = set()
     for item in filter(None, (parts[2].split(",") if len(parts) > 2 else [])):
         key, sep, value = item.partition("=")
         key = key.strip().lower()
@@ -149,6 +150,9 @@ def parse_spec(spec: str):
         if not sep or key not in params:
             raise InputError(spec, f"unknown phantom parameter {item!r} "
                                    f"(known: {', '.join(params)})")
+        if key in given:
+            raise InputError(spec, f"{key} is given twice")
+        given.add(key)
         params[key] = _parse_value(spec, key, value)
     return name, params
 
@@ -197,11 +201,11 @@ def phantom(spec: str):
         if wanted.min() < 2 or np.any(wanted != np.round(wanted)):
             raise InputError(spec, f"size must be integers >= 2, got {params['size']}")
         size = [int(n) for n in wanted]
-    grid = "x".join(str(n) if n < 10 ** 9 else f"{n:.3g}" for n in size)
+    grid = "x".join(map(short_number, size))
     rows = max(1, _SLAB_POINTS // (size[1] * size[2]))
     check_memory(spec, 8 * math.prod(size) + 40 * rows * size[1] * size[2],
                  f"a {grid} float64 phantom")
-    if any(r >= (n - 1) / 2 * s for r, n, s in zip(reach, size, spacing)):
+    if any(r >= (min(n, 2 ** 63) - 1) / 2 * s for r, n, s in zip(reach, size, spacing)):
         raise InputError(spec, f"the {name} does not fit in a grid of {grid} points at "
                                f"spacing {'x'.join(f'{s:g}' for s in spacing)}")
     params["size"] = tuple(size)

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import os
+from decimal import Decimal
 
 from mtiso.errors import InputError
 
@@ -19,11 +20,21 @@ def format_bytes(count) -> str:
     count = int(count)
     if count < 1000:
         return f"{count} bytes"
-    for unit in ("kB", "MB", "GB", "TB", "PB", "EB", "ZB"):
-        count /= 1000.0
-        if count < 999.5 or unit == "ZB":
-            return f"{count:.3g} {unit}" if count < 100 or count >= 1000 else f"{count:.0f} {unit}"
-    raise AssertionError("unreachable")
+    for power, unit in enumerate(("kB", "MB", "GB", "TB", "PB", "EB"), 1):
+        value = float(Decimal(count) / 1000 ** power)
+        if value < 999.5:
+            return f"{value:.3g} {unit}" if value < 100 else f"{value:.0f} {unit}"
+    return f"{short_number(Decimal(count) / 10 ** 21)} ZB"
+
+
+def short_number(value) -> str:
+    """An integer as written (up to 9 digits), else 3 significant digits: ``"2e+100"``."""
+    if isinstance(value, int) and value < 10 ** 9:
+        return str(value)
+    if abs(Decimal(value)) < Decimal("1e300"):
+        return f"{float(value):.3g}"
+    value = Decimal(value)  # a Python int or Decimal beyond float64
+    return f"{float(value.scaleb(-value.adjusted())):.3g}e+{value.adjusted()}"
 
 
 def describe_claim(shape, dtype) -> str:
