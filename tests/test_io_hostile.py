@@ -321,3 +321,27 @@ def test_a_level_at_the_maximum_with_nothing_above_is_an_empty_surface(tmp_path)
     result = run("extract", tmp_path / "plateau.npy", "-l", "5", "-o", out)
     assert result.exit_code == 0, result.output
     assert "volume 27 mm^3" in result.stderr
+
+
+def test_a_header_and_image_pair_names_its_data_file(tmp_path):
+    data = np.arange(216, dtype=np.int16).reshape(6, 6, 6)
+    for name in ("short", "absent", "fifo"):
+        nib.save(nib.Nifti1Pair(data, np.eye(4)), tmp_path / f"{name}.hdr")
+    with open(tmp_path / "short.img", "r+b") as f:
+        f.truncate(100)
+    os.remove(tmp_path / "absent.img")
+    os.remove(tmp_path / "fifo.img")
+    os.mkfifo(tmp_path / "fifo.img")
+    short, absent, fifo = (tmp_path / f"{name}.hdr" for name in ("short", "absent", "fifo"))
+    assert_error(run("info", short), exitcodes.INPUT,
+                 f"Error: {short}: the header claims 6x6x6 int16 (432 bytes) but its data file "
+                 f"{tmp_path / 'short.img'} holds 100 bytes of data (truncated, or a corrupt "
+                 f"header)")
+    assert_error(run("info", absent), exitcodes.INPUT,
+                 f"Error: {absent}: cannot open its data file {tmp_path / 'absent.img'}: No such "
+                 f"file or directory")
+    done = subprocess.run([sys.executable, "-m", "mtiso", "info", str(fifo)], capture_output=True,
+                          text=True, timeout=60, env={**os.environ, "PYTHONPATH": ROOT})
+    assert done.returncode == exitcodes.INPUT
+    assert done.stderr.strip() == (f"Error: {fifo}: its data file {tmp_path / 'fifo.img'} is "
+                                   f"not a regular file")

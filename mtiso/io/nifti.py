@@ -6,6 +6,7 @@ import gzip
 import logging
 import math
 import os
+import stat
 import struct
 
 import numpy as np
@@ -162,11 +163,18 @@ def _check_claim(path, image, voxels):
                                f"header (a corrupt header?)")
     needed = math.prod(proxy.shape) * proxy.dtype.itemsize
     claimed = f"the header claims {describe_claim(proxy.shape, proxy.dtype)}"
-    size = os.path.getsize(data_file)
+    the_file = "the file" if data_file == path else f"its data file {data_file}"
+    try:
+        status = os.stat(data_file)
+    except OSError as err:
+        raise InputError(path, f"cannot open {the_file}: {err.strerror}") from None
+    if not stat.S_ISREG(status.st_mode):  # a FIFO would block the read
+        raise InputError(path, f"{the_file} is not a regular file")
+    size = status.st_size
     with open(data_file, "rb") as f:
         gzipped = f.read(2) == b"\x1f\x8b"
     if not gzipped and size < offset + needed:
-        raise InputError(path, f"{claimed} but the file holds "
+        raise InputError(path, f"{claimed} but {the_file} holds "
                                f"{format_bytes(max(size - offset, 0))} of data "
                                f"(truncated, or a corrupt header)")
     if gzipped and offset + needed > _DEFLATE_MAX_RATIO * size:
