@@ -61,9 +61,16 @@ def read_nifti(path, *, volume_index=None):
         scaling stay integer), ``affine`` from the sform, else the qform (nibabel's
         choice), ``space="RAS"``; ``meta`` holds ``"affine_source"`` and the 4D
         ``"volume_index"`` / ``"volumes"``.
+
+    Raises
+    ------
+    InputError
+        A corrupt header (sizes below 1, dim[0] outside 1..7, vox_offset inside it),
+        voxel data the file cannot hold or that are short (checked before anything is
+        allocated: gzipped data are decompressed in pieces), more than the free memory,
+        a voxel type that is not a number.
     """
     import nibabel as nib
-
     from nibabel.imageglobals import logger
 
     path = os.fspath(path)
