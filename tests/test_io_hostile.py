@@ -152,6 +152,18 @@ def test_sizes_beyond_the_memory_say_how_much(monkeypatch, tmp_path):
                                   f"of memory; 8 GB is available")
 
 
+def test_npy_and_nifti_beyond_the_memory_say_how_much(monkeypatch, tmp_path):
+    monkeypatch.setattr(sizes, "available_memory", lambda: 1000)
+    np.save(tmp_path / "v.npy", np.zeros((10, 10, 10)))
+    assert_error(run("info", tmp_path / "v.npy"), exitcodes.INPUT,
+                 f"Error: {tmp_path / 'v.npy'}: 10x10x10 float64 voxels would take 8 kB of "
+                 f"memory; 1 kB is available")
+    path = write(tmp_path / "v.nii.gz", np.zeros((10, 10, 10), np.int16), gz=True)
+    assert_error(run("info", path), exitcodes.INPUT,
+                 f"Error: {path}: 10x10x10 int16 voxels would take 2 kB of memory; 1 kB is "
+                 f"available")
+
+
 def test_raw_shape_whose_product_overflows_int64(tmp_path):
     raw = tmp_path / "empty.raw"
     raw.write_bytes(b"")  # 2**32 * 2**32 * 2 bytes wrapped to 0 bytes: it used to match
