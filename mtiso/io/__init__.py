@@ -122,15 +122,17 @@ def load(path, **options):
     -------
     Volume
         ``data`` of shape (n0, n1, n2), native byte order, C- or F-contiguous (NIfTI
-        stays in its Fortran order, uncopied); ``affine`` index-to-world (mm);
+        stays in its Fortran order, uncopied), bool, float16 and long double widened to
+        uint8, float32 and float64; ``affine`` index-to-world (mm), finite, invertible;
         ``space`` ``"RAS"`` (NIfTI, phantoms), ``"LPS"`` (DICOM) or ``"physical"``
         (raw, npy); ``format`` the loader name; ``meta`` loader extras.
 
     Raises
     ------
     InputError
-        The input is missing, unreadable, corrupt, not a volume, or an option does
-        not apply to it.
+        The input is missing, not a regular file or folder, unreadable, corrupt, not a
+        volume, bigger than its file can hold or than the free memory, has a NaN or
+        singular affine, or an option does not apply to it.
     UnavailableError
         A decoder the input needs (e.g. for compressed DICOM) is not installed.
     ValueError
