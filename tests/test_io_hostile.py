@@ -324,9 +324,18 @@ def test_a_level_at_the_maximum_with_nothing_above_is_an_empty_surface(tmp_path)
     np.save(tmp_path / "ramp.npy", np.arange(27, dtype=np.float32).reshape(3, 3, 3))
     out = tmp_path / "m.ply"
     assert_error(run("extract", tmp_path / "ramp.npy", "-l", "26", "-o", out), exitcodes.EMPTY,
-                 f"Error: {tmp_path / 'ramp.npy'}: empty surface at level 26: only isolated "
-                 f"points are at that level, enclosing nothing (a level below the maximum?)")
+                 f"Error: {tmp_path / 'ramp.npy'}: empty surface at level 26: the points at "
+                 f"that level enclose no volume (a level below the maximum?)")
     assert not out.exists()
+    sheet = np.zeros((8, 8, 8), np.float32)
+    sheet[3, 3, 3] = sheet[3:5, 4, 4] = 5  # three points: a double-sided triangle, no volume
+    np.save(tmp_path / "sheet.npy", sheet)
+    assert_error(run("extract", tmp_path / "sheet.npy", "-l", "5", "-o", out), exitcodes.EMPTY,
+                 f"Error: {tmp_path / 'sheet.npy'}: empty surface at level 5: the points at "
+                 f"that level enclose no volume (a level below the maximum?)")
+    cubic = run("extract", tmp_path / "sheet.npy", "-l", "5", "-s", "48", "--aux", "cubic",
+                "-o", tmp_path / "c.ply")  # cubic midpoints rise above the maximum: a surface
+    assert cubic.exit_code == 0, cubic.output
     plateau = np.zeros((8, 8, 8), np.int16)
     plateau[2:6, 2:6, 2:6] = 5  # at the maximum too, but a block: 3^3 between its points
     np.save(tmp_path / "plateau.npy", plateau)

@@ -581,10 +581,10 @@ def extract_surface(volume, level: float, opts: ExtractionOptions):
                                                f"(nothing inside the volume at that level)")
     from mtiso.io.levels import encloses_nothing
 
-    if encloses_nothing(surface.vertices, surface.faces):  # level = the data's maximum
-        raise EmptySurfaceError(volume.source, f"empty surface at level {level:g}: only "
-                                               f"isolated points are at that level, enclosing "
-                                               f"nothing (a level below the maximum?)")
+    if encloses_nothing(surface):  # level = the data's maximum
+        raise EmptySurfaceError(volume.source, f"empty surface at level {level:g}: the "
+                                               f"points at that level enclose no volume (a "
+                                               f"level below the maximum?)")
     return surface
 
 

@@ -96,23 +96,26 @@ def otsu_threshold(data, *, bins=256, source="<array>") -> float:
     return float(0.5 * (edges_after[best[0]] + edges_after[best[-1]]))
 
 
-def encloses_nothing(vertices, faces, *, chunk=1 << 14) -> bool:
-    """True when every triangle has zero area, so the surface encloses no volume.
+def encloses_nothing(surface, *, chunk=1 << 14) -> bool:
+    """True when the surface encloses no volume although it has triangles.
 
-    That is the surface at a level equal to the data maximum with no plateau there:
-    the points inside are isolated points at the level, every crossing sits on one of
-    them. The scan stops at the first triangle with an area, in the first chunk for
-    any ordinary surface.
+    That happens when every inside point is exactly at the level, as at a level equal
+    to the data maximum: every crossing then sits on a lattice or auxiliary point, and
+    the triangles are those of isolated points (no area) or of sheets one point thin
+    (double-sided, no volume); a plateau at the level still encloses its volume. The
+    scan stops at the first vertex off those points, the first for an ordinary surface.
 
     Parameters
     ----------
-    vertices : ndarray, shape (n, 3)
-    faces : ndarray, shape (m, 3)
+    surface : Surface
     chunk : int, keyword-only
-        Triangles tested at a time.
+        Vertices tested at a time.
     """
-    for start in range(0, len(faces), chunk):
-        corners = vertices[faces[start:start + chunk]]
-        if np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0]).any():
+    to_index = np.linalg.inv(surface.affine)
+    for start in range(0, len(surface.vertices), chunk):
+        doubled = 2 * (surface.vertices[start:start + chunk] @ to_index[:3, :3].T
+                       + to_index[:3, 3])  # lattice and auxiliary points: integers
+        if np.abs(doubled - np.round(doubled)).max() > 1e-6:
             return False
-    return True
+    area = surface.area
+    return area == 0 or abs(surface.volume) <= 1e-9 * area ** 1.5  # a ball has 0.094
