@@ -366,3 +366,15 @@ def test_a_header_and_image_pair_names_its_data_file(tmp_path):
     assert done.returncode == exitcodes.INPUT
     assert done.stderr.strip() == (f"Error: {fifo}: its data file {tmp_path / 'fifo.img'} is "
                                    f"not a regular file")
+
+
+def test_a_huge_scale_factor_keeps_float64_instead_of_inf(tmp_path):
+    stored = np.arange(125, dtype=np.int16).reshape(5, 5, 5)
+    path = write(tmp_path / "scaled.nii", stored, scl_slope=1e38, scl_inter=0)
+    result = run("info", path, "--json")
+    assert result.exit_code == 0 and result.stderr == "", result.output  # no overflow warning
+    facts = __import__("json").loads(result.stdout)
+    assert facts["dtype"] == "float64" and facts["nonfinite"] == 0
+    assert facts["range"] == [0.0, pytest.approx(124e38)]
+    usual = write(tmp_path / "ct.nii", stored, scl_slope=1, scl_inter=-1024)
+    assert mtiso.load(str(usual)).data.dtype == np.float32

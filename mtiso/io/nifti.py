@@ -118,7 +118,7 @@ def read_nifti(path, *, volume_index=None):
             data = np.asanyarray(image.dataobj[..., index])
         else:
             data = np.asanyarray(image.dataobj).reshape(shape)
-        if _is_scaled(image) and stored != np.float64:
+        if _is_scaled(image) and stored != np.float64 and _float32_holds(image, data):
             data = data.astype(np.float32)  # like rescaled DICOM; float32 holds int16 * slope
     except InputError:
         raise
@@ -226,6 +226,20 @@ def _scaled(proxy, stored):
     if np.can_cast(inter, slope.dtype):
         inter = inter.astype(slope.dtype)
     return apply_read_scaling(stored, slope, inter)
+
+
+def _float32_holds(image, scaled):
+    """Whether float32 holds the scaled values (a slope of 1e38 would make them inf)."""
+    stored = image.dataobj.dtype
+    if stored.kind in "iu":  # bounded by the stored type's ends, scaled: no pass over the data
+        slope, inter = float(image.dataobj.slope), float(image.dataobj.inter)
+        ends = np.iinfo(stored)
+        largest = max(abs(ends.min * slope + inter), abs(ends.max * slope + inter))
+    else:
+        finite = np.isfinite(scaled)
+        largest = max(-float(np.min(scaled, where=finite, initial=0.0)),
+                      float(np.max(scaled, where=finite, initial=0.0)))
+    return largest <= float(np.finfo(np.float32).max)
 
 
 def _is_scaled(image):
