@@ -172,7 +172,7 @@ def test_raw_shape_whose_product_overflows_int64(tmp_path):
                                   f"+ 4294967296x4294967296x1 int16), got 0")
 
 
-def test_memory_error_is_one_line_with_the_size_and_a_hint(monkeypatch):
+def test_memory_error_is_one_line_with_the_size_and_a_hint(monkeypatch, tmp_path):
     monkeypatch.setattr(sizes, "available_memory", lambda: None)  # unknown: numpy finds out
     assert_error(run("info", "phantom:sphere:size=60000"), exitcodes.INPUT,
                  "Error: phantom:sphere:size=60000: out of memory: 1.73 PB for "
@@ -183,10 +183,11 @@ def test_memory_error_is_one_line_with_the_size_and_a_hint(monkeypatch):
         raise MemoryError
 
     monkeypatch.setattr(mtiso, "extract", no_memory)
-    assert_error(run("extract", "phantom:sphere:radius=4", "-o", "never.ply"), exitcodes.INPUT,
-                 "Error: phantom:sphere:radius=4: out of memory: an allocation failed; try a "
-                 "coarser scheme (-s 6), a smaller or downsampled volume, or --decimate")
-    assert not os.path.exists("never.ply")
+    assert_error(run("extract", "phantom:sphere:radius=4", "-o", tmp_path / "m.ply"),
+                 exitcodes.INPUT, "Error: phantom:sphere:radius=4: out of memory: an allocation "
+                                  "failed; try a coarser scheme (-s 6), a smaller or downsampled "
+                                  "volume, or --decimate")
+    assert os.listdir(tmp_path) == []
 
 
 def test_npy_claims_are_checked_against_the_file(tmp_path):
