@@ -61,7 +61,7 @@ class Surface:
     @property
     def area(self) -> float:
         """Total triangle area (world units squared)."""
-        return _area_and_volume(self.vertices, self.faces)[0] if len(self.faces) else 0.0
+        return self.measures()[1]
 
     @property
     def volume(self) -> float:
@@ -70,7 +70,13 @@ class Surface:
         Exact for a closed, outward-wound mesh; for an open one it depends on the origin.
         Computed relative to the vertex centroid to limit cancellation.
         """
-        return _area_and_volume(self.vertices, self.faces)[1] if len(self.faces) else 0.0
+        return self.measures()[0]
+
+    def measures(self) -> tuple[float, float]:
+        """``(volume, area)`` in one pass over the faces, with no temporaries of their size."""
+        if self.is_empty:
+            return 0.0, 0.0
+        return _volume_and_area(self.vertices, self.faces)
 
     def to_trimesh(self):
         """The mesh as a :class:`trimesh.Trimesh` (no processing, vertex order kept)."""
@@ -80,28 +86,28 @@ class Surface:
 
 
 @njit(cache=True, nogil=True)
-def _area_and_volume(vertices, faces):
-    """Area and signed volume of a mesh in one pass, with no temporaries of its size."""
-    origin = np.zeros(3)
+def _volume_and_area(vertices, faces):
+    o0 = o1 = o2 = 0.0  # the vertex centroid, the origin of the volume's cones
     for v in range(vertices.shape[0]):
-        for x in range(3):
-            origin[x] += vertices[v, x]
-    origin /= max(vertices.shape[0], 1)
-    p = np.empty((3, 3))  # the face's corners relative to the origin
-    area = volume = 0.0
+        o0 += vertices[v, 0]
+        o1 += vertices[v, 1]
+        o2 += vertices[v, 2]
+    n = max(vertices.shape[0], 1)
+    o0, o1, o2 = o0 / n, o1 / n, o2 / n
+    six_volume = twice_area = 0.0
     for start in range(0, faces.shape[0], _BLOCK):
-        block_area = block_volume = 0.0
+        block_volume = block_area = 0.0
         for f in range(start, min(start + _BLOCK, faces.shape[0])):
-            for c in range(3):
-                for x in range(3):
-                    p[c, x] = vertices[faces[f, c], x] - origin[x]
-            (a0, a1, a2), (b0, b1, b2), (c0, c1, c2) = p[0], p[1], p[2]
+            a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+            a0, a1, a2 = vertices[a, 0] - o0, vertices[a, 1] - o1, vertices[a, 2] - o2
+            b0, b1, b2 = vertices[b, 0] - o0, vertices[b, 1] - o1, vertices[b, 2] - o2
+            c0, c1, c2 = vertices[c, 0] - o0, vertices[c, 1] - o1, vertices[c, 2] - o2
+            block_volume += (a0 * (b1 * c2 - b2 * c1) + a1 * (b2 * c0 - b0 * c2)
+                             + a2 * (b0 * c1 - b1 * c0))  # a . (b x c)
             u0, u1, u2 = b0 - a0, b1 - a1, b2 - a2
             w0, w1, w2 = c0 - a0, c1 - a1, c2 - a2
             n0, n1, n2 = u1 * w2 - u2 * w1, u2 * w0 - u0 * w2, u0 * w1 - u1 * w0
             block_area += np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)  # |(b - a) x (c - a)|
-            block_volume += (a0 * (b1 * c2 - b2 * c1) + a1 * (b2 * c0 - b0 * c2)
-                             + a2 * (b0 * c1 - b1 * c0))  # a . (b x c)
-        area += block_area
-        volume += block_volume
-    return 0.5 * area, volume / 6.0
+        six_volume += block_volume
+        twice_area += block_area
+    return six_volume / 6.0, 0.5 * twice_area

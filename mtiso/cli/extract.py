@@ -147,17 +147,19 @@ def _extract_one(input, opts, *, output, report_path, ascii, largest, smooth, de
     try:
         if output is not None:
             mesh_options = dict(ascii=ascii, force=force, space=result.volume.space)
-            if with_report:  # the report needs no file: it is measured while the mesh is written
+            if with_report or not opts.quiet:  # report or summary measured during the write
                 writing = progress.background("write", f"write {output}", stage_mesh, surface,
                                               output, **mesh_options)
             else:
                 with progress.stage("write", f"write {output}"):
                     staged.append(stage_mesh(surface, output, **mesh_options))
-        report = None
+        report = measures = None
         try:
             if with_report:
                 with progress.stage("report", "report"):
                     report = _report(result, dict(progress.timing), argv)
+            elif not opts.quiet:
+                measures = surface.measures()
         finally:
             if writing is not None:  # an error in the report must not leave it half written
                 futures.wait([writing])
@@ -183,12 +185,12 @@ def _extract_one(input, opts, *, output, report_path, ascii, largest, smooth, de
         from mtiso.analysis.report import format_report
 
         progress.note(format_report(report))
-    elif not opts.quiet:  # the measures cost time on big meshes
+    elif measures is not None:
         progress.note(f"{output or input}: {len(surface.vertices)} vertices, "
                       f"{len(surface.faces)} triangles, level {result.level:g} "
                       f"({result.level_method}), scheme {surface.scheme}, aux {surface.aux}, "
-                      f"space {result.volume.space}, volume {surface.volume:.6g} mm^3, "
-                      f"area {surface.area:.6g} mm^2")
+                      f"space {result.volume.space}, volume {measures[0]:.6g} mm^3, "
+                      f"area {measures[1]:.6g} mm^2")
     return report
 
 
