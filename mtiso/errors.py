@@ -13,7 +13,14 @@ class MtisoError(Exception):
     def __init__(self, source, problem):
         self.source = str(source)
         self.problem = str(problem)
-        super().__init__(f"{self.source}: {self.problem}")
+        super().__init__(f"{_one_line(self.source) or repr(self.source)}: "
+                         f"{_one_line(self.problem)}")
+
+
+def _one_line(text):
+    """``text`` with newlines and other control characters escaped, so that a file name
+    cannot break the one-line error (or send escape codes to the terminal)."""
+    return "".join(c if c.isprintable() else c.encode("unicode_escape").decode() for c in text)
 
 
 class InputError(MtisoError, ValueError):

@@ -300,6 +300,9 @@ def test_otsu_on_float16_and_near_the_float32_maximum():
      "Error: Invalid value for '--zoom': 'inf' is not a finite number"),
     (["extract", "{npy}", "--spacing", "1,inf,1", "-o", "m.ply"],
      "Error: Invalid value for '--spacing': '1,inf,1' is not finite"),
+    (["theory", "--radius", "nan"], "Error: Invalid value for '--radius': 'nan' is not a finite number"),
+    (["study", "sphere", "--int-scale", "inf", "--out-dir", "{npy}.study"],
+     "Error: Invalid value for '--int-scale': 'inf' is not a finite number"),
 ])
 def test_non_finite_option_values_are_usage_errors(tmp_path, args, line):
     np.save(tmp_path / "v.npy", np.zeros((3, 3, 3)))
@@ -379,3 +382,21 @@ def test_a_huge_scale_factor_keeps_float64_instead_of_inf(tmp_path):
     assert facts["range"] == [0.0, pytest.approx(124e38)]
     usual = write(tmp_path / "ct.nii", stored, scl_slope=1, scl_inter=-1024)
     assert mtiso.load(str(usual)).data.dtype == np.float32
+
+
+@pytest.mark.parametrize("name, shown", [
+    ("", "''"),
+    ("a\nb.nii", "a\\nb.nii"),
+    ("red\x1b[31m.nii", "red\\x1b[31m.nii"),
+])
+def test_a_file_name_never_breaks_the_one_line_error(tmp_path, name, shown):
+    """Empty names are quoted; newlines and escape codes in a name are shown escaped."""
+    if name:
+        (tmp_path / name).write_bytes(b"junk")
+        path, shown = str(tmp_path / name), f"{tmp_path}/{shown}"
+    else:
+        path = name
+    result = run("info", path)
+    assert result.exit_code == exitcodes.INPUT, result.output
+    assert result.stderr.count("\n") == 1 and "\x1b" not in result.stderr, result.stderr
+    assert result.stderr.startswith(f"Error: {shown}: "), result.stderr

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import click
 
-from mtiso.cli.options import Command, handle_errors, scheme_list_option
+from mtiso.cli.options import Command, FiniteFloatRange, handle_errors, scheme_list_option
 from mtiso.schemes import AUX, SCHEMES
 from mtiso.errors import OutputError
 
@@ -44,7 +44,7 @@ def study():
               help="Sphere radii in voxels, a:b:step (inclusive).")
 @click.option("--values", callback=_split, default="real,int", show_default=True,
               help="Value types: real (float32 r - d) and/or int (int16 round(s * (r - d))).")
-@click.option("--int-scale", type=click.FloatRange(min=0, min_open=True), default=1.0,
+@click.option("--int-scale", type=FiniteFloatRange(min=0, min_open=True), default=1.0,
               show_default=True, help="Scale s of the integer values.")
 @click.option("--center", type=click.Choice(("lattice", "cell", "random")), default="lattice",
               show_default=True, help="Sphere centre: on an even lattice point (the paper), "

@@ -6,11 +6,11 @@ import json
 
 import click
 
-from mtiso.cli.options import Command, handle_errors
+from mtiso.cli.options import Command, FiniteFloatRange, handle_errors
 
 
 @click.command(cls=Command)
-@click.option("--radius", type=click.FloatRange(min=0, min_open=True), default=0.4,
+@click.option("--radius", type=FiniteFloatRange(min=0, min_open=True), default=0.4,
               show_default=True, help="Radius (voxels) of the scenes measured by the kernels.")
 @click.option("--json", "as_json", is_flag=True, help="Print JSON instead of a table.")
 @handle_errors
