@@ -151,11 +151,16 @@ def _extract_block(volume, level, scheme, aux, lo, hi, affine, *, with_edge_ids=
         metric = np.ascontiguousarray(a3.T @ a3)
         flip = int(np.linalg.det(a3) < 0)
         max_active = int(counts[:, 2].max())
-        _run(chunks, lambda a, b: march.emit_layers(
+        problems = _run(chunks, lambda a, b: march.emit_layers(
             volume, level, code, lo, hi, a, b, t.slot_points, t.slot_zero_axes, t.slot_valid,
             t.tet_points, t.ring_edges, t.edge_points, t.edge_owner, t.edge_slot,
             t.used_points, _KIND, t.corner_slots, cells, cases, first_cell, first_vertex,
             first_face, max_active, vertices, edge_ids, faces, affine3, metric, flip))
+        for problem, layer in problems:
+            if problem:
+                raise RuntimeError(f"internal error in the kernels (scheme {scheme}, aux {aux}, "
+                                   f"{volume.dtype}): {march.EMIT_PROBLEMS[problem]} in "
+                                   f"layer {layer}; please report it")
     return vertices, faces, edge_ids, int(counts[:, 3].sum())
 
 

@@ -239,6 +239,42 @@ def test_nan_counts_as_outside():
     assert surface.volume == pytest.approx(enclosed_volume(volume, 0.0, "24", "cubic"), rel=1e-3)
 
 
+ISSUE_11_NAN_VOLUME = np.array([[[-0.67739886, np.nan], [-1.0, 0.48005384]],
+                                [[0.47001874, -1.0958383], [1.6194421, 0.53025603]]], np.float32)
+
+
+def test_nan_corner_under_cubic_aux_keeps_count_emit_and_measure_in_step():
+    # issue 11: a NaN corner made the cubic activity bound's gap NaN, so every pass skipped
+    # a cell that cubic values cut, and emit took vertex ids from a cell it never numbered
+    level = 0.551470671053063
+    surface = mtiso.extract(ISSUE_11_NAN_VOLUME, level, scheme="48", aux="cubic", close=True)
+    assert surface.faces.min() >= 0 and surface.faces.max() < len(surface.vertices)
+    assert mesh_edges_ok(surface.faces) == (True, True)
+    measures = mtiso.measure(ISSUE_11_NAN_VOLUME, level, scheme="48", aux="cubic", close=True)
+    assert measures.faces == len(surface.faces)
+    assert measures.volume == pytest.approx(surface.volume, rel=1e-12)
+    assert measures.area == pytest.approx(surface.area, rel=1e-12)
+
+
+@pytest.mark.parametrize("column,message", [
+    (0, "emit found a different number of cut edges than count in layer 2"),
+    (1, "emit found a different number of triangles than count in layer 2")])
+def test_emit_refuses_counts_it_does_not_find(monkeypatch, column, message):
+    from mtiso.kernels import march
+
+    count_layers = march.count_layers
+
+    def wrong_count(*args):  # count_layers, then layer 2's vertices or triangles one short
+        found = count_layers(*args)
+        args[-1][2, column] -= 1
+        return found
+
+    monkeypatch.setattr(march, "count_layers", wrong_count)
+    volume = sphere_field(6, 1.6, (2.5, 2.5, 2.5))
+    with pytest.raises(RuntimeError, match=re.escape(f"(scheme 24, aux linear, float64): {message}")):
+        mtiso.extract(volume, 0.0, scheme="24")
+
+
 def test_same_bytes_for_one_or_two_threads():
     import numba
 

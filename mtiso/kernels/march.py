@@ -18,7 +18,7 @@ only own edges on the range's upper faces).
 """
 
 import numpy as np
-from numba import njit
+from mtiso.kernels import jit
 
 from mtiso.kernels.values import CUBIC, point_value
 
@@ -27,9 +27,14 @@ _JIT = dict(cache=True, nogil=True)
 _COORDS = np.array([[u // 9, u // 3 % 3, u % 3] for u in range(27)], dtype=np.int64)
 _ALL_INSIDE = np.uint64(0xFFFF_FFFF_FFFF_FFFF)  # 8 cells of corner case 255
 _FLAG_LAYERS = 32  # lattice layers whose inside flags a Fortran-ordered volume keeps at once
+# what emit_layers reports when it disagrees with count_layers (a bug, never the input's fault)
+VERTEX_COUNT, FACE_COUNT, MISSING_VERTEX = 1, 2, 3
+EMIT_PROBLEMS = {VERTEX_COUNT: "emit found a different number of cut edges than count",
+                 FACE_COUNT: "emit found a different number of triangles than count",
+                 MISSING_VERTEX: "a triangle uses an edge whose owner cell was not listed active"}
 
 
-@njit(**_JIT)
+@jit(**_JIT)
 def _window(c, n, real):
     """Lattice indices a cubic tap around owner coordinate ``c`` can reach on an axis."""
     if real:
@@ -37,7 +42,7 @@ def _window(c, n, real):
     return c, c
 
 
-@njit(**_JIT)
+@jit(**_JIT)
 def layer_activity(vol, level, aux, i, lo, hi, active, inside, flags, flags_base, scratch,
                    ring_layers, cells, cases):
     """List the owner cells of layer i that may hold cut edges.
@@ -109,7 +114,7 @@ def layer_activity(vol, level, aux, i, lo, hi, active, inside, flags, flags_base
     return n, n_inside
 
 
-@njit(**_JIT)
+@jit(**_JIT)
 def _fill_flags(vol, level, first, lo, hi, flags):
     """``flags[j, k, x - first]`` = vol[x, j, k] >= level for the lattice layers x from
     ``first`` on that ``flags`` holds (and the range reaches). Reads a Fortran-ordered
@@ -124,7 +129,7 @@ def _fill_flags(vol, level, first, lo, hi, flags):
                 out[x] = column[x] >= level
 
 
-@njit(**_JIT)
+@jit(**_JIT)
 def _activity_buffers(vol, lo, hi):
     """Work arrays of ``layer_activity`` (active, inside, flags, flags_base, scratch,
     ring_layers, cells, cases)."""
@@ -140,27 +145,41 @@ def _activity_buffers(vol, lo, hi):
             np.empty(m1 * m2, dtype=np.uint8))
 
 
-@njit(**_JIT)
+@jit(inline="always")
+def _larger(a, b):
+    """max(a, b), NaN if either is (Python's max ignores a NaN second argument)."""
+    return a if a != a or a >= b else b
+
+
+@jit(inline="always")
+def _distance(v, level):
+    """|v - level|; 0 for a NaN value, which no bound can place away from the level."""
+    d = abs(v - level)
+    return d if d == d else 0.0
+
+
+@jit(**_JIT)
 def _curvature(vol, x, ja, jb, ka, kb, level, out):
     """Per lattice point of layer x: the largest |second difference| along any axis, plus a
-    rounding allowance; infinite at NaN. Border points, where no cubic tap reaches past,
-    count 0 along that axis."""
+    rounding allowance; infinite where a difference or the value is not a number (NaN,
+    or infinities of both signs). Border points, where no cubic tap reaches past, count 0
+    along that axis."""
     n0, n1, n2 = vol.shape
     for j in range(ja, jb + 1):
         for k in range(ka, kb + 1):
             v = float(vol[x, j, k])
             q = 0.0
             if 0 < x < n0 - 1:
-                q = max(q, abs(float(vol[x - 1, j, k]) - 2.0 * v + float(vol[x + 1, j, k])))
+                q = _larger(q, abs(float(vol[x - 1, j, k]) - 2.0 * v + float(vol[x + 1, j, k])))
             if 0 < j < n1 - 1:
-                q = max(q, abs(float(vol[x, j - 1, k]) - 2.0 * v + float(vol[x, j + 1, k])))
+                q = _larger(q, abs(float(vol[x, j - 1, k]) - 2.0 * v + float(vol[x, j + 1, k])))
             if 0 < k < n2 - 1:
-                q = max(q, abs(float(vol[x, j, k - 1]) - 2.0 * v + float(vol[x, j, k + 1])))
+                q = _larger(q, abs(float(vol[x, j, k - 1]) - 2.0 * v + float(vol[x, j, k + 1])))
             q += 1e-12 * (abs(v) + abs(level))
             out[j, k] = q if q == q else np.inf
 
 
-@njit(**_JIT)
+@jit(**_JIT)
 def _cubic_activity(vol, level, i, lo, hi, active, scratch, ring_layers):
     """Turn agreeing cells active where cubic values could cross ``level``.
 
@@ -168,7 +187,8 @@ def _cubic_activity(vol, level, i, lo, hi, active, scratch, ring_layers):
     Applied separably, cubic values in a cell differ from the trilinear ones (which stay
     within the cell's corner values) by at most (1.25^2 + 1.25 + 1) / 8 < 1/2 of the
     largest |second difference| Q among the taps. So a cell whose corners all lie at
-    least Q/2 from ``level`` cannot be cut. ``scratch[0:4]`` keep the curvature of four
+    least Q/2 from ``level`` cannot be cut; a NaN corner is at distance 0 (a NaN gap would
+    compare false and drop cells that cubic values do cut). ``scratch[0:4]`` keep the curvature of four
     lattice layers (their indices in ``ring_layers``) as the layers advance.
     """
     n0, n1, n2 = vol.shape
@@ -197,8 +217,8 @@ def _cubic_activity(vol, level, i, lo, hi, active, scratch, ring_layers):
     top = i + 1 if i < hi[0] else i
     for j in range(lo[1], hi[1] + 1):
         for k in range(lo[2], hi[2] + 1):
-            scratch[6, j, k] = min(abs(float(vol[i, j, k]) - level),
-                                   abs(float(vol[top, j, k]) - level))
+            scratch[6, j, k] = min(_distance(float(vol[i, j, k]), level),
+                                   _distance(float(vol[top, j, k]), level))
     for j in range(lo[1], hi[1] + 1):
         ya, yb = _window(j, n1, j < hi[1])
         jn = j + 1 if j < hi[1] else j
@@ -216,7 +236,7 @@ def _cubic_activity(vol, level, i, lo, hi, active, scratch, ring_layers):
                 active[j - lo[1], k - lo[2]] = 1  # the marker case
 
 
-@njit(**_JIT)
+@jit(**_JIT)
 def _fill_values(vol, i, j, k, e0, e1, e2, aux, used, vals):
     """Values of the used points of owner cell (i, j, k); ``e*`` = 0 on a virtual axis."""
     if e0 and e1 and e2:
@@ -237,12 +257,12 @@ def _fill_values(vol, i, j, k, e0, e1, e2, aux, used, vals):
             vals[u] = vol[i + (p0 >> 1), j + (p1 >> 1), k + (p2 >> 1)]
 
 
-@njit(inline="always")
+@jit(inline="always")
 def _mean(vals, u, step):
     vals[u] = (vals[u - step] + vals[u + step]) * 0.5
 
 
-@njit(inline="always")
+@jit(inline="always")
 def _fill_corners(vol, i, j, k, vals):
     for x in range(2):
         for y in range(2):
@@ -250,7 +270,7 @@ def _fill_corners(vol, i, j, k, vals):
                 vals[18 * x + 6 * y + 2 * z] = vol[i + x, j + y, k + z]
 
 
-@njit(**_JIT)
+@jit(**_JIT)
 def _fill_linear(vals):
     """All 27 linear values of a real cell from its corners, each from two neighbours.
 
@@ -268,7 +288,7 @@ def _fill_linear(vals):
             _mean(vals, 9 + 3 * p1 + p2, 9)  # odd along axis 0 (then maybe 1, 2)
 
 
-@njit(inline="always")
+@jit(inline="always")
 def _inside_bits(vals, used, level):
     """Bit u set where point u is inside (``vals[u] >= level``; NaN is outside)."""
     bits = 0
@@ -277,14 +297,14 @@ def _inside_bits(vals, used, level):
     return bits
 
 
-@njit(inline="always")
+@jit(inline="always")
 def _tet_mask(bits, corners):
     """The marching-table case of a tet: bit c set where its corner c is inside."""
     return ((bits >> corners[0]) & 1 | ((bits >> corners[1]) & 1) << 1
             | ((bits >> corners[2]) & 1) << 2 | ((bits >> corners[3]) & 1) << 3)
 
 
-@njit(inline="always")
+@jit(inline="always")
 def _crossing(fa, fb, level):
     """Parameter from the inside endpoint a (fa >= level > fb, or fb NaN) towards b."""
     t = (level - fa) / (fb - fa)
@@ -293,7 +313,7 @@ def _crossing(fa, fb, level):
     return t
 
 
-@njit(inline="always")
+@jit(inline="always")
 def _edge_point(u, v, fu, fv, level, out, base0, base1, base2):
     """Crossing on the edge between local points u and v, doubled coordinates + base."""
     if fu >= level:
@@ -305,7 +325,7 @@ def _edge_point(u, v, fu, fv, level, out, base0, base1, base2):
     out[2] = (base2 + _COORDS[a, 2]) + t * (_COORDS[b, 2] - _COORDS[a, 2])
 
 
-@njit(**_JIT)
+@jit(**_JIT)
 def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, slot_valid,
                  tet_points, used, tri_count, corner_counts, out):
     """Count owner layers ``first <= i < last``: ``out[i - lo0]`` = (cut owned edges,
@@ -368,17 +388,18 @@ def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, s
     return found[:n_found].copy(), found_cases[:n_found].copy()
 
 
-@njit(**_JIT)
+@jit(**_JIT)
 def _vertex_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid, used,
-                  corner_slots, cells, cases, cell_map, cell_ids, cell_vals, first_id, write,
-                  vertices, edge_ids, affine, point):
+                  corner_slots, cells, cases, cell_map, cell_cut, cell_ids, cell_vals, first_id,
+                  end_id, write, vertices, edge_ids, affine, point):
     """Number the cut edges owned by the active cells ``cells`` of layer i; write their
-    vertices if ``write``. A non-empty ``corner_slots`` gives the cut owned slots of
-    each corner case (schemes that read only the corners).
+    vertices (ids ``first_id`` up to ``end_id``, never past) if ``write``. Returns how
+    many there are. A non-empty ``corner_slots`` gives the cut owned slots of each
+    corner case (schemes that read only the corners).
 
-    Sets ``cell_map[j - lo1, k - lo2]`` of each active cell to its row in ``cell_ids``
-    (ids of its slots relative to ``first_id``) and ``cell_vals`` (its point values).
-    Only active cells own cut edges, so rows of other cells are never asked for.
+    Sets ``cell_map[j - lo1, k - lo2]`` of each active cell to its row in ``cell_cut``
+    (its cut owned slots, a bit each), ``cell_ids`` (ids of those slots relative to
+    ``first_id``) and ``cell_vals`` (its point values).
     """
     n0, n1, n2 = vol.shape
     n_slots = slot_points.shape[0]
@@ -405,14 +426,15 @@ def _vertex_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid
             for s in range(n_slots):
                 if slot_valid[parity, s] and (virtual & ~slot_zero[s]) == 0:
                     cut |= (((bits >> slot_points[s, 0]) ^ (bits >> slot_points[s, 1])) & 1) << s
+        cell_cut[row] = cut
         for s in range(n_slots):
             if not (cut >> s) & 1:
                 continue
             u = slot_points[s, 0]
             v = slot_points[s, 1]
             cell_ids[row, s] = local
-            if write:
-                vid = first_id + local
+            vid = first_id + local
+            if write and vid < end_id:
                 _edge_point(u, v, vals[u], vals[v], level, point, 2 * i, 2 * j, 2 * k)
                 for r in range(3):
                     vertices[vid, r] = (affine[r, 0] * point[0] + affine[r, 1] * point[1]
@@ -420,9 +442,10 @@ def _vertex_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid
                 if edge_ids.size:
                     edge_ids[vid] = ((i * n1 + j) * n2 + k) * n_slots + s
             local += 1
+    return local
 
 
-@njit(inline="always")
+@jit(inline="always")
 def _dist2(p, q, metric):
     d0 = p[0] - q[0]
     d1 = p[1] - q[1]
@@ -431,7 +454,7 @@ def _dist2(p, q, metric):
             + 2.0 * (metric[0, 1] * d0 * d1 + metric[0, 2] * d0 * d2 + metric[1, 2] * d1 * d2))
 
 
-@njit(inline="always")  # a call per cell passes 12 arrays: inlined, emit is 8 % faster
+@jit(inline="always")  # a call per cell passes 12 arrays: inlined, emit is 8 % faster
 def _cell_triangles(vals, level, parity, used, tet_points, ring_edges, kind, edge_points, metric,
                     positions, known, tris):
     """The triangles of one cell, as triples of cell-edge numbers in ``tris``; returns how many.
@@ -475,12 +498,14 @@ def _cell_triangles(vals, level, parity, used, tet_points, ring_edges, kind, edg
     return n
 
 
-@njit(**_JIT)
+@jit(**_JIT)
 def _cell_layer(lo, hi, i, level, used, tet_points, ring_edges, kind, edge_points, edge_owner,
-                edge_slot, cells, cell_vals, map_lo, map_hi, ids_lo, ids_hi, first_lo, first_hi,
-                first_face, faces, metric, flip, work):
+                edge_slot, cells, cell_vals, map_lo, map_hi, cut_lo, cut_hi, ids_lo, ids_hi,
+                first_lo, first_hi, first_face, end_face, faces, metric, flip, work):
     """Emit the triangles of cell layer i from its active cells ``cells`` and their point
-    values ``cell_vals`` (owner layers i and i + 1 are numbered)."""
+    values ``cell_vals`` (owner layers i and i + 1 are numbered), as faces ``first_face``
+    up to ``end_face``, never past. Returns how many triangles the cells make, or -1 if
+    one of them has a vertex its owner did not make (an owner not listed active)."""
     positions, known, tris, edge_id = work
     f = first_face
     m2 = map_lo.shape[1]
@@ -503,23 +528,31 @@ def _cell_layer(lo, hi, i, level, used, tet_points, ring_edges, kind, edge_point
                     kk = k - lo[2] + (owner & 1)
                     slot = edge_slot[parity, edge]
                     if owner >> 2:
-                        edge_id[edge] = first_hi + ids_hi[map_hi[jj, kk], slot]
+                        owner_row = map_hi[jj, kk]
+                        if owner_row < 0 or not (cut_hi[owner_row] >> slot) & 1:
+                            return -1
+                        edge_id[edge] = first_hi + ids_hi[owner_row, slot]
                     else:
-                        edge_id[edge] = first_lo + ids_lo[map_lo[jj, kk], slot]
-            faces[f, 0] = edge_id[tris[r, 0]]
-            faces[f, 1 + flip] = edge_id[tris[r, 1]]
-            faces[f, 2 - flip] = edge_id[tris[r, 2]]
+                        owner_row = map_lo[jj, kk]
+                        if owner_row < 0 or not (cut_lo[owner_row] >> slot) & 1:
+                            return -1
+                        edge_id[edge] = first_lo + ids_lo[owner_row, slot]
+            if f < end_face:
+                faces[f, 0] = edge_id[tris[r, 0]]
+                faces[f, 1 + flip] = edge_id[tris[r, 1]]
+                faces[f, 2 - flip] = edge_id[tris[r, 2]]
             f += 1
+    return f - first_face
 
 
-@njit(**_JIT)
+@jit(**_JIT)
 def _work_buffers(n_edges, n_tets):
     """Per-cell scratch of ``_cell_triangles``: positions, known, triangles, vertex ids."""
     return (np.empty((n_edges, 3)), np.zeros(n_edges, dtype=np.bool_),
             np.empty((2 * n_tets, 3), dtype=np.int64), np.empty(n_edges, dtype=np.int64))
 
 
-@njit(**_JIT)
+@jit(**_JIT)
 def emit_layers(vol, level, aux, lo, hi, start, stop, slot_points, slot_zero, slot_valid,
                 tet_points, ring_edges, edge_points, edge_owner, edge_slot, used, kind,
                 corner_slots, cells, cases, first_cell, first_vertex, first_face, max_active,
@@ -529,12 +562,17 @@ def emit_layers(vol, level, aux, lo, hi, start, stop, slot_points, slot_zero, sl
     Layer i's active cells and their corner cases are ``cells[first_cell[i - lo0]:
     first_cell[i - lo0 + 1]]`` and the same slice of ``cases``; a non-empty
     ``corner_slots`` table (schemes that read only the corners) gives each case's cut
-    owned slots."""
+    owned slots.
+
+    Returns (0, 0), or (problem, layer) where what count promised and emit found
+    disagree (a bug: see ``EMIT_PROBLEMS``); nothing is written out of place either way.
+    """
     m1 = hi[1] - lo[1] + 1
     m2 = hi[2] - lo[2] + 1
     n_slots = slot_points.shape[0]
     rows = max(max_active, 1)
-    cell_maps = np.empty((2, m1, m2), dtype=np.int32)
+    cell_maps = np.full((2, m1, m2), -1, dtype=np.int32)  # -1: not an active cell
+    cell_cut = np.empty((2, rows), dtype=np.int64)
     cell_ids = np.empty((2, rows, n_slots), dtype=np.int32)
     cell_vals = np.empty((2, rows, 27))
     point = np.empty(3)
@@ -543,28 +581,37 @@ def emit_layers(vol, level, aux, lo, hi, start, stop, slot_points, slot_zero, sl
         b = i & 1
         layer = i - lo[0]
         here = slice(first_cell[layer], first_cell[layer + 1])
-        _vertex_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid, used,
-                      corner_slots, cells[here], cases[here], cell_maps[b], cell_ids[b],
-                      cell_vals[b], first_vertex[layer], i < stop or i == hi[0], vertices,
-                      edge_ids, affine, point)
+        made = _vertex_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid,
+                             used, corner_slots, cells[here], cases[here], cell_maps[b],
+                             cell_cut[b], cell_ids[b], cell_vals[b], first_vertex[layer],
+                             first_vertex[layer + 1], i < stop or i == hi[0], vertices,
+                             edge_ids, affine, point)
+        if made != first_vertex[layer + 1] - first_vertex[layer]:
+            return VERTEX_COUNT, i
         if i == start:
             continue
         a = 1 - b  # cell layer i - 1 emits, with owner layers i - 1 and i numbered
-        _cell_layer(lo, hi, i - 1, level, used, tet_points, ring_edges, kind, edge_points,
-                    edge_owner, edge_slot, cells[first_cell[layer - 1]:first_cell[layer]],
-                    cell_vals[a], cell_maps[a], cell_maps[b], cell_ids[a], cell_ids[b],
-                    first_vertex[layer - 1], first_vertex[layer], first_face[layer - 1], faces,
-                    metric, flip, work)
+        below = cells[first_cell[layer - 1]:first_cell[layer]]
+        made = _cell_layer(lo, hi, i - 1, level, used, tet_points, ring_edges, kind,
+                           edge_points, edge_owner, edge_slot, below, cell_vals[a],
+                           cell_maps[a], cell_maps[b], cell_cut[a], cell_cut[b], cell_ids[a],
+                           cell_ids[b], first_vertex[layer - 1], first_vertex[layer],
+                           first_face[layer - 1], first_face[layer], faces, metric, flip, work)
+        if made != first_face[layer] - first_face[layer - 1]:
+            return (MISSING_VERTEX if made < 0 else FACE_COUNT), i - 1
+        for cell in below:  # layer i + 1 reuses the map: only its own cells are listed
+            cell_maps[a, cell // m2, cell % m2] = -1
+    return 0, 0
 
 
-@njit(inline="always")
+@jit(inline="always")
 def _world(affine, p, out):
     """World position of doubled-lattice point ``p``, relative to the affine's origin."""
     for r in range(3):
         out[r] = (affine[r, 0] * p[0] + affine[r, 1] * p[1] + affine[r, 2] * p[2]) * 0.5
 
 
-@njit(inline="always")
+@jit(inline="always")
 def _accumulate(a, b, c, sums):
     """Add triangle (a, b, c)'s 6 x signed volume (about the origin) and 2 x area."""
     n0 = (b[1] - a[1]) * (c[2] - a[2]) - (b[2] - a[2]) * (c[1] - a[1])
@@ -575,7 +622,7 @@ def _accumulate(a, b, c, sums):
     sums[2] += 1.0
 
 
-@njit(**_JIT)
+@jit(**_JIT)
 def measure_layers(vol, level, aux, lo, hi, first, last, tet_points, ring_edges, edge_points,
                    used, kind, affine, metric, out):
     """Volume and area of the surface of cell layers ``first..last-1`` without building it.

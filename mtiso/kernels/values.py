@@ -9,13 +9,13 @@ averages, even in floating point (``(m + m) * 0.5 == m``, and rounding is
 monotone). The kernels rely on that to skip cells whose corners agree.
 """
 
-from numba import njit
+from mtiso.kernels import jit
 
 LINEAR = 0
 CUBIC = 1
 
 
-@njit(inline="always")
+@jit(inline="always")
 def tap_start(g, n, aux):
     """(first lattice index, number of taps) for doubled coordinate ``g`` on an axis of ``n``."""
     base = g >> 1
@@ -26,7 +26,7 @@ def tap_start(g, n, aux):
     return base, 2
 
 
-@njit(inline="always")
+@jit(inline="always")
 def _combine(count, x0, x1, x2, x3):
     if count == 2:
         return (x0 + x1) * 0.5
@@ -34,7 +34,7 @@ def _combine(count, x0, x1, x2, x3):
     return (9.0 * (x1 + x2) - (x0 + x3)) * 0.0625
 
 
-@njit(inline="always")
+@jit(inline="always")
 def _along2(vol, i, j, s, count):
     if count == 1:
         return float(vol[i, j, s])
@@ -44,7 +44,7 @@ def _along2(vol, i, j, s, count):
                     float(vol[i, j, s + 2]), float(vol[i, j, s + 3]))
 
 
-@njit(inline="always")
+@jit(inline="always")
 def _along1(vol, i, s1, c1, s2, c2):
     x0 = _along2(vol, i, s1, s2, c2)
     if c1 == 1:
@@ -55,7 +55,7 @@ def _along1(vol, i, s1, c1, s2, c2):
     return _combine(4, x0, x1, _along2(vol, i, s1 + 2, s2, c2), _along2(vol, i, s1 + 3, s2, c2))
 
 
-@njit
+@jit()
 def point_value(vol, g0, g1, g2, aux):
     """Value at doubled-lattice point ``(g0, g1, g2)`` under rule ``aux`` (LINEAR/CUBIC)."""
     s0, c0 = tap_start(g0, vol.shape[0], aux)

@@ -1,0 +1,109 @@
+"""Properties of the kernels on small random volumes, in a bounds-checked build.
+
+Every scheme x aux x kernel dtype, C or F order, 1 to 4 cells an axis, values with ties,
+NaN and infinities, open or closed: no index past an array (numba's bounds checks, under
+MTISO_BOUNDSCHECK=1, raise IndexError), faces index the vertices, ``measure`` agrees with
+the mesh, and closed surfaces are closed. ``test_kernels_under_bounds_checks`` runs the
+property in a subprocess with that build; ``benchmarks/fuzz_kernels.py`` runs it longer.
+"""
+
+import os
+import subprocess
+import sys
+import warnings
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, example, given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
+
+import mtiso
+from mtiso.extract import KERNEL_DTYPES
+from mtiso.kernels import BOUNDSCHECK
+from naive import mesh_edges_ok
+
+SCHEMES = list(mtiso.SCHEMES)
+EXAMPLES = 300
+
+
+def _elements(dtype):
+    """Small values (so that levels tie with them), the dtype's extremes, NaN and infinities."""
+    if dtype.kind == "f":
+        big = float(np.finfo(dtype).max)
+        return st.one_of(st.integers(-2, 2).map(float),
+                         st.floats(-3, 3, width=8 * dtype.itemsize),
+                         st.sampled_from([np.nan, np.inf, -np.inf, big, -big]))
+    info = np.iinfo(dtype)
+    return st.one_of(st.integers(max(info.min, -2), 2), st.sampled_from([info.min, info.max]))
+
+
+@st.composite
+def cases(draw):
+    """(volume, level, scheme, aux, close)."""
+    dtype = np.dtype(draw(st.sampled_from(KERNEL_DTYPES)))
+    shape = draw(st.tuples(*[st.integers(2, 5)] * 3))
+    volume = draw(arrays(dtype, shape, elements=_elements(dtype)))
+    if draw(st.booleans()):
+        volume = np.asfortranarray(volume)
+    values = volume[np.isfinite(volume)].astype(np.float64)
+    ties = [st.sampled_from(sorted(set(values.tolist())))] if values.size else []
+    level = draw(st.one_of(*ties, st.floats(-3, 3)))
+    return (volume, level, draw(st.sampled_from(SCHEMES)),
+            draw(st.sampled_from(["linear", "cubic"])), draw(st.booleans()))
+
+
+def check_extraction(volume, level, scheme, aux, close):
+    """Assert the kernels' properties on one case."""
+    options = dict(scheme=scheme, aux=aux, close=close)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # empty surfaces
+        surface = mtiso.extract(volume, level, **options)
+    measures = mtiso.measure(volume, level, **options)
+    vertices, faces = surface.vertices, surface.faces
+    assert np.isfinite(vertices).all()
+    assert measures.faces == len(faces)
+    if len(faces) == 0:
+        assert len(vertices) == 0
+        return
+    assert faces.min() >= 0 and faces.max() < len(vertices), "a face indexes no vertex"
+    assert np.unique(faces).size == len(vertices), "a vertex is on no face"
+    assert ((faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2])
+            & (faces[:, 2] != faces[:, 0])).all(), "a face repeats a vertex"
+    assert measures.area == pytest.approx(surface.area, rel=1e-9, abs=1e-12)
+    if close:  # the signed volume of an open surface depends on the origin
+        assert mesh_edges_ok(faces) == (True, True), "not closed or not consistently wound"
+        assert measures.volume == pytest.approx(surface.volume, rel=1e-9, abs=1e-12)
+
+
+ISSUE_11 = (np.array([[[-0.67739886, np.nan], [-1.0, 0.48005384]],
+                      [[0.47001874, -1.0958383], [1.6194421, 0.53025603]]], np.float32),
+            0.551470671053063, "48", "cubic", True)
+
+
+@pytest.mark.skipif(not BOUNDSCHECK, reason="runs in the bounds-checked build "
+                                            "(test_kernels_under_bounds_checks)")
+@settings(max_examples=EXAMPLES, deadline=None, database=None,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(cases())
+@example(ISSUE_11)
+def test_kernel_properties(case):
+    check_extraction(*case)
+
+
+@pytest.mark.skipif(not BOUNDSCHECK, reason="runs in the bounds-checked build "
+                                            "(test_kernels_under_bounds_checks)")
+def test_the_build_checks_bounds():
+    from mtiso.kernels import march
+
+    with pytest.raises(IndexError):  # layer 2 of a 2-layer volume
+        march._curvature(np.zeros((2, 2, 2)), 2, 0, 1, 0, 1, 0.0, np.empty((2, 2)))
+
+
+@pytest.mark.skipif(BOUNDSCHECK, reason="this build is already bounds-checked")
+def test_kernels_under_bounds_checks():
+    env = dict(os.environ, MTISO_BOUNDSCHECK="1")
+    run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+                          __file__],
+                         env=env, capture_output=True, text=True, cwd=os.path.dirname(__file__))
+    assert run.returncode == 0, run.stdout[-4000:] + run.stderr[-2000:]
