@@ -9,11 +9,11 @@ from typing import NamedTuple
 
 import numpy as np
 
+from mtiso.kernels import KERNEL_DTYPES
 from mtiso.schemes import AUX, canonical_scheme, scheme_tables
 from mtiso.schemes.tables import marching_table
 from mtiso.surface import Surface
 
-KERNEL_DTYPES = (np.uint8, np.int16, np.uint16, np.int32, np.float32, np.float64)
 # other numeric dtypes are converted (a copy) to the nearest kernel dtype that holds them
 _WIDEN = {np.dtype(np.bool_): np.uint8, np.dtype(np.int8): np.int16, np.dtype(np.float16): np.float32}
 _KIND = marching_table()[0]  # triangles per inside-mask of a tet: 0, 1 or 2
@@ -96,6 +96,7 @@ def measure(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
         An empty surface measures ``(0.0, 0.0, 0)``, without a warning.
     """
     from mtiso.kernels import march
+    from mtiso.kernels.lattice import lattice
 
     volume, level, name, affine = _prepare(volume, level, scheme, aux, spacing, affine, close)
     t = scheme_tables(name)
@@ -103,8 +104,9 @@ def measure(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
     hi = np.array(volume.shape, dtype=np.int64) - 1
     sums = np.zeros((hi[0], 3))
     linear = np.ascontiguousarray(affine[:3, :3])
+    vol = lattice(volume)
     _run(_chunks(0, int(hi[0]), volume), lambda a, b: march.measure_layers(
-        volume, level, _kernel_aux(t, aux), lo, hi, a, b, t.tet_points, t.ring_edges,
+        vol, level, _kernel_aux(t, aux), lo, hi, a, b, t.tet_points, t.ring_edges,
         t.edge_points, t.used_points, _KIND, linear, np.ascontiguousarray(linear.T @ linear),
         sums))
     six_volume, twice_area, faces = sums.sum(axis=0)
@@ -124,6 +126,7 @@ def _extract_block(volume, level, scheme, aux, lo, hi, affine, *, with_edge_ids=
     ids are not made (an empty array), saving 8 bytes a vertex.
     """
     from mtiso.kernels import march
+    from mtiso.kernels.lattice import lattice
 
     t = scheme_tables(scheme)
     code = _kernel_aux(t, aux)
@@ -133,8 +136,9 @@ def _extract_block(volume, level, scheme, aux, lo, hi, affine, *, with_edge_ids=
 
     counts = np.zeros((hi[0] - lo[0] + 1, 4), dtype=np.int64)
     owner_chunks = chunks[:-1] + [(chunks[-1][0], chunks[-1][1] + 1)]  # layer hi0 owns edges too
+    vol = lattice(volume)
     found = _run(owner_chunks, lambda a, b: march.count_layers(
-        volume, level, code, lo, hi, a, b, t.slot_points, t.slot_zero_axes, t.slot_valid,
+        vol, level, code, lo, hi, a, b, t.slot_points, t.slot_zero_axes, t.slot_valid,
         t.tet_points, t.used_points, _KIND, t.corner_counts, counts))
     cells = np.concatenate([chunk_cells for chunk_cells, _ in found])
     cases = np.concatenate([chunk_cases for _, chunk_cases in found])
@@ -152,7 +156,7 @@ def _extract_block(volume, level, scheme, aux, lo, hi, affine, *, with_edge_ids=
         flip = int(np.linalg.det(a3) < 0)
         max_active = int(counts[:, 2].max())
         problems = _run(chunks, lambda a, b: march.emit_layers(
-            volume, level, code, lo, hi, a, b, t.slot_points, t.slot_zero_axes, t.slot_valid,
+            vol, level, code, lo, hi, a, b, t.slot_points, t.slot_zero_axes, t.slot_valid,
             t.tet_points, t.ring_edges, t.edge_points, t.edge_owner, t.edge_slot,
             t.used_points, _KIND, t.corner_slots, cells, cases, first_cell, first_vertex,
             first_face, max_active, vertices, edge_ids, faces, affine3, metric, flip))
@@ -165,8 +169,9 @@ def _extract_block(volume, level, scheme, aux, lo, hi, affine, *, with_edge_ids=
 
 
 def _kernel_aux(tables, aux):
-    """The kernels' aux code; schemes that read only the corners have no aux points to make."""
-    return _AUX_CODE["linear" if tables.used_points.size == 8 else aux]
+    """The kernels' aux code; None for schemes that read only the corners (no aux points
+    to make: the kernels then look cells up by corner case, and compile quicker)."""
+    return None if tables.used_points.size == 8 else _AUX_CODE[aux]
 
 
 def _chunks(first, last, volume):

@@ -297,6 +297,7 @@ def test_corner_case_counts_equal_the_per_cell_counts(scheme):
     """Schemes that read only corners count from a table; it must agree with the walk."""
     from mtiso.extract import _KIND
     from mtiso.kernels import march
+    from mtiso.kernels.lattice import lattice
     from mtiso.schemes import scheme_tables
 
     t = scheme_tables(scheme)
@@ -304,11 +305,12 @@ def test_corner_case_counts_equal_the_per_cell_counts(scheme):
     for lo, hi in (((0, 0, 0), (8, 7, 6)), ((2, 1, 3), (6, 5, 6))):  # whole, and a block
         lo, hi = np.array(lo, np.int64), np.array(hi, np.int64)
         results = []
-        for table in (t.corner_counts, np.zeros((0, 8, 256, 2), np.int64)):
+        for aux in (None, 0):  # by corner case, and by the per-cell walk of linear aux
             counts = np.zeros((hi[0] - lo[0] + 1, 4), np.int64)
-            cells = march.count_layers(volume, 2.0, 0, lo, hi, int(lo[0]), int(hi[0]) + 1,
-                                       t.slot_points, t.slot_zero_axes, t.slot_valid,
-                                       t.tet_points, t.used_points, _KIND, table, counts)
+            cells = march.count_layers(lattice(volume), 2.0, aux, lo, hi, int(lo[0]),
+                                       int(hi[0]) + 1, t.slot_points, t.slot_zero_axes,
+                                       t.slot_valid, t.tet_points, t.used_points, _KIND,
+                                       t.corner_counts, counts)
             results.append((counts, cells))
         assert results[0][0][:, 1].sum() > 0
         np.testing.assert_array_equal(results[0][0], results[1][0])

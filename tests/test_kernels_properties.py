@@ -95,9 +95,10 @@ def test_kernel_properties(case):
                                             "(test_kernels_under_bounds_checks)")
 def test_the_build_checks_bounds():
     from mtiso.kernels import march
+    from mtiso.kernels.lattice import lattice
 
     with pytest.raises(IndexError):  # layer 2 of a 2-layer volume
-        march._curvature(np.zeros((2, 2, 2)), 2, 0, 1, 0, 1, 0.0, np.empty((2, 2)))
+        march._curvature(lattice(np.zeros((2, 2, 2))), 2, 0, 1, 0, 1, 0.0, np.empty((2, 2)))
 
 
 @pytest.mark.skipif(BOUNDSCHECK, reason="this build is already bounds-checked")

@@ -436,6 +436,9 @@ def _stop(err, caught):
     sys.exit(exitcodes.SIGNALLED + signum)
 
 
+_COMPILED = {"kernels": "the marching kernels", "analysis": "the report's functions"}
+
+
 class Progress:
     """Stage lines on stderr (``[1/3] load brain.nii``) and the time of each stage.
 
@@ -451,6 +454,15 @@ class Progress:
         self.live = not quiet and (verbose or sys.stderr.isatty())
         self.done = 0
         self.timing: dict = {}
+        if not quiet and sys.stderr.isatty():
+            from mtiso.kernels import on_first_compile
+
+            on_first_compile(self._compiling)
+
+    def _compiling(self, module):
+        what = _COMPILED.get(module.split(".")[1], "mtiso's numba functions")
+        click.echo(f"      compiling {what} (once: later runs load them from numba's cache)",
+                   err=True)
 
     def note(self, message: str):
         """A message shown unless quiet (the summary)."""

@@ -12,13 +12,17 @@ or under this package's ``__pycache__``) and never mixes with the release build.
 import os
 import tempfile
 
-import numba
+import numpy as np
 
+# the dtypes the kernels read in place (mtiso.kernels.lattice); others are converted
+KERNEL_DTYPES = (np.uint8, np.int16, np.uint16, np.int32, np.float32, np.float64)
 BOUNDSCHECK = os.environ.get("MTISO_BOUNDSCHECK", "") == "1"
 
 
 def _boundscheck_cache_dir():
     """The bounds-checked build's cache folder, or None (no cache) if it cannot be written."""
+    import numba
+
     base = numba.config.CACHE_DIR or os.path.join(os.path.dirname(__file__), "__pycache__")
     path = os.path.join(base, "boundscheck")
     try:
@@ -31,6 +35,8 @@ def _boundscheck_cache_dir():
 
 def jit(**options):
     """``numba.njit(**options)``, bounds-checked and cached apart under MTISO_BOUNDSCHECK=1."""
+    import numba  # here, so that importing mtiso does not import numba
+
     if not BOUNDSCHECK:
         return numba.njit(**options)
 
@@ -44,3 +50,28 @@ def jit(**options):
             numba.config.CACHE_DIR = saved
 
     return decorate
+
+
+def on_first_compile(callback):
+    """Call ``callback(module)`` once, when numba next starts compiling a function of mtiso
+    (``module`` is its module's name, e.g. ``"mtiso.kernels.march"``).
+
+    numba compiles a kernel on its first call and caches it on disk; loading it from
+    the cache is not a compile. So the callback runs on a first run (or the first after
+    an upgrade), before the seconds that compiling takes: for a "compiling ..." line.
+    """
+    from numba.core import event
+
+    class FirstCompile(event.Listener):
+        def on_start(self, ev):
+            module = ev.data["dispatcher"].py_func.__module__
+            if module.startswith("mtiso.") and self in listeners:
+                listeners.remove(self)
+                event.unregister("numba:compile", self)
+                callback(module)
+
+        def on_end(self, ev):
+            pass
+
+    listeners = [FirstCompile()]
+    event.register("numba:compile", listeners[0])

@@ -12,13 +12,16 @@ Two passes over layers of cells along axis 0 (as in VTK's flying edges):
 ``measure_layers`` walks the same triangles and only sums their volume and area.
 One per-cell walker (``_cell_triangles``) serves both, so they cannot disagree.
 All release the GIL, so the caller runs chunks on threads. They assume validated
-input: a 3D array of a numeric dtype, any layout, and a cell range
+input: the ``Lattice`` of a volume (``mtiso.kernels.lattice``: one build serves every
+dtype and order), and a cell range
 ``lo <= cell < hi`` inside it (owner cells run to ``hi`` inclusive; those at ``hi``
 only own edges on the range's upper faces).
 """
 
 import numpy as np
 from mtiso.kernels import jit
+from mtiso.kernels.lattice import (F32, F64, I16, U8, U16, at, corners, flag_columns,
+                                   flag_layer, gather)
 
 from mtiso.kernels.values import CUBIC, point_value
 
@@ -56,8 +59,9 @@ def layer_activity(vol, level, aux, i, lo, hi, active, inside, flags, flags_base
     all on one side: linear aux values are means of means of corners and never leave
     their range, even rounded. With cubic aux a cell whose corners agree is still
     active when its taps could overshoot (see ``_cubic_activity``); such a cell's case
-    is 1, a marker, so callers that read cases must not ask for cubic aux (schemes
-    that read only the corners do not need it). ``active`` is an (m1, m2 rounded up to
+    is 1, a marker, so callers that read cases must not ask for cubic aux. Schemes
+    that read only the corners pass ``aux`` None: numba then compiles none of the code
+    for auxiliary points (a build several times quicker to compile). ``active`` is an (m1, m2 rounded up to
     a multiple of 8) uint8 work array, zero in the padding, and ``inside`` an (n1, n2)
     one; ``scratch`` (7, n1, n2) float64 and ``ring_layers`` (4,) int64 (initially -1)
     carry cubic curvature from layer to layer. For a volume stored along axis 0 first
@@ -80,13 +84,7 @@ def layer_activity(vol, level, aux, i, lo, hi, active, inside, flags, flags_base
                 row[k] = layer_flags[k, i - base] | layer_flags[k, top - base] << 1
                 n_inside += row[k] & 1
     else:
-        for j in range(lo1, hi1 + 1):
-            below = vol[i, j, lo2:hi2 + 1]
-            above = vol[top, j, lo2:hi2 + 1]
-            row = inside[j, lo2:hi2 + 1]
-            for k in range(width):
-                row[k] = (below[k] >= level) | (above[k] >= level) << 1
-                n_inside += row[k] & 1
+        n_inside = flag_layer(vol, i, top, lo, hi, level, inside)
     m2 = hi2 - lo2
     for j in range(lo1, hi1 + 1):  # zero-based loops over slices vectorize
         a = inside[j, lo2:hi2 + 1]
@@ -95,8 +93,9 @@ def layer_activity(vol, level, aux, i, lo, hi, active, inside, flags, flags_base
         for k in range(m2):
             row[k] = a[k] | b[k] << 2 | a[k + 1] << 4 | b[k + 1] << 6
         row[m2] = a[m2] | b[m2] << 2 | a[m2] << 4 | b[m2] << 6  # the virtual column
-    if aux == CUBIC:
-        _cubic_activity(vol, level, i, lo, hi, active, scratch, ring_layers)
+    if aux is not None:  # a test on the argument itself: numba drops the branch for None
+        if aux == CUBIC:
+            _cubic_activity(vol, level, i, lo, hi, active, scratch, ring_layers)
     # list the mixed cases, skipping 8 agreeing cells (zero padding included) at a time
     words = active.view(np.uint64)
     n = 0
@@ -120,13 +119,7 @@ def _fill_flags(vol, level, first, lo, hi, flags):
     ``first`` on that ``flags`` holds (and the range reaches). Reads a Fortran-ordered
     volume along its contiguous axis: one layer at a time would read a cache line per
     voxel, and a layer of lines does not stay in cache for the next one."""
-    last = min(first + flags.shape[2], hi[0] + 1)
-    for k in range(lo[2], hi[2] + 1):
-        for j in range(lo[1], hi[1] + 1):
-            column = vol[first:last, j, k]
-            out = flags[j, k]
-            for x in range(last - first):
-                out[x] = column[x] >= level
+    flag_columns(vol, first, min(first + flags.shape[2], hi[0] + 1), lo, hi, level, flags)
 
 
 @jit(**_JIT)
@@ -158,23 +151,43 @@ def _distance(v, level):
     return d if d == d else 0.0
 
 
-@jit(**_JIT)
+@jit(inline="always")
 def _curvature(vol, x, ja, jb, ka, kb, level, out):
     """Per lattice point of layer x: the largest |second difference| along any axis, plus a
     rounding allowance; infinite where a difference or the value is not a number (NaN,
     or infinities of both signs). Border points, where no cubic tap reaches past, count 0
     along that axis."""
-    n0, n1, n2 = vol.shape
+    code = vol.code
+    if code == F64:
+        _curvature_of(vol.f64, vol.strides, vol.shape, x, ja, jb, ka, kb, level, out)
+    elif code == F32:
+        _curvature_of(vol.f32, vol.strides, vol.shape, x, ja, jb, ka, kb, level, out)
+    elif code == I16:
+        _curvature_of(vol.i16, vol.strides, vol.shape, x, ja, jb, ka, kb, level, out)
+    elif code == U16:
+        _curvature_of(vol.u16, vol.strides, vol.shape, x, ja, jb, ka, kb, level, out)
+    elif code == U8:
+        _curvature_of(vol.u8, vol.strides, vol.shape, x, ja, jb, ka, kb, level, out)
+    else:
+        _curvature_of(vol.i32, vol.strides, vol.shape, x, ja, jb, ka, kb, level, out)
+
+
+@jit(**_JIT)
+def _curvature_of(values, strides, shape, x, ja, jb, ka, kb, level, out):
+    """``_curvature`` on the flat values of one dtype."""
+    n0, n1, n2 = shape
+    s0, s1, s2 = strides
     for j in range(ja, jb + 1):
         for k in range(ka, kb + 1):
-            v = float(vol[x, j, k])
+            p = x * s0 + j * s1 + k * s2
+            v = float(values[p])
             q = 0.0
             if 0 < x < n0 - 1:
-                q = _larger(q, abs(float(vol[x - 1, j, k]) - 2.0 * v + float(vol[x + 1, j, k])))
+                q = _larger(q, abs(float(values[p - s0]) - 2.0 * v + float(values[p + s0])))
             if 0 < j < n1 - 1:
-                q = _larger(q, abs(float(vol[x, j - 1, k]) - 2.0 * v + float(vol[x, j + 1, k])))
+                q = _larger(q, abs(float(values[p - s1]) - 2.0 * v + float(values[p + s1])))
             if 0 < k < n2 - 1:
-                q = _larger(q, abs(float(vol[x, j, k - 1]) - 2.0 * v + float(vol[x, j, k + 1])))
+                q = _larger(q, abs(float(values[p - s2]) - 2.0 * v + float(values[p + s2])))
             q += 1e-12 * (abs(v) + abs(level))
             out[j, k] = q if q == q else np.inf
 
@@ -217,8 +230,8 @@ def _cubic_activity(vol, level, i, lo, hi, active, scratch, ring_layers):
     top = i + 1 if i < hi[0] else i
     for j in range(lo[1], hi[1] + 1):
         for k in range(lo[2], hi[2] + 1):
-            scratch[6, j, k] = min(_distance(float(vol[i, j, k]), level),
-                                   _distance(float(vol[top, j, k]), level))
+            scratch[6, j, k] = min(_distance(at(vol, i, j, k), level),
+                                   _distance(at(vol, top, j, k), level))
     for j in range(lo[1], hi[1] + 1):
         ya, yb = _window(j, n1, j < hi[1])
         jn = j + 1 if j < hi[1] else j
@@ -237,37 +250,37 @@ def _cubic_activity(vol, level, i, lo, hi, active, scratch, ring_layers):
 
 
 @jit(**_JIT)
-def _fill_values(vol, i, j, k, e0, e1, e2, aux, used, vals):
-    """Values of the used points of owner cell (i, j, k); ``e*`` = 0 on a virtual axis."""
-    if e0 and e1 and e2:
-        if used.size == 8:  # corners only
-            _fill_corners(vol, i, j, k, vals)
-            return
-        if aux != CUBIC:
-            _fill_corners(vol, i, j, k, vals)
-            _fill_linear(vals)
-            return
+def _fill_values(vol, i, j, k, e0, e1, e2, aux, used, vals, block):
+    """Values of the used points of owner cell (i, j, k); ``e*`` = 0 on a virtual axis.
+    ``block`` is (4, 4, 4) float64 work space (the taps of the cell's points)."""
+    if aux is None:  # schemes that read only the corners
+        corners(vol, i, j, k, e0, e1, e2, vals)
+    elif e0 and e1 and e2 and aux != CUBIC:
+        corners(vol, i, j, k, 1, 1, 1, vals)
+        _fill_linear(vals)
+    else:
+        gather(vol, i - 1, j - 1, k - 1, block)
+        _fill_from_taps(block, vol.shape, i, j, k, e0, e1, e2, aux, used, vals)
+
+
+@jit(**_JIT)
+def _fill_from_taps(block, shape, i, j, k, e0, e1, e2, aux, used, vals):
+    """``_fill_values`` from the cell's taps: ``block`` holds the lattice points from
+    (i - 1, j - 1, k - 1) on."""
+    origin = (i - 1, j - 1, k - 1)
     for u in used:
         p0, p1, p2 = _COORDS[u, 0], _COORDS[u, 1], _COORDS[u, 2]
         if p0 > 2 * e0 or p1 > 2 * e1 or p2 > 2 * e2:
             continue
         if (p0 | p1 | p2) & 1:
-            vals[u] = point_value(vol, 2 * i + p0, 2 * j + p1, 2 * k + p2, aux)
+            vals[u] = point_value(block, origin, shape, 2 * i + p0, 2 * j + p1, 2 * k + p2, aux)
         else:
-            vals[u] = vol[i + (p0 >> 1), j + (p1 >> 1), k + (p2 >> 1)]
+            vals[u] = block[1 + (p0 >> 1), 1 + (p1 >> 1), 1 + (p2 >> 1)]
 
 
 @jit(inline="always")
 def _mean(vals, u, step):
     vals[u] = (vals[u - step] + vals[u + step]) * 0.5
-
-
-@jit(inline="always")
-def _fill_corners(vol, i, j, k, vals):
-    for x in range(2):
-        for y in range(2):
-            for z in range(2):
-                vals[18 * x + 6 * y + 2 * z] = vol[i + x, j + y, k + z]
 
 
 @jit(**_JIT)
@@ -331,31 +344,35 @@ def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, s
     """Count owner layers ``first <= i < last``: ``out[i - lo0]`` = (cut owned edges,
     triangles, active cells, inside points of lattice layer i). Returns the active cells
     of all those layers, in order (``(j - lo1) * m2 + (k - lo2)``, ``m2 = hi2 - lo2 +
-    1``), and their corner cases, so ``emit_layers`` need not look for them again. A
-    non-empty ``corner_counts`` table (schemes that read only the corners) replaces the
-    per-cell work by a lookup of the cell's corner case."""
+    1``), and their corner cases, so ``emit_layers`` need not look for them again. For
+    schemes that read only the corners ``aux`` is None, and a lookup of the cell's corner
+    case in ``corner_counts`` replaces the per-cell work."""
     active, inside, flags, flags_base, scratch, ring_layers, layer_cells, layer_cases = \
         _activity_buffers(vol, lo, hi)
     found = np.empty(max(16, 4 * active.shape[0]), dtype=np.int32)
     found_cases = np.empty(found.size, dtype=np.uint8)
     n_found = 0
     vals = np.empty(27)
+    taps = np.empty((4, 4, 4))  # _fill_values' work space
     m2 = hi[2] - lo[2] + 1
-    by_case = corner_counts.shape[0] > 0
     for i in range(first, last):
         n_active, n_inside = layer_activity(vol, level, aux, i, lo, hi, active, inside, flags,
                                             flags_base, scratch, ring_layers, layer_cells,
                                             layer_cases)
+        # element loops: an array-to-slice assignment compiles numba's shape-mismatch
+        # message (string formatting), seconds of compilation for nothing
         if n_found + n_active > found.size:
             size = max(2 * found.size, n_found + n_active)
             grown = np.empty(size, dtype=np.int32)
-            grown[:n_found] = found[:n_found]
-            found = grown
             grown_cases = np.empty(size, dtype=np.uint8)
-            grown_cases[:n_found] = found_cases[:n_found]
+            for r in range(n_found):
+                grown[r] = found[r]
+                grown_cases[r] = found_cases[r]
+            found = grown
             found_cases = grown_cases
-        found[n_found:n_found + n_active] = layer_cells[:n_active]
-        found_cases[n_found:n_found + n_active] = layer_cases[:n_active]
+        for r in range(n_active):
+            found[n_found + r] = layer_cells[r]
+            found_cases[n_found + r] = layer_cases[r]
         n_found += n_active
         n_vert = 0
         n_face = 0
@@ -368,19 +385,19 @@ def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, s
             e2 = 1 if k < hi[2] else 0
             parity = (i + j + k) & 1
             virtual = (1 - e0) << 2 | (1 - e1) << 1 | (1 - e2)
-            if by_case:
+            if aux is None:
                 counts = corner_counts[parity, virtual, layer_cases[row]]
                 n_vert += counts[0]
                 n_face += counts[1]
-                continue
-            _fill_values(vol, i, j, k, e0, e1, e2, aux, used, vals)
-            bits = _inside_bits(vals, used, level)
-            for s in range(slot_points.shape[0]):
-                if slot_valid[parity, s] and (virtual & ~slot_zero[s]) == 0:
-                    n_vert += ((bits >> slot_points[s, 0]) ^ (bits >> slot_points[s, 1])) & 1
-            if virtual == 0:
-                for t in range(tet_points.shape[1]):
-                    n_face += tri_count[_tet_mask(bits, tet_points[parity, t])]
+            else:
+                _fill_values(vol, i, j, k, e0, e1, e2, aux, used, vals, taps)
+                bits = _inside_bits(vals, used, level)
+                for s in range(slot_points.shape[0]):
+                    if slot_valid[parity, s] and (virtual & ~slot_zero[s]) == 0:
+                        n_vert += ((bits >> slot_points[s, 0]) ^ (bits >> slot_points[s, 1])) & 1
+                if virtual == 0:
+                    for t in range(tet_points.shape[1]):
+                        n_face += tri_count[_tet_mask(bits, tet_points[parity, t])]
         out[i - lo[0], 0] = n_vert
         out[i - lo[0], 1] = n_face
         out[i - lo[0], 2] = n_active
@@ -391,11 +408,11 @@ def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, s
 @jit(**_JIT)
 def _vertex_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid, used,
                   corner_slots, cells, cases, cell_map, cell_cut, cell_ids, cell_vals, first_id,
-                  end_id, write, vertices, edge_ids, affine, point):
+                  end_id, write, vertices, edge_ids, affine, point, taps):
     """Number the cut edges owned by the active cells ``cells`` of layer i; write their
     vertices (ids ``first_id`` up to ``end_id``, never past) if ``write``. Returns how
-    many there are. A non-empty ``corner_slots`` gives the cut owned slots of each
-    corner case (schemes that read only the corners).
+    many there are. For schemes that read only the corners (``aux`` None)
+    ``corner_slots`` gives the cut owned slots of each corner case.
 
     Sets ``cell_map[j - lo1, k - lo2]`` of each active cell to its row in ``cell_cut``
     (its cut owned slots, a bit each), ``cell_ids`` (ids of those slots relative to
@@ -415,10 +432,10 @@ def _vertex_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid
         e2 = 1 if k < hi[2] else 0
         cell_map[jl, kl] = row
         vals = cell_vals[row]
-        _fill_values(vol, i, j, k, e0, e1, e2, aux, used, vals)
+        _fill_values(vol, i, j, k, e0, e1, e2, aux, used, vals, taps)
         parity = (i + j + k) & 1
         virtual = (1 - e0) << 2 | (1 - e1) << 1 | (1 - e2)
-        if corner_slots.shape[0]:
+        if aux is None:
             cut = corner_slots[parity, virtual, cases[row]]
         else:
             bits = _inside_bits(vals, used, level)
@@ -560,9 +577,8 @@ def emit_layers(vol, level, aux, lo, hi, start, stop, slot_points, slot_zero, sl
     """Write the vertices owned by layers ``start..stop-1`` (and ``hi0`` if ``stop == hi0``)
     and the faces of cell layers ``start..stop-1``, at the places ``count_layers`` gave.
     Layer i's active cells and their corner cases are ``cells[first_cell[i - lo0]:
-    first_cell[i - lo0 + 1]]`` and the same slice of ``cases``; a non-empty
-    ``corner_slots`` table (schemes that read only the corners) gives each case's cut
-    owned slots.
+    first_cell[i - lo0 + 1]]`` and the same slice of ``cases``; for schemes that read
+    only the corners (``aux`` None) ``corner_slots`` gives each case's cut owned slots.
 
     Returns (0, 0), or (problem, layer) where what count promised and emit found
     disagree (a bug: see ``EMIT_PROBLEMS``); nothing is written out of place either way.
@@ -576,6 +592,7 @@ def emit_layers(vol, level, aux, lo, hi, start, stop, slot_points, slot_zero, sl
     cell_ids = np.empty((2, rows, n_slots), dtype=np.int32)
     cell_vals = np.empty((2, rows, 27))
     point = np.empty(3)
+    taps = np.empty((4, 4, 4))  # _fill_values' work space
     work = _work_buffers(edge_points.shape[1], tet_points.shape[1])
     for i in range(start, stop + 1):
         b = i & 1
@@ -585,7 +602,7 @@ def emit_layers(vol, level, aux, lo, hi, start, stop, slot_points, slot_zero, sl
                              used, corner_slots, cells[here], cases[here], cell_maps[b],
                              cell_cut[b], cell_ids[b], cell_vals[b], first_vertex[layer],
                              first_vertex[layer + 1], i < stop or i == hi[0], vertices,
-                             edge_ids, affine, point)
+                             edge_ids, affine, point, taps)
         if made != first_vertex[layer + 1] - first_vertex[layer]:
             return VERTEX_COUNT, i
         if i == start:
@@ -634,6 +651,7 @@ def measure_layers(vol, level, aux, lo, hi, first, last, tet_points, ring_edges,
     active, inside, flags, flags_base, scratch, ring_layers, cells, cases = \
         _activity_buffers(vol, lo, hi)
     vals = np.empty(27)
+    taps = np.empty((4, 4, 4))  # _fill_values' work space
     positions, known, tris, _ = _work_buffers(edge_points.shape[1], tet_points.shape[1])
     world = np.empty((edge_points.shape[1], 3))
     point = np.empty(3)
@@ -648,7 +666,7 @@ def measure_layers(vol, level, aux, lo, hi, first, last, tet_points, ring_edges,
             k = lo[2] + cell % m2
             if j == hi[1] or k == hi[2]:
                 continue
-            _fill_values(vol, i, j, k, 1, 1, 1, aux, used, vals)
+            _fill_values(vol, i, j, k, 1, 1, 1, aux, used, vals, taps)
             parity = (i + j + k) & 1
             known[:] = False
             n = _cell_triangles(vals, level, parity, used, tet_points, ring_edges, kind,

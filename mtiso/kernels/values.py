@@ -35,36 +35,43 @@ def _combine(count, x0, x1, x2, x3):
 
 
 @jit(inline="always")
-def _along2(vol, i, j, s, count):
+def _along2(block, i, j, s, count):
     if count == 1:
-        return float(vol[i, j, s])
+        return block[i, j, s]
     if count == 2:
-        return _combine(2, float(vol[i, j, s]), float(vol[i, j, s + 1]), 0.0, 0.0)
-    return _combine(4, float(vol[i, j, s]), float(vol[i, j, s + 1]),
-                    float(vol[i, j, s + 2]), float(vol[i, j, s + 3]))
+        return _combine(2, block[i, j, s], block[i, j, s + 1], 0.0, 0.0)
+    return _combine(4, block[i, j, s], block[i, j, s + 1], block[i, j, s + 2],
+                    block[i, j, s + 3])
 
 
 @jit(inline="always")
-def _along1(vol, i, s1, c1, s2, c2):
-    x0 = _along2(vol, i, s1, s2, c2)
+def _along1(block, i, s1, c1, s2, c2):
+    x0 = _along2(block, i, s1, s2, c2)
     if c1 == 1:
         return x0
-    x1 = _along2(vol, i, s1 + 1, s2, c2)
+    x1 = _along2(block, i, s1 + 1, s2, c2)
     if c1 == 2:
         return _combine(2, x0, x1, 0.0, 0.0)
-    return _combine(4, x0, x1, _along2(vol, i, s1 + 2, s2, c2), _along2(vol, i, s1 + 3, s2, c2))
+    return _combine(4, x0, x1, _along2(block, i, s1 + 2, s2, c2),
+                    _along2(block, i, s1 + 3, s2, c2))
 
 
 @jit()
-def point_value(vol, g0, g1, g2, aux):
-    """Value at doubled-lattice point ``(g0, g1, g2)`` under rule ``aux`` (LINEAR/CUBIC)."""
-    s0, c0 = tap_start(g0, vol.shape[0], aux)
-    s1, c1 = tap_start(g1, vol.shape[1], aux)
-    s2, c2 = tap_start(g2, vol.shape[2], aux)
-    x0 = _along1(vol, s0, s1, c1, s2, c2)
+def point_value(block, origin, shape, g0, g1, g2, aux):
+    """Value at doubled-lattice point ``(g0, g1, g2)`` of a volume of ``shape`` under rule
+    ``aux`` (LINEAR/CUBIC), from ``block``: the float64 values of the lattice points from
+    ``origin`` on (4 along each axis hold every tap of the points of one cell)."""
+    s0, c0 = tap_start(g0, shape[0], aux)
+    s1, c1 = tap_start(g1, shape[1], aux)
+    s2, c2 = tap_start(g2, shape[2], aux)
+    s0 -= origin[0]
+    s1 -= origin[1]
+    s2 -= origin[2]
+    x0 = _along1(block, s0, s1, c1, s2, c2)
     if c0 == 1:
         return x0
-    x1 = _along1(vol, s0 + 1, s1, c1, s2, c2)
+    x1 = _along1(block, s0 + 1, s1, c1, s2, c2)
     if c0 == 2:
         return _combine(2, x0, x1, 0.0, 0.0)
-    return _combine(4, x0, x1, _along1(vol, s0 + 2, s1, c1, s2, c2), _along1(vol, s0 + 3, s1, c1, s2, c2))
+    return _combine(4, x0, x1, _along1(block, s0 + 2, s1, c1, s2, c2),
+                    _along1(block, s0 + 3, s1, c1, s2, c2))
