@@ -21,7 +21,8 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--examples", type=int, default=2000)
     parser.add_argument("--seed", type=int, default=None, help="hypothesis seed (default: random)")
-    parser.add_argument("--release", action="store_true", help="the release build, not bounds-checked")
+    parser.add_argument("--release", action="store_true",
+                        help="the release build, not bounds-checked")
     args = parser.parse_args()
     if not args.release and os.environ.get("MTISO_BOUNDSCHECK") != "1":
         env = dict(os.environ, MTISO_BOUNDSCHECK="1")  # numba reads its flags at import: re-run

@@ -239,6 +239,16 @@ def test_nan_counts_as_outside():
     assert surface.volume == pytest.approx(enclosed_volume(volume, 0.0, "24", "cubic"), rel=1e-3)
 
 
+@pytest.mark.parametrize("scheme,aux", CASES)
+def test_float32_values_give_the_mesh_of_their_float64_copy(scheme, aux):
+    # the kernels read float32 volumes in place; their arithmetic is float64 all the same
+    volume = np.random.default_rng(0).standard_normal((6, 7, 8)).astype(np.float32)
+    single = mtiso.extract(volume, 0.1, scheme=scheme, aux=aux, close=True)
+    double = mtiso.extract(volume.astype(np.float64), 0.1, scheme=scheme, aux=aux, close=True)
+    assert single.vertices.tobytes() == double.vertices.tobytes()
+    assert single.faces.tobytes() == double.faces.tobytes()
+
+
 ISSUE_11_NAN_VOLUME = np.array([[[-0.67739886, np.nan], [-1.0, 0.48005384]],
                                 [[0.47001874, -1.0958383], [1.6194421, 0.53025603]]], np.float32)
 
@@ -271,7 +281,8 @@ def test_emit_refuses_counts_it_does_not_find(monkeypatch, column, message):
 
     monkeypatch.setattr(march, "count_layers", wrong_count)
     volume = sphere_field(6, 1.6, (2.5, 2.5, 2.5))
-    with pytest.raises(RuntimeError, match=re.escape(f"(scheme 24, aux linear, float64): {message}")):
+    expected = re.escape(f"(scheme 24, aux linear, float64): {message}")
+    with pytest.raises(RuntimeError, match=expected):
         mtiso.extract(volume, 0.0, scheme="24")
 
 
