@@ -61,10 +61,10 @@ def layer_activity(vol, level, aux, i, lo, hi, active, inside, flags, flags_base
     active when its taps could overshoot (see ``_cubic_activity``); such a cell's case
     is 1, a marker, so callers that read cases must not ask for cubic aux. Schemes
     that read only the corners pass ``aux`` None: numba then compiles none of the code
-    for auxiliary points (a build several times quicker to compile). ``active`` is an (m1, m2 rounded up to
-    a multiple of 8) uint8 work array, zero in the padding, and ``inside`` an (n1, n2)
-    one; ``scratch`` (7, n1, n2) float64 and ``ring_layers`` (4,) int64 (initially -1)
-    carry cubic curvature from layer to layer. For a volume stored along axis 0 first
+    for auxiliary points (a smaller build, quicker to compile). ``active`` is an (m1,
+    m2 rounded up to a multiple of 8) uint8 work array, zero in the padding, and
+    ``inside`` an (n1, n2) one; ``scratch`` (7, n1, n2) float64 and ``ring_layers``
+    (4,) int64 (initially -1) carry cubic curvature from layer to layer. For a volume stored along axis 0 first
     (Fortran order) ``flags`` (n1, n2, B) uint8 keeps the inside flags of B lattice
     layers from ``flags_base[0]`` on (initially -B); otherwise it is (0, 0, 0).
     """
@@ -201,8 +201,9 @@ def _cubic_activity(vol, level, i, lo, hi, active, scratch, ring_layers):
     within the cell's corner values) by at most (1.25^2 + 1.25 + 1) / 8 < 1/2 of the
     largest |second difference| Q among the taps. So a cell whose corners all lie at
     least Q/2 from ``level`` cannot be cut; a NaN corner is at distance 0 (a NaN gap would
-    compare false and drop cells that cubic values do cut). ``scratch[0:4]`` keep the curvature of four
-    lattice layers (their indices in ``ring_layers``) as the layers advance.
+    compare false and drop cells that cubic values do cut). ``scratch[0:4]`` keep the
+    curvature of four lattice layers (their indices in ``ring_layers``) as the layers
+    advance.
     """
     n0, n1, n2 = vol.shape
     a0, b0 = _window(i, n0, i < hi[0])
@@ -249,7 +250,7 @@ def _cubic_activity(vol, level, i, lo, hi, active, scratch, ring_layers):
                 active[j - lo[1], k - lo[2]] = 1  # the marker case
 
 
-@jit(**_JIT)
+@jit(inline="always")  # a call per cell would pass the Lattice (49 words): only the slow path
 def _fill_values(vol, i, j, k, e0, e1, e2, aux, used, vals, block):
     """Values of the used points of owner cell (i, j, k); ``e*`` = 0 on a virtual axis.
     ``block`` is (4, 4, 4) float64 work space (the taps of the cell's points)."""
@@ -259,8 +260,14 @@ def _fill_values(vol, i, j, k, e0, e1, e2, aux, used, vals, block):
         corners(vol, i, j, k, 1, 1, 1, vals)
         _fill_linear(vals)
     else:
-        gather(vol, i - 1, j - 1, k - 1, block)
-        _fill_from_taps(block, vol.shape, i, j, k, e0, e1, e2, aux, used, vals)
+        _fill_at_taps(vol, i, j, k, e0, e1, e2, aux, used, vals, block)
+
+
+@jit(**_JIT)
+def _fill_at_taps(vol, i, j, k, e0, e1, e2, aux, used, vals, block):
+    """``_fill_values`` of cubic aux or a virtual cell, from the cell's taps."""
+    gather(vol, i - 1, j - 1, k - 1, block)
+    _fill_from_taps(block, vol.shape, i, j, k, e0, e1, e2, aux, used, vals)
 
 
 @jit(**_JIT)
