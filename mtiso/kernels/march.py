@@ -64,9 +64,10 @@ def layer_activity(vol, level, aux, i, lo, hi, active, inside, flags, flags_base
     for auxiliary points (a smaller build, quicker to compile). ``active`` is an (m1,
     m2 rounded up to a multiple of 8) uint8 work array, zero in the padding, and
     ``inside`` an (n1, n2) one; ``scratch`` (7, n1, n2) float64 and ``ring_layers``
-    (4,) int64 (initially -1) carry cubic curvature from layer to layer. For a volume stored along axis 0 first
-    (Fortran order) ``flags`` (n1, n2, B) uint8 keeps the inside flags of B lattice
-    layers from ``flags_base[0]`` on (initially -B); otherwise it is (0, 0, 0).
+    (4,) int64 (initially -1) carry cubic curvature from layer to layer. For a volume
+    stored along axis 0 first (Fortran order) ``flags`` (n1, n2, B) uint8 keeps the
+    inside flags of B lattice layers from ``flags_base[0]`` on (initially -B);
+    otherwise it is (0, 0, 0).
     """
     lo1, hi1, lo2, hi2 = lo[1], hi[1], lo[2], hi[2]
     top = i + 1 if i < hi[0] else i  # a virtual layer counts its one lattice layer twice
