@@ -129,7 +129,7 @@ def flag_columns(vol, first, last, lo, hi, level, flags):
         _flag_columns(vol.i32, vol.strides, first, last, lo, hi, level, flags)
 
 
-@jit(inline="always")
+@jit()  # not inlined in numba's IR: six copies in every caller took seconds to compile
 def _corners(values, strides, i, j, k, e0, e1, e2, vals):
     s0, s1, s2 = strides
     p = i * s0 + j * s1 + k * s2
