@@ -7,8 +7,8 @@ flat array in the field of its dtype (the other five fields are empty arrays), t
 dtype's number in ``code``, and ``shape`` and ``strides`` (in values). Its type is the
 same for every volume. Readers branch on ``code`` once per row, layer or cell and hand
 the flat array of that dtype to a small loop compiled for each dtype (the dispatchers are
-inlined, so that the Lattice, 49 machine words, is not passed to each call); values are
-converted to float64 exactly as reading the 3D array did.
+inlined, so that the Lattice, 49 machine words, is not passed to each call); every
+value is converted to float64 before any arithmetic.
 """
 
 from collections import namedtuple
