@@ -16,6 +16,7 @@ from collections import defaultdict
 import numpy as np
 
 from mtiso.errors import InputError, UnavailableError
+from mtiso.io.registry import Loader
 from mtiso.volume import Volume
 
 # angle (radians) between the slice stacking direction and the slice normal above
@@ -559,7 +560,5 @@ def read_dicom(path, *, series=None):
     return Volume(data=np.ascontiguousarray(data), affine=affine, space="LPS", source=source,
                   format="dicom", meta=meta)
 
-
-from mtiso.io import Loader  # noqa: E402
 
 LOADERS = [Loader("dicom", SUFFIXES, sniff_dicom, read_dicom, ("series",))]

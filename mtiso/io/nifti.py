@@ -12,6 +12,7 @@ import struct
 import numpy as np
 
 from mtiso.errors import InputError
+from mtiso.io.registry import Loader
 from mtiso.io.sizes import check_memory, describe_claim, format_bytes
 from mtiso.volume import Volume
 
@@ -253,8 +254,6 @@ def _reason(err):
     text = str(err).strip().splitlines()
     return text[0] if text else type(err).__name__
 
-
-from mtiso.io import Loader  # noqa: E402
 
 LOADERS = [
     Loader("nifti", (".nii", ".nii.gz", ".hdr"), sniff_nifti, read_nifti, ("volume_index",)),

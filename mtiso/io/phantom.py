@@ -23,6 +23,7 @@ import math
 import numpy as np
 
 from mtiso.errors import InputError
+from mtiso.io.registry import Loader
 from mtiso.io.sizes import check_memory, short_number
 from mtiso.volume import Volume
 
@@ -231,7 +232,5 @@ def phantom(spec: str):
 def read_phantom(spec):
     return phantom(str(spec))
 
-
-from mtiso.io import Loader  # noqa: E402
 
 LOADERS = [Loader("phantom", (), None, read_phantom, ())]

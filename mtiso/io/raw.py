@@ -8,6 +8,7 @@ import os
 import numpy as np
 
 from mtiso.errors import InputError
+from mtiso.io.registry import Loader
 from mtiso.io.sizes import check_memory, describe_claim, format_bytes
 from mtiso.volume import Volume
 
@@ -158,8 +159,6 @@ def _check_npy_claim(path):
     check_memory(path, math.prod(shape) * dtype.itemsize,
                  f"{'x'.join(map(str, shape))} {dtype.name} voxels")
 
-
-from mtiso.io import Loader  # noqa: E402
 
 LOADERS = [
     Loader("raw", (".raw", ".bin"), None, read_raw,
