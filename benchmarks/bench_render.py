@@ -16,7 +16,7 @@ import tempfile
 import numpy as np
 
 import mtiso
-from mtiso.render import render_image, write_png
+from mtiso.io.render import render_image, write_png
 
 from timing import best_of
 

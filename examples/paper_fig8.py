@@ -21,7 +21,7 @@ import numpy as np
 
 import mtiso
 from mtiso.errors import MtisoError, OutputError
-from mtiso.render import render_image, write_png
+from mtiso.io.render import render_image, write_png
 
 SCHEMES = ("6", "24")
 PHANTOM_SPACING = 2.0  # mm: coarse, like a clinical MRI, so the schemes differ visibly
@@ -82,7 +82,7 @@ def _level(volume, given):
         return given
     if "level" in volume.meta:
         return float(volume.meta["level"])
-    from mtiso.io.levels import otsu_threshold
+    from mtiso.analysis.levels import otsu_threshold
 
     return otsu_threshold(volume.data, source=volume.source)
 
@@ -113,7 +113,7 @@ def main(argv=None) -> int:
             raise OutputError(args.output, "exists (use --force to overwrite)")
         volume = mtiso.load(args.head) if args.head else head_phantom()
         if volume.space == "LPS":  # a DICOM-ordered volume: work in RAS like the paper
-            from mtiso.io.space import to_space
+            from mtiso.volume import to_space
 
             volume = to_space(volume, "ras")
         level = _level(volume, args.level)

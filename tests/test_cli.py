@@ -97,7 +97,7 @@ def test_otsu_is_the_default_for_files_and_is_reported(tmp_path):
     source = NIBABEL_DATA / "anatomical.nii"
     result = run("extract", source, "-o", tmp_path / "a.ply")
     assert result.exit_code == 0, result.output
-    from mtiso.io.levels import otsu_threshold
+    from mtiso.analysis.levels import otsu_threshold
 
     otsu = otsu_threshold(mtiso.load(str(source)).data)
     assert f"level {otsu:g} (otsu)" in result.stderr
@@ -474,7 +474,7 @@ def test_smooth_without_scipy_names_the_extra_that_has_it(tmp_path, monkeypatch)
     import importlib.util
 
     tomllib = pytest.importorskip("tomllib")
-    from mtiso.io import meshops
+    from mtiso.analysis import meshops
 
     extras = tomllib.loads((Path(__file__).parents[1] / "pyproject.toml").read_text())[
         "project"]["optional-dependencies"]

@@ -11,11 +11,11 @@ import mtiso
 from mtiso.errors import EmptySurfaceError, InputError, OutputError
 from mtiso.io import find_loader
 from mtiso.io.export import save
-from mtiso.io.levels import data_range, otsu_threshold
+from mtiso.analysis.levels import data_range, otsu_threshold
 from mtiso.analysis.mesh import face_components
-from mtiso.io.meshops import decimate, largest_component, smooth_taubin
+from mtiso.analysis.meshops import decimate, largest_component, smooth_taubin
 from mtiso.io.phantom import _ellipsoid_area
-from mtiso.io.space import to_space
+from mtiso.volume import to_space
 
 nib = pytest.importorskip("nibabel")
 trimesh = pytest.importorskip("trimesh")

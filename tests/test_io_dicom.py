@@ -8,7 +8,7 @@ import pytest
 
 import mtiso
 from mtiso.errors import InputError, UnavailableError
-from mtiso.io.space import to_space
+from mtiso.volume import to_space
 
 pydicom = pytest.importorskip("pydicom")
 from pydicom.data import get_testdata_file  # noqa: E402

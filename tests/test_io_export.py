@@ -280,7 +280,7 @@ def test_smoothing_that_diverges_is_refused(tmp_path):
 
 def test_png_writer_never_replaces_a_device_link(tmp_path):
     pytest.importorskip("PIL")
-    from mtiso.render import write_png
+    from mtiso.io.render import write_png
 
     picture = tmp_path / "p.png"
     picture.symlink_to(os.devnull)

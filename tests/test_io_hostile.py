@@ -14,7 +14,7 @@ import mtiso
 from mtiso.cli import exitcodes
 from mtiso.cli.main import cli
 from mtiso.io import sizes
-from mtiso.io.levels import otsu_threshold
+from mtiso.analysis.levels import otsu_threshold
 
 nib = pytest.importorskip("nibabel")
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -253,7 +253,7 @@ def test_singular_affine_in_voxel_space(tmp_path):
     assert sorted(os.listdir(tmp_path)) == ["flat.nii"]
     volume = mtiso.Volume(np.zeros((2, 2, 2)), np.diag([1.0, 0.0, 1.0, 1.0]), space="RAS")
     with pytest.raises(ValueError, match="the affine is singular: there is no voxel space"):
-        mtiso.io.space.to_space(volume, "voxel")
+        mtiso.volume.to_space(volume, "voxel")
 
 
 def test_a_fifo_is_refused_before_it_is_opened(tmp_path):

@@ -18,11 +18,11 @@ trimesh = pytest.importorskip("trimesh")
 from click.testing import CliRunner  # noqa: E402
 from PIL import Image  # noqa: E402
 
-from mtiso import render as render_module  # noqa: E402
 from mtiso.cli import exitcodes  # noqa: E402
 from mtiso.cli.main import cli  # noqa: E402
 from mtiso.errors import OutputError, UnavailableError  # noqa: E402
-from mtiso.render import panel_layout, render_image, render_meshes  # noqa: E402
+from mtiso.io import render as render_module  # noqa: E402
+from mtiso.io.render import panel_layout, render_image, render_meshes  # noqa: E402
 
 SIZE = (320, 160)
 WHITE = 255

@@ -139,7 +139,7 @@ def _render(surfaces, captions, path, force):
     from mtiso.errors import UnavailableError
 
     try:
-        from mtiso.render import render_meshes
+        from mtiso.io.render import render_meshes
     except ImportError as err:
         raise UnavailableError("--render", f"rendering needs the render extra: pip install "
                                            f"'mtiso[render]' ({err})") from None

@@ -97,7 +97,7 @@ def _report(result, timing, argv):
 
 
 def _postprocess(surface, *, largest, smooth, decimate, progress):
-    from mtiso.io import meshops
+    from mtiso.analysis import meshops
 
     steps = [name for name, on in (("largest", largest), ("smooth", smooth),
                                    ("decimate", decimate)) if on]
@@ -225,7 +225,7 @@ def extract(inputs, output, out_dir, ascii, largest, smooth, decimate, report_pa
     (sphere, ellipsoid, torus; e.g. phantom:sphere:radius=10,spacing=0.5).
     Vertices are in millimetres in the chosen --space, triangles wound outward.
     """
-    from mtiso.io.meshops import check_available
+    from mtiso.analysis.meshops import check_available
 
     plan = _plan_outputs(inputs, output=output, out_dir=out_dir, report=report_path,
                          json_out=json_out, ascii=ascii, scheme=opts.scheme)

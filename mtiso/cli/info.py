@@ -36,7 +36,7 @@ def axis_codes(affine, space):
 
 def describe(volume) -> dict:
     """The facts ``mtiso info`` prints, as a JSON-serialisable dict."""
-    from mtiso.io.levels import data_range, otsu_threshold
+    from mtiso.analysis.levels import data_range, otsu_threshold
 
     data = volume.data
     corners = np.array(np.meshgrid(*[[0, n - 1] for n in volume.shape], indexing="ij"))

@@ -532,7 +532,7 @@ def load_volume(input, opts: ExtractionOptions, progress: Progress | None = None
         With ``affine`` and ``space`` of the chosen world space.
     """
     from mtiso.io import load
-    from mtiso.io.space import to_space
+    from mtiso.volume import to_space
 
     progress = progress or Progress(1, quiet=True)
     with progress.stage("load", f"load {input}"):
@@ -556,7 +556,7 @@ def choose_level(volume, level) -> tuple[float, str]:
     method : str
         ``"given"``, ``"otsu"`` or ``"phantom"``.
     """
-    from mtiso.io.levels import data_range, otsu_threshold
+    from mtiso.analysis.levels import data_range, otsu_threshold
 
     low, high = data_range(volume.data, source=volume.source)
     if level is None and "level" in volume.meta:
@@ -591,7 +591,7 @@ def extract_surface(volume, level: float, opts: ExtractionOptions):
     if surface.is_empty:
         raise EmptySurfaceError(volume.source, f"empty surface at level {level:g} "
                                                f"(nothing inside the volume at that level)")
-    from mtiso.io.levels import encloses_nothing
+    from mtiso.analysis.levels import encloses_nothing
 
     if encloses_nothing(surface):  # level = the data's maximum
         raise EmptySurfaceError(volume.source, f"empty surface at level {level:g}: the "

@@ -11,9 +11,8 @@ from mtiso.cli.options import (Command, FiniteFloatRange, Progress, TripleType, 
                                check_new_file, check_suffix, choose_level, extract_surface,
                                extraction_options, handle_errors, load_volume, make_folder,
                                scheme_list_option)
-from mtiso.errors import InputError
+from mtiso.io.meshread import is_mesh_file, load_mesh
 
-MESH_SUFFIXES = (".ply", ".obj", ".stl", ".off")
 VIEW_CHOICES = ("front", "back", "left", "right", "top", "bottom", "iso")
 
 
@@ -40,32 +39,13 @@ class ColorType(click.ParamType):
     name = "COLOR"
 
     def convert(self, value, param, ctx):
-        from mtiso.render import parse_color
+        from mtiso.io.render import parse_color
 
         try:
             parse_color(value)
         except ValueError as err:
             self.fail(str(err), param, ctx)
         return value
-
-
-def is_mesh_file(path: str) -> bool:
-    return os.path.splitext(str(path))[1].lower() in MESH_SUFFIXES
-
-
-def load_mesh(path: str):
-    """A mesh file as a trimesh.Trimesh, or InputError naming the file."""
-    import trimesh
-
-    if not os.path.exists(path):
-        raise InputError(path, "no such file or directory")
-    try:
-        mesh = trimesh.load(path, force="mesh")  # merges STL's per-face vertices
-    except Exception as err:  # trimesh raises many kinds for a corrupt file
-        raise InputError(path, f"cannot read mesh: {err}") from None
-    if len(getattr(mesh, "faces", ())) == 0:
-        raise InputError(path, "the mesh has no triangles")
-    return mesh
 
 
 @click.command(cls=Command)
@@ -106,7 +86,7 @@ def render(inputs, output, schemes, view, zoom, focus, size, shading, edges, bac
       mtiso render head.nii.gz --schemes 6,24 --focus 70,-10,5 --zoom 4 --edges -o ear.png
       mtiso render a.ply b.ply --shading smooth -o ab.png
     """
-    from mtiso.render import render_meshes
+    from mtiso.io.render import render_meshes
 
     check_suffix(output, (".png",), ["-o", "--output"], "image")
     check_distinct([("-o", output)], inputs)

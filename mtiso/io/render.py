@@ -20,6 +20,7 @@ import os
 import numpy as np
 
 from mtiso.errors import OutputError, UnavailableError
+from mtiso.io.export import check_target, write_atomic
 
 # view -> (direction from the focus towards the camera, view-up), in anatomical axes
 # (R, A, S): +x towards the patient's right, +y anterior, +z superior.
@@ -481,7 +482,6 @@ def write_png(pixels, path, *, force=False, colors=None) -> None:
     except ImportError:
         raise UnavailableError(path, "writing PNG needs Pillow: pip install "
                                      "'mtiso[render]'") from None
-    from mtiso.io.export import check_target, write_atomic
 
     check_target(path, force=force)
     picture = Image.fromarray(pixels, "RGB")

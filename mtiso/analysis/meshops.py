@@ -11,6 +11,7 @@ import importlib.util
 
 import numpy as np
 
+from mtiso.analysis.mesh import face_components  # the labelling the report uses
 from mtiso.errors import UnavailableError
 
 
@@ -48,8 +49,6 @@ def largest_component(surface):
     """
     if surface.is_empty:
         return surface
-    from mtiso.analysis.mesh import face_components  # the labelling the report uses
-
     face_labels, count = face_components(surface.faces, len(surface.vertices))
     largest = np.argmax(np.bincount(face_labels, minlength=count))
     keep_faces = surface.faces[face_labels == largest]
