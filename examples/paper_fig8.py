@@ -20,6 +20,7 @@ import sys
 import numpy as np
 
 import mtiso
+from mtiso.cli import exitcodes
 from mtiso.errors import MtisoError, OutputError
 from mtiso.io.render import render_image, write_png
 
@@ -130,7 +131,7 @@ def main(argv=None) -> int:
                   colors=args.colors)
     except MtisoError as err:
         print(f"Error: {err}", file=sys.stderr)
-        return err.exit_code
+        return exitcodes.code_for(err)
     except ValueError as err:  # a bad option value (zoom, size)
         print(f"Error: {err}", file=sys.stderr)
         return 2

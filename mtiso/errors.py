@@ -1,14 +1,13 @@
 """The one exception family for problems users can fix.
 
 Every message names the file (or phantom spec) it is about; the CLI turns these
-into ``Error: <file>: <problem>`` and the exit code of :mod:`mtiso.cli.exitcodes`.
+into ``Error: <file>: <problem>`` and the exit code that
+:func:`mtiso.cli.exitcodes.code_for` maps each class to.
 """
 
 
 class MtisoError(Exception):
     """Base class: a problem with the user's input, output or environment."""
-
-    exit_code = 1
 
     def __init__(self, source, problem):
         self.source = str(source)
@@ -26,25 +25,17 @@ def _one_line(text):
 class InputError(MtisoError, ValueError):
     """The input is missing, unreadable, corrupt or not a usable volume."""
 
-    exit_code = 3
-
 
 class EmptySurfaceError(MtisoError):
     """The extraction produced no triangles (level outside the data, nothing inside)."""
-
-    exit_code = 4
 
 
 class OutputError(MtisoError):
     """The output exists (and overwriting was not asked for) or cannot be written."""
 
-    exit_code = 5
-
 
 class UnavailableError(MtisoError):
     """An optional package or system component (e.g. OpenGL) is missing."""
-
-    exit_code = 6
 
 
 class Interrupted(KeyboardInterrupt):

@@ -3,6 +3,8 @@
 import json
 import math
 import os
+import socket
+import stat
 import warnings
 from fnmatch import fnmatch
 from pathlib import Path
@@ -158,3 +160,14 @@ def test_the_shipped_file_is_what_write_shipped_writes(tmp_path, monkeypatch):
     assert out.read_bytes() == calibration.SHIPPED.read_bytes()
     script = (ROOT / "scripts" / "make_calibration.py").read_text()
     assert "write_shipped(" in script
+
+
+def test_a_cache_path_that_is_not_a_regular_file_is_left_alone(unshipped):
+    # the cache is written by the one atomic writer, which never replaces a socket
+    path = calibration._cache_path("5o", "linear")
+    path.parent.mkdir(parents=True)
+    with socket.socket(socket.AF_UNIX) as server:
+        server.bind(str(path))
+        assert calibration.calibration_table("5o", "linear")["cached"] == "computed"
+    assert stat.S_ISSOCK(os.lstat(path).st_mode)
+    assert os.listdir(path.parent) == [path.name]

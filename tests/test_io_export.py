@@ -332,3 +332,21 @@ def test_a_failed_report_leaves_neither_mesh_nor_temporary_file(tmp_path, monkey
                        tmp_path / "r.json"), exitcodes.UNAVAILABLE,
                    "--report: the report builder is not available")
     assert os.listdir(tmp_path) == []
+
+
+def test_writes_never_change_the_process_umask(tmp_path, monkeypatch):
+    # setting the umask to read it would make files of other threads world-writable
+    # for a moment; the written file still gets the mode the umask gives
+    old = os.umask(0o027)
+    try:
+        def no_umask(mask):
+            raise AssertionError("os.umask called while writing")
+
+        monkeypatch.setattr(os, "umask", no_umask)
+        export.write_atomic(tmp_path / "m.json", b"{}")
+        export.write_atomic(tmp_path / "m.json", b"[]", force=True)
+    finally:
+        monkeypatch.undo()
+        os.umask(old)
+    assert stat.S_IMODE(os.stat(tmp_path / "m.json").st_mode) == 0o640
+    assert (tmp_path / "m.json").read_bytes() == b"[]"

@@ -183,7 +183,8 @@ def test_missing_opengl_gives_exit_code_6_and_one_line(tmp_path, mesh_file, monk
                         lambda window: "no OpenGL available for offscreen rendering")
     out = tmp_path / "out.png"
     result = CliRunner().invoke(cli, ["render", mesh_file, "-o", str(out), "-q"])
-    assert result.exit_code == exitcodes.UNAVAILABLE == UnavailableError.exit_code
+    assert result.exit_code == exitcodes.UNAVAILABLE
+    assert exitcodes.code_for(UnavailableError(out, "no OpenGL")) == exitcodes.UNAVAILABLE
     assert result.stderr == f"Error: {out}: no OpenGL available for offscreen rendering\n"
     assert not out.exists() and not list(tmp_path.iterdir())
 

@@ -1,6 +1,9 @@
 """The sphere study: values against a slow per-tet reference, the paper's claims, charts, CLI."""
 
 import math
+import os
+import socket
+import stat
 
 import numpy as np
 import pytest
@@ -231,3 +234,16 @@ def test_cli_refuses_to_overwrite_and_rejects_bad_options(tmp_path):
 def test_default_radii_are_the_papers_200_scenes():
     radii = parse_radii("0.1:20:0.1")
     assert len(radii) == 200 and radii[0] == 0.1 and radii[-1] == 20.0 and radii[2] == 0.3
+
+
+def test_cli_never_replaces_an_output_that_is_not_a_regular_file(tmp_path):
+    # the study writes through the one atomic writer: a socket is refused, even with --force
+    with socket.socket(socket.AF_UNIX) as server:
+        server.bind(str(tmp_path / "sphere_study.csv"))
+        result = CliRunner().invoke(cli, ["study", "sphere", "--out-dir", str(tmp_path), "-q",
+                                          "--radii", "1:2:1", "--schemes", "6", "--values",
+                                          "real", "--aux", "linear", "--force"])
+    assert result.exit_code == 5
+    assert result.output == f"Error: {tmp_path / 'sphere_study.csv'}: is a socket: not written\n"
+    assert stat.S_ISSOCK(os.lstat(tmp_path / "sphere_study.csv").st_mode)
+    assert sorted(os.listdir(tmp_path)) == ["sphere_study.csv"]

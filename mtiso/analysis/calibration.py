@@ -21,10 +21,12 @@ import json
 import math
 import os
 import sys
-import tempfile
 from pathlib import Path
 
 import numpy as np
+
+from mtiso.errors import OutputError
+from mtiso.io.export import make_folder, write_atomic
 
 RADII = (0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0)
 # sub-voxel centre offsets: the first points of the 3D Halton sequence (bases 2, 3, 5)
@@ -146,20 +148,18 @@ def calibration_table(scheme, aux):
             pass
         if not is_valid_table(table):  # missing, or valid JSON of the wrong shape
             table, source = compute_table(scheme, aux), "computed"
-            _write_atomic(path, json.dumps(table))
+            _write_cache(path, json.dumps(table))
     _memory[key] = table
     return dict(table, cached=source)
 
 
-def _write_atomic(path, text):
-    """Write the cache file if we can; an unwritable cache only costs recomputation."""
+def _write_cache(path, text):
+    """Write the cache file if we can (atomically, replacing a wrong one, never what is
+    not a regular file); an unwritable cache only costs recomputation."""
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with tempfile.NamedTemporaryFile("w", dir=path.parent, delete=False,
-                                         suffix=".tmp") as handle:
-            handle.write(text)
-        os.replace(handle.name, path)
-    except OSError:
+        make_folder(path)
+        write_atomic(path, text.encode(), force=True)
+    except OutputError:
         pass
 
 

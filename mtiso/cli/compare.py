@@ -9,10 +9,10 @@ import time
 
 import click
 
-from mtiso.cli.options import (OPTION_NAMES, Command, ExtractionOptions, Progress,
-                               check_distinct, check_new_file, check_suffix, choose_level,
-                               extract_surface, extraction_options, handle_errors, load_volume,
-                               make_folder, scheme_list_option)
+from mtiso.cli.options import (OPTION_NAMES, Command, ExtractionOptions, Progress, check_distinct,
+                               check_suffix, choose_level, extract_surface, extraction_options,
+                               handle_errors, load_volume, scheme_list_option)
+from mtiso.io.export import check_output, make_folder, write_atomic
 from mtiso.schemes import AUX
 
 
@@ -90,7 +90,6 @@ def compare(input, schemes, aux, output, as_json, render_path, force, **options)
       mtiso compare phantom:sphere:radius=3 --schemes 6,24,48 --aux linear,cubic
     """
     from mtiso.analysis.report import build_report
-    from mtiso.io.export import write_atomic
 
     for rule in aux:
         if rule not in AUX:
@@ -102,7 +101,7 @@ def compare(input, schemes, aux, output, as_json, render_path, force, **options)
     check_distinct([("-o", output), ("--render", render_path)], [input])
     for path in (output, render_path):
         if path is not None:
-            check_new_file(path, force=force)
+            check_output(path, force=force)
     opts = ExtractionOptions(**{n: options[n] for n in OPTION_NAMES if n in options})
     runs = [(s, a) for s in schemes for a in aux]
     progress = Progress(1 + len(runs) + (render_path is not None), quiet=opts.quiet,

@@ -1,7 +1,10 @@
 """Exit codes of the mtiso command, documented here and only here.
 
-README.md and ``mtiso --help`` list the same table.
+README.md and ``mtiso --help`` list the same table; :func:`code_for` maps the library's
+exceptions to them.
 """
+
+from mtiso.errors import EmptySurfaceError, InputError, OutputError, UnavailableError
 
 OK = 0
 FAILURE = 1  # an unexpected internal error (a bug: please report it)
@@ -26,3 +29,14 @@ TABLE = (
 
 def help_text() -> str:
     return "\b\nExit codes:\n" + "\n".join(f"  {code}  {text}" for code, text in TABLE)
+
+
+# exception class -> exit code, the one place they are paired; running out of memory is
+# an input too big for this machine
+_BY_ERROR = ((InputError, INPUT), (EmptySurfaceError, EMPTY), (OutputError, OUTPUT),
+             (UnavailableError, UNAVAILABLE), (MemoryError, INPUT))
+
+
+def code_for(error: BaseException) -> int:
+    """The exit code of a library error (:data:`FAILURE` for anything else)."""
+    return next((code for kind, code in _BY_ERROR if isinstance(error, kind)), FAILURE)

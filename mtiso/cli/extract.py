@@ -11,10 +11,10 @@ from concurrent import futures
 import click
 
 from mtiso.cli import exitcodes
-from mtiso.cli.options import (Command, FiniteFloatRange, Progress, check_distinct,
-                               check_new_file, check_suffix, check_template, extraction_options,
-                               handle_errors, make_folder, run_extraction)
+from mtiso.cli.options import (Command, FiniteFloatRange, Progress, check_distinct, check_suffix,
+                               check_template, extraction_options, handle_errors, run_extraction)
 from mtiso.errors import UnavailableError
+from mtiso.io import export
 
 EPILOG = """\b
 Examples:
@@ -59,9 +59,7 @@ def _plan_outputs(inputs, *, output, out_dir, report, json_out, ascii, scheme):
     plan = [(None if output is None else output_path(output, i, scheme=scheme),
              None if report is None else output_path(report, i, scheme=scheme)) for i in inputs]
     if output is not None:
-        from mtiso.io.export import FORMATS
-
-        check_suffix(plan[0][0], FORMATS, ["-o", "--output"], "mesh")
+        check_suffix(plan[0][0], export.FORMATS, ["-o", "--output"], "mesh")
     if ascii and (output is None or os.path.splitext(output)[1].lower() not in (".ply", ".stl")):
         raise click.UsageError("Option '--ascii' applies only to a .ply or .stl output (-o).")
     for name, column in (("-o/--out-dir", 0), ("--report", 1)):
@@ -117,12 +115,10 @@ def _postprocess(surface, *, largest, smooth, decimate, progress):
 
 def _extract_one(input, opts, *, output, report_path, ascii, largest, smooth, decimate,
                  json_out, force, argv):
-    from mtiso.io.export import stage, stage_mesh
-
     started = time.perf_counter()
     for path in (output, report_path):
         if path is not None and "{level}" not in path:
-            check_new_file(path, force=force)
+            export.check_output(path, force=force)
     with_report = report_path is not None or json_out
     stages = 2 + bool(largest or smooth or decimate) + (output is not None) + with_report
     progress = Progress(stages, quiet=opts.quiet, verbose=opts.verbose)
@@ -138,21 +134,21 @@ def _extract_one(input, opts, *, output, report_path, ascii, largest, smooth, de
         check_distinct([("-o", output), ("--report", report_path)], [input])
         for path in (output, report_path):
             if path is not None:
-                check_new_file(path, force=force)
+                export.check_output(path, force=force)
     for path in (output, report_path):
         if path is not None:
-            make_folder(path)  # missing folders are made once the surface exists
+            export.make_folder(path)  # missing folders are made once the surface exists
     writing = None
     staged = []  # outputs in temporary files, put in place only once all are written
     try:
         if output is not None:
             mesh_options = dict(ascii=ascii, force=force, space=result.volume.space)
             if with_report or not opts.quiet:  # report or summary measured during the write
-                writing = progress.background("write", f"write {output}", stage_mesh, surface,
-                                              output, **mesh_options)
+                writing = progress.background("write", f"write {output}", export.stage_mesh,
+                                              surface, output, **mesh_options)
             else:
                 with progress.stage("write", f"write {output}"):
-                    staged.append(stage_mesh(surface, output, **mesh_options))
+                    staged.append(export.stage_mesh(surface, output, **mesh_options))
         report = measures = None
         try:
             if with_report:
@@ -175,7 +171,7 @@ def _extract_one(input, opts, *, output, report_path, ascii, largest, smooth, de
                 report.setdefault("output", output)
             text = json.dumps(report, indent=2, default=_json_default) + "\n"
             if report_path is not None:
-                staged.append(stage(report_path, text.encode(), force=force))
+                staged.append(export.stage(report_path, text.encode(), force=force))
         for pending in sorted(staged, key=lambda s: s.how != "stream"):
             pending.commit()  # streams first: a FIFO without a reader fails before any file
     finally:

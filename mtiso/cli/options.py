@@ -161,39 +161,6 @@ def _same_file(a, b) -> bool:
         return False
 
 
-def check_new_file(path, *, force=False):
-    """Before any work: ``path`` can be written, its folder (created at write time by
-    :func:`make_folder`, as ``--out-dir`` is) may be missing.
-
-    Raises
-    ------
-    OutputError
-        As :func:`mtiso.io.export.check_target`; or the nearest existing parent of a
-        missing folder is not a writable folder.
-    """
-    from mtiso.io.export import check_target
-
-    folder = os.path.dirname(os.path.abspath(path))
-    if os.path.isdir(folder):
-        return check_target(path, force=force)
-    parent = folder
-    while not os.path.lexists(parent):
-        parent = os.path.dirname(parent)
-    if not os.path.isdir(parent):
-        raise OutputError(path, f"cannot create folder {folder}: {parent} is not a folder")
-    if not os.access(parent, os.W_OK):
-        raise OutputError(path, f"cannot create folder {folder}: {parent} is not writable")
-
-
-def make_folder(path):
-    """Create the folder of the file ``path`` if it is missing."""
-    folder = os.path.dirname(os.path.abspath(path))
-    try:
-        os.makedirs(folder, exist_ok=True)
-    except OSError as err:
-        raise OutputError(path, f"cannot create folder {folder}: {err.strerror}") from None
-
-
 class LevelType(click.ParamType):
     """An iso-level: a number, or ``otsu``."""
 
@@ -368,13 +335,13 @@ def handle_errors(command):
             return command(*args, **kwargs)
         except MtisoError as err:
             click.echo(f"Error: {err}", err=True)
-            sys.exit(err.exit_code)
+            sys.exit(exitcodes.code_for(err))
         except MemoryError as err:  # a big input or mesh: say what did not fit, and what helps
             from mtiso.io.sizes import out_of_memory
 
             params = click.get_current_context().params
             click.echo(f"Error: {out_of_memory(err, params)}", err=True)
-            sys.exit(InputError.exit_code)
+            sys.exit(exitcodes.code_for(err))
         except KeyboardInterrupt as err:
             _stop(err, previous)
         except SystemError as err:

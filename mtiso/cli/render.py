@@ -8,9 +8,9 @@ import os
 import click
 
 from mtiso.cli.options import (Command, FiniteFloatRange, Progress, TripleType, check_distinct,
-                               check_new_file, check_suffix, choose_level, extract_surface,
-                               extraction_options, handle_errors, load_volume, make_folder,
-                               scheme_list_option)
+                               check_suffix, choose_level, extract_surface, extraction_options,
+                               handle_errors, load_volume, scheme_list_option)
+from mtiso.io.export import check_output, make_folder
 from mtiso.io.meshread import is_mesh_file, load_mesh
 
 VIEW_CHOICES = ("front", "back", "left", "right", "top", "bottom", "iso")
@@ -90,7 +90,7 @@ def render(inputs, output, schemes, view, zoom, focus, size, shading, edges, bac
 
     check_suffix(output, (".png",), ["-o", "--output"], "image")
     check_distinct([("-o", output)], inputs)
-    check_new_file(output, force=force)
+    check_output(output, force=force)
     schemes = schemes or [opts.scheme]
     volumes = [path for path in inputs if not is_mesh_file(path)]
     stages = len(inputs) - len(volumes) + len(volumes) * (1 + len(schemes)) + 1

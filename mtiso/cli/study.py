@@ -3,17 +3,15 @@
 from __future__ import annotations
 
 import os
-import shutil
 import sys
-import tempfile
 import time
 from pathlib import Path
 
 import click
 
 from mtiso.cli.options import Command, FiniteFloatRange, handle_errors, scheme_list_option
+from mtiso.io.export import check_output, make_folder, stage
 from mtiso.schemes import AUX, SCHEMES
-from mtiso.errors import OutputError
 
 OUTPUT_NAMES = ("sphere_study.csv", "volume_error.png", "area_error.png")
 
@@ -96,7 +94,7 @@ def sphere(out_dir, radii, values, int_scale, center, samples, seed, schemes, au
                                 samples=samples, seed=seed, schemes=schemes, aux=aux,
                                 with_mc=with_mc, jobs=jobs, on_scene=bar.update)
     elapsed = time.perf_counter() - start
-    paths = _write_outputs(rows, out_dir)
+    paths = _write_outputs(rows, out_dir, force)
     if not quiet:
         click.echo(f"{len(rows)} extractions of {total} scenes in {elapsed:.2f} s", err=True)
         for path in paths:
@@ -120,31 +118,24 @@ def _require_skimage():
 
 
 def _check_outputs(out_dir, force):
-    existing = [out_dir / n for n in OUTPUT_NAMES if (out_dir / n).exists()]
-    if existing and not force:
-        raise OutputError(existing[0], "exists (use --force to overwrite)")
-    try:
-        out_dir.mkdir(parents=True, exist_ok=True)
-    except OSError as err:
-        raise OutputError(out_dir, f"cannot create the folder: {err.strerror}") from None
+    for name in OUTPUT_NAMES:
+        check_output(out_dir / name, force=force)
+    make_folder(out_dir / OUTPUT_NAMES[0])
 
 
-def _write_outputs(rows, out_dir):
-    """Write the CSV and charts into a scratch folder in OUT, then move them in place."""
-    from mtiso.study.charts import write_charts
-    from mtiso.study.sphere import write_csv
+def _write_outputs(rows, out_dir, force):
+    """Stage the CSV and the charts beside their targets, then put them all in place."""
+    from mtiso.study.charts import chart_images
+    from mtiso.study.sphere import csv_text
 
+    contents = {OUTPUT_NAMES[0]: csv_text(rows).encode(), **chart_images(rows)}
+    staged = []
     try:
-        scratch = Path(tempfile.mkdtemp(prefix=".study-", dir=out_dir))
-    except OSError as err:
-        raise OutputError(out_dir, f"cannot write: {err.strerror}") from None
-    try:
-        write_csv(rows, scratch / OUTPUT_NAMES[0])
-        write_charts(rows, scratch)
         for name in OUTPUT_NAMES:
-            os.replace(scratch / name, out_dir / name)
-    except OSError as err:
-        raise OutputError(out_dir, f"cannot write: {err.strerror}") from None
+            staged.append(stage(out_dir / name, contents[name], force=force))
+        for write in staged:
+            write.commit()
     finally:
-        shutil.rmtree(scratch, ignore_errors=True)
+        for write in staged:
+            write.discard()
     return [out_dir / n for n in OUTPUT_NAMES]

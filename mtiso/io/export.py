@@ -15,8 +15,8 @@ from __future__ import annotations
 import atexit
 import errno
 import os
+import secrets
 import stat
-import tempfile
 import threading
 
 import numpy as np
@@ -89,6 +89,45 @@ def check_target(path, *, force=False) -> str:
         raise OutputError(path, "exists (use --force to overwrite)")
     _check_folder(os.path.realpath(path))
     return "replace"
+
+
+def check_output(path, *, force=False):
+    """The pre-flight check of every output, before any work: :func:`check_target`,
+    except that the folder may be missing (:func:`make_folder` creates it once there is
+    something to write).
+
+    Raises
+    ------
+    OutputError
+        As :func:`check_target`; or the nearest existing parent of a missing folder is
+        not a writable folder.
+    """
+    folder = os.path.dirname(os.path.abspath(path))
+    if os.path.isdir(folder):
+        return check_target(path, force=force)
+    parent = folder
+    while not os.path.lexists(parent):
+        parent = os.path.dirname(parent)
+    if not os.path.isdir(parent):
+        raise OutputError(path, f"cannot create folder {folder}: {parent} is not a folder")
+    if not os.access(parent, os.W_OK):
+        raise OutputError(path, f"cannot create folder {folder}: {parent} is not writable")
+    return "new"
+
+
+def make_folder(path):
+    """Create the folder of the file ``path`` if it is missing.
+
+    Raises
+    ------
+    OutputError
+        The folder cannot be created.
+    """
+    folder = os.path.dirname(os.path.abspath(path))
+    try:
+        os.makedirs(folder, exist_ok=True)
+    except OSError as err:
+        raise OutputError(path, f"cannot create folder {folder}: {err.strerror}") from None
 
 
 def _check_folder(path):
@@ -238,17 +277,13 @@ def stage(path, data, *, force=False) -> StagedWrite:
         _ACTIVE[0] += 1
     try:
         _check_cancelled()
-        handle, temp = tempfile.mkstemp(dir=os.path.dirname(real),
-                                        prefix=f".{os.path.basename(real)}.", suffix=".part")
-        with _LOCK:
-            _TEMPORARY.add(temp)
+        handle, temp = _create_temporary(real)
         with os.fdopen(handle, "wb") as f:
             _write_chunks(f, chunks)
             f.flush()
             _check_cancelled()
             os.fsync(f.fileno())
         _check_cancelled()
-        os.chmod(temp, 0o666 & ~_umask())
     except OSError as err:
         if temp is not None:
             _remove(temp)
@@ -405,10 +440,25 @@ def _remove(temp):
         pass
 
 
-def _umask():
-    mask = os.umask(0)
-    os.umask(mask)
-    return mask
+def _create_temporary(real):
+    """A new, empty ``.NAME.XXXXXXXX.part`` beside ``real``, registered for removal.
+
+    Made with mode 0o666 for the kernel to apply the umask, as for any new file, so the
+    output gets the mode a plain ``open`` would give it. (tempfile makes 0o600 files;
+    reading the umask to widen that means setting it, for the whole process, while
+    other threads may create files.)"""
+    folder, name = os.path.split(real)
+    for _ in range(100):
+        temp = os.path.join(folder, f".{name}.{secrets.token_hex(4)}.part")
+        try:
+            handle = os.open(temp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
+        except FileExistsError:
+            continue
+        with _LOCK:
+            _TEMPORARY.add(temp)
+        return handle, temp
+    raise FileExistsError(errno.EEXIST, "no free temporary name", folder)
+
 
 
 def save(surface, path, *, ascii=False, force=False, space=None):

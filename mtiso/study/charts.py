@@ -6,6 +6,7 @@ the smallest spheres from flattening the fractions of a percent of the large one
 
 from __future__ import annotations
 
+import io
 from collections import defaultdict
 
 import numpy as np
@@ -128,14 +129,14 @@ def study_figure(rows, quantity):
     return fig
 
 
-def write_charts(rows, out_dir):
-    """Write ``volume_error.png`` and ``area_error.png`` into ``out_dir``; return the paths."""
+def chart_images(rows) -> dict:
+    """``{"volume_error.png": png_bytes, "area_error.png": png_bytes}``: the charts."""
     plt = _pyplot()
-    paths = {}
+    images = {}
     for quantity in QUANTITIES:
         fig = study_figure(rows, quantity)
-        path = out_dir / f"{quantity}_error.png"
-        fig.savefig(path, dpi=DPI)
+        png = io.BytesIO()
+        fig.savefig(png, format="png", dpi=DPI)
         plt.close(fig)
-        paths[quantity] = path
-    return paths
+        images[f"{quantity}_error.png"] = png.getvalue()
+    return images

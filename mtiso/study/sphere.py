@@ -7,6 +7,7 @@ scheme and aux rule, so the volume generation is shared by all 14 extractions.
 from __future__ import annotations
 
 import csv
+import io
 import math
 import warnings
 
@@ -260,14 +261,15 @@ def scene_count(radii, values, center, samples):
     return len(radii) * len(values) * (samples if center == "random" else 1)
 
 
-def write_csv(rows, path):
-    """Write study rows with the header :data:`COLUMNS` (floats with 17 digits)."""
-    with open(path, "w", newline="") as handle:
-        writer = csv.DictWriter(handle, fieldnames=COLUMNS)
-        writer.writeheader()
-        for row in rows:
-            writer.writerow({k: (repr(float(v)) if isinstance(v, float) else v)
-                             for k, v in row.items()})
+def csv_text(rows) -> str:
+    """Study rows as CSV with the header :data:`COLUMNS` (floats with 17 digits)."""
+    handle = io.StringIO(newline="")
+    writer = csv.DictWriter(handle, fieldnames=COLUMNS)
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({k: (repr(float(v)) if isinstance(v, float) else v)
+                         for k, v in row.items()})
+    return handle.getvalue()
 
 
 def read_csv(path):
