@@ -75,14 +75,14 @@ def head_phantom(size=100, spacing=PHANTOM_SPACING) -> mtiso.Volume:
     affine = np.diag([spacing, spacing, spacing, 1.0])
     affine[:3, 3] = axis[0]
     return mtiso.Volume(data, affine, space="RAS", source="head phantom", format="phantom",
-                        meta={"level": 50.0})
+                        truth=mtiso.GroundTruth(level=50.0))
 
 
 def _level(volume, given):
     if given is not None:
         return given
-    if "level" in volume.meta:
-        return float(volume.meta["level"])
+    if volume.truth is not None:
+        return float(volume.truth.level)
     from mtiso.analysis.levels import otsu_threshold
 
     return otsu_threshold(volume.data, source=volume.source)

@@ -13,6 +13,7 @@ from mtiso.kernels import KERNEL_DTYPES
 from mtiso.schemes import AUX, canonical_scheme, scheme_tables
 from mtiso.schemes.tables import marching_table
 from mtiso.surface import Surface
+from mtiso.volume import Volume
 
 # other numeric dtypes are converted (a copy) to the nearest kernel dtype that holds them
 _WIDEN = {np.dtype(np.bool_): np.uint8, np.dtype(np.int8): np.int16, np.dtype(np.float16): np.float32}
@@ -26,8 +27,9 @@ def extract(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
 
     Parameters
     ----------
-    volume : ndarray, shape (n0, n1, n2)
-        Scalar values on the lattice, each axis at least 2 long. uint8, int16,
+    volume : Volume or ndarray, shape (n0, n1, n2)
+        A :class:`~mtiso.Volume` (its affine and space are used), or the scalar values
+        on the lattice, each axis at least 2 long. uint8, int16,
         uint16, int32, float32 and float64 are read in place, in C or F order;
         other numeric dtypes are converted first. NaN counts as outside (an edge
         from an inside value to NaN is cut at its midpoint).
@@ -40,10 +42,12 @@ def extract(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
         How values at auxiliary points (edge midpoints, face and body centres) are
         made: the paper's linear means, or separable Catmull-Rom midpoints.
     spacing : sequence of 3 float, optional
-        Voxel size along each axis; ignored when ``affine`` is given.
+        Voxel size along each axis; ignored when ``affine`` is given or ``volume`` is a
+        Volume.
     affine : ndarray, shape (4, 4), optional
-        Index-to-world matrix. With a negative determinant the winding is flipped
-        so that normals still point outward in world space.
+        Index-to-world matrix (not with a Volume, which has its own). With a negative
+        determinant the winding is flipped so that normals still point outward in
+        world space.
     close : bool, optional
         Close surfaces that leave the volume, as if the volume were padded with one
         layer of background (its minimum, or a value just below ``level``).
@@ -52,15 +56,17 @@ def extract(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
     -------
     Surface
         Welded mesh: one vertex per cut tetrahedron edge, shared by all its
-        triangles; triangles counter-clockwise seen from outside. Empty (with a
-        warning) when nothing crosses ``level``.
+        triangles; triangles counter-clockwise seen from outside; in the Volume's
+        space. Empty (with a warning) when nothing crosses ``level``.
 
     Raises
     ------
     ValueError
         For a volume that is not 3D or smaller than 2x2x2, a non-finite level, an
-        unknown scheme or aux, bad spacing or a bad affine.
+        unknown scheme or aux, bad spacing, a bad affine, or an affine given with a
+        Volume.
     """
+    volume, affine, space = _unpack_volume(volume, affine)
     volume, level, name, affine = _prepare(volume, level, scheme, aux, spacing, affine, close)
     shape = np.array(volume.shape, dtype=np.int64)
     vertices, faces, _, inside = _extract_block(volume, level, name, aux, np.zeros(3, np.int64),
@@ -68,7 +74,16 @@ def extract(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
     if len(faces) == 0:
         warnings.warn(_empty_message(volume, level), UserWarning, stacklevel=2)
     return Surface(vertices=vertices, faces=faces, level=level, scheme=name, aux=aux,
-                   affine=affine, closed=bool(close), inside_points=inside)
+                   affine=affine, closed=bool(close), space=space, inside_points=inside)
+
+
+def _unpack_volume(volume, affine):
+    """The array, affine and space of ``volume``, a :class:`Volume` or an array."""
+    if not isinstance(volume, Volume):
+        return volume, affine, None
+    if affine is not None:
+        raise ValueError("affine must not be given with a Volume: its own affine is used")
+    return volume.data, volume.affine, volume.space
 
 
 class Measures(NamedTuple):
@@ -98,6 +113,7 @@ def measure(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
     from mtiso.kernels import march
     from mtiso.kernels.lattice import lattice
 
+    volume, affine, _ = _unpack_volume(volume, affine)
     volume, level, name, affine = _prepare(volume, level, scheme, aux, spacing, affine, close)
     t = scheme_tables(name)
     lo = np.zeros(3, dtype=np.int64)

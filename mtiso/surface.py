@@ -29,6 +29,9 @@ class Surface:
         The index-to-world matrix the vertices were mapped with.
     closed : bool
         Whether the surface was closed at the volume border (``close=True``).
+    space : str, optional
+        The world space of the vertices (``"RAS"``, ``"LPS"``, ``"physical"``,
+        ``"voxel"``), that of the :class:`~mtiso.Volume` extracted; None for an array.
     edge_ids : ndarray of int64, shape (n,), optional
         Global identity of the lattice edge each vertex lies on, when the surface was
         made block-wise (``extract`` does not make them).
@@ -44,6 +47,7 @@ class Surface:
     aux: str
     affine: np.ndarray = field(default_factory=lambda: np.eye(4))
     closed: bool = False
+    space: str | None = None
     edge_ids: np.ndarray | None = None
     inside_points: int | None = None
 

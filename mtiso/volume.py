@@ -5,10 +5,34 @@ from __future__ import annotations
 
 import dataclasses
 from dataclasses import dataclass, field
+from typing import Callable
 
 import numpy as np
 
 SPACES = ("RAS", "LPS", "voxel", "physical")
+
+
+@dataclass(frozen=True)
+class GroundTruth:
+    """What is known exactly about the surface in a volume (phantoms know it).
+
+    Parameters
+    ----------
+    level : float
+        The level of the true surface (0 for a phantom's signed distance); the default
+        level of a command run on the volume.
+    volume, area : float, optional
+        The true enclosed volume and area (world units), against which a report
+        measures a surface's errors.
+    normal : callable, optional
+        World points (n, 3) -> outward unit normals (n, 3); a report compares the
+        surface's normals with it (else with the volume's gradient).
+    """
+
+    level: float
+    volume: float | None = None
+    area: float | None = None
+    normal: Callable | None = None
 
 
 @dataclass
@@ -29,7 +53,9 @@ class Volume:
     format : str
         Name of the loader that produced it (``"nifti"``, ``"dicom"``, ...).
     meta : dict
-        Loader-specific extras (DICOM series UID, phantom truth, ...).
+        Loader-specific extras (DICOM series UID, phantom name, ...).
+    truth : GroundTruth, optional
+        The exact surface, when it is known (phantoms).
     """
 
     data: np.ndarray
@@ -38,6 +64,7 @@ class Volume:
     source: str = "<array>"
     format: str = "array"
     meta: dict = field(default_factory=dict)
+    truth: GroundTruth | None = None
 
     def __post_init__(self):
         self.affine = np.asarray(self.affine, dtype=np.float64)
@@ -78,7 +105,7 @@ def to_space(volume, space):
     Returns
     -------
     Volume
-        A shallow copy (the data are shared). A ``meta["normal"]`` function
+        A shallow copy (the data are shared). The normal function of ``truth``
         (world points (n, 3) -> unit normals (n, 3)) is rewritten for the new space.
 
     Raises
@@ -102,10 +129,10 @@ def to_space(volume, space):
         change = _FLIP_XY
     else:  # physical or voxel coordinates, labelled with the space asked for
         change = np.eye(4)
-    meta = dict(volume.meta)
-    if callable(meta.get("normal")):
-        meta["normal"] = _normal_in(meta["normal"], change)
-    return dataclasses.replace(volume, affine=change @ volume.affine, space=target, meta=meta)
+    truth = volume.truth
+    if truth is not None and truth.normal is not None:
+        truth = dataclasses.replace(truth, normal=_normal_in(truth.normal, change))
+    return dataclasses.replace(volume, affine=change @ volume.affine, space=target, truth=truth)
 
 
 def _normal_in(normal, change):

@@ -34,9 +34,10 @@ def private_cache(tmp_path_factory):
 def _sphere_scene(radius, offset):
     """A Volume of ``r - d`` about an off-lattice centre, with its analytic truth and normal."""
     data, centre = sphere_volume(radius, offset=offset)
-    meta = {"truth": {"volume": 4 / 3 * math.pi * radius ** 3, "area": 4 * math.pi * radius ** 2},
-            "normal": lambda p: (p - centre) / np.linalg.norm(p - centre, axis=1, keepdims=True)}
-    return mtiso.Volume(data=data, meta=meta, source=f"sphere r={radius}"), centre
+    truth = mtiso.GroundTruth(
+        level=0.0, volume=4 / 3 * math.pi * radius ** 3, area=4 * math.pi * radius ** 2,
+        normal=lambda p: (p - centre) / np.linalg.norm(p - centre, axis=1, keepdims=True))
+    return mtiso.Volume(data=data, truth=truth, source=f"sphere r={radius}"), centre
 
 
 def _unique_edge_reference(faces):
@@ -61,9 +62,9 @@ def test_report_on_phantoms_has_keys_and_analytic_truth(spec, euler):
     assert mesh["watertight"] and mesh["boundary_edges"] == 0 and mesh["nonmanifold_edges"] == 0
     assert mesh["euler_characteristic"] == euler and mesh["components"] == 1
     assert mesh["faces"] == len(surface.faces)
-    truth = volume.meta["truth"]
-    assert report["truth"]["volume_rel_error"] == pytest.approx(surface.volume / truth["volume"] - 1)
-    assert report["truth"]["area_rel_error"] == pytest.approx(surface.area / truth["area"] - 1)
+    truth = volume.truth
+    assert report["truth"]["volume_rel_error"] == pytest.approx(surface.volume / truth.volume - 1)
+    assert report["truth"]["area_rel_error"] == pytest.approx(surface.area / truth.area - 1)
     assert abs(report["truth"]["volume_rel_error"]) < 0.05
     voxels = np.count_nonzero(volume.data >= 0.0) * np.prod(volume.spacing)
     assert report["voxel_volume"] == pytest.approx(voxels)

@@ -441,3 +441,18 @@ def test_surface_measures_equal_trimesh_far_from_the_origin():
     assert surface.area == pytest.approx(mesh.area, rel=1e-12)
     assert surface.volume == pytest.approx(mesh.volume, rel=1e-9)
     assert surface.volume > 0
+
+
+def test_a_volume_is_extracted_and_measured_with_its_own_affine_and_space():
+    volume = mtiso.load("phantom:sphere:radius=4,offset=0.3x-0.2x0.1,spacing=0.9x1x1.1")
+    surface = mtiso.extract(volume, 0.0, scheme="24", close=True)
+    from_array = mtiso.extract(volume.data, 0.0, scheme="24", affine=volume.affine, close=True)
+    assert surface.vertices.tobytes() == from_array.vertices.tobytes()
+    assert surface.faces.tobytes() == from_array.faces.tobytes()
+    assert surface.space == "RAS" and from_array.space is None
+    assert mtiso.measure(volume, 0.0, scheme="24") == mtiso.measure(
+        volume.data, 0.0, scheme="24", affine=volume.affine)
+    for function in (mtiso.extract, mtiso.measure):
+        with pytest.raises(ValueError, match="^affine must not be given with a Volume: its own "
+                                             "affine is used$"):
+            function(volume, 0.0, affine=np.eye(4))

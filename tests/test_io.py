@@ -29,11 +29,11 @@ NIBABEL_DATA = __import__("nibabel.testing", fromlist=["data_path"]).data_path
                                   "phantom:torus:major=8,minor=3,spacing=1x1x0.7"])
 def test_phantom_field_is_zero_on_its_surface_and_normal_is_its_gradient(spec):
     volume = mtiso.load(spec)
-    assert volume.meta["level"] == 0.0 and volume.space == "RAS"
+    assert volume.truth.level == 0.0 and volume.space == "RAS"
     surface = mtiso.extract(volume.data, 0.0, affine=volume.affine)
-    truth = volume.meta["truth"]
-    assert surface.volume == pytest.approx(truth["volume"], rel=0.05)
-    assert surface.area == pytest.approx(truth["area"], rel=0.05)
+    truth = volume.truth
+    assert surface.volume == pytest.approx(truth.volume, rel=0.05)
+    assert surface.area == pytest.approx(truth.area, rel=0.05)
     # the analytic normal is the unit gradient of the (continuous) field
     points = surface.vertices[::7]
     offset = np.array(volume.meta["params"]["offset"], float)
@@ -44,7 +44,7 @@ def test_phantom_field_is_zero_on_its_surface_and_normal_is_its_gradient(spec):
     gradient = np.stack([(obj.field(points - offset + h * e) - obj.field(points - offset - h * e))
                          / (2 * h) for e in np.eye(3)], axis=1)
     expected = -gradient / np.linalg.norm(gradient, axis=1, keepdims=True)  # field falls outward
-    np.testing.assert_allclose(volume.meta["normal"](points), expected, atol=1e-6)
+    np.testing.assert_allclose(volume.truth.normal(points), expected, atol=1e-6)
 
 
 def test_ellipsoid_area_quadrature_matches_closed_forms():
@@ -214,10 +214,10 @@ def test_space_conversion_moves_vertices_and_normals_together():
     assert (lps.space, voxel.space) == ("LPS", "voxel")
     np.testing.assert_allclose(voxel.affine, np.eye(4))
     point = np.array([[7.0, 2.0, -1.0]])  # on the +x tip, normal +x (RAS)
-    np.testing.assert_allclose(volume.meta["normal"](point), [[1, 0, 0]], atol=1e-12)
-    np.testing.assert_allclose(lps.meta["normal"](point * [-1, -1, 1]), [[-1, 0, 0]], atol=1e-12)
+    np.testing.assert_allclose(volume.truth.normal(point), [[1, 0, 0]], atol=1e-12)
+    np.testing.assert_allclose(lps.truth.normal(point * [-1, -1, 1]), [[-1, 0, 0]], atol=1e-12)
     index = np.linalg.inv(volume.affine) @ [7.0, 2.0, -1.0, 1.0]
-    np.testing.assert_allclose(voxel.meta["normal"](index[None, :3]), [[1, 0, 0]], atol=1e-12)
+    np.testing.assert_allclose(voxel.truth.normal(index[None, :3]), [[1, 0, 0]], atol=1e-12)
     with pytest.raises(ValueError, match="space must be ras, lps or voxel"):
         to_space(volume, "xyz")
 

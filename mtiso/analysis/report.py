@@ -32,10 +32,10 @@ def build_report(volume, surface, *, level, level_method, timing=None, argv=None
     Parameters
     ----------
     volume : mtiso.Volume
-        The volume the surface was extracted from. Phantoms carry
-        ``meta["truth"] = {"volume": float, "area": float}`` (world units) and
-        ``meta["normal"]``, a function mapping world points (n, 3) to outward unit
-        normals (n, 3); without it the reference normal is minus the volume's gradient.
+        The volume the surface was extracted from. Its ``truth`` (phantoms), when it
+        has a volume and area, gives the relative errors, and when it has a normal
+        function, the reference normals; without one the reference normal is minus the
+        volume's gradient.
     surface : mtiso.Surface
         The extracted surface (world coordinates, outward winding).
     level : float
@@ -62,7 +62,7 @@ def build_report(volume, surface, *, level, level_method, timing=None, argv=None
     vertices, faces = surface.vertices, surface.faces
     spacing = volume.spacing
     unit_area = float(np.prod(spacing)) ** (2.0 / 3.0)
-    normal_fn = volume.meta.get("normal")
+    normal_fn = volume.truth.normal if volume.truth is not None else None
     if normal_fn is not None:
         reference = np.asarray(normal_fn(face_centroids(vertices, faces)), dtype=np.float64)
     else:
@@ -94,7 +94,7 @@ def build_report(volume, surface, *, level, level_method, timing=None, argv=None
         "volume": _number(mesh_volume),
         "area": _number(stats["area"]),
         "voxel_volume": _number(_inside_points(volume, surface, level) * volume.voxel_volume),
-        "truth": _truth(volume.meta.get("truth"), mesh_volume, stats["area"]),
+        "truth": _truth(volume.truth, mesh_volume, stats["area"]),
     }
     calibration_start = time.perf_counter()
     report["components"] = _components(stats["component_faces"], stats["component_volume"],
@@ -120,9 +120,9 @@ def _inside_points(volume, surface, level):
 
 
 def _truth(truth, mesh_volume, mesh_area):
-    if not truth:
+    if truth is None or truth.volume is None or truth.area is None:
         return None
-    true_volume, true_area = float(truth["volume"]), float(truth["area"])
+    true_volume, true_area = float(truth.volume), float(truth.area)
     return {"volume": true_volume, "area": true_area,
             "volume_rel_error": _rel_error(mesh_volume, true_volume),
             "area_rel_error": _rel_error(mesh_area, true_area)}

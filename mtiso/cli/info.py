@@ -59,10 +59,16 @@ def describe(volume) -> dict:
         "nonfinite": nonfinite,
         "otsu": otsu_threshold(data, source=volume.source) if low < high else None,
     }
+    truth = volume.truth
+    known = dict(volume.meta)
+    if truth is not None and truth.volume is not None and truth.area is not None:
+        known["truth"] = {"volume": truth.volume, "area": truth.area}
+    if truth is not None:
+        known["level"] = truth.level
     for key in ("series_uid", "modality", "description", "files", "volume_index", "volumes",
                 "affine_source", "truth", "level", "phantom"):
-        if key in volume.meta:
-            facts[key] = volume.meta[key]
+        if key in known:
+            facts[key] = known[key]
     return facts
 
 

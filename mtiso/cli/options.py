@@ -515,7 +515,7 @@ def choose_level(volume, level) -> tuple[float, str]:
     """The iso-level to use and how it was chosen.
 
     ``level`` is a number, ``"otsu"``, or None: the volume's own default
-    (``meta["level"]``, e.g. 0 for a phantom) if it has one, else Otsu's threshold.
+    (``truth.level``, e.g. 0 for a phantom) if it has one, else Otsu's threshold.
 
     Returns
     -------
@@ -526,8 +526,8 @@ def choose_level(volume, level) -> tuple[float, str]:
     from mtiso.analysis.levels import data_range, otsu_threshold
 
     low, high = data_range(volume.data, source=volume.source)
-    if level is None and "level" in volume.meta:
-        value, method = float(volume.meta["level"]), "phantom"
+    if level is None and volume.truth is not None:
+        value, method = float(volume.truth.level), "phantom"
     elif level is None or level == "otsu":
         value, method = otsu_threshold(volume.data, source=volume.source), "otsu"
     else:

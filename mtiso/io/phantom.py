@@ -2,9 +2,9 @@
 
 Each phantom samples a signed-distance-like field that is positive inside, zero
 on the surface and negative outside, so level 0 is the analytic surface
-(``meta["level"] = 0.0``). ``meta["truth"]`` holds the exact enclosed volume and
-area, ``meta["normal"]`` the analytic outward unit normal as a function of world
-points. The grid is centred on the world origin; ``offset`` moves the object.
+(``truth.level = 0.0``). The volume's :class:`~mtiso.volume.GroundTruth` holds the
+exact enclosed volume and area and the analytic outward unit normal as a function of
+world points. The grid is centred on the world origin; ``offset`` moves the object.
 
 Names and parameters (lengths in mm; vectors written ``AxBxC``):
 
@@ -25,7 +25,7 @@ import numpy as np
 from mtiso.errors import InputError
 from mtiso.io.registry import Loader
 from mtiso.io.sizes import check_memory, short_number
-from mtiso.volume import Volume
+from mtiso.volume import GroundTruth, Volume
 
 
 def _ellipsoid_area(a, b, c, nodes=256):
@@ -223,10 +223,12 @@ def phantom(spec: str):
     def normal(world_points):
         return shape.normal(np.asarray(world_points, float) - offset)
 
-    meta = {"truth": dict(shape.truth), "level": 0.0, "normal": normal, "phantom": name,
+    meta = {"phantom": name,
             "params": {k: (list(v) if isinstance(v, tuple) else v) for k, v in params.items()}}
+    truth = GroundTruth(level=0.0, volume=float(shape.truth["volume"]),
+                        area=float(shape.truth["area"]), normal=normal)
     return Volume(data=data, affine=affine, space="RAS", source=spec, format="phantom",
-                  meta=meta)
+                  meta=meta, truth=truth)
 
 
 def read_phantom(spec):
