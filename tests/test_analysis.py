@@ -108,10 +108,10 @@ def test_tiny_component_is_flagged_unreliable_and_big_one_not():
 def test_report_on_a_nibabel_file_uses_gradient_normals():
     from nibabel.testing import data_path
 
-    from mtiso.cli.options import ExtractionOptions, run_extraction
+    from mtiso import pipeline
 
     path = str(data_path / "anatomical.nii")
-    result = run_extraction(path, ExtractionOptions())
+    result = pipeline.run(path, pipeline.Options())
     report = build_report(result.volume, result.surface, level=result.level,
                           level_method=result.level_method, timing=result.timing, argv=["x"])
     json.dumps(report)
@@ -123,7 +123,7 @@ def test_report_on_a_nibabel_file_uses_gradient_normals():
     assert report["volume"] == pytest.approx(report["voxel_volume"], rel=0.2)
     # without the closing faces (whose direction the data does not define), the faces
     # agree with minus the gradient of this noisy scan: a sign slip would give ~140 degrees
-    opened = run_extraction(path, ExtractionOptions(close=False))
+    opened = pipeline.run(path, pipeline.Options(close=False))
     open_report = build_report(opened.volume, opened.surface, level=opened.level,
                                level_method=opened.level_method)
     assert open_report["normals"]["reference"] == "gradient"

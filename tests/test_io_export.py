@@ -320,14 +320,14 @@ def test_a_file_that_became_a_fifo_meanwhile_is_not_replaced(tmp_path):
 
 
 def test_a_failed_report_leaves_neither_mesh_nor_temporary_file(tmp_path, monkeypatch):
-    from mtiso.cli import extract as extract_command
+    from mtiso.analysis import report
     from mtiso.errors import UnavailableError
 
-    def failing_report(result, timing, argv):
+    def failing_report(*args, **kwargs):
         time.sleep(0.5)  # the mesh is written meanwhile
         raise UnavailableError("--report", "the report builder is not available")
 
-    monkeypatch.setattr(extract_command, "_report", failing_report)
+    monkeypatch.setattr(report, "build_report", failing_report)
     one_error_line(run("extract", SPHERE, "-o", tmp_path / "s.ply", "--report",
                        tmp_path / "r.json"), exitcodes.UNAVAILABLE,
                    "--report: the report builder is not available")

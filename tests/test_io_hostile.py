@@ -11,10 +11,11 @@ import pytest
 from click.testing import CliRunner
 
 import mtiso
+from mtiso import pipeline
+from mtiso.analysis.levels import otsu_threshold
 from mtiso.cli import exitcodes
 from mtiso.cli.main import cli
 from mtiso.io import sizes
-from mtiso.analysis.levels import otsu_threshold
 
 nib = pytest.importorskip("nibabel")
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -182,7 +183,7 @@ def test_memory_error_is_one_line_with_the_size_and_a_hint(monkeypatch, tmp_path
     def no_memory(*args, **kwargs):
         raise MemoryError
 
-    monkeypatch.setattr(mtiso, "extract", no_memory)
+    monkeypatch.setattr(pipeline, "extract", no_memory)  # the extraction the commands run
     assert_error(run("extract", "phantom:sphere:radius=4", "-o", tmp_path / "m.ply"),
                  exitcodes.INPUT, "Error: phantom:sphere:radius=4: out of memory: an allocation "
                                   "failed; try a coarser scheme (-s 6), a smaller or downsampled "

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import sys
 import time
@@ -10,8 +9,9 @@ import time
 import click
 
 from mtiso.cli.options import (OPTION_NAMES, Command, ExtractionOptions, Progress, check_distinct,
-                               check_suffix, choose_level, extract_surface, extraction_options,
-                               handle_errors, load_volume, scheme_list_option)
+                               check_suffix, extraction_options, handle_errors,
+                               scheme_list_option)
+from mtiso.pipeline import choose_level, extract_surface, load_volume
 from mtiso.io.export import check_output, make_folder, write_atomic
 from mtiso.schemes import AUX
 
@@ -106,7 +106,7 @@ def compare(input, schemes, aux, output, as_json, render_path, force, **options)
     runs = [(s, a) for s in schemes for a in aux]
     progress = Progress(1 + len(runs) + (render_path is not None), quiet=opts.quiet,
                         verbose=opts.verbose)
-    volume = load_volume(input, opts, progress)
+    volume = load_volume(input, opts.pipeline(), progress)
     level, method = choose_level(volume, opts.level)
     reports, surfaces = [], []
     argv = ["mtiso"] + sys.argv[1:]
@@ -114,8 +114,7 @@ def compare(input, schemes, aux, output, as_json, render_path, force, **options)
         with progress.stage(f"{scheme}/{rule}", f"extract and report: scheme {scheme}, "
                                                 f"aux {rule}"):
             start = time.perf_counter()
-            surface = extract_surface(volume, level, dataclasses.replace(opts, scheme=scheme,
-                                                                         aux=rule))
+            surface = extract_surface(volume, level, scheme=scheme, aux=rule, close=opts.close)
             timing = {"load": progress.timing["load"], "extract": time.perf_counter() - start}
             reports.append(build_report(volume, surface, level=level, level_method=method,
                                         timing=timing, argv=argv))

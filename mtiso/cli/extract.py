@@ -5,15 +5,13 @@ from __future__ import annotations
 import json
 import os
 import sys
-import time
-from concurrent import futures
 
 import click
 
 from mtiso.cli import exitcodes
+from mtiso import pipeline
 from mtiso.cli.options import (Command, FiniteFloatRange, Progress, check_distinct, check_suffix,
-                               check_template, extraction_options, handle_errors, run_extraction)
-from mtiso.errors import UnavailableError
+                               check_template, extraction_options, handle_errors)
 from mtiso.io import export
 
 EPILOG = """\b
@@ -73,121 +71,30 @@ def _plan_outputs(inputs, *, output, out_dir, report, json_out, ascii, scheme):
     return plan
 
 
-def _json_default(value):
-    import numpy as np
-
-    if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    return str(value)
-
-
-def _report(result, timing, argv):
-    try:
-        from mtiso.analysis.report import build_report
-    except ImportError as err:
-        raise UnavailableError("--report", f"the report builder is not available ({err})") from None
-    report = build_report(result.volume, result.surface, level=result.level,
-                          level_method=result.level_method, timing=timing, argv=argv)
-    report.setdefault("space", result.volume.space)
-    return report
-
-
-def _postprocess(surface, *, largest, smooth, decimate, progress):
-    from mtiso.analysis import meshops
-
-    steps = [name for name, on in (("largest", largest), ("smooth", smooth),
-                                   ("decimate", decimate)) if on]
-    with progress.stage("postprocess", f"{', '.join(steps)}"):
-        if largest:
-            surface = meshops.largest_component(surface)
-        if smooth:
-            try:
-                surface = meshops.smooth_taubin(surface, iterations=smooth)
-            except ValueError as err:
-                raise click.BadParameter(str(err), param_hint="'--smooth'") from None
-        if decimate:
-            surface = meshops.decimate(surface, reduction=decimate)
-    progress.detail(f"      now {len(surface.vertices)} vertices, {len(surface.faces)} triangles")
-    return surface
-
-
 def _extract_one(input, opts, *, output, report_path, ascii, largest, smooth, decimate,
                  json_out, force, argv):
-    started = time.perf_counter()
-    for path in (output, report_path):
-        if path is not None and "{level}" not in path:
-            export.check_output(path, force=force)
-    with_report = report_path is not None or json_out
-    stages = 2 + bool(largest or smooth or decimate) + (output is not None) + with_report
-    progress = Progress(stages, quiet=opts.quiet, verbose=opts.verbose)
-    result = run_extraction(input, opts, progress)
-    surface = result.surface
-    if largest or smooth or decimate:
-        surface = _postprocess(surface, largest=largest, smooth=smooth, decimate=decimate,
-                               progress=progress)
-        result.surface = surface
-    if "{level}" in (output or "") + (report_path or ""):
-        output, report_path = (path and path.replace("{level}", f"{result.level:g}")
-                               for path in (output, report_path))
-        check_distinct([("-o", output), ("--report", report_path)], [input])
-        for path in (output, report_path):
-            if path is not None:
-                export.check_output(path, force=force)
-    for path in (output, report_path):
-        if path is not None:
-            export.make_folder(path)  # missing folders are made once the surface exists
-    writing = None
-    staged = []  # outputs in temporary files, put in place only once all are written
+    options = opts.pipeline(largest=largest, smooth=smooth, decimate=decimate, output=output,
+                            report=report_path, build_report=json_out, summary=not opts.quiet,
+                            ascii=ascii, force=force, argv=argv)
+    progress = Progress(options.stage_count(), quiet=opts.quiet, verbose=opts.verbose)
     try:
-        if output is not None:
-            mesh_options = dict(ascii=ascii, force=force, space=result.volume.space)
-            if with_report or not opts.quiet:  # report or summary measured during the write
-                writing = progress.background("write", f"write {output}", export.stage_mesh,
-                                              surface, output, **mesh_options)
-            else:
-                with progress.stage("write", f"write {output}"):
-                    staged.append(export.stage_mesh(surface, output, **mesh_options))
-        report = measures = None
-        try:
-            if with_report:
-                with progress.stage("report", "report"):
-                    report = _report(result, dict(progress.timing), argv)
-            elif not opts.quiet:
-                measures = surface.measures()
-        finally:
-            if writing is not None:  # an error in the report must not leave it half written
-                futures.wait([writing])
-                if writing.exception() is None:
-                    staged.append(writing.result())
-        if writing is not None:
-            writing.result()  # raises the write's error
-        if with_report:
-            if "write" in progress.timing:
-                report["timing"]["write"] = progress.timing["write"]
-            report["timing"]["total"] = time.perf_counter() - started
-            if output is not None:
-                report.setdefault("output", output)
-            text = json.dumps(report, indent=2, default=_json_default) + "\n"
-            if report_path is not None:
-                staged.append(export.stage(report_path, text.encode(), force=force))
-        for pending in sorted(staged, key=lambda s: s.how != "stream"):
-            pending.commit()  # streams first: a FIFO without a reader fails before any file
-    finally:
-        for pending in staged:  # a step failed: no temporary file of this input is left
-            pending.discard()
-    if report is not None and not json_out:  # the report as a table on the terminal
+        result = pipeline.run(input, options, on_stage=progress.show)
+    except pipeline.OptionError as err:
+        if err.option is None:
+            raise click.UsageError(str(err)) from None
+        raise click.BadParameter(str(err), param_hint=f"'--{err.option}'") from None
+    surface = result.surface
+    if result.report is not None and not json_out:  # the report as a table on the terminal
         from mtiso.analysis.report import format_report
 
-        progress.note(format_report(report))
-    elif measures is not None:
-        progress.note(f"{output or input}: {len(surface.vertices)} vertices, "
+        progress.note(format_report(result.report))
+    elif result.measures is not None:
+        progress.note(f"{result.output or input}: {len(surface.vertices)} vertices, "
                       f"{len(surface.faces)} triangles, level {result.level:g} "
                       f"({result.level_method}), scheme {surface.scheme}, aux {surface.aux}, "
-                      f"space {result.volume.space}, volume {measures[0]:.6g} mm^3, "
-                      f"area {measures[1]:.6g} mm^2")
-    return report
+                      f"space {result.volume.space}, volume {result.measures[0]:.6g} mm^3, "
+                      f"area {result.measures[1]:.6g} mm^2")
+    return result.report
 
 
 @click.command(cls=Command, epilog=EPILOG, context_settings={"help_option_names": ["-h", "--help"]})
@@ -235,4 +142,4 @@ def extract(inputs, output, out_dir, ascii, largest, smooth, decimate, report_pa
                                     argv=argv))
     if json_out:
         payload = reports[0] if len(reports) == 1 else reports
-        click.echo(json.dumps(payload, indent=2, default=_json_default))
+        click.echo(json.dumps(payload, indent=2, default=pipeline.json_default))

@@ -8,7 +8,8 @@ import click
 import numpy as np
 
 from mtiso.cli import exitcodes
-from mtiso.cli.options import Command, handle_errors, load_volume, loader_options
+from mtiso.cli.options import Command, handle_errors, loader_options
+from mtiso.pipeline import load_volume
 
 EPILOG = """\b
 Examples:
@@ -136,7 +137,7 @@ def info(input, json_out, opts):
             click.echo(f"  {s['uid']}  {s['modality']:<4} {s['size']:>9}  {s['files']:>4} files"
                        f"  {s['description']}")
         return
-    facts = describe(load_volume(input, opts))
+    facts = describe(load_volume(input, opts.pipeline()))
     if json_out:
         click.echo(json.dumps(facts, indent=2))
     else:

@@ -1,19 +1,21 @@
-"""Options shared by the commands that extract a surface, and the error boundary.
+"""Options shared by the commands that extract a surface, progress lines, and the error
+boundary.
 
 Commands that turn an input into a surface (``extract``, ``compare``, ``render``)
-declare the same options once with :func:`extraction_options` and run the same
-pipeline with :func:`run_extraction`::
+declare the same options once with :func:`extraction_options` and run the library's
+pipeline (:mod:`mtiso.pipeline`) with them::
 
     @click.command()
     @click.argument("input")
     @extraction_options
     @handle_errors
     def render(input, opts):
-        result = run_extraction(input, opts)
+        result = pipeline.run(input, opts.pipeline(), on_stage=Progress(2).show)
         result.volume, result.surface, result.level, result.level_method
 
 Library errors (:class:`mtiso.errors.MtisoError`) become ``Error: <file>: <problem>``
-on stderr and the exit code of :mod:`mtiso.cli.exitcodes` only in :func:`handle_errors`.
+on stderr and the exit code of :func:`mtiso.cli.exitcodes.code_for` only in
+:func:`handle_errors`.
 """
 
 from __future__ import annotations
@@ -25,21 +27,17 @@ import signal
 import string
 import sys
 import threading
-import time
-import warnings
-from concurrent.futures import Future, ThreadPoolExecutor
-from contextlib import contextmanager
-from dataclasses import dataclass, field, fields
+from dataclasses import dataclass, fields
 
 import click
 
+from mtiso import pipeline
 from mtiso.cli import exitcodes
-from mtiso.errors import EmptySurfaceError, InputError, Interrupted, MtisoError, OutputError
+from mtiso.errors import Interrupted, MtisoError
+from mtiso.pipeline import Stages
 from mtiso.schemes import AUX, SCHEMES, canonical_scheme
 
 SPACE_CHOICES = ("ras", "lps", "voxel")
-# largest world coordinate (mm) whose cube, a volume, is still a float64
-MEASURABLE = 1e100
 
 
 class Command(click.Command):
@@ -134,31 +132,11 @@ def check_suffix(path, suffixes, param_hint, what):
 
 def check_distinct(outputs, inputs=()):
     """Usage error when two outputs of one command, or an output and an input, are the
-    same file (also through symbolic links, hard links and relative paths).
-
-    Parameters
-    ----------
-    outputs : list of (option, path)
-        Paths not given are None.
-    inputs : list of str
-        Input paths (phantom specs are skipped).
-    """
-    named = ([("the input", p) for p in inputs if not str(p).startswith("phantom:")]
-             + [(name, path) for name, path in outputs if path is not None])
-    for i, (name, path) in enumerate(named):
-        for other_name, other in named[:i]:
-            if name != "the input" and _same_file(path, other):
-                raise click.UsageError(f"{name} {str(path)!r} is the same file as "
-                                       f"{other_name} {str(other)!r}: give different paths")
-
-
-def _same_file(a, b) -> bool:
-    if os.path.realpath(a) == os.path.realpath(b):
-        return True
+    same file (see :func:`mtiso.pipeline.check_distinct`)."""
     try:
-        return os.path.samefile(a, b)
-    except OSError:  # one of them does not exist yet
-        return False
+        pipeline.check_distinct(outputs, inputs)
+    except pipeline.OptionError as err:
+        raise click.UsageError(str(err)) from None
 
 
 class LevelType(click.ParamType):
@@ -244,6 +222,12 @@ class ExtractionOptions:
         names = ("volume_index", "series", "shape", "dtype", "spacing", "origin",
                  "byte_order", "header_bytes", "order")
         return {n: getattr(self, n) for n in names if getattr(self, n) is not None}
+
+    def pipeline(self, **options) -> pipeline.Options:
+        """The :class:`mtiso.pipeline.Options` of these values and ``options``."""
+        return pipeline.Options(level=self.level, scheme=self.scheme, aux=self.aux,
+                                space=self.space, close=self.close, load=self.load_options(),
+                                **options)
 
 
 OPTION_NAMES = tuple(f.name for f in fields(ExtractionOptions))
@@ -406,21 +390,22 @@ def _stop(err, caught):
 _COMPILED = {"kernels": "the marching kernels", "analysis": "the report's functions"}
 
 
-class Progress:
+class Progress(Stages):
     """Stage lines on stderr (``[1/3] load brain.nii``) and the time of each stage.
 
     Stage lines appear when stderr is a terminal or with ``verbose``, so that logs of
     batch runs hold only the summary and, on failure, the one ``Error:`` line;
-    ``quiet`` silences everything but errors.
+    ``quiet`` silences everything but errors. :meth:`show` is the ``on_stage`` of
+    :func:`mtiso.pipeline.run`.
     """
 
     def __init__(self, stages: int, *, quiet=False, verbose=False):
+        super().__init__(self.show)
         self.stages = stages
         self.quiet = quiet
         self.verbose = verbose and not quiet
         self.live = not quiet and (verbose or sys.stderr.isatty())
         self.done = 0
-        self.timing: dict = {}
         if not quiet and sys.stderr.isatty():
             from mtiso.kernels import on_first_compile
 
@@ -436,184 +421,12 @@ class Progress:
         if not self.quiet:
             click.echo(message, err=True)
 
-    def detail(self, message: str):
-        """A message shown only with verbose."""
-        if self.verbose:
-            click.echo(message, err=True)
-
-    @contextmanager
-    def stage(self, key: str, label: str):
-        start = self._begin(label)
-        try:
-            yield
-        finally:
-            self._end(key, start)
-
-    def background(self, key: str, label: str, work, *args, **kwargs) -> Future:
-        """The next stage, ``work(*args, **kwargs)``, run in another thread while this
-        one goes on; ``result()`` of the returned future waits for it (and raises its
-        error)."""
-        start = self._begin(label)
-
-        def timed():
-            try:
-                return work(*args, **kwargs)
-            finally:
-                self._end(key, start)
-
-        pool = ThreadPoolExecutor(max_workers=1)
-        try:
-            return pool.submit(timed)
-        finally:
-            pool.shutdown(wait=False)
-
-    def _begin(self, label):
-        self.done += 1
-        if self.live:
-            click.echo(f"[{self.done}/{self.stages}] {label}", err=True)
-        return time.perf_counter()
-
-    def _end(self, key, start):
-        elapsed = time.perf_counter() - start
-        self.timing[key] = self.timing.get(key, 0.0) + elapsed
-        self.detail(f"      {key}: {elapsed:.3f} s")
-
-
-@dataclass
-class ExtractionResult:
-    """What :func:`run_extraction` produced."""
-
-    volume: object  # mtiso.Volume, with its affine in the chosen space
-    surface: object  # mtiso.Surface
-    level: float
-    level_method: str  # "given", "otsu" or "phantom"
-    timing: dict = field(default_factory=dict)
-
-
-def load_volume(input, opts: ExtractionOptions, progress: Progress | None = None):
-    """Load ``input`` with the loader options in ``opts`` and map it to ``opts.space``.
-
-    Returns
-    -------
-    Volume
-        With ``affine`` and ``space`` of the chosen world space.
-    """
-    from mtiso.io import load
-    from mtiso.volume import to_space
-
-    progress = progress or Progress(1, quiet=True)
-    with progress.stage("load", f"load {input}"):
-        volume = load(input, **opts.load_options())
-        volume = to_space(volume, opts.space)
-    if progress.verbose:
-        progress.detail(f"      shape {volume.shape}, dtype {volume.data.dtype}, spacing "
-                        f"{tuple(round(s, 6) for s in volume.spacing)}, space {volume.space}")
-    return volume
-
-
-def choose_level(volume, level) -> tuple[float, str]:
-    """The iso-level to use and how it was chosen.
-
-    ``level`` is a number, ``"otsu"``, or None: the volume's own default
-    (``truth.level``, e.g. 0 for a phantom) if it has one, else Otsu's threshold.
-
-    Returns
-    -------
-    level : float
-    method : str
-        ``"given"``, ``"otsu"`` or ``"phantom"``.
-    """
-    from mtiso.analysis.levels import data_range, otsu_threshold
-
-    low, high = data_range(volume.data, source=volume.source)
-    if level is None and volume.truth is not None:
-        value, method = float(volume.truth.level), "phantom"
-    elif level is None or level == "otsu":
-        value, method = otsu_threshold(volume.data, source=volume.source), "otsu"
-    else:
-        value, method = float(level), "given"
-    if not low <= value <= high:
-        raise EmptySurfaceError(volume.source, f"level {value:g} is outside the data range "
-                                               f"[{low:g}, {high:g}]: empty surface")
-    return value, method
-
-
-def extract_surface(volume, level: float, opts: ExtractionOptions):
-    """Run :func:`mtiso.extract` on ``volume`` with the scheme, aux and close of ``opts``.
-
-    Raises
-    ------
-    EmptySurfaceError
-        When no triangle results.
-    """
-    import mtiso
-
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=".*empty surface.*", category=UserWarning)
-        try:
-            surface = mtiso.extract(volume.data, level, scheme=opts.scheme, aux=opts.aux,
-                                    affine=volume.affine, close=opts.close)
-        except ValueError as err:
-            raise InputError(volume.source, str(err)) from None
-    if surface.is_empty:
-        raise EmptySurfaceError(volume.source, f"empty surface at level {level:g} "
-                                               f"(nothing inside the volume at that level)")
-    from mtiso.analysis.levels import encloses_nothing
-
-    if encloses_nothing(surface):  # level = the data's maximum
-        raise EmptySurfaceError(volume.source, f"empty surface at level {level:g}: the "
-                                               f"points at that level enclose no volume (a "
-                                               f"level below the maximum?)")
-    return surface
-
-
-def check_measurable(volume):
-    """Refuse a volume whose world coordinates (padding for ``close`` included) reach
-    :data:`MEASURABLE`, before the work: its mesh's volume and area would overflow.
-
-    Raises
-    ------
-    InputError
-    """
-    import numpy as np
-
-    corners = np.array(np.meshgrid(*[[-1, n] for n in volume.shape], indexing="ij"))
-    with np.errstate(over="ignore", invalid="ignore"):
-        world = volume.affine[:3, :3] @ corners.reshape(3, -1) + volume.affine[:3, 3:4]
-        largest = float(np.abs(world).max())  # NaN when any is NaN
-    if not largest < MEASURABLE:
-        raise InputError(volume.source, f"world coordinates up to {largest:.3g} mm: too large "
-                                        f"to measure (volume and area overflow); check the "
-                                        f"affine or --spacing")
-
-
-def run_extraction(input, opts: ExtractionOptions, progress: Progress | None = None
-                   ) -> ExtractionResult:
-    """Load ``input``, choose the level, map to the world space and extract the surface.
-
-    Parameters
-    ----------
-    input : str or list of str
-        A path, DICOM folder (or list of DICOM files) or ``phantom:`` spec.
-    opts : ExtractionOptions
-        The shared options (from :func:`extraction_options`).
-    progress : Progress, optional
-        Where stage lines and timings go; by default a silent one.
-
-    Returns
-    -------
-    ExtractionResult
-        volume (in the chosen space), surface, level, level_method, timing
-        (seconds per stage: ``load``, ``level``, ``extract``).
-    """
-    progress = progress or Progress(2, quiet=True)
-    volume = load_volume(input, opts, progress)
-    check_measurable(volume)
-    start = time.perf_counter()
-    level, method = choose_level(volume, opts.level)
-    progress.timing["level"] = time.perf_counter() - start
-    with progress.stage("extract", f"extract level {level:g} ({method}), scheme {opts.scheme}, "
-                                   f"aux {opts.aux}, space {volume.space}"):
-        surface = extract_surface(volume, level, opts)
-    progress.detail(f"      {len(surface.vertices)} vertices, {len(surface.faces)} triangles")
-    return ExtractionResult(volume, surface, level, method, dict(progress.timing))
+    def show(self, event, key, value):
+        if event == "begin":
+            self.done += 1
+            if self.live:
+                click.echo(f"[{self.done}/{self.stages}] {value}", err=True)
+        elif event == "end":
+            self.detail(f"      {key}: {value:.3f} s")
+        elif self.verbose:
+            click.echo(value() if callable(value) else value, err=True)

@@ -2,16 +2,15 @@
 
 from __future__ import annotations
 
-import dataclasses
 import os
 
 import click
 
 from mtiso.cli.options import (Command, FiniteFloatRange, Progress, TripleType, check_distinct,
-                               check_suffix, choose_level, extract_surface, extraction_options,
-                               handle_errors, load_volume, scheme_list_option)
+                               check_suffix, extraction_options, handle_errors, scheme_list_option)
 from mtiso.io.export import check_output, make_folder
 from mtiso.io.meshread import is_mesh_file, load_mesh
+from mtiso.pipeline import choose_level, extract_surface, load_volume
 
 VIEW_CHOICES = ("front", "back", "left", "right", "top", "bottom", "iso")
 
@@ -105,14 +104,14 @@ def render(inputs, output, schemes, view, zoom, focus, size, shading, edges, bac
             meshes.append(mesh)
             captions.append(f"{name}  {len(mesh.faces):,} faces")
             continue
-        volume = load_volume(path, opts, progress)
+        volume = load_volume(path, opts.pipeline(), progress)
         spaces.append(volume.space)
         level, method = choose_level(volume, opts.level)
         for scheme in schemes:
-            scheme_opts = dataclasses.replace(opts, scheme=scheme)
             with progress.stage("extract", f"extract level {level:g} ({method}), scheme "
                                            f"{scheme}, aux {opts.aux}"):
-                surface = extract_surface(volume, level, scheme_opts)
+                surface = extract_surface(volume, level, scheme=scheme, aux=opts.aux,
+                                          close=opts.close)
             meshes.append(surface)
             prefix = f"{name}  " if several_inputs else ""
             captions.append(f"{prefix}{scheme}/{opts.aux}  {len(surface.faces):,} faces")

@@ -1,0 +1,447 @@
+"""The product's work from an input to its written outputs: load, world space, level,
+extract, post-process, write and report, in the library so that every command, the
+tests and batch scripts run the same steps.
+
+    from mtiso import pipeline
+
+    result = pipeline.run("brain.nii.gz", pipeline.Options(level=300, output="brain.ply",
+                                                           report="brain.json"))
+    result.surface, result.level, result.report
+
+:func:`run` writes the mesh on a worker thread while the report (or the summary's volume
+and area) is computed, stages every output in a temporary file and puts them all in
+place only at the end, so a failure leaves nothing.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+import warnings
+from concurrent import futures
+from concurrent.futures import Future, ThreadPoolExecutor
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from mtiso.errors import EmptySurfaceError, InputError, UnavailableError
+from mtiso.extract import extract
+from mtiso.io import export, load
+from mtiso.volume import to_space
+
+# largest world coordinate (mm) whose cube, a volume, is still a float64
+MEASURABLE = 1e100
+
+
+class OptionError(ValueError):
+    """An option value that cannot work with this input (e.g. smoothing that diverges),
+    or two outputs that are one file: a usage error. ``option`` names the option
+    (``"smooth"``), or is None when the combination of options is at fault."""
+
+    def __init__(self, message, option=None):
+        super().__init__(message)
+        self.option = option
+
+
+@dataclass
+class Options:
+    """What :func:`run` does.
+
+    Attributes
+    ----------
+    level : float, "otsu" or None
+        None: the volume's true level (phantoms), else Otsu's threshold.
+    scheme, aux, close
+        As :func:`mtiso.extract`.
+    space : {"ras", "lps", "voxel", None}
+        World space of the vertices (None: the input's own).
+    load : dict
+        Options of :func:`mtiso.load` (``volume_index``, ``shape``, ...).
+    largest, smooth, decimate
+        Post-processing: keep the largest component, Taubin passes, fraction removed.
+    output, report : str, optional
+        Mesh and report (JSON) paths; ``{level}`` is filled in once the level is known.
+    build_report : bool
+        Build the report even without a report file (``--json``).
+    summary : bool
+        Measure the volume and area for a summary line (``Result.measures``).
+    ascii, force
+        Text PLY/STL; replace existing files.
+    argv : list of str, optional
+        The command line recorded in the report.
+    """
+
+    level: object = None
+    scheme: str = "6"
+    aux: str = "linear"
+    space: str | None = None
+    close: bool = True
+    load: dict = field(default_factory=dict)
+    largest: bool = False
+    smooth: int | None = None
+    decimate: float | None = None
+    output: str | None = None
+    report: str | None = None
+    build_report: bool = False
+    summary: bool = False
+    ascii: bool = False
+    force: bool = False
+    argv: list | None = None
+
+    @property
+    def postprocess(self) -> bool:
+        return bool(self.largest or self.smooth or self.decimate)
+
+    @property
+    def with_report(self) -> bool:
+        return self.report is not None or self.build_report
+
+    def stage_count(self) -> int:
+        """How many stages :func:`run` goes through (for ``[n/N]`` progress lines)."""
+        return (2 + self.postprocess + (self.output is not None) + self.with_report)
+
+
+@dataclass
+class Result:
+    """What :func:`run` produced."""
+
+    volume: object  # mtiso.Volume, with its affine in the chosen space
+    surface: object  # mtiso.Surface, post-processed
+    level: float
+    level_method: str  # "given", "otsu" or "phantom"
+    timing: dict = field(default_factory=dict)  # seconds per stage
+    output: str | None = None  # the paths written, {level} filled in
+    report_path: str | None = None
+    report: dict | None = None
+    measures: tuple | None = None  # (volume, area) for the summary
+
+
+class Stages:
+    """Times the stages of a run and tells ``on_stage`` about them:
+    ``on_stage("begin", key, label)``, ``on_stage("end", key, seconds)`` and
+    ``on_stage("detail", None, text)``, where ``text`` may be a function that returns
+    it (called only by a display that shows details)."""
+
+    def __init__(self, on_stage=None):
+        self.on_stage = on_stage or (lambda event, key, value: None)
+        self.timing: dict = {}
+
+    @contextmanager
+    def stage(self, key: str, label: str):
+        start = self._begin(key, label)
+        try:
+            yield
+        finally:
+            self._end(key, start)
+
+    def background(self, key: str, label: str, work, *args, **kwargs) -> Future:
+        """The next stage, ``work(*args, **kwargs)``, run in another thread while this
+        one goes on; ``result()`` of the returned future waits for it (and raises its
+        error)."""
+        start = self._begin(key, label)
+
+        def timed():
+            try:
+                return work(*args, **kwargs)
+            finally:
+                self._end(key, start)
+
+        pool = ThreadPoolExecutor(max_workers=1)
+        try:
+            return pool.submit(timed)
+        finally:
+            pool.shutdown(wait=False)
+
+    def detail(self, text: str):
+        self.on_stage("detail", None, text)
+
+    def _begin(self, key, label):
+        self.on_stage("begin", key, label)
+        return time.perf_counter()
+
+    def _end(self, key, start):
+        elapsed = time.perf_counter() - start
+        self.timing[key] = self.timing.get(key, 0.0) + elapsed
+        self.on_stage("end", key, elapsed)
+
+
+def load_volume(input, options: Options, stages: Stages | None = None):
+    """Load ``input`` with ``options.load`` and map it to ``options.space``.
+
+    Returns
+    -------
+    Volume
+        With ``affine`` and ``space`` of the chosen world space.
+    """
+    stages = stages or Stages()
+    with stages.stage("load", f"load {input}"):
+        volume = to_space(load(input, **options.load), options.space)
+    stages.detail(lambda: f"      shape {volume.shape}, dtype {volume.data.dtype}, spacing "
+                          f"{tuple(round(s, 6) for s in volume.spacing)}, space {volume.space}")
+    return volume
+
+
+def choose_level(volume, level) -> tuple[float, str]:
+    """The iso-level to use and how it was chosen.
+
+    ``level`` is a number, ``"otsu"``, or None: the volume's own default
+    (``truth.level``, e.g. 0 for a phantom) if it has one, else Otsu's threshold.
+
+    Returns
+    -------
+    level : float
+    method : str
+        ``"given"``, ``"otsu"`` or ``"phantom"``.
+
+    Raises
+    ------
+    EmptySurfaceError
+        The level is outside the data range.
+    """
+    from mtiso.analysis.levels import data_range, otsu_threshold
+
+    low, high = data_range(volume.data, source=volume.source)
+    if level is None and volume.truth is not None:
+        value, method = float(volume.truth.level), "phantom"
+    elif level is None or level == "otsu":
+        value, method = otsu_threshold(volume.data, source=volume.source), "otsu"
+    else:
+        value, method = float(level), "given"
+    if not low <= value <= high:
+        raise EmptySurfaceError(volume.source, f"level {value:g} is outside the data range "
+                                               f"[{low:g}, {high:g}]: empty surface")
+    return value, method
+
+
+def extract_surface(volume, level: float, *, scheme="6", aux="linear", close=True):
+    """:func:`mtiso.extract` of ``volume``, refusing an empty surface.
+
+    Raises
+    ------
+    EmptySurfaceError
+        When no triangle results, or the triangles enclose nothing (level = maximum).
+    InputError
+        The volume is not one :func:`mtiso.extract` takes.
+    """
+    from mtiso.analysis.levels import encloses_nothing
+
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*empty surface.*", category=UserWarning)
+        try:
+            surface = extract(volume, level, scheme=scheme, aux=aux, close=close)
+        except ValueError as err:
+            raise InputError(volume.source, str(err)) from None
+    if surface.is_empty:
+        raise EmptySurfaceError(volume.source, f"empty surface at level {level:g} "
+                                               f"(nothing inside the volume at that level)")
+    if encloses_nothing(surface):  # level = the data's maximum
+        raise EmptySurfaceError(volume.source, f"empty surface at level {level:g}: the "
+                                               f"points at that level enclose no volume (a "
+                                               f"level below the maximum?)")
+    return surface
+
+
+def check_measurable(volume):
+    """Refuse a volume whose world coordinates (padding for ``close`` included) reach
+    :data:`MEASURABLE`, before the work: its mesh's volume and area would overflow.
+
+    Raises
+    ------
+    InputError
+    """
+    corners = np.array(np.meshgrid(*[[-1, n] for n in volume.shape], indexing="ij"))
+    with np.errstate(over="ignore", invalid="ignore"):
+        world = volume.affine[:3, :3] @ corners.reshape(3, -1) + volume.affine[:3, 3:4]
+        largest = float(np.abs(world).max())  # NaN when any is NaN
+    if not largest < MEASURABLE:
+        raise InputError(volume.source, f"world coordinates up to {largest:.3g} mm: too large "
+                                        f"to measure (volume and area overflow); check the "
+                                        f"affine or --spacing")
+
+
+def check_distinct(outputs, inputs=()):
+    """Refuse two outputs of one run, or an output and an input, that are the same file
+    (also through symbolic links, hard links and relative paths).
+
+    Parameters
+    ----------
+    outputs : list of (option, path)
+        Paths not given are None.
+    inputs : list of str
+        Input paths (phantom specs are skipped).
+
+    Raises
+    ------
+    OptionError
+    """
+    named = ([("the input", p) for p in inputs if not str(p).startswith("phantom:")]
+             + [(name, path) for name, path in outputs if path is not None])
+    for i, (name, path) in enumerate(named):
+        for other_name, other in named[:i]:
+            if name != "the input" and _same_file(path, other):
+                raise OptionError(f"{name} {str(path)!r} is the same file as "
+                                  f"{other_name} {str(other)!r}: give different paths")
+
+
+def _same_file(a, b) -> bool:
+    if os.path.realpath(a) == os.path.realpath(b):
+        return True
+    try:
+        return os.path.samefile(a, b)
+    except OSError:  # one of them does not exist yet
+        return False
+
+
+def postprocess(surface, options: Options, stages: Stages | None = None):
+    """The largest component, smoothing and decimation that ``options`` asks for.
+
+    Raises
+    ------
+    OptionError
+        Smoothing diverges (``option="smooth"``).
+    """
+    from mtiso.analysis import meshops
+
+    stages = stages or Stages()
+    steps = [name for name, on in (("largest", options.largest), ("smooth", options.smooth),
+                                   ("decimate", options.decimate)) if on]
+    with stages.stage("postprocess", f"{', '.join(steps)}"):
+        if options.largest:
+            surface = meshops.largest_component(surface)
+        if options.smooth:
+            try:
+                surface = meshops.smooth_taubin(surface, iterations=options.smooth)
+            except ValueError as err:
+                raise OptionError(str(err), "smooth") from None
+        if options.decimate:
+            surface = meshops.decimate(surface, reduction=options.decimate)
+    stages.detail(f"      now {len(surface.vertices)} vertices, {len(surface.faces)} triangles")
+    return surface
+
+
+def run(input, options: Options, on_stage=None) -> Result:
+    """Load ``input``, choose the level, extract, post-process, write and report.
+
+    Parameters
+    ----------
+    input : str or list of str
+        A path, DICOM folder (or list of DICOM files) or ``phantom:`` spec.
+    options : Options
+    on_stage : callable, optional
+        Told of each stage (see :class:`Stages`), for progress display.
+
+    Returns
+    -------
+    Result
+        ``timing`` has seconds per stage (``load``, ``level``, ``extract``, ...); the
+        report's ``timing`` also has ``write`` and ``total``.
+
+    Raises
+    ------
+    MtisoError
+        Input, empty surface, output or missing component problems; nothing is written.
+    OptionError
+        See :func:`postprocess` and :func:`check_distinct` (a ``{level}`` template that
+        makes the mesh and the report one file).
+    """
+    started = time.perf_counter()
+    stages = Stages(on_stage)
+    output, report_path, force = options.output, options.report, options.force
+    for path in (output, report_path):
+        if path is not None and "{level}" not in path:
+            export.check_output(path, force=force)
+    volume = load_volume(input, options, stages)
+    check_measurable(volume)
+    start = time.perf_counter()
+    level, method = choose_level(volume, options.level)
+    stages.timing["level"] = time.perf_counter() - start
+    with stages.stage("extract", f"extract level {level:g} ({method}), scheme {options.scheme}, "
+                                 f"aux {options.aux}, space {volume.space}"):
+        surface = extract_surface(volume, level, scheme=options.scheme, aux=options.aux,
+                                  close=options.close)
+    stages.detail(f"      {len(surface.vertices)} vertices, {len(surface.faces)} triangles")
+    result = Result(volume, surface, level, method, dict(stages.timing))
+    if options.postprocess:
+        surface = result.surface = postprocess(surface, options, stages)
+    if "{level}" in (output or "") + (report_path or ""):
+        output, report_path = (path and path.replace("{level}", f"{level:g}")
+                               for path in (output, report_path))
+        check_distinct([("-o", output), ("--report", report_path)], [input])
+        for path in (output, report_path):
+            if path is not None:
+                export.check_output(path, force=force)
+    result.output, result.report_path = output, report_path
+    for path in (output, report_path):
+        if path is not None:
+            export.make_folder(path)  # missing folders are made once the surface exists
+    _write(result, options, stages, started)
+    result.timing = dict(stages.timing)
+    return result
+
+
+def _write(result, options, stages, started):
+    """The mesh (on a worker thread while the report or summary is measured) and the
+    report, staged, then all put in place."""
+    output, report_path, surface = result.output, result.report_path, result.surface
+    writing = None
+    staged = []  # outputs in temporary files, put in place only once all are written
+    try:
+        if output is not None:
+            mesh_options = dict(ascii=options.ascii, force=options.force,
+                                space=result.volume.space)
+            if options.with_report or options.summary:  # measured during the write
+                writing = stages.background("write", f"write {output}", export.stage_mesh,
+                                            surface, output, **mesh_options)
+            else:
+                with stages.stage("write", f"write {output}"):
+                    staged.append(export.stage_mesh(surface, output, **mesh_options))
+        try:
+            if options.with_report:
+                with stages.stage("report", "report"):
+                    result.report = _report(result, dict(stages.timing), options.argv)
+            elif options.summary:
+                result.measures = surface.measures()
+        finally:
+            if writing is not None:  # an error in the report must not leave it half written
+                futures.wait([writing])
+                if writing.exception() is None:
+                    staged.append(writing.result())
+        if writing is not None:
+            writing.result()  # raises the write's error
+        report = result.report
+        if report is not None:
+            if "write" in stages.timing:
+                report["timing"]["write"] = stages.timing["write"]
+            report["timing"]["total"] = time.perf_counter() - started
+            if output is not None:
+                report.setdefault("output", output)
+            if report_path is not None:
+                text = json.dumps(report, indent=2, default=json_default) + "\n"
+                staged.append(export.stage(report_path, text.encode(), force=options.force))
+        for pending in sorted(staged, key=lambda s: s.how != "stream"):
+            pending.commit()  # streams first: a FIFO without a reader fails before any file
+    finally:
+        for pending in staged:  # a step failed: no temporary file of this input is left
+            pending.discard()
+
+
+def _report(result, timing, argv):
+    try:
+        from mtiso.analysis.report import build_report
+    except ImportError as err:
+        raise UnavailableError("--report", f"the report builder is not available ({err})") from None
+    report = build_report(result.volume, result.surface, level=result.level,
+                          level_method=result.level_method, timing=timing, argv=argv)
+    report.setdefault("space", result.volume.space)
+    return report
+
+
+def json_default(value):
+    """``json.dumps`` ``default`` for numpy scalars and arrays in a report."""
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    return str(value)
