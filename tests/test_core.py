@@ -456,3 +456,28 @@ def test_a_volume_is_extracted_and_measured_with_its_own_affine_and_space():
         with pytest.raises(ValueError, match="^affine must not be given with a Volume: its own "
                                              "affine is used$"):
             function(volume, 0.0, affine=np.eye(4))
+
+
+@pytest.mark.parametrize("scheme", list(SCHEMES))
+def test_scheme_properties_hold_for_the_extracted_surfaces(scheme):
+    # corners_only: the aux rule changes no byte; mirror_axes: a volume mirrored about an
+    # even lattice point (the centre of an odd-length axis of even half-length) gives the
+    # mirrored surface, measured the same, for each axis (3) or for all at once (1)
+    s = SCHEMES[scheme]
+    assert s.corners_only == (s.points == "corners")
+    rng = np.random.default_rng(5)
+    data = rng.standard_normal((9, 9, 9))
+    linear, cubic = (mtiso.extract(data, 0.1, scheme=scheme, aux=a) for a in ("linear", "cubic"))
+    same = (linear.vertices.tobytes() == cubic.vertices.tobytes()
+            and linear.faces.tobytes() == cubic.faces.tobytes())
+    assert same == s.corners_only
+
+    def mirrors(flipped):
+        m = mtiso.measure(flipped, 0.1, scheme=scheme, aux="cubic", close=True)
+        return m.faces == whole.faces and np.allclose(m[:2], whole[:2], rtol=1e-12, atol=0)
+
+    whole = mtiso.measure(data, 0.1, scheme=scheme, aux="cubic", close=True)
+    by_axis = [mirrors(np.flip(data, axis)) for axis in range(3)]
+    inverted = mirrors(np.flip(data))
+    assert s.mirror_axes == (3 if all(by_axis) else 1 if inverted else 0)
+    assert s.mirror_axes in (1, 3)

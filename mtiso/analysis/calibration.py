@@ -26,6 +26,7 @@ from pathlib import Path
 import numpy as np
 
 from mtiso.errors import OutputError
+from mtiso.extract import measure
 from mtiso.io.export import make_folder, write_atomic
 
 RADII = (0.5, 0.75, 1.0, 1.5, 2.0, 3.0, 4.0, 6.0, 8.0, 12.0)
@@ -65,7 +66,6 @@ def compute_table(scheme, aux, *, radii=RADII, offsets=OFFSETS):
         ``radius`` (list, voxels) and, per radius, ``volume_bias``, ``volume_rms``,
         ``area_bias``, ``area_rms`` (lists of relative errors as fractions).
     """
-    import mtiso
     from mtiso.analysis.spheres import sphere_truth, sphere_volume
 
     table = {"radius": list(radii), **{name: [] for name in MEASURES}}
@@ -74,7 +74,7 @@ def compute_table(scheme, aux, *, radii=RADII, offsets=OFFSETS):
         volume_errors, area_errors = [], []
         for offset in offsets:
             data, _ = sphere_volume(radius, offset=offset)
-            measured = mtiso.measure(data, 0.0, scheme=scheme, aux=aux)  # 0 when empty
+            measured = measure(data, 0.0, scheme=scheme, aux=aux)  # 0 when empty
             volume_errors.append(measured.volume / true_volume - 1.0)
             area_errors.append(measured.area / true_area - 1.0)
         for name, errors in (("volume", volume_errors), ("area", area_errors)):

@@ -17,7 +17,7 @@ from concurrent.futures import ThreadPoolExecutor
 import numba
 import numpy as np
 
-from mtiso.analysis.normals import _cell, _corner_differences, _interpolated_normal
+from mtiso.analysis.normals import cell_at, corner_differences, interpolated_normal
 
 PIECES = 16  # the work partition: at most this many pieces ...
 PIECE_MIN = 4096  # ... of at least this many items (faces, vertices, voxels)
@@ -329,12 +329,12 @@ def _measure_faces(vertices, faces, lo, hi, labels, origins, reference, data, in
         if analytic:
             rx, ry, rz = reference[f, 0], reference[f, 1], reference[f, 2]
         else:
-            i, j, l, fx, fy, fz = _cell(data, inverse, translation, (ax + bx + cx) / 3.0,
+            i, j, l, fx, fy, fz = cell_at(data, inverse, translation, (ax + bx + cx) / 3.0,
                                         (ay + by + cy) / 3.0, (az + bz + cz) / 3.0)
             if i != ci or j != cj or l != ck:
-                _corner_differences(data, i, j, l, differences)
+                corner_differences(data, i, j, l, differences)
                 ci, cj, ck = i, j, l
-            rx, ry, rz = _interpolated_normal(differences, inverse, fx, fy, fz)
+            rx, ry, rz = interpolated_normal(differences, inverse, fx, fy, fz)
         # skip faces without a direction: zero area, or where the gradient vanishes
         if area > 0 and rx * rx + ry * ry + rz * rz > 0.25:
             angle, bin_ = _degrees_and_bin(ex * rx + ey * ry + ez * rz)

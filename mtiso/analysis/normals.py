@@ -26,7 +26,7 @@ def _central_difference(data, i, j, k, axis):
 
 
 @numba.njit(cache=True, inline="always")
-def _cell(data, inverse, translation, px, py, pz):
+def cell_at(data, inverse, translation, px, py, pz):
     """The lattice cell ``(i, j, k)`` of world point ``(px, py, pz)`` and the point's
     fractional position ``(fx, fy, fz)`` in it (index space, clamped to the volume)."""
     n0, n1, n2 = data.shape
@@ -44,7 +44,7 @@ def _cell(data, inverse, translation, px, py, pz):
 
 
 @numba.njit(cache=True)
-def _corner_differences(data, i, j, k, out):
+def corner_differences(data, i, j, k, out):
     """Central differences ``out[corner, axis]`` at the 8 lattice points of cell (i, j, k)."""
     n0, n1, n2 = data.shape
     # away from the border every difference is central: read it directly (same
@@ -67,7 +67,7 @@ def _corner_differences(data, i, j, k, out):
 
 
 @numba.njit(cache=True, inline="always")
-def _interpolated_normal(differences, inverse, fx, fy, fz):
+def interpolated_normal(differences, inverse, fx, fy, fz):
     """Minus the trilinearly interpolated gradient, mapped to the world, unit length
     (0 where it vanishes)."""
     g0 = g1 = g2 = 0.0
@@ -99,12 +99,12 @@ def _gradient_normals(data, inverse, translation, points):
     differences = np.empty((8, 3))
     ci = cj = ck = -1
     for p in range(points.shape[0]):
-        i, j, k, fx, fy, fz = _cell(data, inverse, translation,
+        i, j, k, fx, fy, fz = cell_at(data, inverse, translation,
                                     points[p, 0], points[p, 1], points[p, 2])
         if i != ci or j != cj or k != ck:
-            _corner_differences(data, i, j, k, differences)
+            corner_differences(data, i, j, k, differences)
             ci, cj, ck = i, j, k
-        out[p, 0], out[p, 1], out[p, 2] = _interpolated_normal(differences, inverse, fx, fy, fz)
+        out[p, 0], out[p, 1], out[p, 2] = interpolated_normal(differences, inverse, fx, fy, fz)
     return out
 
 

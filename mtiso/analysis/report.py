@@ -9,6 +9,7 @@ import time
 
 import numpy as np
 
+from mtiso import __version__
 from mtiso.analysis import calibration
 from mtiso.analysis.mesh import count_at_least, face_centroids, surface_statistics
 
@@ -56,8 +57,6 @@ def build_report(volume, surface, *, level, level_method, timing=None, argv=None
         ``components``, ``normals``, ``quality``, ``timing``, ``mtiso_version``,
         ``command_line``. Relative errors are fractions, negative = too small.
     """
-    import mtiso
-
     start = time.perf_counter()
     vertices, faces = surface.vertices, surface.faces
     spacing = volume.spacing
@@ -107,7 +106,7 @@ def build_report(volume, surface, *, level, level_method, timing=None, argv=None
     if report["components"]["calibration"] == "computed":
         report["timing"]["calibration"] = calibration_seconds
     report["timing"]["report"] = time.perf_counter() - start
-    report["mtiso_version"] = mtiso.__version__
+    report["mtiso_version"] = __version__
     report["command_line"] = shlex.join(sys.argv if argv is None else list(argv))
     return report
 

@@ -6,16 +6,16 @@ import json
 
 import click
 
+from mtiso.schemes import SCHEMES
+
 
 @click.command(epilog="\b\nExample:\n  mtiso schemes\n  mtiso extract brain.nii -s 24 --aux cubic -o brain.ply",
                context_settings={"help_option_names": ["-h", "--help"]})
 @click.option("--json", "json_out", is_flag=True, help="Print the table as JSON.")
 def schemes(json_out):
     """List the schemes with their tet counts and the points they use."""
-    import mtiso
-
     rows = [{"name": s.name, "tets": int(s.tets), "points": s.points,
-             "aliases": list(s.aliases)} for s in mtiso.SCHEMES.values()]
+             "aliases": list(s.aliases)} for s in SCHEMES.values()]
     if json_out:
         click.echo(json.dumps(rows, indent=2))
         return

@@ -10,8 +10,12 @@ from pathlib import Path
 import click
 
 from mtiso.cli.options import Command, FiniteFloatRange, handle_errors, scheme_list_option
+from mtiso.errors import UnavailableError
 from mtiso.io.export import check_output, make_folder, stage
 from mtiso.schemes import AUX, SCHEMES
+from mtiso.study.charts import chart_images, pyplot
+from mtiso.study.sphere import (CENTERS, VALUE_TYPES, csv_text, parse_radii, run_sphere_study,
+                                scene_count)
 
 OUTPUT_NAMES = ("sphere_study.csv", "volume_error.png", "area_error.png")
 
@@ -21,8 +25,6 @@ def _split(ctx, param, value):
 
 
 def _radii(ctx, param, value):
-    from mtiso.study.sphere import parse_radii
-
     try:
         return parse_radii(value)
     except ValueError as err:
@@ -40,11 +42,11 @@ def study():
               help="Output folder (created if missing).")
 @click.option("--radii", callback=_radii, default="0.1:20:0.1", show_default=True,
               help="Sphere radii in voxels, a:b:step (inclusive).")
-@click.option("--values", callback=_split, default="real,int", show_default=True,
+@click.option("--values", callback=_split, default=",".join(VALUE_TYPES), show_default=True,
               help="Value types: real (float32 r - d) and/or int (int16 round(s * (r - d))).")
 @click.option("--int-scale", type=FiniteFloatRange(min=0, min_open=True), default=1.0,
               show_default=True, help="Scale s of the integer values.")
-@click.option("--center", type=click.Choice(("lattice", "cell", "random")), default="lattice",
+@click.option("--center", type=click.Choice(CENTERS), default=CENTERS[0],
               show_default=True, help="Sphere centre: on an even lattice point (the paper), "
                                       "a cell centre, or random sub-voxel offsets.")
 @click.option("--samples", type=click.IntRange(min=1), default=8, show_default=True,
@@ -54,7 +56,7 @@ def study():
 @click.option("--schemes", callback=scheme_list_option,
               default=",".join(SCHEMES), show_default=True,
               help="Schemes, comma-separated (aliases allowed).")
-@click.option("--aux", callback=_split, default="linear,cubic", show_default=True,
+@click.option("--aux", callback=_split, default=",".join(AUX), show_default=True,
               help="Auxiliary-point rules, comma-separated.")
 @click.option("--with-mc", is_flag=True,
               help="Add scikit-image marching cubes as a reference (needs scikit-image).")
@@ -73,11 +75,10 @@ def sphere(out_dir, radii, values, int_scale, center, samples, seed, schemes, au
     Example:
       mtiso study sphere --out-dir study --center random --samples 8
     """
-    from mtiso.study.sphere import run_sphere_study, scene_count
-
     for value_type in values:
-        if value_type not in ("real", "int"):
-            raise click.BadParameter(f"{value_type!r} is not real or int", param_hint="--values")
+        if value_type not in VALUE_TYPES:
+            raise click.BadParameter(f"{value_type!r} is not {' or '.join(VALUE_TYPES)}",
+                                     param_hint="--values")
     for rule in aux:
         if rule not in AUX:
             raise click.BadParameter(f"{rule!r} is not {' or '.join(AUX)}", param_hint="--aux")
@@ -102,14 +103,10 @@ def sphere(out_dir, radii, values, int_scale, center, samples, seed, schemes, au
 
 
 def _require_matplotlib():
-    from mtiso.study.charts import _pyplot
-
-    _pyplot()
+    pyplot()
 
 
 def _require_skimage():
-    from mtiso.errors import UnavailableError
-
     try:
         import skimage  # noqa: F401
     except ImportError:
@@ -125,9 +122,6 @@ def _check_outputs(out_dir, force):
 
 def _write_outputs(rows, out_dir, force):
     """Stage the CSV and the charts beside their targets, then put them all in place."""
-    from mtiso.study.charts import chart_images
-    from mtiso.study.sphere import csv_text
-
     contents = {OUTPUT_NAMES[0]: csv_text(rows).encode(), **chart_images(rows)}
     staged = []
     try:

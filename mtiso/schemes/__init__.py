@@ -144,6 +144,39 @@ class Scheme:
     def tables(self) -> SchemeTables:
         return _TABLES[self.name]
 
+    @property
+    def corners_only(self) -> bool:
+        """True when the tets use only the cell's corners (no auxiliary points, so the
+        aux rule changes nothing)."""
+        return all(c % 2 == 0 for tets in self._by_parity for tet in tets for point in tet
+                   for c in point)
+
+    @property
+    def mirror_axes(self) -> int:
+        """The mirror symmetry of the tets about an even lattice point: 3 when reflecting
+        in each axis plane through it maps them onto themselves, 1 when only the point
+        inversion does, else 0. A shape symmetric about that point is measured on the
+        octant (3) or half (1) of the cells that this allows."""
+        tets = _tets_around_even_point(self._by_parity)
+        if all(_reflected(tets, (axis,)) == tets for axis in range(3)):
+            return 3
+        return 1 if _reflected(tets, (0, 1, 2)) == tets else 0
+
+
+def _tets_around_even_point(by_parity) -> set:
+    """The tets of the 8 cells around the lattice point 0 (even), in doubled global
+    coordinates, each as a set of its 4 points."""
+    tets = set()
+    for cell in itertools.product((-1, 0), repeat=3):
+        for tet in by_parity[sum(cell) % 2]:
+            tets.add(frozenset(tuple(2 * c + p for c, p in zip(cell, point)) for point in tet))
+    return tets
+
+
+def _reflected(tets, axes) -> set:
+    return {frozenset(tuple(-c if a in axes else c for a, c in enumerate(point))
+                      for point in tet) for tet in tets}
+
 
 def _scheme(name, points, description, by_parity, aliases=()):
     return Scheme(name=name, tets=len(by_parity[0]), points=points, description=description,

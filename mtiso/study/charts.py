@@ -56,7 +56,9 @@ def chart_series(rows, quantity):
     return series
 
 
-def _pyplot():
+def pyplot():
+    """matplotlib.pyplot on the Agg backend (no display), or UnavailableError naming
+    the extra that installs it."""
     try:
         import matplotlib
     except ImportError:
@@ -95,7 +97,7 @@ def study_figure(rows, quantity):
     matplotlib.figure.Figure
         One axes per (value type, aux) panel, one line per scheme labelled with its name.
     """
-    plt = _pyplot()
+    plt = pyplot()
     series = chart_series(rows, quantity)
     panels = sorted(series, key=lambda p: (p[0] != "real", p[1] != "linear", p))
     values_types = sorted({p[0] for p in panels}, key=lambda v: v != "real")
@@ -131,7 +133,7 @@ def study_figure(rows, quantity):
 
 def chart_images(rows) -> dict:
     """``{"volume_error.png": png_bytes, "area_error.png": png_bytes}``: the charts."""
-    plt = _pyplot()
+    plt = pyplot()
     images = {}
     for quantity in QUANTITIES:
         fig = study_figure(rows, quantity)

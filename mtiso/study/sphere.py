@@ -15,19 +15,17 @@ import numba
 import numpy as np
 
 from mtiso.analysis.spheres import VALUE_TYPES, sphere_truth, sphere_volume
+from mtiso.extract import extract, measure
+from mtiso.schemes import AUX, SCHEMES, canonical_scheme
 
 COLUMNS = ("radius", "values", "center", "scheme", "aux", "volume", "area", "true_volume",
            "true_area", "volume_rel_error", "area_rel_error", "faces")
 CENTERS = ("lattice", "cell", "random")
-ALL_SCHEMES = ("5e", "5o", "6", "12", "24a", "24", "48")
 MC = "mc"  # scheme name of the scikit-image marching cubes reference rows
 
-# Mirror symmetries of a scheme's tetrahedra about an even lattice point: 5e, 5o (parity
-# is kept), 24a (its octahedron split lies along an axis), 24 and 48 are invariant under
-# reflection in each axis plane; 6 and 12 (Kuhn diagonals) only under the point
-# inversion, so a half-space suffices for them. Both aux rules are mirror-symmetric.
-CORNERS_ONLY = {"5e", "5o", "6"}  # schemes without auxiliary points
-SYMMETRY = {"5e": 3, "5o": 3, "24a": 3, "24": 3, "48": 3, "6": 1, "12": 1}
+# A sphere centred on an even lattice point is measured on the octant or half of the
+# cells that its scheme's mirror symmetry allows (Scheme.mirror_axes: 3 for 5e, 5o, 24a,
+# 24 and 48, 1 for the Kuhn diagonals of 6 and 12); both aux rules are mirror-symmetric.
 
 
 def parse_radii(text):
@@ -96,14 +94,12 @@ def _measure(data, scheme, aux, centre, mirrored_axes):
     whole volume 1.5-4x once r > 4 (it extracts an eighth or half of the cells), while
     ``measure`` of a block cannot drop the triangles below the planes.
     """
-    import mtiso
-
     if mirrored_axes == 0:
-        return tuple(mtiso.measure(data, 0.0, scheme=scheme, aux=aux))
+        return tuple(measure(data, 0.0, scheme=scheme, aux=aux))
     corner = np.zeros(3, dtype=np.int64)
     corner[:mirrored_axes] = np.rint(centre[:mirrored_axes]).astype(np.int64) - 2
     block = data[corner[0]:, corner[1]:, corner[2]:]
-    surface = mtiso.extract(block, 0.0, scheme=scheme, aux=aux)
+    surface = extract(block, 0.0, scheme=scheme, aux=aux)
     six_volume, twice_area, faces = _mirrored_sums(surface.vertices, surface.faces,
                                                    centre - corner, mirrored_axes)
     return six_volume / 6.0, twice_area / 2.0, int(round(faces))
@@ -151,7 +147,6 @@ def _scene_rows(scene, options):
     """The rows of one scene ``(value type, radius, offset)``, every scheme and aux."""
     value_type, radius, offset = scene
     schemes, aux, int_scale, center, with_mc = options
-    mirrored = SYMMETRY if center == "lattice" else {}
     true_volume, true_area = sphere_truth(radius)
     data, centre = sphere_volume(radius, offset=offset, values=value_type, int_scale=int_scale)
     results = []
@@ -161,8 +156,9 @@ def _scene_rows(scene, options):
             measured = None
             for rule in aux:
                 # schemes on corners only never see the aux rule: measure once
-                if measured is None or name not in CORNERS_ONLY:
-                    measured = _measure(data, name, rule, centre, mirrored.get(name, 0))
+                if measured is None or not SCHEMES[name].corners_only:
+                    mirrored = SCHEMES[name].mirror_axes if center == "lattice" else 0
+                    measured = _measure(data, name, rule, centre, mirrored)
                 results.append((name, rule, *measured))
     if with_mc:
         results.append((MC, "-", *_marching_cubes(data)))
@@ -184,7 +180,7 @@ def _single_threaded_worker():
 
 
 def run_sphere_study(*, radii, values=VALUE_TYPES, int_scale=1.0, center="lattice",
-                     samples=1, seed=0, schemes=ALL_SCHEMES, aux=("linear", "cubic"),
+                     samples=1, seed=0, schemes=tuple(SCHEMES), aux=AUX,
                      with_mc=False, jobs=1, on_scene=None):
     """Extract spheres of many radii with many schemes; measure volume and area errors.
 
@@ -214,8 +210,6 @@ def run_sphere_study(*, radii, values=VALUE_TYPES, int_scale=1.0, center="lattic
         One row per scene, scheme and aux, with the keys of :data:`COLUMNS`, ordered by
         value type, radius, centre sample, scheme, aux.
     """
-    from mtiso.schemes import canonical_scheme
-
     if not radii or min(radii) <= 0:
         raise ValueError("radii must be a non-empty list of positive numbers")
     for value_type in values:

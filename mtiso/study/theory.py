@@ -28,6 +28,8 @@ import warnings
 
 import numpy as np
 
+from mtiso.extract import extract
+
 SQRT2, SQRT3, PI = math.sqrt(2.0), math.sqrt(3.0), math.pi
 G_E = 0.5
 G_F = (2.0 + SQRT2) / 4.0
@@ -97,13 +99,12 @@ def measured_ratio(dim, scheme, radius):
         image = radius - np.hypot(axis[:, None], axis[None, :])
         area, _ = contour_measures(image, 0.0, scheme)
         return area / (PI * radius ** 2)
-    import mtiso
     from mtiso.analysis.spheres import sphere_truth, sphere_volume
 
     data, _ = sphere_volume(radius)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
-        surface = mtiso.extract(data, 0.0, scheme=scheme, aux="linear")
+        surface = extract(data, 0.0, scheme=scheme, aux="linear")
     return surface.volume / sphere_truth(radius)[0]
 
 
