@@ -69,7 +69,7 @@ def format_comparison(reports):
 @click.option("--schemes", callback=scheme_list_option,
               default="6,24,48", show_default=True,
               help="Schemes to compare, comma-separated (aliases allowed).")
-@click.option("--aux", callback=_split, default="linear,cubic", show_default=True,
+@click.option("--aux", callback=_split, default=",".join(AUX), show_default=True,
               help="Auxiliary-point rules to compare, comma-separated.")
 @click.option("-o", "--output", "output", type=click.Path(dir_okay=False), default=None,
               help="Write all reports as one JSON file.")

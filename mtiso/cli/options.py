@@ -34,6 +34,7 @@ import click
 from mtiso import pipeline
 from mtiso.cli import exitcodes
 from mtiso.errors import Interrupted, MtisoError
+from mtiso.io.registry import LOAD_OPTIONS
 from mtiso.pipeline import Stages
 from mtiso.schemes import AUX, SCHEMES, canonical_scheme
 
@@ -219,9 +220,7 @@ class ExtractionOptions:
 
     def load_options(self) -> dict:
         """The loader keyword arguments that were given (for :func:`mtiso.io.load`)."""
-        names = ("volume_index", "series", "shape", "dtype", "spacing", "origin",
-                 "byte_order", "header_bytes", "order")
-        return {n: getattr(self, n) for n in names if getattr(self, n) is not None}
+        return {n: getattr(self, n) for n in LOAD_OPTIONS if getattr(self, n) is not None}
 
     def pipeline(self, **options) -> pipeline.Options:
         """The :class:`mtiso.pipeline.Options` of these values and ``options``."""
@@ -232,47 +231,61 @@ class ExtractionOptions:
 
 OPTION_NAMES = tuple(f.name for f in fields(ExtractionOptions))
 
-# declared in the order of the ExtractionOptions fields (OPTION_NAMES)
-_OPTIONS = [
-    click.option("-l", "--level", type=LevelType(), default=None, metavar="NUMBER|otsu",
-                 help="Iso-level: a number or 'otsu' (default: the phantom's level, "
-                      "else Otsu's threshold)."),
-    click.option("-s", "--scheme", type=SchemeType(), default="6", show_default=True,
-                 help=f"Tetrahedronization scheme (aliases {_scheme_aliases()}; see "
-                      f"'mtiso schemes')."),
-    click.option("--aux", type=click.Choice(AUX), default="linear",
-                 show_default=True, help="Values at auxiliary points."),
-    click.option("--space", type=click.Choice(SPACE_CHOICES), default=None,
-                 help="World space of the vertices (mm): default ras for NIfTI, lps for "
-                      "DICOM, spacing*index+origin for raw/npy; voxel = index space."),
-    click.option("--close/--no-close", default=True, show_default=True,
-                 help="Close the surface where it leaves the volume."),
-    click.option("--volume-index", type=click.IntRange(min=0), default=None, metavar="N",
-                 help="Which volume of a 4D input (0-based)."),
-    click.option("--series", default=None, metavar="UID",
-                 help="Which DICOM series, when the folder holds several."),
-    click.option("--shape", type=TripleType(int, positive=True), default=None, metavar="AxBxC",
-                 help="Raw input: shape, e.g. 256x256x128."),
-    click.option("--dtype", default=None, metavar="TYPE",
-                 help="Raw input: voxel type (uint8, int16, uint16, float32, ...)."),
-    click.option("--spacing", type=TripleType(float, positive=True), default=None, metavar="AxBxC",
-                 help="Raw/npy input: voxel size in mm (e.g. 1x1x2)."),
-    click.option("--origin", type=TripleType(float), default=None, metavar="X,Y,Z",
-                 help="Raw/npy input: world position of voxel 0,0,0 in mm."),
-    click.option("--byte-order", type=click.Choice(("little", "big")), default=None,
-                 help="Raw input: byte order [default: little]."),
-    click.option("--header-bytes", type=click.IntRange(min=0), default=None, metavar="N",
-                 help="Raw input: bytes to skip at the start [default: 0]."),
-    click.option("--order", type=click.Choice(("C", "F")), default=None,
-                 help="Raw input: C (last axis fastest) or F (first axis fastest) [default: C]."),
-    click.option("-q", "--quiet", is_flag=True, help="No progress or summary on stderr."),
-    click.option("-v", "--verbose", is_flag=True, help="More detail on stderr."),
-]
+# the click option of each ExtractionOptions field, by name, in the order of the fields
+_OPTIONS = {
+    "level": click.option(
+        "-l", "--level", type=LevelType(), default=None, metavar="NUMBER|otsu",
+        help="Iso-level: a number or 'otsu' (default: the phantom's level, else Otsu's "
+             "threshold)."),
+    "scheme": click.option(
+        "-s", "--scheme", type=SchemeType(), default="6", show_default=True,
+        help=f"Tetrahedronization scheme (aliases {_scheme_aliases()}; see 'mtiso schemes')."),
+    "aux": click.option(
+        "--aux", type=click.Choice(AUX), default="linear", show_default=True,
+        help="Values at auxiliary points."),
+    "space": click.option(
+        "--space", type=click.Choice(SPACE_CHOICES), default=None,
+        help="World space of the vertices (mm): default ras for NIfTI, lps for DICOM, "
+             "spacing*index+origin for raw/npy; voxel = index space."),
+    "close": click.option(
+        "--close/--no-close", default=True, show_default=True,
+        help="Close the surface where it leaves the volume."),
+    "volume_index": click.option(
+        "--volume-index", type=click.IntRange(min=0), default=None, metavar="N",
+        help="Which volume of a 4D input (0-based)."),
+    "series": click.option(
+        "--series", default=None, metavar="UID",
+        help="Which DICOM series, when the folder holds several."),
+    "shape": click.option(
+        "--shape", type=TripleType(int, positive=True), default=None, metavar="AxBxC",
+        help="Raw input: shape, e.g. 256x256x128."),
+    "dtype": click.option(
+        "--dtype", default=None, metavar="TYPE",
+        help="Raw input: voxel type (uint8, int16, uint16, float32, ...)."),
+    "spacing": click.option(
+        "--spacing", type=TripleType(float, positive=True), default=None, metavar="AxBxC",
+        help="Raw/npy input: voxel size in mm (e.g. 1x1x2)."),
+    "origin": click.option(
+        "--origin", type=TripleType(float), default=None, metavar="X,Y,Z",
+        help="Raw/npy input: world position of voxel 0,0,0 in mm."),
+    "byte_order": click.option(
+        "--byte-order", type=click.Choice(("little", "big")), default=None,
+        help="Raw input: byte order [default: little]."),
+    "header_bytes": click.option(
+        "--header-bytes", type=click.IntRange(min=0), default=None, metavar="N",
+        help="Raw input: bytes to skip at the start [default: 0]."),
+    "order": click.option(
+        "--order", type=click.Choice(("C", "F")), default=None,
+        help="Raw input: C (last axis fastest) or F (first axis fastest) [default: C]."),
+    "quiet": click.option("-q", "--quiet", is_flag=True, help="No progress or summary on stderr."),
+    "verbose": click.option("-v", "--verbose", is_flag=True, help="More detail on stderr."),
+}
+if tuple(_OPTIONS) != OPTION_NAMES:
+    raise RuntimeError(f"the shared options {tuple(_OPTIONS)} are not the fields {OPTION_NAMES}")
 
 
 # the subset that only says how to read the input (for commands like ``info``)
-_LOADER_OPTION_NAMES = ("space", "volume_index", "series", "shape", "dtype", "spacing",
-                        "origin", "byte_order", "header_bytes", "order")
+_LOADER_OPTION_NAMES = ("space", *LOAD_OPTIONS)
 
 
 def _collecting(command, options, names):
@@ -292,8 +305,7 @@ def loader_options(command):
     The command receives them as ``opts`` (an :class:`ExtractionOptions`, other
     fields at their defaults).
     """
-    by_name = dict(zip(OPTION_NAMES, _OPTIONS))
-    chosen = [by_name[name] for name in _LOADER_OPTION_NAMES]
+    chosen = [_OPTIONS[name] for name in _LOADER_OPTION_NAMES]
     return _collecting(command, chosen, _LOADER_OPTION_NAMES)
 
 
@@ -304,7 +316,7 @@ def extraction_options(command):
     (an :class:`ExtractionOptions`) instead of one argument per option.
     """
 
-    return _collecting(command, _OPTIONS, OPTION_NAMES)
+    return _collecting(command, list(_OPTIONS.values()), OPTION_NAMES)
 
 
 def handle_errors(command):

@@ -217,8 +217,8 @@ def run_sphere_study(*, radii, values=VALUE_TYPES, int_scale=1.0, center="lattic
             raise ValueError(f"values must be among {VALUE_TYPES}, got {value_type!r}")
     schemes = tuple(canonical_scheme(name) for name in schemes)  # ValueError before any work
     for rule in aux:
-        if rule not in ("linear", "cubic"):
-            raise ValueError(f"aux must be 'linear' or 'cubic', got {rule!r}")
+        if rule not in AUX:
+            raise ValueError(f"aux must be {' or '.join(map(repr, AUX))}, got {rule!r}")
     if int(jobs) < 1:
         raise ValueError(f"jobs must be >= 1, got {jobs!r}")
     offsets = center_offsets(center, samples=samples, seed=seed)
