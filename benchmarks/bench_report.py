@@ -59,7 +59,8 @@ def interleaved(repeat, runs):
 
 def library_level(args, schemes):
     import mtiso
-    from mtiso.analysis import build_report, calibration
+    from mtiso.analysis import calibration
+    from mtiso.analysis.report import build_report
 
     data = blobs(args.size)
     volume = mtiso.Volume(data=data, source=f"blobs {args.size}^3")

@@ -20,8 +20,6 @@ import os
 import time
 import warnings
 from concurrent import futures
-from concurrent.futures import Future, ThreadPoolExecutor
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -29,6 +27,7 @@ import numpy as np
 from mtiso.errors import EmptySurfaceError, InputError, UnavailableError
 from mtiso.extract import extract
 from mtiso.io import export, load
+from mtiso.stages import Stages
 from mtiso.volume import to_space
 
 # largest world coordinate (mm) whose cube, a volume, is still a float64
@@ -116,55 +115,6 @@ class Result:
     report_path: str | None = None
     report: dict | None = None
     measures: tuple | None = None  # (volume, area) for the summary
-
-
-class Stages:
-    """Times the stages of a run and tells ``on_stage`` about them:
-    ``on_stage("begin", key, label)``, ``on_stage("end", key, seconds)`` and
-    ``on_stage("detail", None, text)``, where ``text`` may be a function that returns
-    it (called only by a display that shows details)."""
-
-    def __init__(self, on_stage=None):
-        self.on_stage = on_stage or (lambda event, key, value: None)
-        self.timing: dict = {}
-
-    @contextmanager
-    def stage(self, key: str, label: str):
-        start = self._begin(key, label)
-        try:
-            yield
-        finally:
-            self._end(key, start)
-
-    def background(self, key: str, label: str, work, *args, **kwargs) -> Future:
-        """The next stage, ``work(*args, **kwargs)``, run in another thread while this
-        one goes on; ``result()`` of the returned future waits for it (and raises its
-        error)."""
-        start = self._begin(key, label)
-
-        def timed():
-            try:
-                return work(*args, **kwargs)
-            finally:
-                self._end(key, start)
-
-        pool = ThreadPoolExecutor(max_workers=1)
-        try:
-            return pool.submit(timed)
-        finally:
-            pool.shutdown(wait=False)
-
-    def detail(self, text: str):
-        self.on_stage("detail", None, text)
-
-    def _begin(self, key, label):
-        self.on_stage("begin", key, label)
-        return time.perf_counter()
-
-    def _end(self, key, start):
-        elapsed = time.perf_counter() - start
-        self.timing[key] = self.timing.get(key, 0.0) + elapsed
-        self.on_stage("end", key, elapsed)
 
 
 def load_volume(input, options: Options, stages: Stages | None = None):
@@ -431,7 +381,8 @@ def _report(result, timing, argv):
     try:
         from mtiso.analysis.report import build_report
     except ImportError as err:
-        raise UnavailableError("--report", f"the report builder is not available ({err})") from None
+        raise UnavailableError("--report",
+                               f"the report builder is not available ({err})") from None
     report = build_report(result.volume, result.surface, level=result.level,
                           level_method=result.level_method, timing=timing, argv=argv)
     report.setdefault("space", result.volume.space)

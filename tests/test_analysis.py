@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 import mtiso
-from mtiso.analysis import build_report, calibration, format_report, mesh
+from mtiso.analysis import calibration, mesh
+from mtiso.analysis.report import build_report, format_report
 from mtiso.analysis.mesh import (_degrees_and_bin, count_at_least, edge_table, face_components,
                                  surface_statistics)
 from mtiso.analysis.normals import gradient_normals

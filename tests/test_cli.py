@@ -592,3 +592,10 @@ def test_usage_errors_in_a_real_process(tmp_path, args, message):
     lines = done.stderr.strip().splitlines()
     assert lines[0].startswith("Usage: mtiso ") and lines[-1] == message, done.stderr
     assert done.stdout == "" and os.listdir(tmp_path) == []
+
+
+def test_the_loader_options_of_the_command_line_are_those_of_load():
+    from mtiso.cli.options import LOADER_FIELDS
+    from mtiso.io.registry import LOAD_OPTIONS
+
+    assert LOADER_FIELDS == LOAD_OPTIONS

@@ -1,5 +1,2 @@
-"""Measures of an extracted surface: topology, normals, sphere calibration, the report."""
-
-from mtiso.analysis.report import build_report, format_report
-
-__all__ = ["build_report", "format_report"]
+"""Measures of an extracted surface: topology, normals, sphere calibration, the report
+(:func:`mtiso.analysis.report.build_report`); mesh operations; levels."""

@@ -11,8 +11,6 @@ import click
 from mtiso.cli.options import (OPTION_NAMES, Command, ExtractionOptions, Progress, check_distinct,
                                check_suffix, extraction_options, handle_errors,
                                scheme_list_option)
-from mtiso.pipeline import choose_level, extract_surface, load_volume
-from mtiso.io.export import check_output, make_folder, write_atomic
 from mtiso.schemes import AUX
 
 
@@ -90,6 +88,8 @@ def compare(input, schemes, aux, output, as_json, render_path, force, **options)
       mtiso compare phantom:sphere:radius=3 --schemes 6,24,48 --aux linear,cubic
     """
     from mtiso.analysis.report import build_report
+    from mtiso.io.export import check_output, make_folder, write_atomic
+    from mtiso.pipeline import choose_level, extract_surface, load_volume
 
     for rule in aux:
         if rule not in AUX:

@@ -9,10 +9,8 @@ import sys
 import click
 
 from mtiso.cli import exitcodes
-from mtiso import pipeline
 from mtiso.cli.options import (Command, FiniteFloatRange, Progress, check_distinct, check_suffix,
                                check_template, extraction_options, handle_errors)
-from mtiso.io import export
 
 EPILOG = """\b
 Examples:
@@ -57,7 +55,9 @@ def _plan_outputs(inputs, *, output, out_dir, report, json_out, ascii, scheme):
     plan = [(None if output is None else output_path(output, i, scheme=scheme),
              None if report is None else output_path(report, i, scheme=scheme)) for i in inputs]
     if output is not None:
-        check_suffix(plan[0][0], export.FORMATS, ["-o", "--output"], "mesh")
+        from mtiso.io.export import FORMATS
+
+        check_suffix(plan[0][0], FORMATS, ["-o", "--output"], "mesh")
     if ascii and (output is None or os.path.splitext(output)[1].lower() not in (".ply", ".stl")):
         raise click.UsageError("Option '--ascii' applies only to a .ply or .stl output (-o).")
     for name, column in (("-o/--out-dir", 0), ("--report", 1)):
@@ -73,6 +73,8 @@ def _plan_outputs(inputs, *, output, out_dir, report, json_out, ascii, scheme):
 
 def _extract_one(input, opts, *, output, report_path, ascii, largest, smooth, decimate,
                  json_out, force, argv):
+    from mtiso import pipeline  # here: `mtiso --help` imports every command
+
     options = opts.pipeline(largest=largest, smooth=smooth, decimate=decimate, output=output,
                             report=report_path, build_report=json_out, summary=not opts.quiet,
                             ascii=ascii, force=force, argv=argv)
@@ -129,6 +131,7 @@ def extract(inputs, output, out_dir, ascii, largest, smooth, decimate, report_pa
     Vertices are in millimetres in the chosen --space, triangles wound outward.
     """
     from mtiso.analysis.meshops import check_available
+    from mtiso.pipeline import json_default
 
     plan = _plan_outputs(inputs, output=output, out_dir=out_dir, report=report_path,
                          json_out=json_out, ascii=ascii, scheme=opts.scheme)
@@ -142,4 +145,4 @@ def extract(inputs, output, out_dir, ascii, largest, smooth, decimate, report_pa
                                     argv=argv))
     if json_out:
         payload = reports[0] if len(reports) == 1 else reports
-        click.echo(json.dumps(payload, indent=2, default=pipeline.json_default))
+        click.echo(json.dumps(payload, indent=2, default=json_default))

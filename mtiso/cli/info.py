@@ -9,7 +9,6 @@ import numpy as np
 
 from mtiso.cli import exitcodes
 from mtiso.cli.options import Command, handle_errors, loader_options
-from mtiso.pipeline import load_volume
 
 EPILOG = """\b
 Examples:
@@ -137,6 +136,8 @@ def info(input, json_out, opts):
             click.echo(f"  {s['uid']}  {s['modality']:<4} {s['size']:>9}  {s['files']:>4} files"
                        f"  {s['description']}")
         return
+    from mtiso.pipeline import load_volume  # here: `mtiso --help` imports every command
+
     facts = describe(load_volume(input, opts.pipeline()))
     if json_out:
         click.echo(json.dumps(facts, indent=2))

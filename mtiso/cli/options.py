@@ -27,15 +27,13 @@ import signal
 import string
 import sys
 import threading
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 
 import click
 
-from mtiso import pipeline
 from mtiso.cli import exitcodes
 from mtiso.errors import Interrupted, MtisoError
-from mtiso.io.registry import LOAD_OPTIONS
-from mtiso.pipeline import Stages
+from mtiso.stages import Stages
 from mtiso.schemes import AUX, SCHEMES, canonical_scheme
 
 SPACE_CHOICES = ("ras", "lps", "voxel")
@@ -134,6 +132,8 @@ def check_suffix(path, suffixes, param_hint, what):
 def check_distinct(outputs, inputs=()):
     """Usage error when two outputs of one command, or an output and an input, are the
     same file (see :func:`mtiso.pipeline.check_distinct`)."""
+    from mtiso import pipeline  # here: `mtiso --help` imports every command
+
     try:
         pipeline.check_distinct(outputs, inputs)
     except pipeline.OptionError as err:
@@ -197,6 +197,11 @@ class FiniteFloatRange(click.FloatRange):
         return number
 
 
+def _loader_option():
+    """A field that is an option of :func:`mtiso.load`."""
+    return field(default=None, metadata={"loader": True})
+
+
 @dataclass
 class ExtractionOptions:
     """The values of the shared options (see :func:`extraction_options`)."""
@@ -206,30 +211,34 @@ class ExtractionOptions:
     aux: str = "linear"
     space: str | None = None  # ras | lps | voxel; None = the input's own space
     close: bool = True
-    volume_index: int | None = None
-    series: str | None = None
-    shape: tuple | None = None
-    dtype: str | None = None
-    spacing: tuple | None = None
-    origin: tuple | None = None
-    byte_order: str | None = None
-    header_bytes: int | None = None
-    order: str | None = None
+    volume_index: int | None = _loader_option()
+    series: str | None = _loader_option()
+    shape: tuple | None = _loader_option()
+    dtype: str | None = _loader_option()
+    spacing: tuple | None = _loader_option()
+    origin: tuple | None = _loader_option()
+    byte_order: str | None = _loader_option()
+    header_bytes: int | None = _loader_option()
+    order: str | None = _loader_option()
     quiet: bool = False
     verbose: bool = False
 
     def load_options(self) -> dict:
         """The loader keyword arguments that were given (for :func:`mtiso.io.load`)."""
-        return {n: getattr(self, n) for n in LOAD_OPTIONS if getattr(self, n) is not None}
+        return {n: getattr(self, n) for n in LOADER_FIELDS if getattr(self, n) is not None}
 
-    def pipeline(self, **options) -> pipeline.Options:
+    def pipeline(self, **options):
         """The :class:`mtiso.pipeline.Options` of these values and ``options``."""
+        from mtiso import pipeline
+
         return pipeline.Options(level=self.level, scheme=self.scheme, aux=self.aux,
                                 space=self.space, close=self.close, load=self.load_options(),
                                 **options)
 
 
 OPTION_NAMES = tuple(f.name for f in fields(ExtractionOptions))
+# the options of mtiso.load (mtiso.io.registry.LOAD_OPTIONS; tests/test_cli.py checks it)
+LOADER_FIELDS = tuple(f.name for f in fields(ExtractionOptions) if f.metadata.get("loader"))
 
 # the click option of each ExtractionOptions field, by name, in the order of the fields
 _OPTIONS = {
@@ -285,7 +294,7 @@ if tuple(_OPTIONS) != OPTION_NAMES:
 
 
 # the subset that only says how to read the input (for commands like ``info``)
-_LOADER_OPTION_NAMES = ("space", *LOAD_OPTIONS)
+_LOADER_OPTION_NAMES = ("space", *LOADER_FIELDS)
 
 
 def _collecting(command, options, names):

@@ -8,9 +8,6 @@ import click
 
 from mtiso.cli.options import (Command, FiniteFloatRange, Progress, TripleType, check_distinct,
                                check_suffix, extraction_options, handle_errors, scheme_list_option)
-from mtiso.io.export import check_output, make_folder
-from mtiso.io.meshread import is_mesh_file, load_mesh
-from mtiso.pipeline import choose_level, extract_surface, load_volume
 
 VIEW_CHOICES = ("front", "back", "left", "right", "top", "bottom", "iso")
 
@@ -85,7 +82,10 @@ def render(inputs, output, schemes, view, zoom, focus, size, shading, edges, bac
       mtiso render head.nii.gz --schemes 6,24 --focus 70,-10,5 --zoom 4 --edges -o ear.png
       mtiso render a.ply b.ply --shading smooth -o ab.png
     """
+    from mtiso.io.export import check_output, make_folder
+    from mtiso.io.meshread import is_mesh_file, load_mesh
     from mtiso.io.render import render_meshes
+    from mtiso.pipeline import choose_level, extract_surface, load_volume
 
     check_suffix(output, (".png",), ["-o", "--output"], "image")
     check_distinct([("-o", output)], inputs)

@@ -11,7 +11,6 @@ import click
 
 from mtiso.cli.options import Command, FiniteFloatRange, handle_errors, scheme_list_option
 from mtiso.errors import UnavailableError
-from mtiso.io.export import check_output, make_folder, stage
 from mtiso.schemes import AUX, SCHEMES
 from mtiso.study.charts import chart_images, pyplot
 from mtiso.study.sphere import (CENTERS, VALUE_TYPES, csv_text, parse_radii, run_sphere_study,
@@ -115,6 +114,9 @@ def _require_skimage():
 
 
 def _check_outputs(out_dir, force):
+    # imported here: `mtiso --help` imports every command module
+    from mtiso.io.export import check_output, make_folder
+
     for name in OUTPUT_NAMES:
         check_output(out_dir / name, force=force)
     make_folder(out_dir / OUTPUT_NAMES[0])
@@ -122,6 +124,8 @@ def _check_outputs(out_dir, force):
 
 def _write_outputs(rows, out_dir, force):
     """Stage the CSV and the charts beside their targets, then put them all in place."""
+    from mtiso.io.export import stage
+
     contents = {OUTPUT_NAMES[0]: csv_text(rows).encode(), **chart_images(rows)}
     staged = []
     try:
