@@ -5,17 +5,18 @@ holds its dtype and its order: six kernel dtypes in C or F order would be twelve
 of every kernel (about 15 s each). A ``Lattice`` instead holds the volume's memory as a
 flat array in the field of its dtype (the other five fields are empty arrays), the
 dtype's number in ``code``, and ``shape`` and ``strides`` (in values). Its type is the
-same for every volume. Readers branch on ``code`` once per row, layer or cell and hand
-the flat array of that dtype to a small loop compiled for each dtype (the dispatchers are
-inlined, so that the Lattice, 49 machine words, is not passed to each call); every
-value is converted to float64 before any arithmetic.
+same for every volume. Readers branch on ``code`` once per layer or row (never per cell:
+that made count and emit up to 1.4x slower) and hand the flat array of that dtype to a
+small loop compiled for each dtype (the dispatchers are inlined, so that the Lattice, 49
+machine words, is not passed to each call); every value is converted to float64 before
+any arithmetic.
 """
 
 from collections import namedtuple
 
 import numpy as np
 
-from mtiso.kernels import BOUNDSCHECK, KERNEL_DTYPES, jit
+from mtiso.kernels import KERNEL_DTYPES, jit
 
 U8, I16, U16, I32, F32, F64 = range(6)  # positions in KERNEL_DTYPES
 Lattice = namedtuple("Lattice", "code shape strides u8 i16 u16 i32 f32 f64")
@@ -35,31 +36,11 @@ def lattice(volume):
 
 
 @jit(inline="always")
-def value(vol, p):
-    """Value number ``p`` of the volume's memory, as float64."""
-    code = vol.code
-    if code == F64:
-        return vol.f64[p]
-    if code == F32:
-        return float(vol.f32[p])
-    if code == I16:
-        return float(vol.i16[p])
-    if code == U16:
-        return float(vol.u16[p])
-    if code == U8:
-        return float(vol.u8[p])
-    return float(vol.i32[p])
-
-
-@jit(inline="always")
-def at(vol, i, j, k):
-    """The value at lattice point (i, j, k), as float64."""
-    if BOUNDSCHECK:  # a flat index can stay in bounds where (i, j, k) does not
-        n0, n1, n2 = vol.shape
-        if not (0 <= i < n0 and 0 <= j < n1 and 0 <= k < n2):
-            raise IndexError("lattice point out of bounds")
-    s = vol.strides
-    return value(vol, i * s[0] + j * s[1] + k * s[2])
+def read(values, p):
+    """``values[p]`` as float64. The index is made unsigned: numba then does not test it for
+    a negative index to wrap, a test that kept the curvature loop from vectorizing (3x
+    slower than on a 3D array, whose indices it can bound)."""
+    return float(values[np.uint64(p)])
 
 
 @jit()
@@ -129,43 +110,30 @@ def flag_columns(vol, first, last, lo, hi, level, flags):
         _flag_columns(vol.i32, vol.strides, first, last, lo, hi, level, flags)
 
 
-@jit()  # not inlined in numba's IR: six copies in every caller took seconds to compile
-def _corners(values, strides, i, j, k, e0, e1, e2, vals):
+@jit(inline="always")
+def corners(values, strides, i, j, k, e0, e1, e2, vals):
+    """The corner values of cell (i, j, k) of the flat ``values`` (one dtype) as float64
+    into ``vals`` (at their local points 18 x + 6 y + 2 z); ``e*`` = 0 on a virtual axis,
+    whose far corners are not read."""
     s0, s1, s2 = strides
     p = i * s0 + j * s1 + k * s2
     if e0 and e1 and e2:  # a real cell: constant trip counts, unrolled
         for x in range(2):
             for y in range(2):
                 for z in range(2):
-                    vals[18 * x + 6 * y + 2 * z] = values[p + x * s0 + y * s1 + z * s2]
+                    vals[18 * x + 6 * y + 2 * z] = read(values, p + x * s0 + y * s1 + z * s2)
         return
     for x in range(1 + e0):
         for y in range(1 + e1):
             for z in range(1 + e2):
-                vals[18 * x + 6 * y + 2 * z] = values[p + x * s0 + y * s1 + z * s2]
+                vals[18 * x + 6 * y + 2 * z] = read(values, p + x * s0 + y * s1 + z * s2)
 
 
 @jit(inline="always")
-def corners(vol, i, j, k, e0, e1, e2, vals):
-    """The corner values of cell (i, j, k) as float64 into ``vals`` (at their local points
-    18 x + 6 y + 2 z); ``e*`` = 0 on a virtual axis, whose far corners are not read."""
-    code = vol.code
-    if code == F64:
-        _corners(vol.f64, vol.strides, i, j, k, e0, e1, e2, vals)
-    elif code == F32:
-        _corners(vol.f32, vol.strides, i, j, k, e0, e1, e2, vals)
-    elif code == I16:
-        _corners(vol.i16, vol.strides, i, j, k, e0, e1, e2, vals)
-    elif code == U16:
-        _corners(vol.u16, vol.strides, i, j, k, e0, e1, e2, vals)
-    elif code == U8:
-        _corners(vol.u8, vol.strides, i, j, k, e0, e1, e2, vals)
-    else:
-        _corners(vol.i32, vol.strides, i, j, k, e0, e1, e2, vals)
-
-
-@jit()
-def _gather(values, strides, shape, i0, j0, k0, block):
+def gather(values, strides, shape, i0, j0, k0, block):
+    """``block[a, b, c]`` = the value at (i0 + a, j0 + b, k0 + c) of the flat ``values``
+    (one dtype) as float64, for the points of an (n, n, n) block inside the volume (the
+    others are left as they are)."""
     n = block.shape[0]
     for a in range(n):
         x = i0 + a
@@ -176,24 +144,5 @@ def _gather(values, strides, shape, i0, j0, k0, block):
                     for c in range(n):
                         z = k0 + c
                         if 0 <= z < shape[2]:
-                            block[a, b, c] = values[x * strides[0] + y * strides[1]
-                                                    + z * strides[2]]
-
-
-@jit(inline="always")
-def gather(vol, i0, j0, k0, block):
-    """``block[a, b, c]`` = the value at (i0 + a, j0 + b, k0 + c) as float64, for the
-    points of an (n, n, n) block inside the volume (the others are left as they are)."""
-    code = vol.code
-    if code == F64:
-        _gather(vol.f64, vol.strides, vol.shape, i0, j0, k0, block)
-    elif code == F32:
-        _gather(vol.f32, vol.strides, vol.shape, i0, j0, k0, block)
-    elif code == I16:
-        _gather(vol.i16, vol.strides, vol.shape, i0, j0, k0, block)
-    elif code == U16:
-        _gather(vol.u16, vol.strides, vol.shape, i0, j0, k0, block)
-    elif code == U8:
-        _gather(vol.u8, vol.strides, vol.shape, i0, j0, k0, block)
-    else:
-        _gather(vol.i32, vol.strides, vol.shape, i0, j0, k0, block)
+                            block[a, b, c] = read(values, x * strides[0] + y * strides[1]
+                                                  + z * strides[2])

@@ -20,8 +20,8 @@ only own edges on the range's upper faces).
 
 import numpy as np
 from mtiso.kernels import jit
-from mtiso.kernels.lattice import (F32, F64, I16, U8, U16, at, corners, flag_columns,
-                                   flag_layer, gather)
+from mtiso.kernels.lattice import (F32, F64, I16, U8, U16, corners, flag_columns, flag_layer,
+                                   gather, read)
 
 from mtiso.kernels.values import CUBIC, point_value
 
@@ -30,6 +30,7 @@ _JIT = dict(cache=True, nogil=True)
 _COORDS = np.array([[u // 9, u // 3 % 3, u % 3] for u in range(27)], dtype=np.int64)
 _ALL_INSIDE = np.uint64(0xFFFF_FFFF_FFFF_FFFF)  # 8 cells of corner case 255
 _FLAG_LAYERS = 32  # lattice layers whose inside flags a Fortran-ordered volume keeps at once
+_FILL_ROWS = 128  # cells whose values count and measure fill at once (27 KB: stays in cache)
 # what emit_layers reports when it disagrees with count_layers (a bug, never the input's fault)
 VERTEX_COUNT, FACE_COUNT, MISSING_VERTEX = 1, 2, 3
 EMIT_PROBLEMS = {VERTEX_COUNT: "emit found a different number of cut edges than count",
@@ -181,16 +182,46 @@ def _curvature_of(values, strides, shape, x, ja, jb, ka, kb, level, out):
     for j in range(ja, jb + 1):
         for k in range(ka, kb + 1):
             p = x * s0 + j * s1 + k * s2
-            v = float(values[p])
+            v = read(values, p)
             q = 0.0
             if 0 < x < n0 - 1:
-                q = _larger(q, abs(float(values[p - s0]) - 2.0 * v + float(values[p + s0])))
+                q = _larger(q, abs(read(values, p - s0) - 2.0 * v + read(values, p + s0)))
             if 0 < j < n1 - 1:
-                q = _larger(q, abs(float(values[p - s1]) - 2.0 * v + float(values[p + s1])))
+                q = _larger(q, abs(read(values, p - s1) - 2.0 * v + read(values, p + s1)))
             if 0 < k < n2 - 1:
-                q = _larger(q, abs(float(values[p - s2]) - 2.0 * v + float(values[p + s2])))
+                q = _larger(q, abs(read(values, p - s2) - 2.0 * v + read(values, p + s2)))
             q += 1e-12 * (abs(v) + abs(level))
             out[j, k] = q if q == q else np.inf
+
+
+@jit(inline="always")
+def _corner_distances(vol, i, top, lo, hi, level, out):
+    """``out[j, k]`` = the smaller ``_distance`` to ``level`` of the values at (i, j, k) and
+    (top, j, k), over the range ``lo..hi`` of axes 1 and 2."""
+    code = vol.code
+    if code == F64:
+        _corner_distances_of(vol.f64, vol.strides, i, top, lo, hi, level, out)
+    elif code == F32:
+        _corner_distances_of(vol.f32, vol.strides, i, top, lo, hi, level, out)
+    elif code == I16:
+        _corner_distances_of(vol.i16, vol.strides, i, top, lo, hi, level, out)
+    elif code == U16:
+        _corner_distances_of(vol.u16, vol.strides, i, top, lo, hi, level, out)
+    elif code == U8:
+        _corner_distances_of(vol.u8, vol.strides, i, top, lo, hi, level, out)
+    else:
+        _corner_distances_of(vol.i32, vol.strides, i, top, lo, hi, level, out)
+
+
+@jit(**_JIT)
+def _corner_distances_of(values, strides, i, top, lo, hi, level, out):
+    """``_corner_distances`` on the flat values of one dtype."""
+    s0, s1, s2 = strides
+    for j in range(lo[1], hi[1] + 1):
+        for k in range(lo[2], hi[2] + 1):
+            p = j * s1 + k * s2
+            out[j, k] = min(_distance(read(values, i * s0 + p), level),
+                            _distance(read(values, top * s0 + p), level))
 
 
 @jit(**_JIT)
@@ -229,11 +260,7 @@ def _cubic_activity(vol, level, i, lo, hi, active, scratch, ring_layers):
                 q = max(q, scratch[4, j, z])
             scratch[5, j, k] = q
     # the corners' smallest distance to the level: along axis 0 (scratch 6), then 2 and 1
-    top = i + 1 if i < hi[0] else i
-    for j in range(lo[1], hi[1] + 1):
-        for k in range(lo[2], hi[2] + 1):
-            scratch[6, j, k] = min(_distance(at(vol, i, j, k), level),
-                                   _distance(at(vol, top, j, k), level))
+    _corner_distances(vol, i, i + 1 if i < hi[0] else i, lo, hi, level, scratch[6])
     for j in range(lo[1], hi[1] + 1):
         ya, yb = _window(j, n1, j < hi[1])
         jn = j + 1 if j < hi[1] else j
@@ -251,29 +278,51 @@ def _cubic_activity(vol, level, i, lo, hi, active, scratch, ring_layers):
                 active[j - lo[1], k - lo[2]] = 1  # the marker case
 
 
-@jit(inline="always")  # a call per cell would pass the Lattice (49 words): only the slow path
-def _fill_values(vol, i, j, k, e0, e1, e2, aux, used, vals, block):
-    """Values of the used points of owner cell (i, j, k); ``e*`` = 0 on a virtual axis.
-    ``block`` is (4, 4, 4) float64 work space (the taps of the cell's points)."""
-    if aux is None:  # schemes that read only the corners
-        corners(vol, i, j, k, e0, e1, e2, vals)
-    elif e0 and e1 and e2 and aux != CUBIC:
-        corners(vol, i, j, k, 1, 1, 1, vals)
-        _fill_linear(vals)
+@jit(inline="always")
+def _fill_cells(vol, i, lo, hi, cells, aux, used, out, block):
+    """``out[row]`` = the values of the used points of owner cell ``cells[row]`` of layer
+    i (numbered as ``layer_activity`` lists them). ``block`` is (4, 4, 4) float64 work
+    space (the taps of a cell's points). One branch on the dtype for all the cells: a
+    branch per cell made count and emit 4-37 % slower."""
+    code = vol.code
+    if code == F64:
+        _fill_cells_of(vol.f64, vol.strides, vol.shape, i, lo, hi, cells, aux, used, out, block)
+    elif code == F32:
+        _fill_cells_of(vol.f32, vol.strides, vol.shape, i, lo, hi, cells, aux, used, out, block)
+    elif code == I16:
+        _fill_cells_of(vol.i16, vol.strides, vol.shape, i, lo, hi, cells, aux, used, out, block)
+    elif code == U16:
+        _fill_cells_of(vol.u16, vol.strides, vol.shape, i, lo, hi, cells, aux, used, out, block)
+    elif code == U8:
+        _fill_cells_of(vol.u8, vol.strides, vol.shape, i, lo, hi, cells, aux, used, out, block)
     else:
-        _fill_at_taps(vol, i, j, k, e0, e1, e2, aux, used, vals, block)
+        _fill_cells_of(vol.i32, vol.strides, vol.shape, i, lo, hi, cells, aux, used, out, block)
 
 
 @jit(**_JIT)
-def _fill_at_taps(vol, i, j, k, e0, e1, e2, aux, used, vals, block):
-    """``_fill_values`` of cubic aux or a virtual cell, from the cell's taps."""
-    gather(vol, i - 1, j - 1, k - 1, block)
-    _fill_from_taps(block, vol.shape, i, j, k, e0, e1, e2, aux, used, vals)
+def _fill_cells_of(values, strides, shape, i, lo, hi, cells, aux, used, out, block):
+    """``_fill_cells`` on the flat values of one dtype."""
+    m2 = hi[2] - lo[2] + 1
+    e0 = 1 if i < hi[0] else 0
+    for row in range(cells.size):
+        j = lo[1] + cells[row] // m2
+        k = lo[2] + cells[row] % m2
+        e1 = 1 if j < hi[1] else 0
+        e2 = 1 if k < hi[2] else 0
+        vals = out[row]
+        if aux is None:  # schemes that read only the corners
+            corners(values, strides, i, j, k, e0, e1, e2, vals)
+        elif e0 and e1 and e2 and aux != CUBIC:
+            corners(values, strides, i, j, k, 1, 1, 1, vals)
+            _fill_linear(vals)
+        else:  # cubic aux or a virtual cell: from the cell's taps
+            gather(values, strides, shape, i - 1, j - 1, k - 1, block)
+            _fill_from_taps(block, shape, i, j, k, e0, e1, e2, aux, used, vals)
 
 
 @jit(**_JIT)
 def _fill_from_taps(block, shape, i, j, k, e0, e1, e2, aux, used, vals):
-    """``_fill_values`` from the cell's taps: ``block`` holds the lattice points from
+    """``_fill_cells_of`` from the cell's taps: ``block`` holds the lattice points from
     (i - 1, j - 1, k - 1) on."""
     origin = (i - 1, j - 1, k - 1)
     for u in used:
@@ -360,8 +409,8 @@ def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, s
     found = np.empty(max(16, 4 * active.shape[0]), dtype=np.int32)
     found_cases = np.empty(found.size, dtype=np.uint8)
     n_found = 0
-    vals = np.empty(27)
-    taps = np.empty((4, 4, 4))  # _fill_values' work space
+    vals = np.empty((_FILL_ROWS, 27))
+    taps = np.empty((4, 4, 4))  # _fill_cells' work space
     m2 = hi[2] - lo[2] + 1
     for i in range(first, last):
         n_active, n_inside = layer_activity(vol, level, aux, i, lo, hi, active, inside, flags,
@@ -398,8 +447,10 @@ def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, s
                 n_vert += counts[0]
                 n_face += counts[1]
             else:
-                _fill_values(vol, i, j, k, e0, e1, e2, aux, used, vals, taps)
-                bits = _inside_bits(vals, used, level)
+                if row % _FILL_ROWS == 0:
+                    _fill_cells(vol, i, lo, hi, layer_cells[row:min(row + _FILL_ROWS, n_active)],
+                                aux, used, vals, taps)
+                bits = _inside_bits(vals[row % _FILL_ROWS], used, level)
                 for s in range(slot_points.shape[0]):
                     if slot_valid[parity, s] and (virtual & ~slot_zero[s]) == 0:
                         n_vert += ((bits >> slot_points[s, 0]) ^ (bits >> slot_points[s, 1])) & 1
@@ -431,6 +482,7 @@ def _vertex_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid
     m2 = cell_map.shape[1]
     local = 0
     e0 = 1 if i < hi[0] else 0
+    _fill_cells(vol, i, lo, hi, cells, aux, used, cell_vals, taps)
     for row in range(cells.size):
         jl = cells[row] // m2
         kl = cells[row] % m2
@@ -440,7 +492,6 @@ def _vertex_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid
         e2 = 1 if k < hi[2] else 0
         cell_map[jl, kl] = row
         vals = cell_vals[row]
-        _fill_values(vol, i, j, k, e0, e1, e2, aux, used, vals, taps)
         parity = (i + j + k) & 1
         virtual = (1 - e0) << 2 | (1 - e1) << 1 | (1 - e2)
         if aux is None:
@@ -600,7 +651,7 @@ def emit_layers(vol, level, aux, lo, hi, start, stop, slot_points, slot_zero, sl
     cell_ids = np.empty((2, rows, n_slots), dtype=np.int32)
     cell_vals = np.empty((2, rows, 27))
     point = np.empty(3)
-    taps = np.empty((4, 4, 4))  # _fill_values' work space
+    taps = np.empty((4, 4, 4))  # _fill_cells' work space
     work = _work_buffers(edge_points.shape[1], tet_points.shape[1])
     for i in range(start, stop + 1):
         b = i & 1
@@ -658,8 +709,8 @@ def measure_layers(vol, level, aux, lo, hi, first, last, tet_points, ring_edges,
     """
     active, inside, flags, flags_base, scratch, ring_layers, cells, cases = \
         _activity_buffers(vol, lo, hi)
-    vals = np.empty(27)
-    taps = np.empty((4, 4, 4))  # _fill_values' work space
+    cell_vals = np.empty((_FILL_ROWS, 27))
+    taps = np.empty((4, 4, 4))  # _fill_cells' work space
     positions, known, tris, _ = _work_buffers(edge_points.shape[1], tet_points.shape[1])
     world = np.empty((edge_points.shape[1], 3))
     point = np.empty(3)
@@ -669,12 +720,15 @@ def measure_layers(vol, level, aux, lo, hi, first, last, tet_points, ring_edges,
         n_active, _ = layer_activity(vol, level, aux, i, lo, hi, active, inside, flags,
                                      flags_base, scratch, ring_layers, cells, cases)
         sums[:] = 0.0
-        for cell in cells[:n_active]:
-            j = lo[1] + cell // m2
-            k = lo[2] + cell % m2
+        for row in range(n_active):
+            if row % _FILL_ROWS == 0:
+                _fill_cells(vol, i, lo, hi, cells[row:min(row + _FILL_ROWS, n_active)], aux,
+                            used, cell_vals, taps)
+            j = lo[1] + cells[row] // m2
+            k = lo[2] + cells[row] % m2
             if j == hi[1] or k == hi[2]:
                 continue
-            _fill_values(vol, i, j, k, 1, 1, 1, aux, used, vals, taps)
+            vals = cell_vals[row % _FILL_ROWS]
             parity = (i + j + k) & 1
             known[:] = False
             n = _cell_triangles(vals, level, parity, used, tet_points, ring_edges, kind,
