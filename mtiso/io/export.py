@@ -509,12 +509,13 @@ _FLOAT32_MAX = float(np.finfo(np.float32).max)
 def _check_coordinates(vertices, kind, path):
     """Refuse coordinates that would be written as inf or NaN (PLY, STL and GLB store
     32-bit floats; OBJ and OFF text holds any float64)."""
-    bad = int(np.count_nonzero(~np.isfinite(vertices).all(axis=1)))
-    if bad:
+    low, high = (float(vertices.min(initial=0.0)), float(vertices.max(initial=0.0)))
+    if not (np.isfinite(low) and np.isfinite(high)):  # min and max carry NaN and inf along
+        bad = int(np.count_nonzero(~np.isfinite(vertices).all(axis=1)))
         raise OutputError(path, f"{bad} of {len(vertices)} vertices have coordinates that "
                                 f"are not finite (an affine or spacing too large?): "
                                 f"nothing written")
-    largest = float(np.abs(vertices).max(initial=0.0))
+    largest = max(-low, high)  # no temporaries of the mesh's size on the way
     if kind in ("ply", "stl", "glb") and largest > _FLOAT32_MAX:
         raise OutputError(path, f"coordinates up to {largest:.3g} mm do not fit the 32-bit "
                                 f"floats of .{kind} (at most {_FLOAT32_MAX:.3g}): "
