@@ -271,7 +271,8 @@ def _check_affine(affine):
         raise ValueError("affine must be finite")
     if not np.allclose(a[3], [0, 0, 0, 1]):
         raise ValueError(f"affine's last row must be [0, 0, 0, 1], got {a[3].tolist()}")
-    if abs(np.linalg.det(a[:3, :3])) < 1e-12:
+    scale = np.abs(a[:3, :3]).max(axis=0)  # per column, so that any voxel size passes
+    if not (scale > 0).all() or not abs(np.linalg.det(a[:3, :3] / scale)) > 1e-9:
         raise ValueError("affine is singular (its 3x3 part has determinant 0)")
     return a
 

@@ -481,3 +481,15 @@ def test_scheme_properties_hold_for_the_extracted_surfaces(scheme):
     inverted = mirrors(np.flip(data))
     assert s.mirror_axes == (3 if all(by_axis) else 1 if inverted else 0)
     assert s.mirror_axes in (1, 3)
+
+
+@pytest.mark.parametrize("voxel", [1e-5, 1e5])
+def test_any_voxel_size_is_accepted_and_scales_the_mesh(voxel):
+    """The singular-affine check is relative: micrometre or kilometre voxels are not
+    'singular' (an absolute determinant test refused spacing 1e-5)."""
+    field = smooth_field((9, 8, 7), seed=2)
+    unit = mtiso.extract(field, 0.1, scheme="24", close=True)
+    scaled = mtiso.extract(field, 0.1, scheme="24", close=True,
+                           affine=np.diag([voxel, voxel, voxel, 1.0]))
+    np.testing.assert_array_equal(scaled.faces, unit.faces)
+    np.testing.assert_allclose(scaled.vertices, unit.vertices * voxel, rtol=1e-12)
