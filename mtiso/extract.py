@@ -150,12 +150,13 @@ def _extract_block(volume, level, scheme, aux, lo, hi, affine, *, with_edge_ids=
     hi = np.ascontiguousarray(hi, dtype=np.int64)
     chunks = _chunks(int(lo[0]), int(hi[0]), volume)
 
-    counts = np.zeros((hi[0] - lo[0] + 1, 4), dtype=np.int64)
+    counts = np.zeros((hi[0] - lo[0] + 1, 5), dtype=np.int64)
     owner_chunks = chunks[:-1] + [(chunks[-1][0], chunks[-1][1] + 1)]  # layer hi0 owns edges too
     vol = lattice(volume)
     found = _run(owner_chunks, lambda a, b: march.count_layers(
         vol, level, code, lo, hi, a, b, t.slot_points, t.slot_zero_axes, t.slot_valid,
-        t.tet_points, t.used_points, _KIND, t.corner_counts, counts))
+        t.tet_points, t.used_points, _KIND, t.corner_counts, t.owned_points,
+        t.owned_point_slot, t.tie_triangles, counts))
     cells = np.concatenate([chunk_cells for chunk_cells, _ in found])
     cases = np.concatenate([chunk_cases for _, chunk_cases in found])
     first_cell = np.concatenate(([0], np.cumsum(counts[:, 2])))
@@ -174,13 +175,17 @@ def _extract_block(volume, level, scheme, aux, lo, hi, affine, *, with_edge_ids=
         problems = _run(chunks, lambda a, b: march.emit_layers(
             vol, level, code, lo, hi, a, b, t.slot_points, t.slot_zero_axes, t.slot_valid,
             t.tet_points, t.ring_edges, t.edge_points, t.edge_owner, t.edge_slot,
-            t.used_points, _KIND, t.corner_slots, cells, cases, first_cell, first_vertex,
-            first_face, max_active, vertices, edge_ids, faces, affine3, metric, flip))
+            t.used_points, _KIND, t.corner_slots, t.owned_points, t.owned_point_slot, cells,
+            cases, first_cell, first_vertex, first_face, max_active, vertices, edge_ids, faces,
+            affine3, metric, flip))
         for problem, layer in problems:
             if problem:
                 raise RuntimeError(f"internal error in the kernels (scheme {scheme}, aux {aux}, "
                                    f"{volume.dtype}): {march.EMIT_PROBLEMS[problem]} in "
                                    f"layer {layer}; please report it")
+        if counts[:, 4].any():  # points at the level that no triangle ended up using
+            kept = march.drop_unused_vertices(vertices, faces, edge_ids)
+            vertices, edge_ids = vertices[:kept], edge_ids[:kept if with_edge_ids else 0]
     return vertices, faces, edge_ids, int(counts[:, 3].sum())
 
 

@@ -55,7 +55,8 @@ def _flag_layer(values, strides, i, top, lo, hi, level, inside):
         above = values[b:b + width]
         row = inside[j, lo[2]:hi[2] + 1]
         for k in range(width):
-            row[k] = (below[k] >= level) | (above[k] >= level) << 1
+            row[k] = ((below[k] >= level) | (above[k] >= level) << 1
+                      | (below[k] == level) << 2 | (above[k] == level) << 3)
             n += row[k] & 1
     return n
 
@@ -63,8 +64,8 @@ def _flag_layer(values, strides, i, top, lo, hi, level, inside):
 @jit(inline="always")
 def flag_layer(vol, i, top, lo, hi, level, inside):
     """``inside[j, k]`` = (value at (i, j, k) >= level) | (value at (top, j, k) >= level)
-    << 1 over the range ``lo..hi`` of axes 1 and 2 of a C-ordered volume; returns how many
-    of layer i are."""
+    << 1, and bits 2 and 3 the same for ``== level``, over the range ``lo..hi`` of axes 1
+    and 2 of a C-ordered volume; returns how many of layer i are inside."""
     code = vol.code
     if code == F64:
         return _flag_layer(vol.f64, vol.strides, i, top, lo, hi, level, inside)
@@ -88,13 +89,14 @@ def _flag_columns(values, strides, first, last, lo, hi, level, flags):
             column = values[a:a + last - first]
             out = flags[j, k]
             for x in range(last - first):
-                out[x] = column[x] >= level
+                out[x] = (column[x] >= level) | (column[x] == level) << 1
 
 
 @jit(inline="always")
 def flag_columns(vol, first, last, lo, hi, level, flags):
-    """``flags[j, k, x - first]`` = value at (x, j, k) >= level for first <= x < last over
-    the range ``lo..hi`` of axes 1 and 2 of a Fortran-ordered volume (along its columns)."""
+    """``flags[j, k, x - first]`` = (value at (x, j, k) >= level) | (== level) << 1 for
+    first <= x < last over the range ``lo..hi`` of axes 1 and 2 of a Fortran-ordered
+    volume (along its columns)."""
     code = vol.code
     if code == F64:
         _flag_columns(vol.f64, vol.strides, first, last, lo, hi, level, flags)

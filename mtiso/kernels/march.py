@@ -35,7 +35,7 @@ _FILL_ROWS = 128  # cells whose values count and measure fill at once (27 KB: st
 VERTEX_COUNT, FACE_COUNT, MISSING_VERTEX = 1, 2, 3
 EMIT_PROBLEMS = {VERTEX_COUNT: "emit found a different number of cut edges than count",
                  FACE_COUNT: "emit found a different number of triangles than count",
-                 MISSING_VERTEX: "a triangle uses an edge whose owner cell was not listed active"}
+                 MISSING_VERTEX: "a triangle uses a vertex whose owner cell did not make it"}
 
 
 @jit(**_JIT)
@@ -47,9 +47,9 @@ def _window(c, n, real):
 
 
 @jit(**_JIT)
-def layer_activity(vol, level, aux, i, lo, hi, active, inside, flags, flags_base, scratch,
-                   ring_layers, cells, cases):
-    """List the owner cells of layer i that may hold cut edges.
+def layer_activity(vol, level, aux, i, lo, hi, active, owns_level, inside, flags, flags_base,
+                   scratch, ring_layers, cells, cases):
+    """List the owner cells of layer i that may hold cut edges or own a point at the level.
 
     Returns their number n and the number of inside points of lattice layer i (in
     the range); ``cells[:n]`` are ``(j - lo1) * m2 + (k - lo2)`` in
@@ -57,18 +57,22 @@ def layer_activity(vol, level, aux, i, lo, hi, active, inside, flags, flags_base
     (bit x + 2y + 4z set where corner (x, y, z) is inside; virtual axes repeat the face).
 
     With linear aux a cell is active iff its corners (those inside the range) are not
-    all on one side: linear aux values are means of means of corners and never leave
-    their range, even rounded. With cubic aux a cell whose corners agree is still
-    active when its taps could overshoot (see ``_cubic_activity``); such a cell's case
-    is 1, a marker, so callers that read cases must not ask for cubic aux. Schemes
-    that read only the corners pass ``aux`` None: numba then compiles none of the code
-    for auxiliary points (a smaller build, quicker to compile). ``active`` is an (m1,
-    m2 rounded up to a multiple of 8) uint8 work array, zero in the padding, and
-    ``inside`` an (n1, n2) one; ``scratch`` (7, n1, n2) float64 and ``ring_layers``
+    all on one side, or they are all inside and the corner it owns (its lowest) equals
+    the level: linear aux values are means of means of corners and never leave their
+    range, even rounded, so a point the cell owns can be at the level while all its
+    corners are inside only if the corners it is the mean of, that corner among them,
+    are. With cubic aux a cell whose corners agree is still active when its taps could
+    overshoot (see ``_cubic_activity``); such a cell's case is 1, a marker, so callers
+    that read cases must not ask for cubic aux. Schemes that read only the corners pass
+    ``aux`` None: numba then compiles none of the code for auxiliary points (a smaller
+    build, quicker to compile). ``active`` and ``owns_level`` are (m1, m2 rounded up to a
+    multiple of 8) uint8 work arrays, zero in the padding, and ``inside`` an (n1, n2)
+    one, left holding ``flag_layer``'s bits for layer i (inside and at the level, at
+    lattice layers i and i + 1); ``scratch`` (7, n1, n2) float64 and ``ring_layers``
     (4,) int64 (initially -1) carry cubic curvature from layer to layer. For a volume
     stored along axis 0 first (Fortran order) ``flags`` (n1, n2, B) uint8 keeps the
-    inside flags of B lattice layers from ``flags_base[0]`` on (initially -B);
-    otherwise it is (0, 0, 0).
+    flags of B lattice layers from ``flags_base[0]`` on (initially -B); otherwise it is
+    (0, 0, 0).
     """
     lo1, hi1, lo2, hi2 = lo[1], hi[1], lo[2], hi[2]
     top = i + 1 if i < hi[0] else i  # a virtual layer counts its one lattice layer twice
@@ -83,7 +87,9 @@ def layer_activity(vol, level, aux, i, lo, hi, active, inside, flags, flags_base
             row = inside[j, lo2:hi2 + 1]
             layer_flags = flags[j, lo2:hi2 + 1]
             for k in range(width):
-                row[k] = layer_flags[k, i - base] | layer_flags[k, top - base] << 1
+                below = layer_flags[k, i - base]
+                above = layer_flags[k, top - base]
+                row[k] = (below & 1) | (above & 1) << 1 | (below & 2) << 1 | (above & 2) << 2
                 n_inside += row[k] & 1
     else:
         n_inside = flag_layer(vol, i, top, lo, hi, level, inside)
@@ -92,23 +98,27 @@ def layer_activity(vol, level, aux, i, lo, hi, active, inside, flags, flags_base
         a = inside[j, lo2:hi2 + 1]
         b = inside[j + 1, lo2:hi2 + 1] if j < hi1 else a
         row = active[j - lo1]
+        owned = owns_level[j - lo1]
         for k in range(m2):
-            row[k] = a[k] | b[k] << 2 | a[k + 1] << 4 | b[k + 1] << 6
-        row[m2] = a[m2] | b[m2] << 2 | a[m2] << 4 | b[m2] << 6  # the virtual column
+            row[k] = (a[k] & 3) | (b[k] & 3) << 2 | (a[k + 1] & 3) << 4 | (b[k + 1] & 3) << 6
+            owned[k] = a[k] >> 2 & 1
+        row[m2] = (a[m2] & 3) | (b[m2] & 3) << 2 | (a[m2] & 3) << 4 | (b[m2] & 3) << 6
+        owned[m2] = a[m2] >> 2 & 1  # the virtual column
     if aux is not None:  # a test on the argument itself: numba drops the branch for None
         if aux == CUBIC:
             _cubic_activity(vol, level, i, lo, hi, active, scratch, ring_layers)
     # list the mixed cases, skipping 8 agreeing cells (zero padding included) at a time
     words = active.view(np.uint64)
+    owned_words = owns_level.view(np.uint64)
     n = 0
     for j in range(active.shape[0]):
         for w in range(words.shape[1]):
             word = words[j, w]
-            if word == 0 or word == _ALL_INSIDE:
+            if word == 0 or (word == _ALL_INSIDE and owned_words[j, w] == 0):
                 continue
             for k in range(8 * w, min(8 * w + 8, width)):
                 case = active[j, k]
-                if case != 0 and case != 255:
+                if case != 0 and (case != 255 or owns_level[j, k]):
                     cells[n] = j * width + k
                     cases[n] = case
                     n += 1
@@ -126,14 +136,15 @@ def _fill_flags(vol, level, first, lo, hi, flags):
 
 @jit(**_JIT)
 def _activity_buffers(vol, lo, hi):
-    """Work arrays of ``layer_activity`` (active, inside, flags, flags_base, scratch,
-    ring_layers, cells, cases)."""
+    """Work arrays of ``layer_activity`` (active, owns_level, inside, flags, flags_base,
+    scratch, ring_layers, cells, cases)."""
     n0, n1, n2 = vol.shape
     m1, m2 = hi[1] - lo[1] + 1, hi[2] - lo[2] + 1
-    active = np.zeros((m1, (m2 + 7) // 8 * 8), dtype=np.uint8)  # rows padded to 8 bytes
+    padded = (m1, (m2 + 7) // 8 * 8)  # rows padded to 8 bytes
     fortran = vol.strides[0] < vol.strides[2]
     block = _FLAG_LAYERS if fortran else 0
-    return (active, np.empty((n1, n2), dtype=np.uint8),
+    return (np.zeros(padded, dtype=np.uint8), np.zeros(padded, dtype=np.uint8),
+            np.empty((n1, n2), dtype=np.uint8),
             np.empty((n1 if block else 0, n2 if block else 0, block), dtype=np.uint8),
             np.full(1, -block, dtype=np.int64), np.empty((7, n1, n2)),
             np.full(4, -1, dtype=np.int64), np.empty(m1 * m2, dtype=np.int32),
@@ -359,12 +370,78 @@ def _fill_linear(vals):
 
 
 @jit(inline="always")
-def _inside_bits(vals, used, level):
-    """Bit u set where point u is inside (``vals[u] >= level``; NaN is outside)."""
+def _point_bits(vals, used, level):
+    """(inside, at_level): bit u set where point u is inside (``vals[u] >= level``; NaN is
+    outside), and where its value equals the level."""
     bits = 0
+    at_level = 0
     for u in used:
         bits |= (vals[u] >= level) << u
-    return bits
+        at_level |= (vals[u] == level) << u
+    return bits, at_level
+
+
+@jit(inline="always")
+def _nan_bits(vals, used):
+    """Bit u set where point u's value is NaN."""
+    nan = 0
+    for u in used:
+        nan |= (vals[u] != vals[u]) << u
+    return nan
+
+
+@jit(inline="always")
+def _popcount(bits):
+    n = 0
+    while bits:
+        bits &= bits - 1
+        n += 1
+    return n
+
+
+@jit(inline="always")
+def _tie_point(u, v, bits, at_level, nan):
+    """The point a crossing on cut edge (u, v) lies on, or -1: its inside endpoint a when
+    a's value equals the level and the other's is a number (then t = 0; a NaN endpoint
+    puts the crossing at the midpoint). Such crossings are the vertex of that point."""
+    a, b = (u, v) if (bits >> u) & 1 else (v, u)
+    if (at_level >> a) & 1 and not (nan >> b) & 1:
+        return a
+    return -1
+
+
+@jit(inline="always")
+def _owned_vertices(bits, at_level, nan, parity, virtual, slot_points, slot_zero, slot_valid,
+                    owned_points, owned_point_slot):
+    """(cut, points) of a cell: bit s of cut set where it owns slot s, cut and not lying
+    on a point at the level; bit q of points where it owns point slot q and that point
+    is at the level (a vertex of its own, which such crossings share)."""
+    cut = 0
+    for s in range(slot_points.shape[0]):
+        if slot_valid[parity, s] and (virtual & ~slot_zero[s]) == 0:
+            u = slot_points[s, 0]
+            v = slot_points[s, 1]
+            if ((bits >> u) ^ (bits >> v)) & 1 and (
+                    at_level == 0 or _tie_point(u, v, bits, at_level, nan) < 0):
+                cut |= 1 << s
+    points = 0
+    if at_level:
+        for r in range(owned_points.size):
+            q = owned_point_slot[r]
+            if (virtual & q) == 0 and (at_level >> owned_points[r]) & 1:
+                points |= 1 << q
+    return cut, points
+
+
+@jit(inline="always")
+def _tie_count(bits, at_level, nan, parity, tet_points, tie_triangles):
+    """The triangles a real cell with points at the level emits (``tie_triangles``)."""
+    n = 0
+    for t in range(tet_points.shape[1]):
+        corners = tet_points[parity, t]
+        n += tie_triangles[_tet_mask(bits, corners) | _tet_mask(at_level, corners) << 4
+                           | _tet_mask(nan, corners) << 8]
+    return n
 
 
 @jit(inline="always")
@@ -397,15 +474,17 @@ def _edge_point(u, v, fu, fv, level, out, base0, base1, base2):
 
 @jit(**_JIT)
 def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, slot_valid,
-                 tet_points, used, tri_count, corner_counts, out):
-    """Count owner layers ``first <= i < last``: ``out[i - lo0]`` = (cut owned edges,
-    triangles, active cells, inside points of lattice layer i). Returns the active cells
-    of all those layers, in order (``(j - lo1) * m2 + (k - lo2)``, ``m2 = hi2 - lo2 +
-    1``), and their corner cases, so ``emit_layers`` need not look for them again. For
-    schemes that read only the corners ``aux`` is None, and a lookup of the cell's corner
-    case in ``corner_counts`` replaces the per-cell work."""
-    active, inside, flags, flags_base, scratch, ring_layers, layer_cells, layer_cases = \
-        _activity_buffers(vol, lo, hi)
+                 tet_points, used, tri_count, corner_counts, owned_points, owned_point_slot,
+                 tie_triangles, out):
+    """Count owner layers ``first <= i < last``: ``out[i - lo0]`` = (vertices owned:
+    ``_owned_vertices``, triangles, active cells, inside points of lattice layer i, the
+    vertices among them that are points at the level). Returns the active cells of all
+    those layers, in order (``(j - lo1) * m2 + (k - lo2)``, ``m2 = hi2 - lo2 + 1``), and
+    their corner cases, so ``emit_layers`` need not look for them again. For schemes that
+    read only the corners ``aux`` is None, and a lookup of the cell's corner case in
+    ``corner_counts`` replaces the per-cell work where no corner is at the level."""
+    active, owns_level, inside, flags, flags_base, scratch, ring_layers, layer_cells, \
+        layer_cases = _activity_buffers(vol, lo, hi)
     found = np.empty(max(16, 4 * active.shape[0]), dtype=np.int32)
     found_cases = np.empty(found.size, dtype=np.uint8)
     n_found = 0
@@ -413,9 +492,9 @@ def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, s
     taps = np.empty((4, 4, 4))  # _fill_cells' work space
     m2 = hi[2] - lo[2] + 1
     for i in range(first, last):
-        n_active, n_inside = layer_activity(vol, level, aux, i, lo, hi, active, inside, flags,
-                                            flags_base, scratch, ring_layers, layer_cells,
-                                            layer_cases)
+        n_active, n_inside = layer_activity(vol, level, aux, i, lo, hi, active, owns_level,
+                                            inside, flags, flags_base, scratch, ring_layers,
+                                            layer_cells, layer_cases)
         # element loops: an array-to-slice assignment compiles numba's shape-mismatch
         # message (string formatting), seconds of compilation for nothing
         if n_found + n_active > found.size:
@@ -433,6 +512,7 @@ def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, s
         n_found += n_active
         n_vert = 0
         n_face = 0
+        n_level = 0
         e0 = 1 if i < hi[0] else 0
         for row in range(n_active):
             cell = layer_cells[row]
@@ -442,40 +522,57 @@ def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, s
             e2 = 1 if k < hi[2] else 0
             parity = (i + j + k) & 1
             virtual = (1 - e0) << 2 | (1 - e1) << 1 | (1 - e2)
-            if aux is None:
-                counts = corner_counts[parity, virtual, layer_cases[row]]
-                n_vert += counts[0]
-                n_face += counts[1]
+            if aux is None:  # corners at the level (inside's bits 2, 3) need their values
+                if not (inside[j, k] | inside[j + e1, k] | inside[j, k + e2]
+                        | inside[j + e1, k + e2]) & 12:
+                    counts = corner_counts[parity, virtual, layer_cases[row]]
+                    n_vert += counts[0]
+                    n_face += counts[1]
+                    continue
+                _fill_cells(vol, i, lo, hi, layer_cells[row:row + 1], aux, used, vals, taps)
+                cell_vals = vals[0]
             else:
                 if row % _FILL_ROWS == 0:
                     _fill_cells(vol, i, lo, hi, layer_cells[row:min(row + _FILL_ROWS, n_active)],
                                 aux, used, vals, taps)
-                bits = _inside_bits(vals[row % _FILL_ROWS], used, level)
-                for s in range(slot_points.shape[0]):
-                    if slot_valid[parity, s] and (virtual & ~slot_zero[s]) == 0:
-                        n_vert += ((bits >> slot_points[s, 0]) ^ (bits >> slot_points[s, 1])) & 1
-                if virtual == 0:
+                cell_vals = vals[row % _FILL_ROWS]
+            bits, at_level = _point_bits(cell_vals, used, level)
+            nan = _nan_bits(cell_vals, used) if at_level else 0
+            cut, points = _owned_vertices(bits, at_level, nan, parity, virtual, slot_points,
+                                          slot_zero, slot_valid, owned_points, owned_point_slot)
+            n_vert += _popcount(cut) + _popcount(points)
+            n_level += _popcount(points)
+            if virtual == 0:
+                if at_level:
+                    n_face += _tie_count(bits, at_level, nan, parity, tet_points, tie_triangles)
+                else:
                     for t in range(tet_points.shape[1]):
                         n_face += tri_count[_tet_mask(bits, tet_points[parity, t])]
         out[i - lo[0], 0] = n_vert
         out[i - lo[0], 1] = n_face
         out[i - lo[0], 2] = n_active
         out[i - lo[0], 3] = n_inside
+        out[i - lo[0], 4] = n_level
     return found[:n_found].copy(), found_cases[:n_found].copy()
 
 
 @jit(**_JIT)
 def _vertex_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid, used,
-                  corner_slots, cells, cases, cell_map, cell_cut, cell_ids, cell_vals, first_id,
-                  end_id, write, vertices, edge_ids, affine, point, taps):
-    """Number the cut edges owned by the active cells ``cells`` of layer i; write their
-    vertices (ids ``first_id`` up to ``end_id``, never past) if ``write``. Returns how
+                  corner_slots, owned_points, owned_point_slot, cells, cases, cell_map, cell_cut,
+                  cell_points, cell_ids, cell_vals, first_id, end_id, write, vertices, edge_ids,
+                  affine, point, taps):
+    """Number the vertices owned by the active cells ``cells`` of layer i (per cell: its
+    cut slots in slot order, then its points at the level, see ``_owned_vertices``);
+    write them (ids ``first_id`` up to ``end_id``, never past) if ``write``. Returns how
     many there are. For schemes that read only the corners (``aux`` None)
     ``corner_slots`` gives the cut owned slots of each corner case.
 
     Sets ``cell_map[j - lo1, k - lo2]`` of each active cell to its row in ``cell_cut``
-    (its cut owned slots, a bit each), ``cell_ids`` (ids of those slots relative to
-    ``first_id``) and ``cell_vals`` (its point values).
+    and ``cell_points`` (its owned vertices, a bit each), ``cell_ids`` (ids of those
+    vertices relative to ``first_id``: slot s in column s, point slot q in column
+    ``n_slots + q``) and ``cell_vals`` (its point values). A vertex's identity in
+    ``edge_ids`` is ``edge * n_slots + slot`` for a crossing, and ``-1 - point`` for a
+    point at the level (``point`` numbering the doubled lattice in C order).
     """
     n0, n1, n2 = vol.shape
     n_slots = slot_points.shape[0]
@@ -494,15 +591,16 @@ def _vertex_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid
         vals = cell_vals[row]
         parity = (i + j + k) & 1
         virtual = (1 - e0) << 2 | (1 - e1) << 1 | (1 - e2)
-        if aux is None:
+        bits, at_level = _point_bits(vals, used, level)
+        if aux is None and at_level == 0:
             cut = corner_slots[parity, virtual, cases[row]]
+            points = 0
         else:
-            bits = _inside_bits(vals, used, level)
-            cut = 0
-            for s in range(n_slots):
-                if slot_valid[parity, s] and (virtual & ~slot_zero[s]) == 0:
-                    cut |= (((bits >> slot_points[s, 0]) ^ (bits >> slot_points[s, 1])) & 1) << s
+            nan = _nan_bits(vals, used) if at_level else 0
+            cut, points = _owned_vertices(bits, at_level, nan, parity, virtual, slot_points,
+                                          slot_zero, slot_valid, owned_points, owned_point_slot)
         cell_cut[row] = cut
+        cell_points[row] = points
         for s in range(n_slots):
             if not (cut >> s) & 1:
                 continue
@@ -512,13 +610,37 @@ def _vertex_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid
             vid = first_id + local
             if write and vid < end_id:
                 _edge_point(u, v, vals[u], vals[v], level, point, 2 * i, 2 * j, 2 * k)
-                for r in range(3):
-                    vertices[vid, r] = (affine[r, 0] * point[0] + affine[r, 1] * point[1]
-                                        + affine[r, 2] * point[2]) * 0.5 + affine[r, 3]
+                _write_vertex(vertices, vid, affine, point)
                 if edge_ids.size:
                     edge_ids[vid] = ((i * n1 + j) * n2 + k) * n_slots + s
             local += 1
+        for r in range(owned_points.size if points else 0):
+            q = owned_point_slot[r]
+            if not (points >> q) & 1:
+                continue
+            u = owned_points[r]
+            cell_ids[row, n_slots + q] = local
+            vid = first_id + local
+            if write and vid < end_id:
+                g0 = 2 * i + _COORDS[u, 0]
+                g1 = 2 * j + _COORDS[u, 1]
+                g2 = 2 * k + _COORDS[u, 2]
+                point[0] = g0
+                point[1] = g1
+                point[2] = g2
+                _write_vertex(vertices, vid, affine, point)
+                if edge_ids.size:
+                    edge_ids[vid] = -1 - ((g0 * (2 * n1 - 1) + g1) * (2 * n2 - 1) + g2)
+            local += 1
     return local
+
+
+@jit(inline="always")
+def _write_vertex(vertices, vid, affine, point):
+    """Vertex ``vid`` at doubled-lattice point ``point``, mapped by the (3, 4) ``affine``."""
+    for r in range(3):
+        vertices[vid, r] = (affine[r, 0] * point[0] + affine[r, 1] * point[1]
+                            + affine[r, 2] * point[2]) * 0.5 + affine[r, 3]
 
 
 @jit(inline="always")
@@ -530,27 +652,45 @@ def _dist2(p, q, metric):
             + 2.0 * (metric[0, 1] * d0 * d1 + metric[0, 2] * d0 * d2 + metric[1, 2] * d1 * d2))
 
 
+@jit(inline="always")
+def _distinct(tris, n, targets):
+    """1 if triangle n's corners are three distinct vertices (see ``_tie_point``), else 0."""
+    a = targets[tris[n, 0]]
+    b = targets[tris[n, 1]]
+    c = targets[tris[n, 2]]
+    return 0 if (a >= 0 and (a == b or a == c)) or (b >= 0 and b == c) else 1
+
+
 @jit(inline="always")  # a call per cell passes 12 arrays: inlined, emit is 8 % faster
 def _cell_triangles(vals, level, parity, used, tet_points, ring_edges, kind, edge_points, metric,
-                    positions, known, tris):
-    """The triangles of one cell, as triples of cell-edge numbers in ``tris``; returns how many.
+                    positions, known, tris, targets):
+    """The triangles of one cell, as triples of cell-edge numbers in ``tris``; returns how
+    many, and the cell's points at the level (bits as ``_point_bits``).
 
     Quads are split along their shorter diagonal in the ``metric``; the crossings this
     needs go to ``positions[edge]`` (doubled local coordinates), computed once per cell
-    edge: ``known[edge]`` is set when they are (the caller clears it per cell).
+    edge: ``known[edge]`` is set when they are (the caller clears it per cell). Where
+    points are at the level, ``targets[edge]`` is the point each used edge's crossing
+    lies on (``_tie_point``), and triangles without three distinct vertices are left out.
     """
-    bits = _inside_bits(vals, used, level)
+    bits, at_level = _point_bits(vals, used, level)
+    nan = _nan_bits(vals, used) if at_level else 0
     n = 0
     for t in range(tet_points.shape[1]):
         mask = _tet_mask(bits, tet_points[parity, t])
         if kind[mask] == 0:
             continue
         ring = ring_edges[parity, t, mask]
+        if at_level:
+            for q in range(3 if kind[mask] == 1 else 4):
+                edge = ring[q]
+                targets[edge] = _tie_point(edge_points[parity, edge, 0],
+                                           edge_points[parity, edge, 1], bits, at_level, nan)
         if kind[mask] == 1:
             tris[n, 0] = ring[0]
             tris[n, 1] = ring[1]
             tris[n, 2] = ring[2]
-            n += 1
+            n += _distinct(tris, n, targets) if at_level else 1
             continue
         for q in range(4):
             edge = ring[q]
@@ -567,24 +707,27 @@ def _cell_triangles(vals, level, parity, used, tet_points, ring_edges, kind, edg
         tris[n, 0] = ring[a0]
         tris[n, 1] = ring[a1]
         tris[n, 2] = ring[a2]
-        tris[n + 1, 0] = ring[b0]
-        tris[n + 1, 1] = ring[b1]
-        tris[n + 1, 2] = ring[b2]
-        n += 2
-    return n
+        n += _distinct(tris, n, targets) if at_level else 1
+        tris[n, 0] = ring[b0]
+        tris[n, 1] = ring[b1]
+        tris[n, 2] = ring[b2]
+        n += _distinct(tris, n, targets) if at_level else 1
+    return n, at_level
 
 
 @jit(**_JIT)
 def _cell_layer(lo, hi, i, level, used, tet_points, ring_edges, kind, edge_points, edge_owner,
-                edge_slot, cells, cell_vals, map_lo, map_hi, cut_lo, cut_hi, ids_lo, ids_hi,
-                first_lo, first_hi, first_face, end_face, faces, metric, flip, work):
+                edge_slot, cells, cell_vals, map_lo, map_hi, cut_lo, cut_hi, points_lo, points_hi,
+                ids_lo, ids_hi, first_lo, first_hi, first_face, end_face, faces, metric, flip,
+                work):
     """Emit the triangles of cell layer i from its active cells ``cells`` and their point
     values ``cell_vals`` (owner layers i and i + 1 are numbered), as faces ``first_face``
     up to ``end_face``, never past. Returns how many triangles the cells make, or -1 if
     one of them has a vertex its owner did not make (an owner not listed active)."""
-    positions, known, tris, edge_id = work
+    positions, known, tris, edge_id, targets = work
     f = first_face
     m2 = map_lo.shape[1]
+    n_slots = ids_lo.shape[1] - 8
     for row in range(cells.size):
         j = lo[1] + cells[row] // m2
         k = lo[2] + cells[row] % m2
@@ -592,27 +735,35 @@ def _cell_layer(lo, hi, i, level, used, tet_points, ring_edges, kind, edge_point
             continue
         parity = (i + j + k) & 1
         known[:] = False
-        n = _cell_triangles(cell_vals[row], level, parity, used, tet_points, ring_edges, kind,
-                            edge_points, metric, positions, known, tris)
+        n, at_level = _cell_triangles(cell_vals[row], level, parity, used, tet_points,
+                                      ring_edges, kind, edge_points, metric, positions, known,
+                                      tris, targets)
         edge_id[:] = -1
         for r in range(n):
             for c in range(3):
                 edge = tris[r, c]
-                if edge_id[edge] < 0:
+                if edge_id[edge] >= 0:
+                    continue
+                point = targets[edge] if at_level else -1
+                if point < 0:  # the crossing's own vertex, made by the edge's owner
                     owner = edge_owner[parity, edge]
-                    jj = j - lo[1] + (owner >> 1 & 1)
-                    kk = k - lo[2] + (owner & 1)
-                    slot = edge_slot[parity, edge]
-                    if owner >> 2:
-                        owner_row = map_hi[jj, kk]
-                        if owner_row < 0 or not (cut_hi[owner_row] >> slot) & 1:
-                            return -1
-                        edge_id[edge] = first_hi + ids_hi[owner_row, slot]
-                    else:
-                        owner_row = map_lo[jj, kk]
-                        if owner_row < 0 or not (cut_lo[owner_row] >> slot) & 1:
-                            return -1
-                        edge_id[edge] = first_lo + ids_lo[owner_row, slot]
+                    column = edge_slot[parity, edge]
+                else:  # the vertex of the point at the level, made by the point's owner
+                    p0, p1, p2 = _COORDS[point, 0], _COORDS[point, 1], _COORDS[point, 2]
+                    owner = (p0 >> 1) << 2 | (p1 >> 1) << 1 | p2 >> 1
+                    column = n_slots + ((p0 & 1) << 2 | (p1 & 1) << 1 | p2 & 1)
+                jj = j - lo[1] + (owner >> 1 & 1)
+                kk = k - lo[2] + (owner & 1)
+                if owner >> 2:
+                    owner_row = map_hi[jj, kk]
+                    if owner_row < 0 or not _owns(cut_hi, points_hi, owner_row, column, n_slots):
+                        return -1
+                    edge_id[edge] = first_hi + ids_hi[owner_row, column]
+                else:
+                    owner_row = map_lo[jj, kk]
+                    if owner_row < 0 or not _owns(cut_lo, points_lo, owner_row, column, n_slots):
+                        return -1
+                    edge_id[edge] = first_lo + ids_lo[owner_row, column]
             if f < end_face:
                 faces[f, 0] = edge_id[tris[r, 0]]
                 faces[f, 1 + flip] = edge_id[tris[r, 1]]
@@ -621,18 +772,29 @@ def _cell_layer(lo, hi, i, level, used, tet_points, ring_edges, kind, edge_point
     return f - first_face
 
 
+@jit(inline="always")
+def _owns(cut, points, row, column, n_slots):
+    """Whether the owner cell in ``row`` made the vertex of id column ``column``."""
+    if column < n_slots:
+        return (cut[row] >> column) & 1
+    return (points[row] >> (column - n_slots)) & 1
+
+
 @jit(**_JIT)
 def _work_buffers(n_edges, n_tets):
-    """Per-cell scratch of ``_cell_triangles``: positions, known, triangles, vertex ids."""
+    """Per-cell scratch of ``_cell_triangles``: positions, known, triangles, vertex ids,
+    tie points."""
     return (np.empty((n_edges, 3)), np.zeros(n_edges, dtype=np.bool_),
-            np.empty((2 * n_tets, 3), dtype=np.int64), np.empty(n_edges, dtype=np.int64))
+            np.empty((2 * n_tets, 3), dtype=np.int64), np.empty(n_edges, dtype=np.int64),
+            np.empty(n_edges, dtype=np.int64))
 
 
 @jit(**_JIT)
 def emit_layers(vol, level, aux, lo, hi, start, stop, slot_points, slot_zero, slot_valid,
                 tet_points, ring_edges, edge_points, edge_owner, edge_slot, used, kind,
-                corner_slots, cells, cases, first_cell, first_vertex, first_face, max_active,
-                vertices, edge_ids, faces, affine, metric, flip):
+                corner_slots, owned_points, owned_point_slot, cells, cases, first_cell,
+                first_vertex, first_face, max_active, vertices, edge_ids, faces, affine, metric,
+                flip):
     """Write the vertices owned by layers ``start..stop-1`` (and ``hi0`` if ``stop == hi0``)
     and the faces of cell layers ``start..stop-1``, at the places ``count_layers`` gave.
     Layer i's active cells and their corner cases are ``cells[first_cell[i - lo0]:
@@ -648,7 +810,8 @@ def emit_layers(vol, level, aux, lo, hi, start, stop, slot_points, slot_zero, sl
     rows = max(max_active, 1)
     cell_maps = np.full((2, m1, m2), -1, dtype=np.int32)  # -1: not an active cell
     cell_cut = np.empty((2, rows), dtype=np.int64)
-    cell_ids = np.empty((2, rows, n_slots), dtype=np.int32)
+    cell_points = np.empty((2, rows), dtype=np.uint8)
+    cell_ids = np.empty((2, rows, n_slots + 8), dtype=np.int32)  # slots, then point slots
     cell_vals = np.empty((2, rows, 27))
     point = np.empty(3)
     taps = np.empty((4, 4, 4))  # _fill_cells' work space
@@ -658,8 +821,9 @@ def emit_layers(vol, level, aux, lo, hi, start, stop, slot_points, slot_zero, sl
         layer = i - lo[0]
         here = slice(first_cell[layer], first_cell[layer + 1])
         made = _vertex_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid,
-                             used, corner_slots, cells[here], cases[here], cell_maps[b],
-                             cell_cut[b], cell_ids[b], cell_vals[b], first_vertex[layer],
+                             used, corner_slots, owned_points, owned_point_slot, cells[here],
+                             cases[here], cell_maps[b], cell_cut[b], cell_points[b],
+                             cell_ids[b], cell_vals[b], first_vertex[layer],
                              first_vertex[layer + 1], i < stop or i == hi[0], vertices,
                              edge_ids, affine, point, taps)
         if made != first_vertex[layer + 1] - first_vertex[layer]:
@@ -670,14 +834,40 @@ def emit_layers(vol, level, aux, lo, hi, start, stop, slot_points, slot_zero, sl
         below = cells[first_cell[layer - 1]:first_cell[layer]]
         made = _cell_layer(lo, hi, i - 1, level, used, tet_points, ring_edges, kind,
                            edge_points, edge_owner, edge_slot, below, cell_vals[a],
-                           cell_maps[a], cell_maps[b], cell_cut[a], cell_cut[b], cell_ids[a],
-                           cell_ids[b], first_vertex[layer - 1], first_vertex[layer],
+                           cell_maps[a], cell_maps[b], cell_cut[a], cell_cut[b],
+                           cell_points[a], cell_points[b], cell_ids[a], cell_ids[b],
+                           first_vertex[layer - 1], first_vertex[layer],
                            first_face[layer - 1], first_face[layer], faces, metric, flip, work)
         if made != first_face[layer] - first_face[layer - 1]:
             return (MISSING_VERTEX if made < 0 else FACE_COUNT), i - 1
         for cell in below:  # layer i + 1 reuses the map: only its own cells are listed
             cell_maps[a, cell // m2, cell % m2] = -1
     return 0, 0
+
+
+@jit(**_JIT)
+def drop_unused_vertices(vertices, faces, edge_ids):
+    """Move the vertices some face uses (and their ``edge_ids``, if any) to the front, in
+    their order, renumber ``faces`` to match, and return how many there are. A point at
+    the level is made a vertex by its owner whether or not a triangle ends up using it
+    (deciding would need every cell around it): those that none uses go here."""
+    new_id = np.zeros(vertices.shape[0], dtype=np.int64)
+    for f in range(faces.shape[0]):
+        for c in range(3):
+            new_id[faces[f, c]] = 1
+    kept = 0
+    for v in range(vertices.shape[0]):
+        if new_id[v]:
+            new_id[v] = kept
+            for r in range(3):
+                vertices[kept, r] = vertices[v, r]
+            if edge_ids.size:
+                edge_ids[kept] = edge_ids[v]
+            kept += 1
+    for f in range(faces.shape[0]):
+        for c in range(3):
+            faces[f, c] = new_id[faces[f, c]]
+    return kept
 
 
 @jit(inline="always")
@@ -707,18 +897,18 @@ def measure_layers(vol, level, aux, lo, hi, first, last, tet_points, ring_edges,
     the 3x3 ``affine`` (``metric`` = its Gram matrix), about the centre of cell
     (lo0, lo1, lo2). The triangles are exactly those ``emit_layers`` writes.
     """
-    active, inside, flags, flags_base, scratch, ring_layers, cells, cases = \
+    active, owns_level, inside, flags, flags_base, scratch, ring_layers, cells, cases = \
         _activity_buffers(vol, lo, hi)
     cell_vals = np.empty((_FILL_ROWS, 27))
     taps = np.empty((4, 4, 4))  # _fill_cells' work space
-    positions, known, tris, _ = _work_buffers(edge_points.shape[1], tet_points.shape[1])
+    positions, known, tris, _, targets = _work_buffers(edge_points.shape[1], tet_points.shape[1])
     world = np.empty((edge_points.shape[1], 3))
     point = np.empty(3)
     sums = np.zeros(3)
     m2 = hi[2] - lo[2] + 1
     for i in range(first, last):
-        n_active, _ = layer_activity(vol, level, aux, i, lo, hi, active, inside, flags,
-                                     flags_base, scratch, ring_layers, cells, cases)
+        n_active, _ = layer_activity(vol, level, aux, i, lo, hi, active, owns_level, inside,
+                                     flags, flags_base, scratch, ring_layers, cells, cases)
         sums[:] = 0.0
         for row in range(n_active):
             if row % _FILL_ROWS == 0:
@@ -731,8 +921,8 @@ def measure_layers(vol, level, aux, lo, hi, first, last, tet_points, ring_edges,
             vals = cell_vals[row % _FILL_ROWS]
             parity = (i + j + k) & 1
             known[:] = False
-            n = _cell_triangles(vals, level, parity, used, tet_points, ring_edges, kind,
-                                edge_points, metric, positions, known, tris)
+            n, _ = _cell_triangles(vals, level, parity, used, tet_points, ring_edges, kind,
+                                   edge_points, metric, positions, known, tris, targets)
             for r in range(n):  # the crossings the quads did not need yet
                 for c in range(3):
                     edge = tris[r, c]

@@ -6,6 +6,11 @@ the cell up by 1) along every axis where both endpoints lie on the cell's upper 
 An owned edge ("slot") therefore never has both endpoints at coordinate 2 along an
 axis. Every cut edge gets exactly one vertex, made by its owner, and every cell that
 uses the edge finds it as (owner offset, slot): the mesh is welded by construction.
+
+Points are owned the same way: a cell owns the points of local coordinates in
+``{0, 1}^3`` (its "point slots"). A point whose value equals the level is a vertex of
+its own, made by its owner, and every cut edge whose crossing lies on it (SCHEMES.md,
+"Ties") uses that vertex instead of one of its own.
 """
 
 from __future__ import annotations
@@ -89,6 +94,14 @@ class SchemeTables:
     used_points : (P,) local point indices the scheme reads (sorted)
     ring_edges : (2, T, 16, 4) for tet t and inside-mask m, the cell edges of the
         marching table's triangle or quad, counter-clockwise from outside (-1 unused)
+    owned_points : (Q,) local point index of each point slot the scheme uses, by slot
+        number ``4x + 2y + z`` for the owned point ``(x, y, z)`` in ``{0, 1}^3``
+    owned_point_slot : (Q,) that slot number (0..7); its bits are the axes along which
+        the point is not on the cell's lower face (a virtual cell owns it iff none of
+        its virtual axes is among them)
+    tie_triangles : (4096,) triangles a tet emits once crossings that lie on a point at
+        the level are merged into that point (degenerate ones dropped), indexed by
+        ``inside | at_level << 4 | nan << 8`` (4-bit masks over the tet's corners)
 
     For schemes that read only the cell corners, per parity and corner case (bit
     x + 2y + 4z set where corner (x, y, z) is inside), and virtual-axes mask where it
@@ -112,6 +125,9 @@ class SchemeTables:
     ring_edges: np.ndarray
     corner_counts: np.ndarray
     corner_slots: np.ndarray
+    owned_points: np.ndarray
+    owned_point_slot: np.ndarray
+    tie_triangles: np.ndarray
 
     @property
     def n_slots(self) -> int:
@@ -181,12 +197,51 @@ def build_tables(by_parity) -> SchemeTables:
     ring_edges = np.where(case_edges >= 0, tet_cell_edge[:, :, np.maximum(case_edges, 0)], -1)
     corner_tables = _corner_tables(tet_points, slot_points, slot_zero_axes, slot_valid, kind,
                                    corners_only=len(used) == 8)
+    owned_slot = [q for q in range(8) if point_index(_slot_point(q)) in used]
     return SchemeTables(tets=tets, tet_points=tet_points, tet_cell_edge=tet_cell_edge,
                         edge_points=edge_points, edge_owner=edge_owner, edge_slot=edge_slot,
                         slot_points=slot_points, slot_zero_axes=slot_zero_axes, slot_valid=slot_valid,
                         used_points=np.array(used, dtype=np.int64),
                         ring_edges=np.ascontiguousarray(ring_edges, dtype=np.int64),
-                        **corner_tables)
+                        owned_points=np.array([point_index(_slot_point(q)) for q in owned_slot],
+                                              dtype=np.int64),
+                        owned_point_slot=np.array(owned_slot, dtype=np.int64),
+                        tie_triangles=tie_triangle_table(), **corner_tables)
+
+
+def _slot_point(q):
+    """The owned point ``(x, y, z)`` of point slot ``q = 4x + 2y + z``."""
+    return (q >> 2 & 1, q >> 1 & 1, q & 1)
+
+
+def collapse_target(edge, inside, at_level, nan):
+    """The tet corner a crossing on tet edge ``edge`` (a pair of corners) lies on, or None.
+
+    The crossing is computed from the inside endpoint a; it lies on a (t = 0) when a's
+    value equals the level and the outside endpoint's is a number (a NaN endpoint puts
+    the crossing at the edge's midpoint).
+    """
+    a, b = edge if inside >> edge[0] & 1 else edge[::-1]
+    return a if at_level >> a & 1 and not nan >> b & 1 else None
+
+
+def tie_triangle_table():
+    """``tie_triangles`` (see :class:`SchemeTables`): per tet masks, the triangles left
+    when each crossing is identified with the point it lies on, if any, and triangles
+    without three distinct vertices are dropped. A quad is split along either diagonal:
+    with one pair of its corners merged both splits leave the same triangle."""
+    kind, case_edges = marching_table()
+    table = np.zeros(4096, dtype=np.int64)
+    for index in range(4096):
+        inside, at_level, nan = index & 15, index >> 4 & 15, index >> 8
+        if at_level & ~inside or nan & inside or kind[inside] == 0:
+            continue  # not a possible combination (a point at the level is inside), or no cut
+        ring = [TET_EDGES[e] for e in case_edges[inside, :3 if kind[inside] == 1 else 4]]
+        ids = [collapse_target(e, inside, at_level, nan) for e in ring]
+        ids = [n if target is None else f"point {target}" for n, target in enumerate(ids)]
+        triangles = [(0, 1, 2)] if len(ring) == 3 else [(0, 1, 2), (0, 2, 3)]
+        table[index] = sum(len({ids[c] for c in tri}) == 3 for tri in triangles)
+    return table
 
 
 def _corner_tables(tet_points, slot_points, slot_zero_axes, slot_valid, kind, *, corners_only):
