@@ -56,8 +56,10 @@ def extract(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
     -------
     Surface
         Welded mesh: one vertex per cut tetrahedron edge, shared by all its
-        triangles; triangles counter-clockwise seen from outside; in the Volume's
-        space. Empty (with a warning) when nothing crosses ``level``.
+        triangles, except that crossings lying on a point whose value equals
+        ``level`` are that point's one vertex (no zero-area triangles: see
+        docs/SCHEMES.md, "Ties"); triangles counter-clockwise seen from outside; in
+        the Volume's space. Empty (with a warning) when nothing crosses ``level``.
 
     Raises
     ------
@@ -137,7 +139,8 @@ def _extract_block(volume, level, scheme, aux, lo, hi, affine, *, with_edge_ids=
 
     Values at auxiliary points use the whole array, so a block of a bigger volume
     yields exactly that region's part of the whole surface. Vertex ``v`` lies on
-    lattice edge ``edge_ids[v]``, an identity that is the same from every block, so
+    lattice edge ``edge_ids[v]`` (or, if negative, is the point at the level that
+    ``emit_layers`` numbers so), an identity that is the same from every block, so
     blocks join by matching ids on their shared faces. Without ``with_edge_ids`` the
     ids are not made (an empty array), saving 8 bytes a vertex.
     """
@@ -163,9 +166,10 @@ def _extract_block(volume, level, scheme, aux, lo, hi, affine, *, with_edge_ids=
 
     first_vertex = np.concatenate(([0], np.cumsum(counts[:, 0])))
     first_face = np.concatenate(([0], np.cumsum(counts[:-1, 1])))
-    vertices = np.empty((first_vertex[-1], 3), dtype=np.float64)
-    edge_ids = np.empty(first_vertex[-1] if with_edge_ids else 0, dtype=np.int64)
     faces = np.empty((first_face[-1], 3), dtype=np.int64)
+    n_vertices = first_vertex[-1] if len(faces) else 0  # points at the level, all unused
+    vertices = np.empty((n_vertices, 3), dtype=np.float64)
+    edge_ids = np.empty(n_vertices if with_edge_ids else 0, dtype=np.int64)
     if len(faces):
         a3 = affine[:3, :3]
         affine3 = np.ascontiguousarray(affine[:3])

@@ -6,6 +6,8 @@
   ``{linear interpolant >= level}`` in that tet.
 * ``mesh_edges_ok``: every undirected edge used by exactly two faces, every directed
   edge once (a closed, consistently wound 2-manifold).
+* ``edge_uses`` and ``at_level``: the same when parts of the surface touch along
+  points at exactly the level (edges in 2k faces, both ends at such points).
 """
 
 import numpy as np
@@ -22,16 +24,20 @@ def _upsample_axis(a, axis, aux):
     for m in range(n - 1):
         b, c = a[m], a[m + 1]
         if aux == "cubic" and m - 1 >= 0 and m + 2 <= n - 1:
-            out[2 * m + 1] = (-a[m - 1] + 9 * b + 9 * c - a[m + 2]) / 16
+            out[2 * m + 1] = (9 * (b + c) - (a[m - 1] + a[m + 2])) / 16
         else:
             out[2 * m + 1] = (b + c) / 2
     return np.moveaxis(out, 0, axis)
 
 
 def doubled_grid(volume, aux):
-    """Values at all doubled-lattice points, shape (2 n0 - 1, 2 n1 - 1, 2 n2 - 1)."""
+    """Values at all doubled-lattice points, shape (2 n0 - 1, 2 n1 - 1, 2 n2 - 1).
+
+    The axes are upsampled in the order SCHEMES.md's values are defined in (2, then 1,
+    then 0), so that rounding agrees with the kernels and a value equal to the level
+    here is equal there (``touching_edges`` relies on it)."""
     grid = np.asarray(volume, dtype=np.float64)
-    for axis in range(3):
+    for axis in (2, 1, 0):
         grid = _upsample_axis(grid, axis, aux)
     return grid
 
@@ -98,3 +104,30 @@ def mesh_edges_ok(faces):
     _, counts = np.unique(undirected, axis=0, return_counts=True)
     n_directed = len(np.unique(directed, axis=0))
     return bool((counts == 2).all()), n_directed == len(directed)
+
+
+def edge_uses(faces):
+    """(undirected edges as sorted vertex pairs, faces using each, uses in the direction
+    low -> high minus uses high -> low). A surface is closed and consistently wound iff
+    every balance is 0; a 2-manifold besides iff every count is 2."""
+    directed = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    forward = directed[:, 0] < directed[:, 1]
+    edges, index, counts = np.unique(np.sort(directed, axis=1), axis=0, return_inverse=True,
+                                     return_counts=True)
+    balance = np.bincount(index.ravel(), weights=np.where(forward, 1, -1), minlength=len(edges))
+    return edges, counts, balance
+
+
+def at_level(vertices, volume, level, aux):
+    """Whether each vertex (in index space) is a doubled-lattice point of value ``level``.
+
+    Where two inside parts meet only along points at exactly the level, both surfaces
+    pass through them: the edges there are in 2k faces and have both ends at such
+    points."""
+    grid = doubled_grid(volume, aux)
+    doubled = 2 * np.asarray(vertices)
+    on_lattice = np.all(doubled == np.round(doubled), axis=1)
+    result = np.zeros(len(vertices), dtype=bool)
+    g = doubled[on_lattice].astype(np.int64)
+    result[on_lattice] = grid[g[:, 0], g[:, 1], g[:, 2]] == level
+    return result

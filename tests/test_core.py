@@ -11,7 +11,7 @@ import pytest
 import mtiso
 from mtiso import SCHEMES
 from mtiso.extract import _pad_with_background
-from naive import enclosed_volume, mesh_edges_ok
+from naive import at_level, edge_uses, enclosed_volume, mesh_edges_ok
 
 SCHEME_NAMES = list(SCHEMES)
 CASES = list(itertools.product(SCHEME_NAMES, ("linear", "cubic")))
@@ -61,7 +61,13 @@ def test_integer_field_level_on_voxel_values(scheme, aux):
     volume[0], volume[-1], volume[:, 0], volume[:, -1], volume[:, :, 0], volume[:, :, -1] = (0,) * 6
     surface = mtiso.extract(volume, 2, scheme=scheme, aux=aux)
     assert len(surface.faces) > 20
-    assert_closed_outward(surface, volume, 2.0, scheme, aux)
+    edges, counts, balance = edge_uses(surface.faces)
+    assert (balance == 0).all(), "not closed or not consistently wound"
+    touching = edges[counts != 2]  # index space is world here
+    assert at_level(surface.vertices, volume, 2.0, aux)[touching].all(), \
+        "a non-manifold edge away from the points at the level"
+    expected = enclosed_volume(volume, 2.0, scheme, aux)
+    assert surface.volume == pytest.approx(expected, rel=1e-9)
 
 
 def test_close_matches_explicit_background_padding():
@@ -317,11 +323,12 @@ def test_corner_case_counts_equal_the_per_cell_counts(scheme):
         lo, hi = np.array(lo, np.int64), np.array(hi, np.int64)
         results = []
         for aux in (None, 0):  # by corner case, and by the per-cell walk of linear aux
-            counts = np.zeros((hi[0] - lo[0] + 1, 4), np.int64)
+            counts = np.zeros((hi[0] - lo[0] + 1, 5), np.int64)
             cells = march.count_layers(lattice(volume), 2.0, aux, lo, hi, int(lo[0]),
                                        int(hi[0]) + 1, t.slot_points, t.slot_zero_axes,
                                        t.slot_valid, t.tet_points, t.used_points, _KIND,
-                                       t.corner_counts, counts)
+                                       t.corner_counts, t.owned_points, t.owned_point_slot,
+                                       t.tie_triangles, counts)
             results.append((counts, cells))
         assert results[0][0][:, 1].sum() > 0
         np.testing.assert_array_equal(results[0][0], results[1][0])

@@ -3,7 +3,9 @@
 Every scheme x aux x kernel dtype, C or F order, 1 to 4 cells an axis, values with ties,
 NaN and infinities, open or closed: no index past an array (numba's bounds checks, under
 MTISO_BOUNDSCHECK=1, raise IndexError), faces index the vertices, ``measure`` agrees with
-the mesh, and closed surfaces are closed. ``test_kernels_under_bounds_checks`` runs the
+the mesh, no face repeats a vertex, and closed surfaces are closed and consistently wound, and
+2-manifold except where parts touch along points at exactly the level (or where NaN
+cuts edges at their midpoints). ``test_kernels_under_bounds_checks`` runs the
 property in a subprocess with that build; ``benchmarks/fuzz_kernels.py`` runs it longer.
 """
 
@@ -19,9 +21,9 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 import mtiso
-from mtiso.extract import KERNEL_DTYPES
+from mtiso.extract import KERNEL_DTYPES, _pad_with_background
 from mtiso.kernels import BOUNDSCHECK
-from naive import mesh_edges_ok
+from naive import at_level, edge_uses
 
 SCHEMES = list(mtiso.SCHEMES)
 EXAMPLES = 300
@@ -72,7 +74,14 @@ def check_extraction(volume, level, scheme, aux, close):
             & (faces[:, 2] != faces[:, 0])).all(), "a face repeats a vertex"
     assert measures.area == pytest.approx(surface.area, rel=1e-9, abs=1e-12)
     if close:  # the signed volume of an open surface depends on the origin
-        assert mesh_edges_ok(faces) == (True, True), "not closed or not consistently wound"
+        edges, counts, balance = edge_uses(faces)
+        assert (balance == 0).all(), "not closed or not consistently wound"
+        # parts may touch along points at the level, or pinch where NaN cuts at midpoints
+        touching = edges[counts != 2]
+        if not np.isnan(volume).any():
+            padded = _pad_with_background(volume, level)  # index space of the padded volume
+            assert at_level(vertices + 1, padded, level, aux)[touching].all(), \
+                "a non-manifold edge away from the points at the level"
         assert measures.volume == pytest.approx(surface.volume, rel=1e-9, abs=1e-12)
 
 
