@@ -184,7 +184,8 @@ class Reference:
 def degenerate_faces(vertices, faces):
     """Faces with two corners at one position or with zero area."""
     corners = vertices[faces]
-    same = ((corners[:, 0] == corners[:, 1]).all(axis=1) | (corners[:, 1] == corners[:, 2]).all(axis=1)
+    same = ((corners[:, 0] == corners[:, 1]).all(axis=1)
+            | (corners[:, 1] == corners[:, 2]).all(axis=1)
             | (corners[:, 2] == corners[:, 0]).all(axis=1))
     normal = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
     return int(np.count_nonzero(same | ~(normal != 0).any(axis=1)))
@@ -304,11 +305,27 @@ def test_ties_give_no_degenerate_faces_and_close_after_merging(scheme, aux, kind
                                         ("5o", "linear")])
 def test_the_reference_volume_is_naive_enclosed_volume(scheme, aux):
     """The vectorized per-tet reference here is tests/naive.py's oracle."""
-    for volume, level in (INPUTS["random-ints"]()[1], INPUTS["ball-mask"]()[0]):
+    small_mask = ball_mask(shape=(7, 6, 7), centre=(3, 2.5, 3), radius=2.4)
+    for volume, level in ((random_ints(shape=(5, 6, 4)), 2.0), (small_mask, 0.5)):
         padded = _pad_with_background(volume, level)
         low, high, _, _ = Reference(padded, level, scheme, aux).measures()
         assert low == high
         assert low == pytest.approx(enclosed_volume(padded, level, scheme, aux), rel=REL)
+
+
+@pytest.mark.parametrize("scheme,aux", CASES)
+def test_a_lone_point_at_the_level_leaves_an_empty_surface(scheme, aux):
+    """Only one value reaches the level, and its neighbours' aux values stay below: every
+    polygon collapses onto the point, so there is no triangle and no vertex."""
+    volume = np.zeros((5, 5, 5), np.int16)
+    volume[2, 2, 2] = 1
+    padded = _pad_with_background(volume, 1.0)
+    low, high, _, area = Reference(padded, 1.0, scheme, aux).measures()
+    assert low == high == area == 0.0
+    with pytest.warns(UserWarning, match="empty surface"):
+        surface = mtiso.extract(volume, 1.0, scheme=scheme, aux=aux, close=True)
+    assert surface.faces.shape == (0, 3) and surface.vertices.shape == (0, 3)
+    assert mtiso.measure(volume, 1.0, scheme=scheme, aux=aux, close=True) == (0.0, 0.0, 0)
 
 
 # --- a genuine touch: two boxes meeting along a line at the level -----------------------
@@ -351,10 +368,11 @@ def _round_trip(surface, tmp_path):
     path = tmp_path / "mesh.stl"
     save(surface, path)
     mesh = trimesh.load(path)  # process=True: merges vertices at equal positions
-    assert degenerate_faces(surface.vertices, surface.faces) == 0
-    assert len(mesh.faces) == len(surface.faces)
     assert mesh.is_watertight
     assert mesh.is_winding_consistent
+    assert len(mesh.faces) == len(surface.faces)
+    assert len(mesh.vertices) == len(surface.vertices)  # no two vertices at one position
+    assert degenerate_faces(surface.vertices, surface.faces) == 0
     # STL stores float32 coordinates: a relative error of ~6e-8 per coordinate, a few
     # times that in the volume
     assert mesh.volume == pytest.approx(surface.volume, rel=1e-6)
@@ -421,7 +439,16 @@ def tie_volumes(draw):
 @given(tie_volumes())
 def test_random_ties_close_after_merging_and_match_the_reference(case):
     volume, level, scheme, aux = case
-    surface = mtiso.extract(volume, level, scheme=scheme, aux=aux, close=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # empty: only points at the level inside
+        surface = mtiso.extract(volume, level, scheme=scheme, aux=aux, close=True)
+    if surface.is_empty:  # every polygon collapsed: nothing encloses or covers anything
+        assert surface.vertices.shape == (0, 3), "vertices of an empty surface"
+        padded = _pad_with_background(volume, level)
+        low, high, area_low, area_high = Reference(padded, level, scheme, aux).measures()
+        assert abs(low) <= ABS and abs(high) <= ABS and area_high <= ABS
+        assert mtiso.measure(volume, level, scheme=scheme, aux=aux, close=True).faces == 0
+        return
     check_tie_mesh(surface, volume, level, scheme, aux, dict(close=True))
 
 
@@ -474,6 +501,13 @@ def test_ties_give_the_same_bytes_in_c_and_fortran_order(scheme, aux):
         _same_bytes(c_mesh, f_mesh)
 
 
+def oriented(triangles):
+    """Triangles (of ids) rotated to start at their least corner, sorted: a face set."""
+    shift = triangles.argmin(axis=1)[:, None]
+    rotated = np.take_along_axis(triangles, (shift + np.arange(3)) % 3, axis=1)
+    return rotated[np.lexsort(rotated.T[::-1])]
+
+
 @pytest.mark.parametrize("scheme,aux", [("5e", "linear"), ("12", "linear"), ("24", "cubic"),
                                         ("48", "cubic"), ("24a", "linear")])
 def test_ties_blocks_join_by_ids(scheme, aux):
@@ -489,24 +523,31 @@ def test_ties_blocks_join_by_ids(scheme, aux):
         assert len(np.unique(whole_ids)) == len(whole_vertices)
         assert degenerate_faces(whole_vertices, whole_faces) == 0
         cuts = [(0, 5, shape[0]), (0, 4, shape[1]), (0, 7, shape[2])]  # 8 blocks
-        joined, position = [], {}
+        joined, ids, vertices = [], [], []
         for corner in itertools.product((0, 1), repeat=3):
             lo = [cuts[axis][c] for axis, c in enumerate(corner)]
             hi = [cuts[axis][c + 1] for axis, c in enumerate(corner)]
-            vertices, faces, ids, _ = _extract_block(volume, level, scheme, aux, np.array(lo),
-                                                     np.array(hi), np.eye(4))
-            assert len(np.unique(ids)) == len(vertices)
-            assert np.unique(faces).size == len(vertices)
-            joined += [tuple(ids[f]) for f in faces]
-            for vid, key in enumerate(ids.tolist()):
-                np.testing.assert_array_equal(position.setdefault(key, vertices[vid]),
-                                              vertices[vid])
-        # the same oriented triangles, each once (a rotation of the corners is the same face)
-        def canonical(face):
-            m = face.index(min(face))
-            return face[m:] + face[:m]
-
-        whole = sorted(canonical(tuple(whole_ids[f].tolist())) for f in whole_faces)
-        assert sorted(canonical(tuple(map(int, f))) for f in joined) == whole
-        np.testing.assert_array_equal(np.array([position[k] for k in whole_ids.tolist()]),
+            block_vertices, faces, block_ids, _ = _extract_block(
+                volume, level, scheme, aux, np.array(lo), np.array(hi), np.eye(4))
+            assert len(np.unique(block_ids)) == len(block_vertices)
+            assert np.unique(faces).size == len(block_vertices)
+            joined.append(block_ids[faces])
+            ids.append(block_ids)
+            vertices.append(block_vertices)
+        ids, vertices = np.concatenate(ids), np.concatenate(vertices)
+        # one position per id, from every block that has it
+        unique, first, inverse = np.unique(ids, return_index=True, return_inverse=True)
+        np.testing.assert_array_equal(vertices, vertices[first][inverse.reshape(-1)])
+        # the same oriented triangles, each once: as id triples rotated to start at the least
+        np.testing.assert_array_equal(oriented(np.concatenate(joined)),
+                                      oriented(whole_ids[whole_faces]))
+        np.testing.assert_array_equal(vertices[first][np.searchsorted(unique, whole_ids)],
                                       whole_vertices)
+        assert set(unique.tolist()) == set(whole_ids.tolist())
+        # and points at the level on the cuts are among them, one vertex from both sides
+        shared = unique[np.bincount(inverse.reshape(-1)) > 1]
+        doubled = 2 * vertices[first][np.searchsorted(unique, shared)]
+        on_point = (doubled == np.round(doubled)).all(axis=1)
+        g = doubled[on_point].astype(np.int64)
+        grid = doubled_grid(volume, aux)
+        assert (grid[g[:, 0], g[:, 1], g[:, 2]] == level).any()
