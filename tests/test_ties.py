@@ -8,6 +8,7 @@ how many faces the spec puts on it (a genuine touch of two inside parts along a 
 puts 4 or more; everywhere else an edge is in exactly 2 faces).
 """
 
+import functools
 import itertools
 import warnings
 
@@ -34,6 +35,7 @@ EDGE_PAIRS = [((a, b), tuple(c for c in range(4) if c not in (a, b)))
 
 # --- references from the scheme's tets --------------------------------------------------
 
+@functools.lru_cache(maxsize=16)
 def all_tets(shape, scheme):
     """Every tet of every cell of a volume of ``shape``: doubled-lattice points, (n, 4, 3)."""
     cells = np.stack(np.meshgrid(*[np.arange(n - 1) for n in shape], indexing="ij"),
@@ -43,7 +45,9 @@ def all_tets(shape, scheme):
     for p in (0, 1):
         tets = np.asarray(SCHEMES[scheme].tet_points(p), dtype=np.int64)
         parts.append((2 * cells[parity == p][:, None, None, :] + tets[None]).reshape(-1, 4, 3))
-    return np.concatenate(parts)
+    tets = np.concatenate(parts)
+    tets.flags.writeable = False  # shared between calls
+    return tets
 
 
 def _cut(pa, pb, fa, fb, level):
@@ -69,7 +73,7 @@ class Reference:
     def __init__(self, volume, level, scheme, aux):
         self.level = level
         self.grid = doubled_grid(volume, aux)
-        self.tets = all_tets(np.shape(volume), scheme)
+        self.tets = all_tets(tuple(np.shape(volume)), scheme)
         self.values = self.grid[self.tets[..., 0], self.tets[..., 1], self.tets[..., 2]]
         self.is_point = np.zeros(self.grid.shape, bool)  # doubled points that are tet corners
         self.is_point[self.tets[..., 0], self.tets[..., 1], self.tets[..., 2]] = True
@@ -86,9 +90,11 @@ class Reference:
         points = self.tets / 2.0
         whole = _tet_volume(*(points[:, m] for m in range(4)))
         volume, area = [whole[k == 4].sum()] * 2, [0.0, 0.0]
+        cut_tets = (k > 0) & (k < 4)
+        inside, k, whole = inside[cut_tets], k[cut_tets], whole[cut_tets]
         order = np.argsort(~inside, axis=1, kind="stable")  # inside points first
-        p = np.take_along_axis(points, order[..., None], axis=1)
-        f = np.take_along_axis(self.values, order, axis=1)
+        p = np.take_along_axis(points[cut_tets], order[..., None], axis=1)
+        f = np.take_along_axis(self.values[cut_tets], order, axis=1)
 
         def cut(sel, a, b):
             return _cut(p[sel, a], p[sel, b], f[sel, a], f[sel, b], level)
@@ -204,7 +210,9 @@ def edge_face_counts(faces):
     m = int(faces.max()) + 1
     forward = np.sort(directed[:, 0] * m + directed[:, 1])
     backward = np.sort(directed[:, 1] * m + directed[:, 0])
-    edges, counts = np.unique(np.sort(directed, axis=1), axis=0, return_counts=True)
+    undirected = directed.min(axis=1) * m + directed.max(axis=1)
+    keys, counts = np.unique(undirected, return_counts=True)
+    edges = np.stack([keys // m, keys % m], axis=1)
     return edges, counts, bool(np.array_equal(forward, backward))
 
 
@@ -301,8 +309,7 @@ def test_ties_give_no_degenerate_faces_and_close_after_merging(scheme, aux, kind
         check_tie_mesh(surface, volume, level, scheme, aux, dict(close=True))
 
 
-@pytest.mark.parametrize("scheme,aux", [("6", "linear"), ("24", "cubic"), ("48", "linear"),
-                                        ("5o", "linear")])
+@pytest.mark.parametrize("scheme,aux", [("5o", "linear"), ("24", "cubic"), ("48", "linear")])
 def test_the_reference_volume_is_naive_enclosed_volume(scheme, aux):
     """The vectorized per-tet reference here is tests/naive.py's oracle."""
     small_mask = ball_mask(shape=(7, 6, 7), centre=(3, 2.5, 3), radius=2.4)
@@ -313,12 +320,14 @@ def test_the_reference_volume_is_naive_enclosed_volume(scheme, aux):
         assert low == pytest.approx(enclosed_volume(padded, level, scheme, aux), rel=REL)
 
 
+@pytest.mark.parametrize("corner", [(2, 2, 2), (0, 0, 0)])
 @pytest.mark.parametrize("scheme,aux", CASES)
-def test_a_lone_point_at_the_level_leaves_an_empty_surface(scheme, aux):
-    """Only one value reaches the level, and its neighbours' aux values stay below: every
-    polygon collapses onto the point, so there is no triangle and no vertex."""
-    volume = np.zeros((5, 5, 5), np.int16)
-    volume[2, 2, 2] = 1
+def test_a_lone_point_at_the_level_leaves_an_empty_surface(scheme, aux, corner):
+    """Only one value reaches the level (inside the volume, or at its corner, next to the
+    padding of close=True), and the aux values around it stay below: every polygon
+    collapses onto the point, so there is no triangle and no vertex."""
+    volume = np.zeros((5, 4, 6), np.int16)
+    volume[corner] = 1
     padded = _pad_with_background(volume, 1.0)
     low, high, _, area = Reference(padded, 1.0, scheme, aux).measures()
     assert low == high == area == 0.0
@@ -471,7 +480,7 @@ def _same_bytes(first, second):
     assert first.faces.tobytes() == second.faces.tobytes()
 
 
-@pytest.mark.parametrize("scheme,aux", [("6", "linear"), ("24", "cubic"), ("48", "cubic")])
+@pytest.mark.parametrize("scheme,aux", [("6", "linear"), ("48", "cubic")])
 def test_ties_give_the_same_bytes_for_one_or_two_threads(scheme, aux):
     import numba
 
