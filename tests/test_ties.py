@@ -89,7 +89,7 @@ class Reference:
         k = inside.sum(axis=1)
         points = self.tets / 2.0
         whole = _tet_volume(*(points[:, m] for m in range(4)))
-        volume, area = [whole[k == 4].sum()] * 2, [0.0, 0.0]
+        full = whole[k == 4].sum()
         cut_tets = (k > 0) & (k < 4)
         inside, k, whole = inside[cut_tets], k[cut_tets], whole[cut_tets]
         order = np.argsort(~inside, axis=1, kind="stable")  # inside points first
@@ -118,10 +118,9 @@ class Reference:
         second = (l2 < l1) & ~tied
         v += v1[first].sum() + v2[second].sum()
         a += a1[first].sum() + a2[second].sum()
-        volume = [volume[0] + v + np.minimum(v1, v2)[tied].sum(),
-                  volume[1] + v + np.maximum(v1, v2)[tied].sum()]
-        area = [a + np.minimum(a1, a2)[tied].sum(), a + np.maximum(a1, a2)[tied].sum()]
-        return volume[0], volume[1], area[0], area[1]
+        v_tied, a_tied = np.stack([v1, v2])[:, tied], np.stack([a1, a2])[:, tied]
+        return (full + v + v_tied.min(axis=0).sum(), full + v + v_tied.max(axis=0).sum(),
+                a + a_tied.min(axis=0).sum(), a + a_tied.max(axis=0).sum())
 
     def level_edge_faces(self):
         """{flat key of a tet edge with both ends at the level: faces the spec puts on it}.
@@ -216,9 +215,10 @@ def edge_face_counts(faces):
     return edges, counts, bool(np.array_equal(forward, backward))
 
 
-def check_tie_mesh(surface, volume, level, scheme, aux, options):
-    """Assert everything issue 13 asks of one closed extraction; return the number of
-    genuine non-manifold edges (two inside parts touching along a line at the level)."""
+def check_tie_mesh(surface, volume, level, scheme, aux):
+    """Assert everything issue 13 asks of ``surface``, extracted with ``close=True``;
+    return the number of genuine non-manifold edges (inside parts touching along a line
+    at the level: their faces are those the spec puts there, checked here)."""
     padded = _pad_with_background(np.asarray(volume), level)
     ref = Reference(padded, level, scheme, aux)
     vertices, faces = surface.vertices, surface.faces
@@ -254,7 +254,7 @@ def check_tie_mesh(surface, volume, level, scheme, aux, options):
     # cancelling cones leave ~1e-15)
     assert v_low * (1 - REL) - ABS <= surface.volume <= v_high * (1 + REL) + ABS
     assert a_low * (1 - REL) <= surface.area <= a_high * (1 + REL)
-    measures = mtiso.measure(volume, level, scheme=scheme, aux=aux, **options)
+    measures = mtiso.measure(volume, level, scheme=scheme, aux=aux, close=True)
     assert measures.faces == len(faces)
     assert measures.volume == pytest.approx(surface.volume, rel=REL, abs=ABS)
     assert measures.area == pytest.approx(surface.area, rel=REL)
@@ -291,6 +291,7 @@ def lattice_sphere(radius=5, n=13):
     return radius - np.linalg.norm(grid_points((n, n, n)) - c, axis=-1)
 
 
+# ties at lattice points (ints, labels, sphere), or at aux points only (masks at 0.5)
 INPUTS = {
     "random-ints": lambda: [(random_ints(), lv) for lv in (1.0, 2.0, 3.0)],
     "random-binary": lambda: [(random_ints(seed=5, high=2), 0.5)],
@@ -306,7 +307,7 @@ def test_ties_give_no_degenerate_faces_and_close_after_merging(scheme, aux, kind
     for volume, level in INPUTS[kind]():
         assert (volume == level).any() or kind in ("random-binary", "ball-mask")
         surface = mtiso.extract(volume, level, scheme=scheme, aux=aux, close=True)
-        check_tie_mesh(surface, volume, level, scheme, aux, dict(close=True))
+        check_tie_mesh(surface, volume, level, scheme, aux)
 
 
 @pytest.mark.parametrize("scheme,aux", [("5o", "linear"), ("24", "cubic"), ("48", "linear")])
@@ -353,7 +354,7 @@ def touching_boxes():
 def test_boxes_touching_along_a_line_keep_exactly_those_non_manifold_edges(scheme, aux):
     volume = touching_boxes()
     surface = mtiso.extract(volume, 1.0, scheme=scheme, aux=aux, close=True)
-    touching = check_tie_mesh(surface, volume, 1.0, scheme, aux, dict(close=True))
+    touching = check_tie_mesh(surface, volume, 1.0, scheme, aux)
     positions, merged = merge_by_position(surface.vertices, surface.faces)
     edges, counts, _ = edge_face_counts(merged)
     on_line = (positions[edges][:, :, :2] == 4).all(axis=(1, 2))
@@ -458,7 +459,7 @@ def test_random_ties_close_after_merging_and_match_the_reference(case):
         assert abs(low) <= ABS and abs(high) <= ABS and area_high <= ABS
         assert mtiso.measure(volume, level, scheme=scheme, aux=aux, close=True).faces == 0
         return
-    check_tie_mesh(surface, volume, level, scheme, aux, dict(close=True))
+    check_tie_mesh(surface, volume, level, scheme, aux)
 
 
 # --- determinism ------------------------------------------------------------------------
