@@ -50,7 +50,8 @@ def extract(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
         world space.
     close : bool, optional
         Close surfaces that leave the volume, as if the volume were padded with one
-        layer of background (its minimum, or a value just below ``level``).
+        layer of background: its minimum if that is below ``level``, else a value as
+        far below ``level`` as the data reach above it (at least 1).
 
     Returns
     -------
@@ -300,10 +301,19 @@ def _background_below(volume, level):
     if low < level:
         return volume.dtype, low
     if volume.dtype.kind == "f":
-        below = np.nextafter(volume.dtype.type(level), volume.dtype.type(-np.inf))
-        if below < level:
-            return volume.dtype, below
-        return np.dtype(np.float64), np.nextafter(level, -np.inf)
+        # as far below as the data reach above: a value just below the level would put
+        # the crossings from above it on the padding, at t = 1 after rounding
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)
+            reach = float(np.nanmax(np.where(np.isfinite(volume), volume, level))) - level
+        below = max(level - max(reach, 1.0), -np.finfo(np.float64).max)
+        if below >= level:  # a level at the bottom of float64
+            below = np.nextafter(level, -np.inf)
+        with np.errstate(over="ignore"):
+            narrow = volume.dtype.type(below)
+        if np.isfinite(narrow) and narrow < level:
+            return volume.dtype, narrow
+        return np.dtype(np.float64), below
     below = math.ceil(level) - 1
     if below >= np.iinfo(volume.dtype).min:
         return volume.dtype, below
