@@ -183,10 +183,10 @@ def extract_surface(volume, level: float, *, scheme="6", aux="linear", close=Tru
             surface = extract(volume, level, scheme=scheme, aux=aux, close=close)
         except ValueError as err:
             raise InputError(volume.source, str(err)) from None
-    if surface.is_empty:
+    if surface.is_empty and not surface.inside_points:
         raise EmptySurfaceError(volume.source, f"empty surface at level {level:g} "
                                                f"(nothing inside the volume at that level)")
-    if encloses_nothing(surface):  # level = the data's maximum
+    if surface.is_empty or encloses_nothing(surface):  # level = the data's maximum
         raise EmptySurfaceError(volume.source, f"empty surface at level {level:g}: the "
                                                f"points at that level enclose no volume (a "
                                                f"level below the maximum?)")

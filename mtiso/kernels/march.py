@@ -31,6 +31,9 @@ _COORDS = np.array([[u // 9, u // 3 % 3, u % 3] for u in range(27)], dtype=np.in
 _ALL_INSIDE = np.uint64(0xFFFF_FFFF_FFFF_FFFF)  # 8 cells of corner case 255
 _FLAG_LAYERS = 32  # lattice layers whose inside flags a Fortran-ordered volume keeps at once
 _FILL_ROWS = 128  # cells whose values count and measure fill at once (27 KB: stays in cache)
+# the case count_layers lists a cell with points at the level by (a case no cell is listed by
+# otherwise: all outside), so that emit_layers takes the slow path only there
+TIE_CASE = 0
 # what emit_layers reports when it disagrees with count_layers (a bug, never the input's fault)
 VERTEX_COUNT, FACE_COUNT, MISSING_VERTEX = 1, 2, 3
 EMIT_PROBLEMS = {VERTEX_COUNT: "emit found a different number of cut edges than count",
@@ -370,15 +373,21 @@ def _fill_linear(vals):
 
 
 @jit(inline="always")
-def _point_bits(vals, used, level):
-    """(inside, at_level): bit u set where point u is inside (``vals[u] >= level``; NaN is
-    outside), and where its value equals the level."""
+def _inside_bits(vals, used, level):
+    """Bit u set where point u is inside (``vals[u] >= level``; NaN is outside)."""
     bits = 0
-    at_level = 0
     for u in used:
         bits |= (vals[u] >= level) << u
-        at_level |= (vals[u] == level) << u
-    return bits, at_level
+    return bits
+
+
+@jit(inline="always")
+def _level_bits(vals, used, level):
+    """Bit u set where point u's value equals the level."""
+    bits = 0
+    for u in used:
+        bits |= (vals[u] == level) << u
+    return bits
 
 
 @jit(inline="always")
@@ -480,9 +489,10 @@ def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, s
     ``_owned_vertices``, triangles, active cells, inside points of lattice layer i, the
     vertices among them that are points at the level). Returns the active cells of all
     those layers, in order (``(j - lo1) * m2 + (k - lo2)``, ``m2 = hi2 - lo2 + 1``), and
-    their corner cases, so ``emit_layers`` need not look for them again. For schemes that
-    read only the corners ``aux`` is None, and a lookup of the cell's corner case in
-    ``corner_counts`` replaces the per-cell work where no corner is at the level."""
+    their corner cases, ``TIE_CASE`` for those with points at the level, so that
+    ``emit_layers`` need not look for them again. For schemes that read only the corners
+    ``aux`` is None, and a lookup of the cell's corner case in ``corner_counts`` replaces
+    the per-cell work where no corner is at the level."""
     active, owns_level, inside, flags, flags_base, scratch, ring_layers, layer_cells, \
         layer_cases = _activity_buffers(vol, lo, hi)
     found = np.empty(max(16, 4 * active.shape[0]), dtype=np.int32)
@@ -506,10 +516,6 @@ def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, s
                 grown_cases[r] = found_cases[r]
             found = grown
             found_cases = grown_cases
-        for r in range(n_active):
-            found[n_found + r] = layer_cells[r]
-            found_cases[n_found + r] = layer_cases[r]
-        n_found += n_active
         n_vert = 0
         n_face = 0
         n_level = 0
@@ -531,23 +537,34 @@ def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, s
                     continue
                 _fill_cells(vol, i, lo, hi, layer_cells[row:row + 1], aux, used, vals, taps)
                 cell_vals = vals[0]
+                at_level = _level_bits(cell_vals, used, level)
             else:
                 if row % _FILL_ROWS == 0:
                     _fill_cells(vol, i, lo, hi, layer_cells[row:min(row + _FILL_ROWS, n_active)],
                                 aux, used, vals, taps)
                 cell_vals = vals[row % _FILL_ROWS]
-            bits, at_level = _point_bits(cell_vals, used, level)
-            nan = _nan_bits(cell_vals, used) if at_level else 0
+                at_level = _level_bits(cell_vals, used, level)
+            bits = _inside_bits(cell_vals, used, level)
+            if at_level == 0:
+                for s in range(slot_points.shape[0]):
+                    if slot_valid[parity, s] and (virtual & ~slot_zero[s]) == 0:
+                        n_vert += ((bits >> slot_points[s, 0]) ^ (bits >> slot_points[s, 1])) & 1
+                if virtual == 0:
+                    for t in range(tet_points.shape[1]):
+                        n_face += tri_count[_tet_mask(bits, tet_points[parity, t])]
+                continue
+            layer_cases[row] = TIE_CASE
+            nan = _nan_bits(cell_vals, used)
             cut, points = _owned_vertices(bits, at_level, nan, parity, virtual, slot_points,
                                           slot_zero, slot_valid, owned_points, owned_point_slot)
             n_vert += _popcount(cut) + _popcount(points)
             n_level += _popcount(points)
             if virtual == 0:
-                if at_level:
-                    n_face += _tie_count(bits, at_level, nan, parity, tet_points, tie_triangles)
-                else:
-                    for t in range(tet_points.shape[1]):
-                        n_face += tri_count[_tet_mask(bits, tet_points[parity, t])]
+                n_face += _tie_count(bits, at_level, nan, parity, tet_points, tie_triangles)
+        for r in range(n_active):
+            found[n_found + r] = layer_cells[r]
+            found_cases[n_found + r] = layer_cases[r]
+        n_found += n_active
         out[i - lo[0], 0] = n_vert
         out[i - lo[0], 1] = n_face
         out[i - lo[0], 2] = n_active
@@ -564,8 +581,9 @@ def _vertex_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid
     """Number the vertices owned by the active cells ``cells`` of layer i (per cell: its
     cut slots in slot order, then its points at the level, see ``_owned_vertices``);
     write them (ids ``first_id`` up to ``end_id``, never past) if ``write``. Returns how
-    many there are. For schemes that read only the corners (``aux`` None)
-    ``corner_slots`` gives the cut owned slots of each corner case.
+    many there are. Cells whose case is ``TIE_CASE`` have points at the level; for the
+    others and schemes that read only the corners (``aux`` None) ``corner_slots`` gives
+    the cut owned slots of each corner case.
 
     Sets ``cell_map[j - lo1, k - lo2]`` of each active cell to its row in ``cell_cut``
     and ``cell_points`` (its owned vertices, a bit each), ``cell_ids`` (ids of those
@@ -591,14 +609,20 @@ def _vertex_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid
         vals = cell_vals[row]
         parity = (i + j + k) & 1
         virtual = (1 - e0) << 2 | (1 - e1) << 1 | (1 - e2)
-        bits, at_level = _point_bits(vals, used, level)
-        if aux is None and at_level == 0:
-            cut = corner_slots[parity, virtual, cases[row]]
-            points = 0
-        else:
-            nan = _nan_bits(vals, used) if at_level else 0
-            cut, points = _owned_vertices(bits, at_level, nan, parity, virtual, slot_points,
+        points = 0
+        if cases[row] == TIE_CASE:
+            bits = _inside_bits(vals, used, level)
+            cut, points = _owned_vertices(bits, _level_bits(vals, used, level),
+                                          _nan_bits(vals, used), parity, virtual, slot_points,
                                           slot_zero, slot_valid, owned_points, owned_point_slot)
+        elif aux is None:
+            cut = corner_slots[parity, virtual, cases[row]]
+        else:
+            bits = _inside_bits(vals, used, level)
+            cut = 0
+            for s in range(n_slots):
+                if slot_valid[parity, s] and (virtual & ~slot_zero[s]) == 0:
+                    cut |= (((bits >> slot_points[s, 0]) ^ (bits >> slot_points[s, 1])) & 1) << s
         cell_cut[row] = cut
         cell_points[row] = points
         for s in range(n_slots):
@@ -662,10 +686,11 @@ def _distinct(tris, n, targets):
 
 
 @jit(inline="always")  # a call per cell passes 12 arrays: inlined, emit is 8 % faster
-def _cell_triangles(vals, level, parity, used, tet_points, ring_edges, kind, edge_points, metric,
-                    positions, known, tris, targets):
+def _cell_triangles(vals, level, at_level, parity, used, tet_points, ring_edges, kind,
+                    edge_points, metric, positions, known, tris, targets):
     """The triangles of one cell, as triples of cell-edge numbers in ``tris``; returns how
-    many, and the cell's points at the level (bits as ``_point_bits``).
+    many. ``at_level`` has a bit set for each of its points at the level
+    (``_level_bits``), or is 0 where the caller knows there are none.
 
     Quads are split along their shorter diagonal in the ``metric``; the crossings this
     needs go to ``positions[edge]`` (doubled local coordinates), computed once per cell
@@ -673,7 +698,7 @@ def _cell_triangles(vals, level, parity, used, tet_points, ring_edges, kind, edg
     points are at the level, ``targets[edge]`` is the point each used edge's crossing
     lies on (``_tie_point``), and triangles without three distinct vertices are left out.
     """
-    bits, at_level = _point_bits(vals, used, level)
+    bits = _inside_bits(vals, used, level)
     nan = _nan_bits(vals, used) if at_level else 0
     n = 0
     for t in range(tet_points.shape[1]):
@@ -712,16 +737,17 @@ def _cell_triangles(vals, level, parity, used, tet_points, ring_edges, kind, edg
         tris[n, 1] = ring[b1]
         tris[n, 2] = ring[b2]
         n += _distinct(tris, n, targets) if at_level else 1
-    return n, at_level
+    return n
 
 
 @jit(**_JIT)
 def _cell_layer(lo, hi, i, level, used, tet_points, ring_edges, kind, edge_points, edge_owner,
-                edge_slot, cells, cell_vals, map_lo, map_hi, cut_lo, cut_hi, points_lo, points_hi,
+                edge_slot, cells, cases, cell_vals, map_lo, map_hi, cut_lo, cut_hi, points_lo, points_hi,
                 ids_lo, ids_hi, first_lo, first_hi, first_face, end_face, faces, metric, flip,
                 work):
-    """Emit the triangles of cell layer i from its active cells ``cells`` and their point
-    values ``cell_vals`` (owner layers i and i + 1 are numbered), as faces ``first_face``
+    """Emit the triangles of cell layer i from its active cells ``cells``, their cases
+    (``TIE_CASE`` where points are at the level) and their point values ``cell_vals``
+    (owner layers i and i + 1 are numbered), as faces ``first_face``
     up to ``end_face``, never past. Returns how many triangles the cells make, or -1 if
     one of them has a vertex its owner did not make (an owner not listed active)."""
     positions, known, tris, edge_id, targets = work
@@ -735,9 +761,10 @@ def _cell_layer(lo, hi, i, level, used, tet_points, ring_edges, kind, edge_point
             continue
         parity = (i + j + k) & 1
         known[:] = False
-        n, at_level = _cell_triangles(cell_vals[row], level, parity, used, tet_points,
-                                      ring_edges, kind, edge_points, metric, positions, known,
-                                      tris, targets)
+        at_level = _level_bits(cell_vals[row], used, level) if cases[row] == TIE_CASE else 0
+        n = _cell_triangles(cell_vals[row], level, at_level, parity, used, tet_points,
+                            ring_edges, kind, edge_points, metric, positions, known, tris,
+                            targets)
         edge_id[:] = -1
         for r in range(n):
             for c in range(3):
@@ -831,16 +858,17 @@ def emit_layers(vol, level, aux, lo, hi, start, stop, slot_points, slot_zero, sl
         if i == start:
             continue
         a = 1 - b  # cell layer i - 1 emits, with owner layers i - 1 and i numbered
-        below = cells[first_cell[layer - 1]:first_cell[layer]]
+        below = slice(first_cell[layer - 1], first_cell[layer])
         made = _cell_layer(lo, hi, i - 1, level, used, tet_points, ring_edges, kind,
-                           edge_points, edge_owner, edge_slot, below, cell_vals[a],
+                           edge_points, edge_owner, edge_slot, cells[below], cases[below],
+                           cell_vals[a],
                            cell_maps[a], cell_maps[b], cell_cut[a], cell_cut[b],
                            cell_points[a], cell_points[b], cell_ids[a], cell_ids[b],
                            first_vertex[layer - 1], first_vertex[layer],
                            first_face[layer - 1], first_face[layer], faces, metric, flip, work)
         if made != first_face[layer] - first_face[layer - 1]:
             return (MISSING_VERTEX if made < 0 else FACE_COUNT), i - 1
-        for cell in below:  # layer i + 1 reuses the map: only its own cells are listed
+        for cell in cells[below]:  # layer i + 1 reuses the map: only its own cells are listed
             cell_maps[a, cell // m2, cell % m2] = -1
     return 0, 0
 
@@ -921,8 +949,9 @@ def measure_layers(vol, level, aux, lo, hi, first, last, tet_points, ring_edges,
             vals = cell_vals[row % _FILL_ROWS]
             parity = (i + j + k) & 1
             known[:] = False
-            n, _ = _cell_triangles(vals, level, parity, used, tet_points, ring_edges, kind,
-                                   edge_points, metric, positions, known, tris, targets)
+            n = _cell_triangles(vals, level, _level_bits(vals, used, level), parity, used,
+                                tet_points, ring_edges, kind, edge_points, metric, positions,
+                                known, tris, targets)
             for r in range(n):  # the crossings the quads did not need yet
                 for c in range(3):
                     edge = tris[r, c]
