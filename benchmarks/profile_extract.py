@@ -82,6 +82,8 @@ def main():
     for name, (v, level) in volumes(cases, args.size).items():
         runs = {"vtkFlyingEdges3D": lambda: bench_core.vtk_flying_edges(v, level),
                 "skimage lewiner": lambda: bench_core.skimage_mc(v, level)}
+        for label in list(runs):  # their imports are not their time
+            runs[label]()
         for scheme in args.schemes.split(","):
             mtiso.extract(v[::16, ::16, ::16], level, scheme=scheme, aux=args.aux)  # JIT warm-up
             runs[scheme] = functools.partial(
