@@ -8,7 +8,8 @@ padding copy) with timers, so it works whatever their arguments are. Each call i
 timed in CPU time of its thread (``time.thread_time``) and the calls of one
 extraction are summed, so the figures hold on a shared, loaded machine; the rest of
 ``extract`` (validation, prefix sums, output allocation, Python) is its CPU time
-minus those (1 thread only: with several, the caller waits while the kernels run).
+minus those (1 thread only; with several, the whole is wall time and the parts
+are CPU time summed over the threads).
 Beside them, vtkFlyingEdges3D and skimage's marching_cubes (both single-threaded)
 on the same volume, in the same rounds. Prints the best of ``--repeat`` rounds,
 and nanoseconds per triangle. cProfile cannot see inside the numba kernels.
@@ -72,13 +73,16 @@ def main():
     from mtiso.kernels import march
 
     numba.set_num_threads(args.threads)
+    # with several threads the caller waits for the kernels: the whole is wall time then
+    clock = time.thread_time if args.threads == 1 else time.perf_counter
     extract_module = importlib.import_module("mtiso.extract")
     totals = {}
     timed(march, "count_layers", totals)
     timed(march, "emit_layers", totals)
     timed(extract_module, "_pad_with_background", totals)
-    print(f"threads: {args.threads}; load average {os.getloadavg()[0]:.2f}; CPU ms, best of "
-          f"{args.repeat} (each part's best on its own)")
+    print(f"threads: {args.threads}; load average {os.getloadavg()[0]:.2f}; "
+          f"{'CPU' if args.threads == 1 else 'wall'} ms, best of {args.repeat} (each part's best "
+          f"on its own)")
     for name, (v, level) in volumes(cases, args.size).items():
         runs = {"vtkFlyingEdges3D": lambda: bench_core.vtk_flying_edges(v, level),
                 "skimage lewiner": lambda: bench_core.skimage_mc(v, level)}
@@ -93,9 +97,9 @@ def main():
         for _ in range(args.repeat):
             for label, run in runs.items():
                 totals.clear()
-                start = time.thread_time()
+                start = clock()
                 faces[label] = run()
-                parts = dict(totals, all=time.thread_time() - start)
+                parts = dict(totals, all=clock() - start)
                 for part, t in parts.items():
                     best[label, part] = min(best.get((label, part), float("inf")), t)
         print(f"\n== {name}: {v.shape} {v.dtype}, level {level:.4g}")
