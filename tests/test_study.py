@@ -29,8 +29,11 @@ def _tet_pieces(points, values, level):
     """Inside volume, surface area and triangle count of many tets (N, 4, 3) / (N, 4).
 
     Case by case on which corners are inside; cut points interpolated from the inside end.
+    A cut whose inside end is at the level (the other end a number) is that point, and a
+    triangle without three distinct corners is not counted (SCHEMES.md, "Ties").
     """
     inside = values >= level
+    on_point = lambda rows, a, b: (values[rows, a] == level) & ~np.isnan(values[rows, b])  # noqa: E731
     pattern = (inside * (1 << np.arange(4))).sum(axis=1)
     whole = np.abs(_det(*(points[:, m] - points[:, 0] for m in (1, 2, 3)))) / 6.0
     volume = np.where(pattern == 15, whole, 0.0)
@@ -56,7 +59,8 @@ def _tet_pieces(points, values, level):
             a = ins[0]
             c1, c2, c3 = (cut(rows, a, o) for o in outs)
             volume[rows] = tet_volume(points[rows, a], c1, c2, c3)
-            area[rows], faces[rows] = tri_area(c1, c2, c3), 1
+            merged = sum(on_point(rows, a, o).astype(int) for o in outs)
+            area[rows], faces[rows] = tri_area(c1, c2, c3), merged <= 1
         elif len(ins) == 3:
             b = outs[0]
             c1, c2, c3 = (cut(rows, i, b) for i in ins)
@@ -69,7 +73,8 @@ def _tet_pieces(points, values, level):
             volume[rows] = (tet_volume(pa, ac, ad, pb) + tet_volume(ac, ad, pb, bc)
                             + tet_volume(ad, pb, bc, bd))
             area[rows] = 0.5 * np.linalg.norm(np.cross(ac - bd, ad - bc), axis=1)
-            faces[rows] = 2
+            faces[rows] = (2 - (on_point(rows, a, c) & on_point(rows, a, d))
+                           - (on_point(rows, b, c) & on_point(rows, b, d)))
     return volume, area, faces
 
 

@@ -29,6 +29,12 @@ _JIT = dict(cache=True, nogil=True)
 # local point u = 9 p0 + 3 p1 + p2 -> (p0, p1, p2): a lookup is 13 % faster than // and %
 _COORDS = np.array([[u // 9, u // 3 % 3, u % 3] for u in range(27)], dtype=np.int64)
 _ALL_INSIDE = np.uint64(0xFFFF_FFFF_FFFF_FFFF)  # 8 cells of corner case 255
+# per virtual-axes mask (bit 2 axis 0): bit u set where local point u exists in such a cell
+# (coordinate 0 along its virtual axes); the values of the others are not filled
+_REAL_POINTS = np.array([sum(1 << u for u in range(27)
+                             if all(not virtual >> (2 - axis) & 1 or _COORDS[u, axis] == 0
+                                    for axis in range(3)))
+                         for virtual in range(8)], dtype=np.int64)
 _FLAG_LAYERS = 32  # lattice layers whose inside flags a Fortran-ordered volume keeps at once
 _FILL_ROWS = 128  # cells whose values count and measure fill at once (27 KB: stays in cache)
 # the case count_layers lists a cell with points at the level by (a case no cell is listed by
@@ -537,13 +543,13 @@ def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, s
                     continue
                 _fill_cells(vol, i, lo, hi, layer_cells[row:row + 1], aux, used, vals, taps)
                 cell_vals = vals[0]
-                at_level = _level_bits(cell_vals, used, level)
+                at_level = _level_bits(cell_vals, used, level) & _REAL_POINTS[virtual]
             else:
                 if row % _FILL_ROWS == 0:
                     _fill_cells(vol, i, lo, hi, layer_cells[row:min(row + _FILL_ROWS, n_active)],
                                 aux, used, vals, taps)
                 cell_vals = vals[row % _FILL_ROWS]
-                at_level = _level_bits(cell_vals, used, level)
+                at_level = _level_bits(cell_vals, used, level) & _REAL_POINTS[virtual]
             bits = _inside_bits(cell_vals, used, level)
             if at_level == 0:
                 for s in range(slot_points.shape[0]):
@@ -611,8 +617,8 @@ def _vertex_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid
         virtual = (1 - e0) << 2 | (1 - e1) << 1 | (1 - e2)
         points = 0
         if cases[row] == TIE_CASE:
-            bits = _inside_bits(vals, used, level)
-            cut, points = _owned_vertices(bits, _level_bits(vals, used, level),
+            at_level = _level_bits(vals, used, level) & _REAL_POINTS[virtual]
+            cut, points = _owned_vertices(_inside_bits(vals, used, level), at_level,
                                           _nan_bits(vals, used), parity, virtual, slot_points,
                                           slot_zero, slot_valid, owned_points, owned_point_slot)
         elif aux is None:
