@@ -19,7 +19,8 @@ from mtiso.analysis.spheres import sphere_volume
 REQUIRED_KEYS = {"input", "level", "level_method", "scheme", "aux", "mesh", "volume", "area",
                  "voxel_volume", "truth", "components", "normals", "quality", "timing",
                  "mtiso_version", "command_line"}
-MESH_KEYS = {"vertices", "faces", "watertight", "boundary_edges", "nonmanifold_edges",
+MESH_KEYS = {"vertices", "faces", "watertight", "manifold", "duplicate_vertices",
+             "boundary_edges", "nonmanifold_edges", "misoriented_edges", "nonmanifold_vertices",
              "components", "euler_characteristic", "degenerate_faces"}
 
 
@@ -48,8 +49,121 @@ def _unique_edge_reference(faces):
     return len(counts), int((counts == 1).sum()), int((counts > 2).sum())
 
 
-@pytest.mark.parametrize("spec, euler", [("phantom:sphere:radius=6", 2),
-                                         ("phantom:torus:major=6,minor=2.5", 0)])
+def _merged_topology_reference(vertices, faces):
+    """The topology after merging vertices at equal positions, the slow way: positions
+    made unique by sorting, edges counted by sorting, each vertex's fan walked."""
+    _, merged = np.unique(vertices, axis=0, return_inverse=True)
+    faces = merged.ravel()[faces]
+    half = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    owner = np.tile(np.arange(len(faces)), 3)
+    keep = half[:, 0] != half[:, 1]  # an edge joins two distinct positions
+    half, owner = half[keep], owner[keep]
+    edges, edge, count = np.unique(np.sort(half, axis=1), axis=0, return_inverse=True,
+                                   return_counts=True)
+    forward = np.bincount(edge.ravel(), half[:, 0] < half[:, 1], len(edges))
+    misoriented = int(np.count_nonzero((count == 2) & (forward != 1)))
+    pinched = 0
+    for u in np.unique(faces):
+        fan = set(np.flatnonzero((faces == u).any(axis=1)))
+        seen, todo = set(), [min(fan)]
+        while todo:  # faces around u joined across an edge (u, w)
+            f = todo.pop()
+            if f in seen:
+                continue
+            seen.add(f)
+            ends = set(faces[f]) - {u}
+            todo += [g for g in fan - seen if ends & (set(faces[g]) - {u})]
+        pinched += seen != fan
+    return {"edges": len(edges), "boundary_edges": int((count == 1).sum()),
+            "nonmanifold_edges": int((count > 2).sum()) + misoriented,
+            "misoriented_edges": misoriented, "nonmanifold_vertices": pinched,
+            "used_vertices": len(np.unique(faces)), "merged_vertices": int(merged.max()) + 1}
+
+
+TET_VERTICES = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [0, 0, 1.0]])
+TET_FACES = np.array([[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]])  # outward
+
+
+def _two_tets_at_a_vertex():
+    """The second, mirrored through (0, 0, 1), meets the first only at that vertex."""
+    mirrored = 2 * np.array([0, 0, 1.0]) - TET_VERTICES
+    return np.vstack([TET_VERTICES, mirrored]), np.vstack([TET_FACES, TET_FACES[:, ::-1] + 4])
+
+
+def _two_tets_along_an_edge():
+    """The second, turned half a turn about the edge (1,0,0)-(0,1,0), shares that edge."""
+    turned = np.column_stack([1 - TET_VERTICES[:, 1], 1 - TET_VERTICES[:, 0],
+                              -TET_VERTICES[:, 2]])
+    return np.vstack([TET_VERTICES, turned]), np.vstack([TET_FACES, TET_FACES + 4])
+
+
+def _tet_with_duplicated_vertices():
+    """Closed once merged: two faces use copies of the vertices at the same positions
+    (-0.0 among them)."""
+    copies = np.where(TET_VERTICES == 0, -0.0, TET_VERTICES)
+    vertices = np.vstack([TET_VERTICES, copies])
+    faces = TET_FACES.copy()
+    faces[1] += 4
+    faces[3, 0] += 4
+    return vertices, faces
+
+
+def _octahedron_with_a_zero_area_fan():
+    """Index-closed, as extraction made it before crossings at level-valued points were
+    merged: the top apex is two vertices at one position (faces around it split between
+    them) and two zero-area faces join them, which, merged, put four faces on an edge."""
+    vertices = np.array([[1, 0, 0], [0, 1, 0], [-1, 0, 0], [0, -1, 0], [0, 0, -1],
+                         [0, 0, 1], [0, 0, 1.0]])  # e0..e3, bottom, top twice (5, 6)
+    top = [[5, 0, 1], [5, 1, 2], [6, 2, 3], [6, 3, 0]]
+    bottom = [[4, 1, 0], [4, 2, 1], [4, 3, 2], [4, 0, 3]]
+    degenerate = [[2, 6, 5], [0, 5, 6]]
+    return vertices, np.array(top + bottom + degenerate)
+
+
+HAND_MESHES = {  # name: (mesh, watertight, manifold, degenerate faces)
+    "two tets at a vertex": (_two_tets_at_a_vertex(), True, False, 0),
+    "two tets along an edge": (_two_tets_along_an_edge(), False, False, 0),
+    "duplicated vertices": (_tet_with_duplicated_vertices(), True, True, 0),
+    "zero-area fan": (_octahedron_with_a_zero_area_fan(), False, False, 2),
+    "open": ((TET_VERTICES, TET_FACES[:3]), False, True, 0),
+    "a flipped face": ((TET_VERTICES, np.vstack([TET_FACES[:3], TET_FACES[3, ::-1]])), False,
+                       False, 0),
+}
+
+
+def _hand_report(vertices, faces):
+    volume = mtiso.Volume(data=np.zeros((4, 4, 4)), source="hand-built")
+    surface = mtiso.Surface(vertices=np.asarray(vertices, np.float64), faces=faces, level=0.0,
+                            scheme="6", aux="linear")
+    return build_report(volume, surface, level=0.0, level_method="given")
+
+
+@pytest.mark.parametrize("name", list(HAND_MESHES))
+def test_the_report_judges_the_mesh_after_merging_equal_positions(name):
+    (vertices, faces), watertight, manifold, degenerate = HAND_MESHES[name]
+    report = _hand_report(vertices, faces)
+    mesh = report["mesh"]
+    assert (mesh["watertight"], mesh["manifold"], mesh["degenerate_faces"]) == (
+        watertight, manifold, degenerate)
+    reference = _merged_topology_reference(vertices, faces)
+    stats = surface_statistics(vertices, faces, reference=np.zeros((len(faces), 3)))
+    assert {key: stats[key] for key in reference} == reference
+    for key in ("boundary_edges", "nonmanifold_edges", "misoriented_edges",
+                "nonmanifold_vertices"):
+        assert mesh[key] == reference[key]
+    assert mesh["duplicate_vertices"] == len(vertices) - reference["merged_vertices"]
+    assert mesh["euler_characteristic"] == (reference["used_vertices"] - reference["edges"]
+                                            + len(faces))
+    assert mesh["components"] == 1
+    text = format_report(report)
+    assert ("NOT watertight" in text) != watertight and ("NOT manifold" in text) != manifold
+    if name == "zero-area fan":  # closed by index: the old report called it watertight
+        assert edge_table(faces, len(vertices))[1:3] == (0, 0)
+
+
+@pytest.mark.parametrize("spec, euler", [  # off the lattice: no value equals the level
+    ("phantom:sphere:radius=6,offset=0.31x0.17x0.23", 2),
+    ("phantom:torus:major=6,minor=2.5,offset=0.31x0.17x0.23", 0)])
 def test_report_on_phantoms_has_keys_and_analytic_truth(spec, euler):
     volume = mtiso.load(spec)
     surface = mtiso.extract(volume.data, 0.0, scheme="24", affine=volume.affine, close=True)
@@ -79,6 +193,25 @@ def test_report_on_phantoms_has_keys_and_analytic_truth(spec, euler):
     assert report["mtiso_version"] == mtiso.__version__
     text = format_report(report)
     assert "truth" in text and "watertight" in text
+
+
+def test_the_quick_start_report_says_what_a_merging_reader_sees(tmp_path):
+    """On a lattice-centred sphere, points lie exactly at the level: if their crossings
+    are separate vertices, the zero-area faces between them (index-closed) are
+    non-manifold once an STL reader merges them, and the report must say so."""
+    trimesh = pytest.importorskip("trimesh")
+    volume = mtiso.load("phantom:sphere:radius=10")
+    surface = mtiso.extract(volume.data, 0.0, affine=volume.affine, close=True)
+    mesh = build_report(volume, surface, level=0.0, level_method="phantom")["mesh"]
+    path = tmp_path / "sphere.stl"
+    trimesh.Trimesh(surface.vertices, surface.faces, process=False).export(path)
+    read = trimesh.load(path)  # merges vertices by position, as every STL reader does
+    assert mesh["watertight"] == read.is_watertight
+    assert mesh["degenerate_faces"] == 0 or not (mesh["watertight"] and mesh["manifold"])
+    edges = np.sort(read.edges, axis=1)
+    _, count = np.unique(edges[edges[:, 0] != edges[:, 1]], axis=0, return_counts=True)
+    assert mesh["boundary_edges"] == np.count_nonzero(count == 1)
+    assert mesh["nonmanifold_edges"] - mesh["misoriented_edges"] == np.count_nonzero(count > 2)
 
 
 def test_tiny_component_is_flagged_unreliable_and_big_one_not():
@@ -216,10 +349,9 @@ def test_surface_statistics_match_a_slow_numpy_reference(piece_min, monkeypatch)
     stats = surface_statistics(vertices, faces, data=data, affine=np.eye(4),
                                degenerate_area=1e-12)
     # topology: edge multiplicities by sorting, components by repeated relabelling
-    n_edges, boundary, nonmanifold = _unique_edge_reference(faces)
-    assert (stats["edges"], stats["boundary_edges"], stats["nonmanifold_edges"]) == (
-        n_edges, boundary, nonmanifold)
-    assert nonmanifold == 1
+    reference = _merged_topology_reference(vertices, faces)
+    assert {key: stats[key] for key in reference} == reference
+    assert reference["nonmanifold_edges"] == 1 and reference["boundary_edges"] > 0
     label = np.arange(len(vertices))
     while True:  # each vertex takes the smallest label of its faces, until nothing moves
         face_label = label[faces].min(axis=1)

@@ -1,6 +1,8 @@
 """Topology and shape measures of a triangle mesh: edges, components, angles.
 
-All of it is linear in the number of faces (no sort of the edge list). The work is split
+The topology is that of the mesh after merging vertices at equal positions (what a
+reader of the file that merges them, as every STL reader does, sees). All of it is
+linear in the number of faces (a hash of the positions, no sort of the edge list). The work is split
 in up to :data:`PIECES` pieces of at least :data:`PIECE_MIN` items, fixed by the size of
 the mesh whatever the number of threads, run by a pool of ``numba.get_num_threads()``
 threads (the kernels release the GIL; a thread that the machine slows down only delays
@@ -77,20 +79,16 @@ def _sort_edges(faces, n_vertices):
 
 
 @numba.njit(cache=True, nogil=True)
-def _match_buckets(start, entry, lo, hi, pairs, out, normals, areas, hist):
+def _match_buckets(start, entry, lo, hi, pairs, out):
     """Unique edges of buckets ``lo:hi``, how many faces share each, and the face pairs
     of their 2-face edges.
 
     Matches inside each bucket by a linear scan (buckets hold ~6 entries on an
     isosurface), marking the matched entries (``entry`` is consumed). The two faces of
-    each 2-face edge are written to ``pairs`` from row ``out`` on when ``pairs`` has
-    rows; when ``normals`` has rows, the angle between their normals is measured,
-    weighted by the smaller face area, into ``hist``. Returns the counts of edges,
-    boundary edges, non-manifold edges and pairs, and the weight and weighted angle sums.
+    each 2-face edge are written to ``pairs`` from row ``out`` on. Returns the counts of
+    edges, boundary edges, non-manifold edges and pairs.
     """
-    record, measure = pairs.shape[0] > 0, normals.shape[0] > 0
     n_edges = boundary = nonmanifold = n_pairs = 0
-    weight_sum = angle_sum = 0.0
     for u in range(lo, hi):
         end = start[u + 1]
         for i in range(start[u], end):
@@ -109,42 +107,12 @@ def _match_buckets(start, entry, lo, hi, pairs, out, normals, areas, hist):
             if multiplicity == 1:
                 boundary += 1
             elif multiplicity == 2:
-                f, g = e & 0xFFFFFFFF, partner & 0xFFFFFFFF
-                if record:
-                    pairs[out + n_pairs, 0] = f
-                    pairs[out + n_pairs, 1] = g
+                pairs[out + n_pairs, 0] = e & 0xFFFFFFFF
+                pairs[out + n_pairs, 1] = partner & 0xFFFFFFFF
                 n_pairs += 1
-                weight = min(areas[f], areas[g]) if measure else 0.0  # 0: a degenerate face
-                if weight > 0:
-                    angle, bin_ = _degrees_and_bin(normals[f, 0] * normals[g, 0]
-                                                   + normals[f, 1] * normals[g, 1]
-                                                   + normals[f, 2] * normals[g, 2])
-                    weight_sum += weight
-                    angle_sum += weight * angle
-                    hist[bin_] += weight
             else:
                 nonmanifold += 1
-    return n_edges, boundary, nonmanifold, n_pairs, weight_sum, angle_sum
-
-
-def _match_edges(pool, start, entry, n_vertices, record, normals, areas):
-    """:func:`_match_buckets` over the pieces of the vertices.
-
-    With ``record``, each piece writes its pairs from row ``start[first bucket] // 2`` on
-    (room enough: a pair takes two entries), and they are then moved together, in bucket
-    order. Returns the counts and sums of :func:`_match_buckets` per piece, the pairs
-    (none without ``record``) and the angle histograms per piece.
-    """
-    pairs = np.empty((len(entry) // 2 if record else 0, 2), np.int64)
-    hist = np.zeros((len(_bounds(n_vertices)), N_BINS + 1))
-    results = _each_piece(pool, lambda piece, lo, hi: _match_buckets(
-        start, entry, lo, hi, pairs, start[lo] // 2, normals, areas, hist[piece]), n_vertices)
-    counts = np.array([r[:4] for r in results], dtype=np.int64)
-    sums = np.array([r[4:] for r in results], dtype=np.float64)
-    if record:
-        pairs = np.concatenate([pairs[start[lo] // 2:start[lo] // 2 + n]
-                                for (lo, _), n in zip(_bounds(n_vertices), counts[:, 3])])
-    return counts, pairs, sums, hist
+    return n_edges, boundary, nonmanifold, n_pairs
 
 
 def _check_size(n_faces, n_vertices):
@@ -153,7 +121,7 @@ def _check_size(n_faces, n_vertices):
 
 
 def edge_table(faces, n_vertices):
-    """Edge statistics of a triangle mesh.
+    """Edge statistics of a triangle mesh, by vertex index (no position merge).
 
     Parameters
     ----------
@@ -167,11 +135,18 @@ def edge_table(faces, n_vertices):
         The two faces of every edge shared by exactly two faces.
     """
     faces = np.ascontiguousarray(faces, dtype=np.int64)
+    n_vertices = int(n_vertices)
     _check_size(len(faces), n_vertices)
-    start, entry = _sort_edges(faces, int(n_vertices))
+    start, entry = _sort_edges(faces, n_vertices)
+    # each piece writes its pairs from row start[first bucket] // 2 on (room enough: a
+    # pair takes two entries); they are then moved together, in bucket order
+    pairs = np.empty((len(entry) // 2, 2), np.int64)
     with _pool(n_vertices) as pool:
-        counts, pairs, _, _ = _match_edges(pool, start, entry, int(n_vertices), True,
-                                           np.empty((0, 3)), np.empty(0))
+        results = _each_piece(pool, lambda _, lo, hi: _match_buckets(
+            start, entry, lo, hi, pairs, start[lo] // 2), n_vertices)
+    counts = np.array(results, dtype=np.int64).reshape(-1, 4)
+    pairs = np.concatenate([pairs[start[lo] // 2:start[lo] // 2 + n]
+                            for (lo, _), n in zip(_bounds(n_vertices), counts[:, 3])])
     n_edges, boundary, nonmanifold, _ = (int(n) for n in counts.sum(axis=0))
     return n_edges, boundary, nonmanifold, pairs
 
@@ -274,16 +249,28 @@ def _degrees_and_bin(cosine):
     return angle, min(int(scaled), N_BINS)
 
 
-@numba.njit(cache=True, nogil=True)
-def _measure_faces(vertices, faces, lo, hi, labels, origins, reference, data, inverse,
-                translation, degenerate_area, normals, areas, volumes, quality_hist,
-                accuracy_hist):
-    """Everything per face, for faces ``lo:hi``.
+@numba.njit(cache=True, inline="always")
+def _face_normal(vertices, faces, f):
+    """The unit normal (zero without area) and the area of face ``f``."""
+    a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+    ux, uy, uz = (vertices[b, 0] - vertices[a, 0], vertices[b, 1] - vertices[a, 1],
+                  vertices[b, 2] - vertices[a, 2])
+    vx, vy, vz = (vertices[c, 0] - vertices[a, 0], vertices[c, 1] - vertices[a, 1],
+                  vertices[c, 2] - vertices[a, 2])
+    nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+    double_area = np.sqrt(nx * nx + ny * ny + nz * nz)
+    if double_area > 0:
+        return nx / double_area, ny / double_area, nz / double_area, 0.5 * double_area
+    return 0.0, 0.0, 0.0, 0.0
 
-    Writes the unit normals and areas (for the pair angles) and the signed volume of
-    each face's cone from its component's origin; adds to the two angle histograms of
-    the piece; returns its area, accuracy weight and weighted angle sums and its
-    degenerate and sliver counts.
+
+@numba.njit(cache=True, nogil=True)
+def _measure_faces(vertices, faces, lo, hi, reference, data, inverse, translation,
+                   degenerate_area, quality_hist, accuracy_hist):
+    """Everything per face that needs no neighbour, for faces ``lo:hi``.
+
+    Adds to the two angle histograms of the piece; returns its area, accuracy weight and
+    weighted angle sums and its degenerate and sliver counts.
     """
     analytic = reference.shape[0] > 0
     area_sum = weight_sum = angle_sum = 0.0
@@ -298,20 +285,9 @@ def _measure_faces(vertices, faces, lo, hi, labels, origins, reference, data, in
         cx, cy, cz = vertices[c, 0], vertices[c, 1], vertices[c, 2]
         ux, uy, uz = bx - ax, by - ay, bz - az
         vx, vy, vz = cx - ax, cy - ay, cz - az
-        nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
-        double_area = np.sqrt(nx * nx + ny * ny + nz * nz)
-        area = 0.5 * double_area
-        areas[f] = area
+        ex, ey, ez, area = _face_normal(vertices, faces, f)
         area_sum += area
-        degenerate += area <= degenerate_area
-        ex = ey = ez = 0.0
-        if double_area > 0:
-            ex, ey, ez = nx / double_area, ny / double_area, nz / double_area
-        normals[f, 0], normals[f, 1], normals[f, 2] = ex, ey, ez
-        # a . (b x c) about the component's origin o, as (a - o) . ((b - a) x (c - a))
-        k = labels[f]
-        volumes[f] = ((ax - origins[k, 0]) * nx + (ay - origins[k, 1]) * ny
-                      + (az - origins[k, 2]) * nz) / 6.0
+        degenerate += area <= degenerate_area  # two corners at one position: area 0
         # the smallest angle is opposite the shortest side (law of cosines)
         s0 = np.sqrt((cx - bx) ** 2 + (cy - by) ** 2 + (cz - bz) ** 2)
         s1 = np.sqrt(vx * vx + vy * vy + vz * vz)
@@ -344,19 +320,244 @@ def _measure_faces(vertices, faces, lo, hi, labels, origins, reference, data, in
     return area_sum, weight_sum, angle_sum, degenerate, slivers
 
 
-@numba.njit(cache=True)
-def _component_sums(labels, count, volumes, areas):
-    """Per component, in face order: the number of faces and the sums of their cone
-    volumes and areas."""
-    n_faces = np.zeros(count, np.int64)
-    volume = np.zeros(count)
-    area = np.zeros(count)
-    for f in range(labels.shape[0]):
-        k = labels[f]
+_NEGATIVE_ZERO = np.uint64(1 << 63)  # the bits of -0.0, which equals 0.0
+
+
+@numba.njit(cache=True, nogil=True)
+def _merge_positions(vertices, bits):
+    """The merged number of each vertex (0.. in order of first occurrence: vertices at
+    equal positions share one) and how many there are, by an open-addressing hash of
+    the coordinates' bits; one pass in vertex order, so the numbering is fixed."""
+    n = vertices.shape[0]
+    size = 16
+    while size < 2 * n:
+        size *= 2
+    mask = np.uint64(size - 1)
+    table = np.full(size, -1, np.int32)  # the first vertex seen at a position
+    merged = np.empty(n, np.int32)
+    count = 0
+    for v in range(n):
+        h = np.uint64(0x9E3779B97F4A7C15)
+        for k in range(3):
+            word = bits[v, k]
+            if word == _NEGATIVE_ZERO:
+                word = np.uint64(0)
+            h = (h ^ word) * np.uint64(0xFF51AFD7ED558CCD)
+            h ^= h >> np.uint64(33)
+        slot = h & mask
+        while True:
+            first = table[slot]
+            if first < 0:
+                table[slot] = v
+                merged[v] = count
+                count += 1
+                break
+            if (vertices[first, 0] == vertices[v, 0] and vertices[first, 1] == vertices[v, 1]
+                    and vertices[first, 2] == vertices[v, 2]):
+                merged[v] = merged[first]
+                break
+            slot = (slot + np.uint64(1)) & mask
+    return merged, count
+
+
+def merge_positions(vertices):
+    """Number the vertices by position: vertices at equal positions get one number.
+
+    Parameters
+    ----------
+    vertices : ndarray, shape (n, 3)
+
+    Returns
+    -------
+    merged : ndarray of int32, shape (n,)
+        The number of each vertex's position, 0.. in order of first occurrence.
+        Positions are equal when their three float64 coordinates are (-0.0 equals 0.0;
+        NaN equals nothing), as a reader that merges vertices sees them.
+    count : int
+        How many distinct positions.
+    """
+    vertices = np.ascontiguousarray(vertices, dtype=np.float64)
+    _check_size(0, len(vertices))
+    merged, count = _merge_positions(vertices, vertices.view(np.uint64))
+    return merged, int(count)
+
+
+@numba.njit(cache=True, nogil=True)
+def _vertex_fans(faces, merged, count):
+    """The faces around each merged vertex, in face order: those of ``u`` are
+    ``fan[start[u]:start[u + 1]]`` (a face with two corners at ``u`` is listed once)."""
+    start = np.zeros(count + 1, np.int64)
+    for f in range(faces.shape[0]):
+        a, b, c = merged[faces[f, 0]], merged[faces[f, 1]], merged[faces[f, 2]]
+        start[a + 1] += 1
+        start[b + 1] += b != a
+        start[c + 1] += c != a and c != b
+    for u in range(count):
+        start[u + 1] += start[u]
+    fan = np.empty(start[count], np.int32)
+    # start[u] is the fill point of u's faces, and ends as start[u + 1]: shifted back after
+    for f in range(faces.shape[0]):
+        a, b, c = merged[faces[f, 0]], merged[faces[f, 1]], merged[faces[f, 2]]
+        fan[start[a]] = f
+        start[a] += 1
+        if b != a:
+            fan[start[b]] = f
+            start[b] += 1
+        if c != a and c != b:
+            fan[start[c]] = f
+            start[c] += 1
+    for u in range(count, 0, -1):
+        start[u] = start[u - 1]
+    start[0] = 0
+    return start, fan
+
+
+@numba.njit(cache=True, nogil=True)
+def _merged_components(vertices, faces, merged, count):
+    """Connected components through shared (merged) vertices, numbered in order of their
+    first face; per component, in face order, the number of faces and the sums of the
+    faces' areas and signed cone volumes about the first vertex of its first face."""
+    parent = np.arange(count, dtype=np.int32)
+    for f in range(faces.shape[0]):
+        a = _find(parent, merged[faces[f, 0]])
+        for k in (1, 2):
+            b = _find(parent, merged[faces[f, k]])
+            if a < b:
+                parent[b] = a
+            elif b < a:
+                parent[a] = b
+                a = b
+    label = np.full(count, -1, np.int32)  # of each root
+    n = 0
+    for f in range(faces.shape[0]):
+        root = _find(parent, merged[faces[f, 0]])
+        if label[root] < 0:
+            label[root] = n
+            n += 1
+    n_faces = np.zeros(n, np.int64)
+    volume = np.zeros(n)
+    area = np.zeros(n)
+    origins = np.empty((n, 3))
+    for f in range(faces.shape[0]):
+        k = label[_find(parent, merged[faces[f, 0]])]
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        if n_faces[k] == 0:
+            origins[k] = vertices[a]
         n_faces[k] += 1
-        volume[k] += volumes[f]
-        area[k] += areas[f]
+        ax, ay, az = vertices[a, 0], vertices[a, 1], vertices[a, 2]
+        ux, uy, uz = vertices[b, 0] - ax, vertices[b, 1] - ay, vertices[b, 2] - az
+        vx, vy, vz = vertices[c, 0] - ax, vertices[c, 1] - ay, vertices[c, 2] - az
+        nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
+        area[k] += 0.5 * np.sqrt(nx * nx + ny * ny + nz * nz)
+        # a . (b x c) about the component's origin o, as (a - o) . ((b - a) x (c - a))
+        volume[k] += ((ax - origins[k, 0]) * nx + (ay - origins[k, 1]) * ny
+                      + (az - origins[k, 2]) * nz) / 6.0
     return n_faces, volume, area
+
+
+@numba.njit(cache=True, inline="always")
+def _local_root(parent, i):
+    while parent[i] != i:
+        parent[i] = parent[parent[i]]
+        i = parent[i]
+    return i
+
+
+@numba.njit(cache=True, nogil=True)
+def _sort_keys(keys, n):
+    """Sort ``keys[:n]`` in place: by insertion for the few of a usual fan."""
+    if n > 48:
+        keys[:n] = np.sort(keys[:n])
+        return
+    for i in range(1, n):
+        key = keys[i]
+        j = i - 1
+        while j >= 0 and keys[j] > key:
+            keys[j + 1] = keys[j]
+            j -= 1
+        keys[j + 1] = key
+
+
+@numba.njit(cache=True, nogil=True)
+def _measure_fans(vertices, faces, merged, start, fan, lo, hi, hist):
+    """The edges and the fans of merged vertices ``lo:hi``.
+
+    For each vertex ``u``, the face corners at ``u`` give its edges ``(u, w)``, each as
+    the faces that run ``u -> w`` or ``w -> u``. An edge, counted at its smaller end, is
+    a boundary edge in one face, manifold in two that run it both ways (the angle
+    between their normals, weighted by the smaller area, goes to ``hist``), misoriented
+    in two that run it the same way, non-manifold in more. Faces around ``u`` sharing an
+    edge are joined; more than one group is a non-manifold vertex (two surfaces that
+    touch at a point). Returns the counts of used vertices, edges, boundary,
+    non-manifold and misoriented edges, non-manifold vertices, and the weight and
+    weighted angle sums.
+    """
+    widest = 1
+    for u in range(lo, hi):
+        widest = max(widest, start[u + 1] - start[u])
+    keys = np.empty(2 * widest, np.int64)  # w, the fan position and 1 for u -> w
+    parent = np.empty(widest, np.int64)
+    used = n_edges = boundary = nonmanifold = misoriented = pinched = 0
+    weight_sum = angle_sum = 0.0
+    for u in range(lo, hi):
+        first, degree = start[u], start[u + 1] - start[u]
+        if degree == 0:
+            continue
+        used += 1
+        span = 2 * degree
+        n = 0
+        for i in range(degree):
+            f = fan[first + i]
+            parent[i] = i
+            for k in range(3):
+                if merged[faces[f, k]] == u:
+                    w = merged[faces[f, (k + 1) % 3]]
+                    if w != u:
+                        keys[n] = w * span + 2 * i + 1
+                        n += 1
+                    w = merged[faces[f, (k + 2) % 3]]
+                    if w != u:
+                        keys[n] = w * span + 2 * i
+                        n += 1
+        _sort_keys(keys, n)
+        j = 0
+        while j < n:
+            w = keys[j] // span
+            end = j + 1
+            while end < n and keys[end] // span == w:
+                end += 1
+            forward = 0
+            root = _local_root(parent, (keys[j] % span) >> 1)
+            for t in range(j, end):
+                forward += keys[t] & 1
+                other = _local_root(parent, (keys[t] % span) >> 1)
+                parent[other] = root
+            if w > u:
+                n_edges += 1
+                faces_on_edge = end - j
+                if faces_on_edge == 1:
+                    boundary += 1
+                elif faces_on_edge > 2:
+                    nonmanifold += 1
+                elif forward != 1:
+                    misoriented += 1
+                else:
+                    f = fan[first + ((keys[j] % span) >> 1)]
+                    g = fan[first + ((keys[j + 1] % span) >> 1)]
+                    fx, fy, fz, f_area = _face_normal(vertices, faces, f)
+                    gx, gy, gz, g_area = _face_normal(vertices, faces, g)
+                    weight = min(f_area, g_area)  # 0: a degenerate face
+                    if weight > 0:
+                        angle, bin_ = _degrees_and_bin(fx * gx + fy * gy + fz * gz)
+                        weight_sum += weight
+                        angle_sum += weight * angle
+                        hist[bin_] += weight
+            j = end
+        groups = 0
+        for i in range(degree):
+            groups += _local_root(parent, i) == i
+        pinched += groups > 1
+    return used, n_edges, boundary, nonmanifold, misoriented, pinched, weight_sum, angle_sum
 
 
 def _histogram_stats(hist, total, weighted_sum, quantiles):
@@ -386,13 +587,23 @@ def face_centroids(vertices, faces):
     return (vertices[faces[:, 0]] + vertices[faces[:, 1]] + vertices[faces[:, 2]]) / 3.0
 
 
+def _topology(vertices, faces):
+    """The serial passes: the position merge, the fans and the components."""
+    merged, count = _merge_positions(vertices, vertices.view(np.uint64))
+    start, fan = _vertex_fans(faces, merged, count)
+    return merged, count, start, fan, _merged_components(vertices, faces, merged, count)
+
+
 def surface_statistics(vertices, faces, *, reference=None, data=None, affine=None,
                        degenerate_area=0.0):
-    """Topology, components, measures and angle statistics of a triangle mesh.
+    """Topology, components, measures and angle statistics of a triangle mesh, as a
+    reader that merges vertices at equal positions sees it.
 
-    Two serial passes side by side (the edges bucketed by vertex, the component labels),
-    then two parallel ones: over the faces, and over the edge buckets, which also
-    measures the angles across manifold edges. No per-face array is returned.
+    The serial passes (the position merge, the faces around each merged vertex, the
+    components) run beside a parallel one over the faces; then a parallel one over the
+    fans of the merged vertices finds the edges, their faces and the angles across the
+    manifold ones. Memory: about 12 bytes a face and 32 a vertex, besides the input
+    (and ``reference``); no per-face array is returned.
 
     Parameters
     ----------
@@ -407,21 +618,28 @@ def surface_statistics(vertices, faces, *, reference=None, data=None, affine=Non
     affine : ndarray, shape (4, 4), optional
         Index-to-world matrix of ``data``.
     degenerate_area : float
-        Faces of at most this area count as degenerate.
+        Faces of at most this area count as degenerate (a face with two corners at
+        one position has area 0).
 
     Returns
     -------
     dict
-        ``edges``, ``boundary_edges``, ``nonmanifold_edges``, ``components``,
-        ``degenerate_faces``, ``area`` (total), ``component_faces``,
+        After merging vertices at equal positions (:func:`merge_positions`):
+        ``merged_vertices`` (distinct positions), ``used_vertices`` (of them, those in
+        a face), ``edges`` (unique, between two distinct positions), ``boundary_edges``
+        (in one face), ``nonmanifold_edges`` (in more than two, or in two that run it
+        the same way), ``misoriented_edges`` (the latter alone),
+        ``nonmanifold_vertices`` (whose faces form more than one fan: surfaces touching
+        at a point), ``components`` (faces joined through shared positions).
+        And ``degenerate_faces``, ``area`` (total), ``component_faces``,
         ``component_volume``, ``component_area`` (arrays, components numbered in the
         order of their first face; volumes signed, by the divergence theorem about the
-        component's first vertex), and in degrees: ``accuracy`` (area-weighted angle to
-        the reference normal; faces without area or reference skipped), ``smoothness``
-        (angle across manifold edges, weighted by the smaller face area) and
-        ``quality`` (the smallest angle of each face), each ``(mean, [p95])``, quality
-        ``(share under 10 degrees, [p5, p50, p95])``. Percentiles are upper edges of
-        0.01-degree bins; None when nothing is weighted.
+        first vertex of the component's first face), and in degrees: ``accuracy``
+        (area-weighted angle to the reference normal; faces without area or reference
+        skipped), ``smoothness`` (angle across manifold edges, weighted by the smaller
+        face area) and ``quality`` (the smallest angle of each face), each ``(mean,
+        [p95])``, quality ``(share under 10 degrees, [p5, p50, p95])``. Percentiles are
+        upper edges of 0.01-degree bins; None when nothing is weighted.
     """
     from mtiso.analysis.normals import index_map
 
@@ -435,35 +653,37 @@ def surface_statistics(vertices, faces, *, reference=None, data=None, affine=Non
     else:
         reference = np.ascontiguousarray(reference, dtype=np.float64)
         data, inverse, translation = np.zeros((1, 1, 1)), np.eye(3), np.zeros(3)
-    normals, areas, volumes = np.empty((m, 3)), np.empty(m), np.empty(m)
     quality_hist = np.zeros((len(_bounds(m)), N_BINS + 1), np.int64)
     accuracy_hist = np.zeros((len(_bounds(m)), N_BINS + 1))
-    with _pool(m) as pool:
-        # the two serial passes side by side; the faces need the component labels
-        buckets = pool and pool.submit(_sort_edges, faces, n_vertices)
-        labels, count, first = _face_components(faces, n_vertices)
-        origins = vertices[first]
+    with _pool(max(m, n_vertices)) as pool:
+        # the serial passes beside the faces' parallel one, which needs none of them
+        serial = pool and pool.submit(_topology, vertices, faces)
         face_sums = _each_piece(pool, lambda piece, lo, hi: _measure_faces(
-            vertices, faces, lo, hi, labels, origins, reference, data, inverse, translation,
-            float(degenerate_area), normals, areas, volumes, quality_hist[piece],
-            accuracy_hist[piece]), m)
-        start, entry = buckets.result() if pool else _sort_edges(faces, n_vertices)
-        edge_counts, _, pair_sums, smooth_hist = _match_edges(pool, start, entry, n_vertices,
-                                                              False, normals, areas)
-    comp_faces, comp_volume, comp_area = _component_sums(labels, count, volumes, areas)
+            vertices, faces, lo, hi, reference, data, inverse, translation,
+            float(degenerate_area), quality_hist[piece], accuracy_hist[piece]), m)
+        merged, count, start, fan, components = (serial.result() if pool
+                                                 else _topology(vertices, faces))
+        smooth_hist = np.zeros((len(_bounds(count)), N_BINS + 1))
+        fan_sums = _each_piece(pool, lambda piece, lo, hi: _measure_fans(
+            vertices, faces, merged, start, fan, lo, hi, smooth_hist[piece]), count)
+    del merged, start, fan
+    comp_faces, comp_volume, comp_area = components
     # the pieces' partial sums added in piece order
     area, weight, weighted_angle = np.array([r[:3] for r in face_sums]).sum(axis=0)
     degenerate, slivers = np.array([r[3:] for r in face_sums], dtype=np.int64).sum(axis=0)
-    (n_edges, boundary, nonmanifold, _), (pair_weight, pair_angle) = (
-        edge_counts.sum(axis=0), pair_sums.sum(axis=0))
+    used, n_edges, boundary, nonmanifold, misoriented, pinched = (
+        int(n) for n in np.array([r[:6] for r in fan_sums], dtype=np.int64).sum(axis=0))
+    pair_weight, pair_angle = np.array([r[6:] for r in fan_sums]).sum(axis=0)
     accuracy = _histogram_stats(accuracy_hist.sum(axis=0), weight, weighted_angle, (0.95,))
     smoothness = _histogram_stats(smooth_hist.sum(axis=0), pair_weight, pair_angle, (0.95,))
     _, quantiles = _histogram_stats(quality_hist.sum(axis=0), m, 0.0, (0.05, 0.5, 0.95))
-    return {"edges": int(n_edges), "boundary_edges": int(boundary),
-            "nonmanifold_edges": int(nonmanifold), "components": int(count),
-            "degenerate_faces": int(degenerate), "area": float(area),
-            "component_faces": comp_faces, "component_volume": comp_volume,
-            "component_area": comp_area, "accuracy": accuracy, "smoothness": smoothness,
+    return {"merged_vertices": int(count), "used_vertices": used, "edges": n_edges,
+            "boundary_edges": boundary, "nonmanifold_edges": nonmanifold + misoriented,
+            "misoriented_edges": misoriented, "nonmanifold_vertices": pinched,
+            "components": len(comp_faces), "degenerate_faces": int(degenerate),
+            "area": float(area), "component_faces": comp_faces,
+            "component_volume": comp_volume, "component_area": comp_area,
+            "accuracy": accuracy, "smoothness": smoothness,
             "quality": (float(slivers / m) if m else None, quantiles)}
 
 

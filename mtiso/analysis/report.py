@@ -79,17 +79,7 @@ def build_report(volume, surface, *, level, level_method, timing=None, argv=None
         "scheme": surface.scheme,
         "aux": surface.aux,
         "closed": bool(surface.closed),
-        "mesh": {
-            "vertices": int(len(vertices)),
-            "faces": int(len(faces)),
-            "watertight": bool(len(faces) > 0 and stats["boundary_edges"] == 0
-                               and stats["nonmanifold_edges"] == 0),
-            "boundary_edges": stats["boundary_edges"],
-            "nonmanifold_edges": stats["nonmanifold_edges"],
-            "components": stats["components"],
-            "euler_characteristic": int(len(vertices) - stats["edges"] + len(faces)),
-            "degenerate_faces": stats["degenerate_faces"],
-        },
+        "mesh": _mesh(stats, len(vertices), len(faces)),
         "volume": _number(mesh_volume),
         "area": _number(stats["area"]),
         "voxel_volume": _number(_inside_points(volume, surface, level) * volume.voxel_volume),
@@ -109,6 +99,28 @@ def build_report(volume, surface, *, level, level_method, timing=None, argv=None
     report["mtiso_version"] = __version__
     report["command_line"] = shlex.join(sys.argv if argv is None else list(argv))
     return report
+
+
+def _mesh(stats, n_vertices, n_faces):
+    """The topology of the mesh as a reader that merges vertices at equal positions
+    sees it (every STL reader does)."""
+    closed = bool(n_faces > 0 and stats["boundary_edges"] == 0
+                  and stats["nonmanifold_edges"] == 0)
+    return {
+        "vertices": int(n_vertices),
+        "faces": int(n_faces),
+        "watertight": closed,
+        "manifold": bool(stats["nonmanifold_edges"] == 0
+                         and stats["nonmanifold_vertices"] == 0),
+        "duplicate_vertices": int(n_vertices - stats["merged_vertices"]),
+        "boundary_edges": stats["boundary_edges"],
+        "nonmanifold_edges": stats["nonmanifold_edges"],
+        "misoriented_edges": stats["misoriented_edges"],
+        "nonmanifold_vertices": stats["nonmanifold_vertices"],
+        "components": stats["components"],
+        "euler_characteristic": int(stats["used_vertices"] - stats["edges"] + n_faces),
+        "degenerate_faces": stats["degenerate_faces"],
+    }
 
 
 def _inside_points(volume, surface, level):
@@ -188,11 +200,16 @@ def format_report(report) -> str:
                   f"spacing {spacing}, {inp['space']})"),
         ("extraction", f"level {report['level']:g} ({report['level_method']}), scheme "
                        f"{report['scheme']}, aux {report['aux']}"),
-        ("mesh", f"{mesh['vertices']} vertices, {mesh['faces']} faces, "
-                 f"{'watertight' if mesh['watertight'] else 'not watertight'}, "
-                 f"{mesh['components']} components, euler {mesh['euler_characteristic']}, "
-                 f"{mesh['boundary_edges']} boundary / {mesh['nonmanifold_edges']} "
-                 f"non-manifold edges, {mesh['degenerate_faces']} degenerate faces"),
+        ("mesh", f"{mesh['vertices']} vertices ({mesh['duplicate_vertices']} at the position "
+                 f"of another), {mesh['faces']} faces, {mesh['components']} components, "
+                 f"euler {mesh['euler_characteristic']}"),
+        ("topology", f"{'watertight' if mesh['watertight'] else 'NOT watertight'}, "
+                     f"{'manifold' if mesh['manifold'] else 'NOT manifold'} (vertices at "
+                     f"equal positions merged): {mesh['boundary_edges']} boundary / "
+                     f"{mesh['nonmanifold_edges']} non-manifold edges "
+                     f"({mesh['misoriented_edges']} misoriented), "
+                     f"{mesh['nonmanifold_vertices']} non-manifold vertices, "
+                     f"{mesh['degenerate_faces']} degenerate faces"),
         ("volume", f"{report['volume']:.6g} (voxels >= level: {report['voxel_volume']:.6g})"),
         ("area", f"{report['area']:.6g}"),
     ]
