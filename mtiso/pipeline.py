@@ -115,6 +115,7 @@ class Result:
     report_path: str | None = None
     report: dict | None = None
     measures: tuple | None = None  # (volume, area) for the summary
+    postprocess: list = field(default_factory=list)  # the steps, as postprocess() records
 
 
 def load_volume(input, options: Options, stages: Stages | None = None):
@@ -244,8 +245,26 @@ def _same_file(a, b) -> bool:
         return False
 
 
+# the gentler aggressiveness decimation falls back to when the default breaks the mesh
+DECIMATE_FALLBACK = 3.0
+
+
 def postprocess(surface, options: Options, stages: Stages | None = None):
-    """The largest component, smoothing and decimation that ``options`` asks for.
+    """The largest component, smoothing and decimation that ``options`` asks for, each
+    keeping the mesh as closed and manifold as it was.
+
+    After each step the mesh is checked as a reader that merges vertices at equal
+    positions sees it (:func:`mtiso.analysis.meshops.damage`). A decimation that breaks
+    it is tried again more gently; a step that still breaks it is not applied. Each
+    such case is told to ``stages`` as a warning.
+
+    Returns
+    -------
+    surface : Surface
+    steps : list of dict
+        One per step asked for, in order: ``step``, its parameters, ``faces_before``,
+        ``faces_after``, ``applied`` (False: it would have broken the mesh), and
+        ``warning`` when there is one.
 
     Raises
     ------
@@ -255,20 +274,67 @@ def postprocess(surface, options: Options, stages: Stages | None = None):
     from mtiso.analysis import meshops
 
     stages = stages or Stages()
-    steps = [name for name, on in (("largest", options.largest), ("smooth", options.smooth),
+    steps = []
+    names = [name for name, on in (("largest", options.largest), ("smooth", options.smooth),
                                    ("decimate", options.decimate)) if on]
-    with stages.stage("postprocess", f"{', '.join(steps)}"):
-        if options.largest:
-            surface = meshops.largest_component(surface)
-        if options.smooth:
-            try:
-                surface = meshops.smooth_taubin(surface, iterations=options.smooth)
-            except ValueError as err:
-                raise OptionError(str(err), "smooth") from None
-        if options.decimate:
-            surface = meshops.decimate(surface, reduction=options.decimate)
+    with stages.stage("postprocess", f"{', '.join(names)}"):
+        topology = meshops.topology(surface)
+        for name in names:
+            record = _parameters(name, options, topology, meshops)
+            for candidate, extra in _candidates(name, surface, options, meshops):
+                after = meshops.topology(candidate)
+                problems = meshops.damage(topology, after, same_shape=name != "largest")
+                if not problems:
+                    break
+            record.update(faces_before=len(surface.faces), applied=not problems)
+            if problems:
+                record["warning"] = (f"--{name} not applied: it would leave "
+                                     f"{', '.join(problems)}")
+            else:
+                record.update(extra)
+                surface, topology = candidate, after
+            record["faces_after"] = len(surface.faces)
+            if name == "largest":
+                record["components_after"] = topology["components"]
+            if name == "decimate" and not problems:
+                achieved = 1.0 - record["faces_after"] / record["faces_before"]
+                record["achieved_reduction"] = achieved
+                if achieved < options.decimate - 0.05:
+                    record["warning"] = (f"--decimate removed {achieved:.0%} of the triangles, "
+                                         f"not {options.decimate:.0%}: more would have broken "
+                                         f"the mesh (closed, manifold)")
+            if "warning" in record:
+                stages.warn(record["warning"])
+            steps.append(record)
     stages.detail(f"      now {len(surface.vertices)} vertices, {len(surface.faces)} triangles")
-    return surface
+    return surface, steps
+
+
+def _parameters(name, options, topology, meshops) -> dict:
+    """What the report records of one step before it runs."""
+    if name == "largest":
+        return {"step": "largest", "components_before": topology["components"]}
+    if name == "smooth":
+        return {"step": "smooth", "method": "taubin", "iterations": options.smooth,
+                "lambda": meshops.TAUBIN_LAMBDA, "mu": -meshops.TAUBIN_NU}
+    return {"step": "decimate", "method": "quadric (fast-simplification)",
+            "reduction": options.decimate}
+
+
+def _candidates(name, surface, options, meshops):
+    """The meshes one step may give, best first, each with what to record if taken."""
+    if name == "largest":
+        yield meshops.largest_component(surface), {}
+    elif name == "smooth":
+        try:
+            smoothed = meshops.smooth_taubin(surface, iterations=options.smooth)
+        except ValueError as err:
+            raise OptionError(str(err), "smooth") from None
+        yield smoothed, {}
+    else:
+        for agg in (meshops.DECIMATE_AGGRESSIVENESS, DECIMATE_FALLBACK):
+            yield (meshops.decimate(surface, reduction=options.decimate, aggressiveness=agg),
+                   {"aggressiveness": agg})
 
 
 def run(input, options: Options, on_stage=None) -> Result:
@@ -314,7 +380,8 @@ def run(input, options: Options, on_stage=None) -> Result:
     stages.detail(f"      {len(surface.vertices)} vertices, {len(surface.faces)} triangles")
     result = Result(volume, surface, level, method, dict(stages.timing))
     if options.postprocess:
-        surface = result.surface = postprocess(surface, options, stages)
+        surface, result.postprocess = postprocess(surface, options, stages)
+        result.surface = surface
     if "{level}" in (output or "") + (report_path or ""):
         output, report_path = (path and path.replace("{level}", f"{level:g}")
                                for path in (output, report_path))
@@ -384,7 +451,8 @@ def _report(result, timing, argv):
         raise UnavailableError("--report",
                                f"the report builder is not available ({err})") from None
     report = build_report(result.volume, result.surface, level=result.level,
-                          level_method=result.level_method, timing=timing, argv=argv)
+                          level_method=result.level_method, timing=timing, argv=argv,
+                          postprocess=result.postprocess)
     report.setdefault("space", result.volume.space)
     return report
 

@@ -12,7 +12,8 @@ class Stages:
     """Times the stages of a run and tells ``on_stage`` about them:
     ``on_stage("begin", key, label)``, ``on_stage("end", key, seconds)`` and
     ``on_stage("detail", None, text)``, where ``text`` may be a function that returns
-    it (called only by a display that shows details)."""
+    it (called only by a display that shows details), and ``on_stage("warning", None,
+    text)`` when a step did not do what was asked."""
 
     def __init__(self, on_stage=None):
         self.on_stage = on_stage or (lambda event, key, value: None)
@@ -46,6 +47,9 @@ class Stages:
 
     def detail(self, text: str):
         self.on_stage("detail", None, text)
+
+    def warn(self, text: str):
+        self.on_stage("warning", None, text)
 
     def _begin(self, key, label):
         self.on_stage("begin", key, label)

@@ -664,16 +664,14 @@ def surface_statistics(vertices, faces, *, reference=None, data=None, affine=Non
         merged, count, start, fan, components = (serial.result() if pool
                                                  else _topology(vertices, faces))
         smooth_hist = np.zeros((len(_bounds(count)), N_BINS + 1))
-        fan_sums = _each_piece(pool, lambda piece, lo, hi: _measure_fans(
-            vertices, faces, merged, start, fan, lo, hi, smooth_hist[piece]), count)
+        (used, n_edges, boundary, nonmanifold, misoriented, pinched), (
+            pair_weight, pair_angle) = _fan_counts(vertices, faces, merged, count, start, fan,
+                                                   pool, smooth_hist)
     del merged, start, fan
     comp_faces, comp_volume, comp_area = components
     # the pieces' partial sums added in piece order
     area, weight, weighted_angle = np.array([r[:3] for r in face_sums]).sum(axis=0)
     degenerate, slivers = np.array([r[3:] for r in face_sums], dtype=np.int64).sum(axis=0)
-    used, n_edges, boundary, nonmanifold, misoriented, pinched = (
-        int(n) for n in np.array([r[:6] for r in fan_sums], dtype=np.int64).sum(axis=0))
-    pair_weight, pair_angle = np.array([r[6:] for r in fan_sums]).sum(axis=0)
     accuracy = _histogram_stats(accuracy_hist.sum(axis=0), weight, weighted_angle, (0.95,))
     smoothness = _histogram_stats(smooth_hist.sum(axis=0), pair_weight, pair_angle, (0.95,))
     _, quantiles = _histogram_stats(quality_hist.sum(axis=0), m, 0.0, (0.05, 0.5, 0.95))
@@ -685,6 +683,71 @@ def surface_statistics(vertices, faces, *, reference=None, data=None, affine=Non
             "component_volume": comp_volume, "component_area": comp_area,
             "accuracy": accuracy, "smoothness": smoothness,
             "quality": (float(slivers / m) if m else None, quantiles)}
+
+
+def _fan_counts(vertices, faces, merged, count, start, fan, pool, hist):
+    """:func:`_measure_fans` over the pieces of the merged vertices, summed in order."""
+    sums = _each_piece(pool, lambda piece, lo, hi: _measure_fans(
+        vertices, faces, merged, start, fan, lo, hi, hist[piece]), count)
+    counts = np.array([r[:6] for r in sums], dtype=np.int64).reshape(-1, 6).sum(axis=0)
+    return [int(n) for n in counts], np.array([r[6:] for r in sums]).reshape(-1, 2).sum(axis=0)
+
+
+def mesh_topology(vertices, faces, *, degenerate_area=0.0):
+    """The topology of a mesh after merging vertices at equal positions, alone.
+
+    Parameters
+    ----------
+    vertices : ndarray, shape (n, 3)
+    faces : ndarray of int, shape (m, 3)
+    degenerate_area : float, keyword-only
+        Faces of at most this area count as degenerate.
+
+    Returns
+    -------
+    dict
+        ``faces`` and the topological counts of :func:`surface_statistics` (``merged_vertices``,
+        ``used_vertices``, ``edges``, ``boundary_edges``, ``nonmanifold_edges``,
+        ``misoriented_edges``, ``nonmanifold_vertices``, ``components``,
+        ``degenerate_faces``), as ints.
+    """
+    vertices = np.ascontiguousarray(vertices, dtype=np.float64)
+    faces = np.ascontiguousarray(faces, dtype=np.int64)
+    _check_size(len(faces), len(vertices))
+    merged, count, start, fan, (comp_faces, _, _) = _topology(vertices, faces)
+    with _pool(count) as pool:
+        (used, n_edges, boundary, nonmanifold, misoriented, pinched), _ = _fan_counts(
+            vertices, faces, merged, count, start, fan, pool,
+            np.zeros((len(_bounds(count)), N_BINS + 1)))
+    p, q, r = (vertices[faces[:, k]] for k in range(3))
+    areas = 0.5 * np.linalg.norm(np.cross(q - p, r - p), axis=1)
+    return {"faces": len(faces), "merged_vertices": int(count), "used_vertices": used,
+            "edges": n_edges, "boundary_edges": boundary,
+            "nonmanifold_edges": nonmanifold + misoriented, "misoriented_edges": misoriented,
+            "nonmanifold_vertices": pinched, "components": len(comp_faces),
+            "degenerate_faces": int(np.count_nonzero(areas <= degenerate_area))}
+
+
+def mesh_summary(topology, n_vertices, n_faces):
+    """The report's ``mesh`` entry from the counts of :func:`mesh_topology` (or
+    :func:`surface_statistics`): watertight means every edge, once vertices at equal
+    positions are merged, in exactly two faces that run it both ways."""
+    return {
+        "vertices": int(n_vertices),
+        "faces": int(n_faces),
+        "watertight": bool(n_faces > 0 and topology["boundary_edges"] == 0
+                           and topology["nonmanifold_edges"] == 0),
+        "manifold": bool(topology["nonmanifold_edges"] == 0
+                         and topology["nonmanifold_vertices"] == 0),
+        "duplicate_vertices": int(n_vertices - topology["merged_vertices"]),
+        "boundary_edges": int(topology["boundary_edges"]),
+        "nonmanifold_edges": int(topology["nonmanifold_edges"]),
+        "misoriented_edges": int(topology["misoriented_edges"]),
+        "nonmanifold_vertices": int(topology["nonmanifold_vertices"]),
+        "components": int(topology["components"]),
+        "euler_characteristic": int(topology["used_vertices"] - topology["edges"] + n_faces),
+        "degenerate_faces": int(topology["degenerate_faces"]),
+    }
 
 
 @numba.njit(cache=True, nogil=True)

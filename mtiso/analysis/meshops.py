@@ -1,7 +1,9 @@
 """Mesh clean-up applied before export: largest component, Taubin smoothing, decimation.
 
 Each returns a new :class:`mtiso.Surface` with the level, scheme, aux, affine and
-closed flag of the input.
+closed flag of the input. :func:`topology` and :func:`damage` tell whether a step kept
+the mesh as closed and manifold as it was (as a reader that merges vertices at equal
+positions sees it).
 """
 
 from __future__ import annotations
@@ -11,7 +13,8 @@ import importlib.util
 
 import numpy as np
 
-from mtiso.analysis.mesh import face_components  # the labelling the report uses
+from mtiso.analysis.mesh import face_components, merge_positions, mesh_topology
+from mtiso.analysis.report import DEGENERATE_AREA
 from mtiso.errors import UnavailableError
 
 
@@ -35,8 +38,48 @@ def check_available(*, smooth=False, decimate=False):
                                                   f"'mtiso[{extra}]'")
 
 
+def topology(surface):
+    """:func:`mtiso.analysis.mesh.mesh_topology` of a surface, with the report's
+    threshold for degenerate faces."""
+    unit_area = float(np.prod(surface.spacing)) ** (2.0 / 3.0)
+    return mesh_topology(surface.vertices, surface.faces,
+                         degenerate_area=DEGENERATE_AREA * unit_area)
+
+
+def damage(before, after, *, same_shape=True):
+    """What a step broke, from the :func:`topology` before and after it.
+
+    Parameters
+    ----------
+    before, after : dict
+    same_shape : bool, keyword-only
+        Whether the step is to keep the components and the genus (False for
+        :func:`largest_component`, which drops components).
+
+    Returns
+    -------
+    list of str
+        Empty when the step added no boundary or non-manifold edge, non-manifold vertex
+        or degenerate face, and, from a closed manifold mesh with ``same_shape``, kept
+        its components and Euler characteristic; otherwise one phrase per thing broken.
+    """
+    problems = [f"{after[key] - before[key]} more {name}" for key, name in (
+        ("boundary_edges", "boundary edges"), ("nonmanifold_edges", "non-manifold edges"),
+        ("nonmanifold_vertices", "non-manifold vertices"),
+        ("degenerate_faces", "degenerate faces")) if after[key] > before[key]]
+    clean = same_shape and all(before[key] == 0 for key in ("boundary_edges", "nonmanifold_edges",
+                                              "nonmanifold_vertices"))
+    if clean and after["components"] != before["components"]:
+        problems.append(f"{before['components']} components became {after['components']}")
+    euler = [t["used_vertices"] - t["edges"] + t["faces"] for t in (before, after)]
+    if clean and not problems and euler[0] != euler[1]:
+        problems.append(f"the Euler characteristic went from {euler[0]} to {euler[1]}")
+    return problems
+
+
 def largest_component(surface):
-    """The connected component with the most triangles.
+    """The connected component with the most triangles (faces joined through vertices
+    at equal positions, as the report counts components).
 
     Parameters
     ----------
@@ -49,7 +92,8 @@ def largest_component(surface):
     """
     if surface.is_empty:
         return surface
-    face_labels, count = face_components(surface.faces, len(surface.vertices))
+    merged, positions = merge_positions(surface.vertices)
+    face_labels, count = face_components(merged[surface.faces], positions)
     largest = np.argmax(np.bincount(face_labels, minlength=count))
     keep_faces = surface.faces[face_labels == largest]
     used = np.unique(keep_faces)
@@ -64,6 +108,7 @@ def largest_component(surface):
 # by this fraction of its diagonal, checked every SMOOTH_CHECK passes.
 SMOOTH_GROWTH = 0.05
 SMOOTH_CHECK = 10
+TAUBIN_LAMBDA, TAUBIN_NU = 0.5, 0.53  # the shrinking and (minus) the inflating step
 
 
 def smooth_taubin(surface, *, iterations):
@@ -99,7 +144,7 @@ def smooth_taubin(surface, *, iterations):
     done = 0
     while done < int(iterations):
         passes = min(SMOOTH_CHECK, int(iterations) - done)
-        trimesh.smoothing.filter_taubin(mesh, lamb=0.5, nu=0.53, iterations=passes,
+        trimesh.smoothing.filter_taubin(mesh, lamb=TAUBIN_LAMBDA, nu=TAUBIN_NU, iterations=passes,
                                         laplacian_operator=laplacian)
         done += passes
         vertices = mesh.vertices
@@ -110,28 +155,39 @@ def smooth_taubin(surface, *, iterations):
     return _with_mesh(surface, mesh.vertices, mesh.faces)
 
 
-def decimate(surface, *, reduction):
+DECIMATE_AGGRESSIVENESS = 7.0  # fast-simplification's default
+
+
+def decimate(surface, *, reduction, aggressiveness=DECIMATE_AGGRESSIVENESS):
     """Quadric-error decimation with fast-simplification.
+
+    It may join sheets that come close (non-manifold edges and vertices): check with
+    :func:`damage`.
 
     Parameters
     ----------
     surface : Surface
     reduction : float, keyword-only
         Fraction of the triangles to remove, 0 < reduction < 1 (0.9 keeps ~10 %).
+    aggressiveness : float, keyword-only
+        fast-simplification's ``agg``: lower keeps the shape better and may not reach
+        ``reduction``.
 
     Raises
     ------
     ValueError
-        ``reduction`` outside (0, 1).
+        ``reduction`` outside (0, 1), ``aggressiveness`` negative.
     UnavailableError
         fast-simplification is not installed (extra ``mtiso[decimate]``).
     """
     if not 0 < float(reduction) < 1:
         raise ValueError(f"reduction must be between 0 and 1, got {reduction}")
+    if not float(aggressiveness) >= 0:
+        raise ValueError(f"aggressiveness must be at least 0, got {aggressiveness}")
     check_available(decimate=True)
     import fast_simplification
 
     vertices, faces = fast_simplification.simplify(
         surface.vertices.astype(np.float32), surface.faces.astype(np.int32),
-        target_reduction=float(reduction))
+        target_reduction=float(reduction), agg=float(aggressiveness))
     return _with_mesh(surface, vertices, faces)

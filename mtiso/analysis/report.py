@@ -11,7 +11,8 @@ import numpy as np
 
 from mtiso import __version__
 from mtiso.analysis import calibration
-from mtiso.analysis.mesh import count_at_least, face_centroids, surface_statistics
+from mtiso.analysis.mesh import (count_at_least, face_centroids, mesh_summary,
+                                 surface_statistics)
 
 LISTED_COMPONENTS = 20
 DEGENERATE_AREA = 1e-12  # faces below this area (squared voxel units) count as degenerate
@@ -27,7 +28,8 @@ def _rel_error(value, truth):
     return _number(value / truth - 1.0) if truth else None
 
 
-def build_report(volume, surface, *, level, level_method, timing=None, argv=None) -> dict:
+def build_report(volume, surface, *, level, level_method, timing=None, argv=None,
+                 postprocess=None) -> dict:
     """Measure a surface against its volume and against the truth where it is known.
 
     Parameters
@@ -48,14 +50,21 @@ def build_report(volume, surface, *, level, level_method, timing=None, argv=None
         adds ``"report"`` (and ``"calibration"`` when a table had to be computed).
     argv : list of str, optional
         The command line that produced the surface (default ``sys.argv``).
+    postprocess : list of dict, optional
+        The post-processing steps that made ``surface`` from the extracted one, as
+        :func:`mtiso.pipeline.postprocess` records them; reported as they are.
 
     Returns
     -------
     dict
         JSON-serialisable: ``input``, ``level``, ``level_method``, ``scheme``, ``aux``,
-        ``closed``, ``mesh``, ``volume``, ``area``, ``voxel_volume``, ``truth`` (or None),
-        ``components``, ``normals``, ``quality``, ``timing``, ``mtiso_version``,
-        ``command_line``. Relative errors are fractions, negative = too small.
+        ``closed``, ``postprocess``, ``mesh``, ``volume``, ``area``, ``voxel_volume``,
+        ``truth`` (or None), ``components``, ``normals``, ``quality``, ``timing``,
+        ``mtiso_version``, ``command_line``; all of the mesh are measured on ``surface``,
+        the mesh written. ``voxel_volume`` (values >= level times the voxel volume) is
+        None when ``--largest`` dropped components, and then
+        ``voxel_volume_all_components`` has it. Relative errors are fractions,
+        negative = too small.
     """
     start = time.perf_counter()
     vertices, faces = surface.vertices, surface.faces
@@ -70,6 +79,10 @@ def build_report(volume, surface, *, level, level_method, timing=None, argv=None
                                affine=volume.affine,
                                degenerate_area=DEGENERATE_AREA * unit_area)
     mesh_volume = float(stats["component_volume"].sum())
+    steps = [dict(step) for step in postprocess or []]
+    voxel_volume = _number(_inside_points(volume, surface, level) * volume.voxel_volume)
+    dropped = any(step["step"] == "largest" and step["applied"]
+                  and step["components_after"] < step["components_before"] for step in steps)
     report = {
         "input": {"source": str(volume.source), "format": volume.format,
                   "shape": list(volume.shape), "dtype": str(volume.data.dtype),
@@ -79,12 +92,16 @@ def build_report(volume, surface, *, level, level_method, timing=None, argv=None
         "scheme": surface.scheme,
         "aux": surface.aux,
         "closed": bool(surface.closed),
-        "mesh": _mesh(stats, len(vertices), len(faces)),
+        "postprocess": steps,
+        "mesh": mesh_summary(stats, len(vertices), len(faces)),
         "volume": _number(mesh_volume),
         "area": _number(stats["area"]),
-        "voxel_volume": _number(_inside_points(volume, surface, level) * volume.voxel_volume),
+        # the voxels of the whole volume: not those of the one component kept
+        "voxel_volume": None if dropped else voxel_volume,
         "truth": _truth(volume.truth, mesh_volume, stats["area"]),
     }
+    if dropped:
+        report["voxel_volume_all_components"] = voxel_volume
     calibration_start = time.perf_counter()
     report["components"] = _components(stats["component_faces"], stats["component_volume"],
                                        stats["component_area"], spacing, surface.scheme,
@@ -99,28 +116,6 @@ def build_report(volume, surface, *, level, level_method, timing=None, argv=None
     report["mtiso_version"] = __version__
     report["command_line"] = shlex.join(sys.argv if argv is None else list(argv))
     return report
-
-
-def _mesh(stats, n_vertices, n_faces):
-    """The topology of the mesh as a reader that merges vertices at equal positions
-    sees it (every STL reader does)."""
-    closed = bool(n_faces > 0 and stats["boundary_edges"] == 0
-                  and stats["nonmanifold_edges"] == 0)
-    return {
-        "vertices": int(n_vertices),
-        "faces": int(n_faces),
-        "watertight": closed,
-        "manifold": bool(stats["nonmanifold_edges"] == 0
-                         and stats["nonmanifold_vertices"] == 0),
-        "duplicate_vertices": int(n_vertices - stats["merged_vertices"]),
-        "boundary_edges": stats["boundary_edges"],
-        "nonmanifold_edges": stats["nonmanifold_edges"],
-        "misoriented_edges": stats["misoriented_edges"],
-        "nonmanifold_vertices": stats["nonmanifold_vertices"],
-        "components": stats["components"],
-        "euler_characteristic": int(stats["used_vertices"] - stats["edges"] + n_faces),
-        "degenerate_faces": stats["degenerate_faces"],
-    }
 
 
 def _inside_points(volume, surface, level):
@@ -190,6 +185,16 @@ def _deg(x):
     return "n/a" if x is None else f"{x:.2f}°"
 
 
+def _step_text(step):
+    """One post-processing step in a few words."""
+    what = {"largest": lambda: f"largest of {step['components_before']} components",
+            "smooth": lambda: f"smooth {step['iterations']} Taubin passes",
+            "decimate": lambda: f"decimate {step['reduction']:g}"}[step["step"]]()
+    if not step["applied"]:
+        return f"{what} NOT applied (it would have broken the mesh)"
+    return f"{what}: {step['faces_before']} -> {step['faces_after']} faces"
+
+
 def format_report(report) -> str:
     """The report as a short table for the terminal (one line per topic)."""
     inp, mesh = report["input"], report["mesh"]
@@ -210,9 +215,15 @@ def format_report(report) -> str:
                      f"({mesh['misoriented_edges']} misoriented), "
                      f"{mesh['nonmanifold_vertices']} non-manifold vertices, "
                      f"{mesh['degenerate_faces']} degenerate faces"),
-        ("volume", f"{report['volume']:.6g} (voxels >= level: {report['voxel_volume']:.6g})"),
+        ("volume", f"{report['volume']:.6g} (voxels >= level: " + (
+            f"{report['voxel_volume']:.6g})" if report["voxel_volume"] is not None else
+            f"{report['voxel_volume_all_components']:.6g} in all components, of which "
+            f"--largest kept one)")),
         ("area", f"{report['area']:.6g}"),
     ]
+    if report.get("postprocess"):
+        lines.insert(3, ("postprocess", "; ".join(_step_text(step)
+                                                  for step in report["postprocess"])))
     truth = report["truth"]
     if truth:
         lines.append(("truth", f"volume {truth['volume']:.6g} (error "

@@ -41,7 +41,10 @@ COLUMNS = (  # header, width, function of a report
     ("normal acc", 10, lambda r: _deg(r["normals"]["accuracy"]["mean_deg"])),
     ("smooth", 8, lambda r: _deg(r["normals"]["smoothness"]["mean_deg"])),
     ("minang p5", 9, lambda r: _deg(r["quality"]["min_angle_p5_deg"])),
+    # as a reader that merges vertices at equal positions sees the mesh
     ("tight", 5, lambda r: "yes" if r["mesh"]["watertight"] else "no"),
+    ("manifold", 8, lambda r: "yes" if r["mesh"]["manifold"] else "no"),
+    ("degen", 6, lambda r: str(r["mesh"]["degenerate_faces"])),
     ("extract s", 9, lambda r: f"{r['timing'].get('extract', 0.0):.3f}"),
 )
 
@@ -81,7 +84,8 @@ def compare(input, schemes, aux, output, as_json, render_path, force, **options)
     """Extract INPUT with several schemes and aux rules; compare their error reports.
 
     One row per scheme x aux: faces, volume, area, error against the truth (phantoms),
-    normal accuracy and smoothness (mean angle), triangle quality, time.
+    normal accuracy and smoothness (mean angle), triangle quality, watertight and
+    manifold once vertices at equal positions are merged, degenerate faces, time.
 
     \b
     Example:

@@ -416,7 +416,8 @@ class Progress(Stages):
 
     Stage lines appear when stderr is a terminal or with ``verbose``, so that logs of
     batch runs hold only the summary and, on failure, the one ``Error:`` line;
-    ``quiet`` silences everything but errors. :meth:`show` is the ``on_stage`` of
+    ``quiet`` silences everything but errors and warnings (a post-processing step that
+    did not do what was asked). :meth:`show` is the ``on_stage`` of
     :func:`mtiso.pipeline.run`.
     """
 
@@ -449,5 +450,7 @@ class Progress(Stages):
                 click.echo(f"[{self.done}/{self.stages}] {value}", err=True)
         elif event == "end":
             self.detail(f"      {key}: {value:.3f} s")
+        elif event == "warning":  # even when quiet: the output is not what was asked
+            click.echo(f"Warning: {value}", err=True)
         elif self.verbose:
             click.echo(value() if callable(value) else value, err=True)
