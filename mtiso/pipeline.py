@@ -245,18 +245,16 @@ def _same_file(a, b) -> bool:
         return False
 
 
-# the gentler aggressiveness decimation falls back to when the default breaks the mesh
-DECIMATE_FALLBACK = 3.0
-
-
 def postprocess(surface, options: Options, stages: Stages | None = None):
     """The largest component, smoothing and decimation that ``options`` asks for, each
     keeping the mesh as closed and manifold as it was.
 
     After each step the mesh is checked as a reader that merges vertices at equal
-    positions sees it (:func:`mtiso.analysis.meshops.damage`). A decimation that breaks
-    it is tried again more gently; a step that still breaks it is not applied. Each
-    such case is told to ``stages`` as a warning.
+    positions sees it (:func:`mtiso.analysis.meshops.damage`); decimation keeps the
+    faces near what it would break as they are
+    (:func:`mtiso.analysis.meshops.decimate_keeping_topology`). A step that still breaks
+    it is not applied, and told to ``stages`` as a warning (as is a decimation that
+    falls short of its target by more than 5 %).
 
     Returns
     -------
@@ -300,9 +298,10 @@ def postprocess(surface, options: Options, stages: Stages | None = None):
                 achieved = 1.0 - record["faces_after"] / record["faces_before"]
                 record["achieved_reduction"] = achieved
                 if achieved < options.decimate - 0.05:
-                    record["warning"] = (f"--decimate removed {achieved:.0%} of the triangles, "
-                                         f"not {options.decimate:.0%}: more would have broken "
-                                         f"the mesh (closed, manifold)")
+                    record["warning"] = (
+                        f"--decimate removed {achieved:.0%} of the triangles, not "
+                        f"{options.decimate:.0%}: it keeps {record['kept_faces']} faces as "
+                        f"they were, where decimating broke the mesh (closed, manifold)")
             if "warning" in record:
                 stages.warn(record["warning"])
             steps.append(record)
@@ -332,9 +331,10 @@ def _candidates(name, surface, options, meshops):
             raise OptionError(str(err), "smooth") from None
         yield smoothed, {}
     else:
-        for agg in (meshops.DECIMATE_AGGRESSIVENESS, DECIMATE_FALLBACK):
-            yield (meshops.decimate(surface, reduction=options.decimate, aggressiveness=agg),
-                   {"aggressiveness": agg})
+        decimated, details = meshops.decimate_keeping_topology(surface,
+                                                               reduction=options.decimate)
+        yield decimated, {"aggressiveness": meshops.DECIMATE_AGGRESSIVENESS,
+                          "rounds": details["rounds"], "kept_faces": details["kept_faces"]}
 
 
 def run(input, options: Options, on_stage=None) -> Result:

@@ -152,6 +152,73 @@ def test_largest_smooth_decimate(tmp_path):
     assert len(mesh.faces) < 0.6 * (plain["mesh"]["faces"])
 
 
+def _closed_and_manifold(path):
+    """The mesh file as a reader that merges vertices sees it: every edge in two faces
+    that run it both ways, and every vertex's faces one fan."""
+    from mtiso.analysis.mesh import mesh_topology
+
+    mesh = trimesh.load(path, force="mesh")  # merges vertices by position
+    counts = mesh_topology(mesh.vertices, mesh.faces)
+    return (mesh.is_watertight and mesh.is_winding_consistent
+            and counts["nonmanifold_edges"] == counts["nonmanifold_vertices"] == 0)
+
+
+def test_postprocessing_keeps_the_mesh_closed_and_manifold_and_reports_each_step(tmp_path):
+    x = np.arange(30.0)
+    p = np.stack(np.meshgrid(x, x[:16], x[:16], indexing="ij"), -1)
+    two = np.maximum(6 - np.linalg.norm(p - [8.3, 8.1, 7.6], axis=-1),  # off the lattice
+                     3 - np.linalg.norm(p - [22.4, 8.2, 7.7], axis=-1))
+    np.save(tmp_path / "two.npy", two)
+    out, report_path = tmp_path / "one.stl", tmp_path / "r.json"
+    result = run("extract", tmp_path / "two.npy", "-l", "0", "-s", "24", "--largest",
+                 "--smooth", "5", "--decimate", "0.5", "-o", out, "--report", report_path, "-q")
+    assert result.exit_code == 0, result.output
+    report = json.loads(report_path.read_text())
+    assert _closed_and_manifold(out)
+    assert report["mesh"]["watertight"] and report["mesh"]["manifold"]
+    assert report["mesh"]["faces"] == len(trimesh.load(out, process=False).faces)
+    steps = report["postprocess"]
+    assert [s["step"] for s in steps] == ["largest", "smooth", "decimate"]
+    assert all(s["applied"] for s in steps)
+    largest, smooth, decimate = steps
+    assert (largest["components_before"], largest["components_after"]) == (2, 1)
+    assert smooth["iterations"] == 5 and smooth["method"] == "taubin"
+    assert decimate["reduction"] == 0.5 and decimate["faces_after"] == report["mesh"]["faces"]
+    assert decimate["faces_before"] == smooth["faces_after"] == largest["faces_after"]
+    # the whole volume's voxels are not the kept sphere's
+    assert report["voxel_volume"] is None
+    assert report["voxel_volume_all_components"] == np.count_nonzero(two >= 0)
+    assert report["volume"] == pytest.approx(4 / 3 * np.pi * 6 ** 3, rel=0.05)
+    plain = json.loads(run("extract", tmp_path / "two.npy", "-l", "0", "--json", "-q").stdout)
+    assert plain["postprocess"] == [] and plain["voxel_volume"] == np.count_nonzero(two >= 0)
+
+
+def test_a_decimation_that_would_break_the_mesh_is_not_written_silently(tmp_path):
+    """Quadric decimation joins the close sheets of a folded surface (non-manifold
+    edges and vertices): the written mesh stays closed and manifold, and what was not
+    done is said on stderr (even with -q) and in the report."""
+    ndimage = pytest.importorskip("scipy.ndimage")
+    rng = np.random.default_rng(1)
+    folded = ndimage.gaussian_filter(rng.normal(size=(48, 48, 48)), 2.0)
+    np.save(tmp_path / "folded.npy", folded + 1e-3 * rng.random(folded.shape))  # no ties
+    out, report_path = tmp_path / "f.stl", tmp_path / "r.json"
+    result = run("extract", tmp_path / "folded.npy", "-l", "0", "--decimate", "0.8", "-o", out,
+                 "--report", report_path, "-q")
+    assert result.exit_code == 0, result.output
+    assert _closed_and_manifold(out)
+    from mtiso.analysis import meshops
+
+    surface = mtiso.extract(np.load(tmp_path / "folded.npy"), 0.0, close=True)
+    plain = meshops.decimate(surface, reduction=0.8)  # what the test is about
+    assert meshops.damage(meshops.topology(surface), meshops.topology(plain))
+    (step,) = json.loads(report_path.read_text())["postprocess"]
+    assert step["step"] == "decimate" and step["reduction"] == 0.8
+    if not step["applied"] or step["achieved_reduction"] < 0.75:
+        assert step["warning"] and f"Warning: {step['warning']}" in result.stderr
+    else:
+        assert result.stderr == ""
+
+
 def test_force_overwrites_and_its_absence_refuses(tmp_path):
     out = tmp_path / "s.ply"
     out.write_text("precious")

@@ -479,7 +479,7 @@ def _sort_keys(keys, n):
 
 
 @numba.njit(cache=True, nogil=True)
-def _measure_fans(vertices, faces, merged, start, fan, lo, hi, hist):
+def _measure_fans(vertices, faces, merged, start, fan, lo, hi, hist, defects):
     """The edges and the fans of merged vertices ``lo:hi``.
 
     For each vertex ``u``, the face corners at ``u`` give its edges ``(u, w)``, each as
@@ -488,7 +488,8 @@ def _measure_fans(vertices, faces, merged, start, fan, lo, hi, hist):
     between their normals, weighted by the smaller area, goes to ``hist``), misoriented
     in two that run it the same way, non-manifold in more. Faces around ``u`` sharing an
     edge are joined; more than one group is a non-manifold vertex (two surfaces that
-    touch at a point). Returns the counts of used vertices, edges, boundary,
+    touch at a point). When ``defects`` has room, the vertex of each such defect (both
+    ends of a bad edge) is marked in it. Returns the counts of used vertices, edges, boundary,
     non-manifold and misoriented edges, non-manifold vertices, and the weight and
     weighted angle sums.
     """
@@ -497,6 +498,7 @@ def _measure_fans(vertices, faces, merged, start, fan, lo, hi, hist):
         widest = max(widest, start[u + 1] - start[u])
     keys = np.empty(2 * widest, np.int64)  # w, the fan position and 1 for u -> w
     parent = np.empty(widest, np.int64)
+    mark = defects.shape[0] > 0
     used = n_edges = boundary = nonmanifold = misoriented = pinched = 0
     weight_sum = angle_sum = 0.0
     for u in range(lo, hi):
@@ -535,6 +537,9 @@ def _measure_fans(vertices, faces, merged, start, fan, lo, hi, hist):
             if w > u:
                 n_edges += 1
                 faces_on_edge = end - j
+                bad = faces_on_edge != 2 or forward != 1
+                if mark and bad:  # the same value from any thread: no race on the result
+                    defects[u] = defects[w] = 1
                 if faces_on_edge == 1:
                     boundary += 1
                 elif faces_on_edge > 2:
@@ -557,6 +562,8 @@ def _measure_fans(vertices, faces, merged, start, fan, lo, hi, hist):
         for i in range(degree):
             groups += _local_root(parent, i) == i
         pinched += groups > 1
+        if mark and groups > 1:
+            defects[u] = 1
     return used, n_edges, boundary, nonmanifold, misoriented, pinched, weight_sum, angle_sum
 
 
@@ -666,7 +673,7 @@ def surface_statistics(vertices, faces, *, reference=None, data=None, affine=Non
         smooth_hist = np.zeros((len(_bounds(count)), N_BINS + 1))
         (used, n_edges, boundary, nonmanifold, misoriented, pinched), (
             pair_weight, pair_angle) = _fan_counts(vertices, faces, merged, count, start, fan,
-                                                   pool, smooth_hist)
+                                                   pool, smooth_hist, np.empty(0, np.int8))
     del merged, start, fan
     comp_faces, comp_volume, comp_area = components
     # the pieces' partial sums added in piece order
@@ -685,15 +692,15 @@ def surface_statistics(vertices, faces, *, reference=None, data=None, affine=Non
             "quality": (float(slivers / m) if m else None, quantiles)}
 
 
-def _fan_counts(vertices, faces, merged, count, start, fan, pool, hist):
+def _fan_counts(vertices, faces, merged, count, start, fan, pool, hist, defects):
     """:func:`_measure_fans` over the pieces of the merged vertices, summed in order."""
     sums = _each_piece(pool, lambda piece, lo, hi: _measure_fans(
-        vertices, faces, merged, start, fan, lo, hi, hist[piece]), count)
+        vertices, faces, merged, start, fan, lo, hi, hist[piece], defects), count)
     counts = np.array([r[:6] for r in sums], dtype=np.int64).reshape(-1, 6).sum(axis=0)
     return [int(n) for n in counts], np.array([r[6:] for r in sums]).reshape(-1, 2).sum(axis=0)
 
 
-def mesh_topology(vertices, faces, *, degenerate_area=0.0):
+def mesh_topology(vertices, faces, *, degenerate_area=0.0, defects=False):
     """The topology of a mesh after merging vertices at equal positions, alone.
 
     Parameters
@@ -702,6 +709,8 @@ def mesh_topology(vertices, faces, *, degenerate_area=0.0):
     faces : ndarray of int, shape (m, 3)
     degenerate_area : float, keyword-only
         Faces of at most this area count as degenerate.
+    defects : bool, keyword-only
+        Also return where the defects are.
 
     Returns
     -------
@@ -709,23 +718,30 @@ def mesh_topology(vertices, faces, *, degenerate_area=0.0):
         ``faces`` and the topological counts of :func:`surface_statistics` (``merged_vertices``,
         ``used_vertices``, ``edges``, ``boundary_edges``, ``nonmanifold_edges``,
         ``misoriented_edges``, ``nonmanifold_vertices``, ``components``,
-        ``degenerate_faces``), as ints.
+        ``degenerate_faces``), as ints; with ``defects``, ``defect_vertices``: the
+        vertices at the end of a boundary or non-manifold edge, at a non-manifold
+        vertex or at a corner of a degenerate face.
     """
     vertices = np.ascontiguousarray(vertices, dtype=np.float64)
     faces = np.ascontiguousarray(faces, dtype=np.int64)
     _check_size(len(faces), len(vertices))
     merged, count, start, fan, (comp_faces, _, _) = _topology(vertices, faces)
+    marks = np.zeros(count if defects else 0, np.int8)
     with _pool(count) as pool:
         (used, n_edges, boundary, nonmanifold, misoriented, pinched), _ = _fan_counts(
             vertices, faces, merged, count, start, fan, pool,
-            np.zeros((len(_bounds(count)), N_BINS + 1)))
+            np.zeros((len(_bounds(count)), N_BINS + 1)), marks)
     p, q, r = (vertices[faces[:, k]] for k in range(3))
-    areas = 0.5 * np.linalg.norm(np.cross(q - p, r - p), axis=1)
-    return {"faces": len(faces), "merged_vertices": int(count), "used_vertices": used,
+    degenerate = 0.5 * np.linalg.norm(np.cross(q - p, r - p), axis=1) <= degenerate_area
+    found = {}
+    if defects:
+        marks[merged[faces[degenerate].ravel()]] = 1
+        found["defect_vertices"] = np.flatnonzero(marks[merged])
+    return found | {"faces": len(faces), "merged_vertices": int(count), "used_vertices": used,
             "edges": n_edges, "boundary_edges": boundary,
             "nonmanifold_edges": nonmanifold + misoriented, "misoriented_edges": misoriented,
             "nonmanifold_vertices": pinched, "components": len(comp_faces),
-            "degenerate_faces": int(np.count_nonzero(areas <= degenerate_area))}
+            "degenerate_faces": int(np.count_nonzero(degenerate))}
 
 
 def mesh_summary(topology, n_vertices, n_faces):

@@ -188,6 +188,112 @@ def decimate(surface, *, reduction, aggressiveness=DECIMATE_AGGRESSIVENESS):
     import fast_simplification
 
     vertices, faces = fast_simplification.simplify(
-        surface.vertices.astype(np.float32), surface.faces.astype(np.int32),
-        target_reduction=float(reduction), agg=float(aggressiveness))
+        surface.vertices, surface.faces.astype(np.int32), target_reduction=float(reduction),
+        agg=float(aggressiveness))
     return _with_mesh(surface, vertices, faces)
+
+
+DECIMATE_ROUNDS = 8  # of keeping more faces where decimation broke the mesh
+
+
+def decimate_keeping_topology(surface, *, reduction, rounds=DECIMATE_ROUNDS):
+    """:func:`decimate`, keeping the mesh as closed and manifold as it was.
+
+    Where decimation breaks the mesh (see :func:`damage`: it joins sheets that come
+    close), the input's faces near each defect are kept as they are and the rest is
+    decimated again with its border fixed, the kept region growing each round by the
+    cells (of two decimated edges) around the new defects.
+
+    Parameters
+    ----------
+    surface : Surface
+    reduction : float, keyword-only
+        As :func:`decimate`; the faces kept as they are make the result a little larger.
+    rounds : int, keyword-only
+        How many times at most the kept region grows (>= 0).
+
+    Returns
+    -------
+    surface : Surface
+        The decimated surface, or the last try when ``problems``.
+    details : dict
+        ``rounds`` taken, ``kept_faces`` (left as they were), ``problems`` (what the
+        last try broke, as :func:`damage` says; empty when it kept the mesh).
+
+    Raises
+    ------
+    ValueError
+        ``reduction`` outside (0, 1), ``rounds`` negative.
+    UnavailableError
+        fast-simplification is not installed (extra ``mtiso[decimate]``).
+    """
+    if int(rounds) < 0:
+        raise ValueError(f"rounds must be at least 0, got {rounds}")
+    before = topology(surface)
+    target = max(1, round((1.0 - float(reduction)) * len(surface.faces)))
+    result = decimate(surface, reduction=reduction)
+    kept = np.zeros(len(surface.vertices), dtype=bool)
+    merged, positions = merge_positions(surface.vertices)
+    labels, count = face_components(merged[surface.faces], positions)
+    component_faces = np.bincount(labels, minlength=count)[labels]
+    # a closed component needs 4 faces: small ones may be decimated away
+    small = 8.0 / (1.0 - float(reduction))
+    unit_area = float(np.prod(surface.spacing)) ** (2.0 / 3.0)
+    radius = None
+    for done in range(int(rounds) + 1):
+        after = mesh_topology(result.vertices, result.faces, defects=True,
+                              degenerate_area=DEGENERATE_AREA * unit_area)
+        problems = damage(before, after)
+        spots = result.vertices[after["defect_vertices"]]
+        if not problems or done == int(rounds):
+            break
+        if len(spots):
+            if radius is None:  # two edges of the first decimated mesh
+                ends = result.vertices[result.faces[:, :2]]
+                radius = 2.0 * float(np.mean(np.linalg.norm(ends[:, 1] - ends[:, 0], axis=1)))
+            kept |= _near(surface.vertices, spots, radius)
+        else:  # no defect to point at: components lost (or the genus changed)
+            kept[surface.faces[component_faces < small]] = True
+            small *= 4.0
+        result = _decimate_outside(surface, kept, target)
+    kept_faces = int(np.count_nonzero(kept[surface.faces].any(axis=1)))
+    return result, {"rounds": done, "kept_faces": kept_faces, "problems": problems}
+
+
+def _near(vertices, spots, radius):
+    """Which vertices lie in the grid cells (of side ``radius``) next to a spot's."""
+    cells = np.floor(vertices / radius).astype(np.int64)
+    around = np.floor(spots / radius).astype(np.int64)
+    offsets = np.stack(np.meshgrid(*[[-1, 0, 1]] * 3, indexing="ij"), -1).reshape(-1, 3)
+    around = np.unique((around[:, None, :] + offsets[None]).reshape(-1, 3), axis=0)
+
+    def key(c):  # a cell as one integer (cells of a mesh span far less than 2**21)
+        c = c - low
+        return (c[:, 0] << 42) | (c[:, 1] << 21) | c[:, 2]
+
+    low = np.minimum(cells.min(axis=0), around.min(axis=0))
+    return np.isin(key(cells), key(around))
+
+
+def _decimate_outside(surface, kept, target):
+    """Decimate the faces with no corner in ``kept`` to about ``target`` faces in all,
+    their border with the kept faces fixed, and join the two again by position."""
+    import fast_simplification
+
+    hold = kept[surface.faces].any(axis=1)
+    free = surface.faces[~hold]
+    used, free = np.unique(free, return_inverse=True)
+    vertices, faces = fast_simplification.simplify(
+        surface.vertices[used], free.reshape(-1, 3).astype(np.int32),
+        target_count=max(1, target - int(np.count_nonzero(hold))),
+        agg=DECIMATE_AGGRESSIVENESS, preserve_border=True)
+    vertices = np.vstack([vertices, surface.vertices])
+    faces = np.vstack([faces, surface.faces[hold] + (len(vertices) - len(surface.vertices))])
+    merged, count = merge_positions(vertices)
+    first = np.zeros(count, dtype=np.int64)
+    first[merged[::-1]] = np.arange(len(vertices))[::-1]  # the first vertex at each position
+    faces = merged[faces]
+    used = np.unique(faces)  # drop the kept part's vertices no face uses
+    renumber = np.full(count, -1, dtype=np.int64)
+    renumber[used] = np.arange(len(used))
+    return _with_mesh(surface, vertices[first[used]], renumber[faces])

@@ -114,7 +114,8 @@ def _extract_one(input, opts, *, output, report_path, ascii, largest, smooth, de
               help="N passes of Taubin smoothing (keeps the volume).")
 @click.option("--decimate", type=FiniteFloatRange(0, 1, min_open=True, max_open=True),
               default=None, metavar="FRACTION",
-              help="Remove this fraction of the triangles by quadric decimation (0.9 keeps 10%).")
+              help="Remove this fraction of the triangles by quadric decimation (0.9 keeps 10%), "
+                   "keeping the mesh closed and manifold.")
 @click.option("--report", "report_path", default=None, metavar="PATH.json",
               help="Write the accuracy report (JSON); a template like -o.")
 @click.option("--json", "json_out", is_flag=True, help="Print the report (JSON) to stdout.")
