@@ -2,12 +2,14 @@
 
 The topology is that of the mesh after merging vertices at equal positions (what a
 reader of the file that merges them, as every STL reader does, sees). All of it is
-linear in the number of faces (a hash of the positions, no sort of the edge list). The work is split
-in up to :data:`PIECES` pieces of at least :data:`PIECE_MIN` items, fixed by the size of
-the mesh whatever the number of threads, run by a pool of ``numba.get_num_threads()``
-threads (the kernels release the GIL; a thread that the machine slows down only delays
-the pieces it takes, as in :func:`mtiso.extract`); each piece keeps its own partial sums
-and histograms and they are added in piece order, so the results do not depend on the
+linear in the number of faces (a hash of the positions, no sort of the edge list), and
+keeps no per-face array but the faces around each vertex. The work is split in up to
+:data:`PIECES` pieces of at least :data:`PIECE_MIN` items, fixed by the size of the mesh
+whatever the number of threads, run by a pool of ``numba.get_num_threads()`` threads
+(the kernels release the GIL; a thread that the machine slows down only delays the
+pieces it takes, as in :func:`mtiso.extract`); each piece keeps its own partial sums and
+histograms and they are added in piece order, and the serial passes (the merge, the
+fans, the components) go in vertex and face order, so the results do not depend on the
 thread count.
 """
 
@@ -488,10 +490,10 @@ def _measure_fans(vertices, faces, merged, start, fan, lo, hi, hist, defects):
     between their normals, weighted by the smaller area, goes to ``hist``), misoriented
     in two that run it the same way, non-manifold in more. Faces around ``u`` sharing an
     edge are joined; more than one group is a non-manifold vertex (two surfaces that
-    touch at a point). When ``defects`` has room, the vertex of each such defect (both
-    ends of a bad edge) is marked in it. Returns the counts of used vertices, edges, boundary,
-    non-manifold and misoriented edges, non-manifold vertices, and the weight and
-    weighted angle sums.
+    touch at a point). When ``defects`` has room, the vertices of each defect (both ends
+    of a bad edge) are marked in it. Returns the counts of used vertices, edges,
+    boundary, non-manifold and misoriented edges, non-manifold vertices, and the weight
+    and weighted angle sums.
     """
     widest = 1
     for u in range(lo, hi):
@@ -609,7 +611,7 @@ def surface_statistics(vertices, faces, *, reference=None, data=None, affine=Non
     The serial passes (the position merge, the faces around each merged vertex, the
     components) run beside a parallel one over the faces; then a parallel one over the
     fans of the merged vertices finds the edges, their faces and the angles across the
-    manifold ones. Memory: about 12 bytes a face and 32 a vertex, besides the input
+    manifold ones. Memory: about 12 bytes a face and 20 a vertex, besides the input
     (and ``reference``); no per-face array is returned.
 
     Parameters
@@ -715,8 +717,8 @@ def mesh_topology(vertices, faces, *, degenerate_area=0.0, defects=False):
     Returns
     -------
     dict
-        ``faces`` and the topological counts of :func:`surface_statistics` (``merged_vertices``,
-        ``used_vertices``, ``edges``, ``boundary_edges``, ``nonmanifold_edges``,
+        ``faces`` and the topological counts of :func:`surface_statistics`
+        (``merged_vertices``, ``used_vertices``, ``edges``, ``boundary_edges``, ``nonmanifold_edges``,
         ``misoriented_edges``, ``nonmanifold_vertices``, ``components``,
         ``degenerate_faces``), as ints; with ``defects``, ``defect_vertices``: the
         vertices at the end of a boundary or non-manifold edge, at a non-manifold
