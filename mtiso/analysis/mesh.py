@@ -498,7 +498,8 @@ def _measure_fans(vertices, faces, merged, start, fan, lo, hi, hist, defects):
     widest = 1
     for u in range(lo, hi):
         widest = max(widest, start[u + 1] - start[u])
-    keys = np.empty(2 * widest, np.int64)  # w, the fan position and 1 for u -> w
+    # w << 32 | 2 x the fan position + 1 for u -> w (w and 2 x the degree < 2 ** 32)
+    keys = np.empty(2 * widest, np.int64)
     parent = np.empty(widest, np.int64)
     mark = defects.shape[0] > 0
     used = n_edges = boundary = nonmanifold = misoriented = pinched = 0
@@ -508,7 +509,6 @@ def _measure_fans(vertices, faces, merged, start, fan, lo, hi, hist, defects):
         if degree == 0:
             continue
         used += 1
-        span = 2 * degree
         n = 0
         for i in range(degree):
             f = fan[first + i]
@@ -517,24 +517,24 @@ def _measure_fans(vertices, faces, merged, start, fan, lo, hi, hist, defects):
                 if merged[faces[f, k]] == u:
                     w = merged[faces[f, (k + 1) % 3]]
                     if w != u:
-                        keys[n] = w * span + 2 * i + 1
+                        keys[n] = (np.int64(w) << 32) | (2 * i + 1)
                         n += 1
                     w = merged[faces[f, (k + 2) % 3]]
                     if w != u:
-                        keys[n] = w * span + 2 * i
+                        keys[n] = (np.int64(w) << 32) | (2 * i)
                         n += 1
         _sort_keys(keys, n)
         j = 0
         while j < n:
-            w = keys[j] // span
+            w = keys[j] >> 32
             end = j + 1
-            while end < n and keys[end] // span == w:
+            while end < n and keys[end] >> 32 == w:
                 end += 1
             forward = 0
-            root = _local_root(parent, (keys[j] % span) >> 1)
+            root = _local_root(parent, (keys[j] & 0xFFFFFFFF) >> 1)
             for t in range(j, end):
                 forward += keys[t] & 1
-                other = _local_root(parent, (keys[t] % span) >> 1)
+                other = _local_root(parent, (keys[t] & 0xFFFFFFFF) >> 1)
                 parent[other] = root
             if w > u:
                 n_edges += 1
@@ -549,8 +549,8 @@ def _measure_fans(vertices, faces, merged, start, fan, lo, hi, hist, defects):
                 elif forward != 1:
                     misoriented += 1
                 else:
-                    f = fan[first + ((keys[j] % span) >> 1)]
-                    g = fan[first + ((keys[j + 1] % span) >> 1)]
+                    f = fan[first + ((keys[j] & 0xFFFFFFFF) >> 1)]
+                    g = fan[first + ((keys[j + 1] & 0xFFFFFFFF) >> 1)]
                     fx, fy, fz, f_area = _face_normal(vertices, faces, f)
                     gx, gy, gz, g_area = _face_normal(vertices, faces, g)
                     weight = min(f_area, g_area)  # 0: a degenerate face
