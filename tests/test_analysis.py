@@ -161,6 +161,23 @@ def test_the_report_judges_the_mesh_after_merging_equal_positions(name):
         assert edge_table(faces, len(vertices))[1:3] == (0, 0)
 
 
+def test_damage_names_what_a_step_broke():
+    from mtiso.analysis import meshops
+    from mtiso.analysis.mesh import mesh_topology
+
+    tet = mesh_topology(TET_VERTICES, TET_FACES)
+    assert meshops.damage(tet, tet) == []
+    touching = mesh_topology(*_two_tets_at_a_vertex(), defects=True)
+    assert meshops.damage(tet, touching) == ["1 more non-manifold vertices"]
+    assert list(touching["defect_vertices"]) == [3, 7]  # the two at the shared position
+    assert meshops.damage(tet, mesh_topology(TET_VERTICES, TET_FACES[:3])) == [
+        "3 more boundary edges"]
+    apart = mesh_topology(np.vstack([TET_VERTICES, TET_VERTICES + 5]),
+                          np.vstack([TET_FACES, TET_FACES + 4]))
+    assert meshops.damage(tet, apart) == ["1 components became 2"]
+    assert meshops.damage(apart, tet, same_shape=False) == []  # as --largest does
+
+
 @pytest.mark.parametrize("spec, euler", [  # off the lattice: no value equals the level
     ("phantom:sphere:radius=6,offset=0.31x0.17x0.23", 2),
     ("phantom:torus:major=6,minor=2.5,offset=0.31x0.17x0.23", 0)])
