@@ -115,7 +115,7 @@ class Result:
     report_path: str | None = None
     report: dict | None = None
     measures: tuple | None = None  # (volume, area) for the summary
-    postprocess: list = field(default_factory=list)  # the steps, as postprocess() records
+    postprocess_steps: list = field(default_factory=list)  # as postprocess() records them
 
 
 def load_volume(input, options: Options, stages: Stages | None = None):
@@ -380,7 +380,7 @@ def run(input, options: Options, on_stage=None) -> Result:
     stages.detail(f"      {len(surface.vertices)} vertices, {len(surface.faces)} triangles")
     result = Result(volume, surface, level, method, dict(stages.timing))
     if options.postprocess:
-        surface, result.postprocess = postprocess(surface, options, stages)
+        surface, result.postprocess_steps = postprocess(surface, options, stages)
         result.surface = surface
     if "{level}" in (output or "") + (report_path or ""):
         output, report_path = (path and path.replace("{level}", f"{level:g}")
@@ -452,7 +452,7 @@ def _report(result, timing, argv):
                                f"the report builder is not available ({err})") from None
     report = build_report(result.volume, result.surface, level=result.level,
                           level_method=result.level_method, timing=timing, argv=argv,
-                          postprocess=result.postprocess)
+                          postprocess=result.postprocess_steps)
     report.setdefault("space", result.volume.space)
     return report
 
