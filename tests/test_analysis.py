@@ -213,9 +213,10 @@ def test_report_on_phantoms_has_keys_and_analytic_truth(spec, euler):
 
 
 def test_the_quick_start_report_says_what_a_merging_reader_sees(tmp_path):
-    """On a lattice-centred sphere, points lie exactly at the level: if their crossings
-    are separate vertices, the zero-area faces between them (index-closed) are
-    non-manifold once an STL reader merges them, and the report must say so."""
+    """On a lattice-centred sphere, points lie exactly at the level: were their crossings
+    separate vertices, the zero-area faces between them (index-closed) would be
+    non-manifold once an STL reader merges them. The report says what the reader sees,
+    and since such crossings are one vertex, that is a closed, clean mesh."""
     trimesh = pytest.importorskip("trimesh")
     volume = mtiso.load("phantom:sphere:radius=10")
     surface = mtiso.extract(volume.data, 0.0, affine=volume.affine, close=True)
@@ -224,7 +225,7 @@ def test_the_quick_start_report_says_what_a_merging_reader_sees(tmp_path):
     trimesh.Trimesh(surface.vertices, surface.faces, process=False).export(path)
     read = trimesh.load(path)  # merges vertices by position, as every STL reader does
     assert mesh["watertight"] == read.is_watertight
-    assert mesh["degenerate_faces"] == 0 or not (mesh["watertight"] and mesh["manifold"])
+    assert mesh["watertight"] and mesh["manifold"] and mesh["degenerate_faces"] == 0
     edges = np.sort(read.edges, axis=1)
     _, count = np.unique(edges[edges[:, 0] != edges[:, 1]], axis=0, return_counts=True)
     assert mesh["boundary_edges"] == np.count_nonzero(count == 1)

@@ -51,7 +51,7 @@ def test_force_writes_through_devices_fifos_and_links_never_replacing_them(tmp_p
     result = run("extract", SPHERE, "--report", fifo, "--force", "-q")
     reader.join(30)
     assert result.exit_code == 0, result.output
-    assert json.loads(received[0])["mesh"]["faces"] > 0
+    assert json.loads(received[0])["mesh"]["watertight"] is True
     assert stat.S_ISFIFO(os.lstat(fifo).st_mode)
     # no reader: refused at once, never waiting, the FIFO kept
     one_error_line(run("extract", SPHERE, "--report", fifo, "-o", tmp_path / "m.ply", "-q"),
@@ -101,13 +101,13 @@ def test_report_on_dev_stdout_pipe_and_redirected_file(tmp_path):
     command = [sys.executable, "-m", "mtiso", "extract", SPHERE, "-q", "--report", "/dev/stdout"]
     piped = subprocess.run(command, capture_output=True, text=True, env=ENV, timeout=120)
     assert piped.returncode == 0, piped.stderr
-    assert json.loads(piped.stdout)["mesh"]["faces"] > 0
+    assert json.loads(piped.stdout)["mesh"]["watertight"] is True
     log = tmp_path / "log.json"
     with open(log, "wb") as out:
         redirected = subprocess.run(command, stdout=out, stderr=subprocess.PIPE, env=ENV,
                                     timeout=120)
     assert redirected.returncode == 0, redirected.stderr
-    assert json.loads(log.read_text())["mesh"]["faces"] > 0
+    assert json.loads(log.read_text())["mesh"]["watertight"] is True
     assert os.listdir(tmp_path) == ["log.json"]  # no temporary file beside it either
 
 
