@@ -78,7 +78,7 @@ def check_extraction(volume, level, scheme, aux, close):
         assert (balance == 0).all(), "not closed or not consistently wound"
         # parts may touch along points at the level, or pinch where NaN cuts at midpoints
         touching = edges[counts != 2]
-        if not np.isnan(volume).any():
+        if np.isfinite(volume).all():  # infinities make NaN among the aux values too
             padded = _pad_with_background(volume, level)  # index space of the padded volume
             assert at_level(vertices + 1, padded, level, aux)[touching].all(), \
                 "a non-manifold edge away from the points at the level"
@@ -110,10 +110,19 @@ def test_the_build_checks_bounds():
         march._curvature(lattice(np.zeros((2, 2, 2))), 2, 0, 1, 0, 1, 0.0, np.empty((2, 2)))
 
 
-@pytest.mark.skipif(BOUNDSCHECK, reason="this build is already bounds-checked")
-def test_kernels_under_bounds_checks():
+def start_bounds_checked_run(output):
+    """Start this file's tests in the bounds-checked build, in a subprocess writing to the
+    open file ``output``. tests/conftest.py starts it as soon as this test is collected:
+    compiling that build takes minutes, which then pass beside the rest of the suite."""
     env = dict(os.environ, MTISO_BOUNDSCHECK="1")
-    run = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
-                          __file__],
-                         env=env, capture_output=True, text=True, cwd=os.path.dirname(__file__))
-    assert run.returncode == 0, run.stdout[-4000:] + run.stderr[-2000:]
+    return subprocess.Popen([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+                             __file__], env=env, stdout=output, stderr=subprocess.STDOUT,
+                            cwd=os.path.dirname(__file__))
+
+
+@pytest.mark.skipif(BOUNDSCHECK, reason="this build is already bounds-checked")
+def test_kernels_under_bounds_checks(bounds_checked_run):
+    process, output = bounds_checked_run
+    returncode = process.wait()
+    output.seek(0)
+    assert returncode == 0, output.read()[-6000:]

@@ -467,17 +467,20 @@ def _local_root(parent, i):
 
 @numba.njit(cache=True, nogil=True)
 def _sort_keys(keys, n):
-    """Sort ``keys[:n]`` in place: by insertion for the few of a usual fan."""
-    if n > 48:
-        keys[:n] = np.sort(keys[:n])
-        return
-    for i in range(1, n):
-        key = keys[i]
-        j = i - 1
-        while j >= 0 and keys[j] > key:
-            keys[j + 1] = keys[j]
-            j -= 1
-        keys[j + 1] = key
+    """Sort ``keys[:n]`` in place: a Shell sort (insertion sort for the few of a usual
+    fan). Not np.sort, whose quicksort takes numba seconds to compile on a first run."""
+    gap = 1
+    while gap < n // 3:
+        gap = 3 * gap + 1
+    while gap:
+        for i in range(gap, n):
+            key = keys[i]
+            j = i - gap
+            while j >= 0 and keys[j] > key:
+                keys[j + gap] = keys[j]
+                j -= gap
+            keys[j + gap] = key
+        gap //= 3
 
 
 @numba.njit(cache=True, nogil=True)
