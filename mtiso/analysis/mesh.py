@@ -457,14 +457,6 @@ def _merged_components(vertices, faces, merged, count):
     return n_faces, volume, area
 
 
-@numba.njit(cache=True, inline="always")
-def _local_root(parent, i):
-    while parent[i] != i:
-        parent[i] = parent[parent[i]]
-        i = parent[i]
-    return i
-
-
 @numba.njit(cache=True, nogil=True)
 def _sort_keys(keys, n):
     """Sort ``keys[:n]`` in place: a Shell sort (insertion sort for the few of a usual
@@ -534,10 +526,10 @@ def _measure_fans(vertices, faces, merged, start, fan, lo, hi, hist, defects):
             while end < n and keys[end] >> 32 == w:
                 end += 1
             forward = 0
-            root = _local_root(parent, (keys[j] & 0xFFFFFFFF) >> 1)
+            root = _find(parent, (keys[j] & 0xFFFFFFFF) >> 1)
             for t in range(j, end):
                 forward += keys[t] & 1
-                other = _local_root(parent, (keys[t] & 0xFFFFFFFF) >> 1)
+                other = _find(parent, (keys[t] & 0xFFFFFFFF) >> 1)
                 parent[other] = root
             if w > u:
                 n_edges += 1
@@ -565,7 +557,7 @@ def _measure_fans(vertices, faces, merged, start, fan, lo, hi, hist, defects):
             j = end
         groups = 0
         for i in range(degree):
-            groups += _local_root(parent, i) == i
+            groups += _find(parent, i) == i
         pinched += groups > 1
         if mark and groups > 1:
             defects[u] = 1
