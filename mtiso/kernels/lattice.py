@@ -46,6 +46,7 @@ def read(values, p):
 @jit()
 def _flag_layer(values, strides, i, top, lo, hi, level, inside):
     n = 0
+    ties = False
     s0, s1 = strides[0], strides[1]  # C order: axis 2 is contiguous
     width = hi[2] - lo[2] + 1
     for j in range(lo[1], hi[1] + 1):  # loops over slices vectorize, over offsets do not
@@ -54,18 +55,24 @@ def _flag_layer(values, strides, i, top, lo, hi, level, inside):
         below = values[a:a + width]
         above = values[b:b + width]
         row = inside[j, lo[2]:hi[2] + 1]
+        tie = False
         for k in range(width):
-            row[k] = ((below[k] >= level) | (above[k] >= level) << 1
-                      | (below[k] == level) << 2 | (above[k] == level) << 3)
+            row[k] = (below[k] >= level) | (above[k] >= level) << 1
             n += row[k] & 1
-    return n
+            tie |= (below[k] == level) | (above[k] == level)
+        if tie:  # rare: apart, so that the loop above stays as fast as it was without
+            for k in range(width):
+                row[k] |= (below[k] == level) << 2 | (above[k] == level) << 3
+            ties = True
+    return n, ties
 
 
 @jit(inline="always")
 def flag_layer(vol, i, top, lo, hi, level, inside):
     """``inside[j, k]`` = (value at (i, j, k) >= level) | (value at (top, j, k) >= level)
     << 1, and bits 2 and 3 the same for ``== level``, over the range ``lo..hi`` of axes 1
-    and 2 of a C-ordered volume; returns how many of layer i are inside."""
+    and 2 of a C-ordered volume; returns how many of layer i are inside, and whether any
+    of the two layers is at the level."""
     code = vol.code
     if code == F64:
         return _flag_layer(vol.f64, vol.strides, i, top, lo, hi, level, inside)
@@ -88,8 +95,13 @@ def _flag_columns(values, strides, first, last, lo, hi, level, flags):
             a = first * s0 + j * s1 + k * s2
             column = values[a:a + last - first]
             out = flags[j, k]
+            tie = False
             for x in range(last - first):
-                out[x] = (column[x] >= level) | (column[x] == level) << 1
+                out[x] = column[x] >= level
+                tie |= column[x] == level
+            if tie:  # rare: apart, so that the loop above stays as fast as it was without
+                for x in range(last - first):
+                    out[x] |= (column[x] == level) << 1
 
 
 @jit(inline="always")

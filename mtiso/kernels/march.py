@@ -6,8 +6,9 @@ Two passes over layers of cells along axis 0 (as in VTK's flying edges):
    cells emit and its active cells. Prefix sums give every layer a fixed place in
    the output.
 2. ``emit_layers``: a chunk of layers keeps the vertex ids of two owner layers;
-   each layer's cut edges are numbered in (j, k, slot) order, so ids (and bytes) do
-   not depend on how the layers are split between threads.
+   each layer's cut edges are numbered in (j, k, slot) order (cells with points at
+   the level after the others), so ids (and bytes) do not depend on how the layers
+   are split between threads.
 
 ``measure_layers`` walks the same triangles and only sums their volume and area.
 One per-cell walker (``_cell_triangles``) serves both, so they cannot disagree.
@@ -87,6 +88,7 @@ def layer_activity(vol, level, aux, i, lo, hi, active, owns_level, inside, flags
     top = i + 1 if i < hi[0] else i  # a virtual layer counts its one lattice layer twice
     width = hi2 - lo2 + 1
     n_inside = 0
+    level_here = False  # whether a point of lattice layer i or top is at the level
     if flags.shape[2]:
         base = flags_base[0]
         if top >= base + flags.shape[2] or i < base:
@@ -100,19 +102,25 @@ def layer_activity(vol, level, aux, i, lo, hi, active, owns_level, inside, flags
                 above = layer_flags[k, top - base]
                 row[k] = (below & 1) | (above & 1) << 1 | (below & 2) << 1 | (above & 2) << 2
                 n_inside += row[k] & 1
+                level_here |= row[k] > 3
     else:
-        n_inside = flag_layer(vol, i, top, lo, hi, level, inside)
+        n_inside, level_here = flag_layer(vol, i, top, lo, hi, level, inside)
     m2 = hi2 - lo2
     for j in range(lo1, hi1 + 1):  # zero-based loops over slices vectorize
         a = inside[j, lo2:hi2 + 1]
         b = inside[j + 1, lo2:hi2 + 1] if j < hi1 else a
         row = active[j - lo1]
-        owned = owns_level[j - lo1]
         for k in range(m2):
             row[k] = (a[k] & 3) | (b[k] & 3) << 2 | (a[k + 1] & 3) << 4 | (b[k + 1] & 3) << 6
-            owned[k] = a[k] >> 2 & 1
         row[m2] = (a[m2] & 3) | (b[m2] & 3) << 2 | (a[m2] & 3) << 4 | (b[m2] & 3) << 6
-        owned[m2] = a[m2] >> 2 & 1  # the virtual column
+    # where no point of the layers is at the level (most data) no cell owns one; a loop of
+    # its own, so that the one above still vectorizes
+    if level_here:
+        for j in range(lo1, hi1 + 1):
+            a = inside[j, lo2:hi2 + 1]
+            owned = owns_level[j - lo1]
+            for k in range(m2 + 1):  # with the virtual column
+                owned[k] = a[k] >> 2 & 1
     if aux is not None:  # a test on the argument itself: numba drops the branch for None
         if aux == CUBIC:
             _cubic_activity(vol, level, i, lo, hi, active, scratch, ring_layers)
@@ -123,15 +131,15 @@ def layer_activity(vol, level, aux, i, lo, hi, active, owns_level, inside, flags
     for j in range(active.shape[0]):
         for w in range(words.shape[1]):
             word = words[j, w]
-            if word == 0 or (word == _ALL_INSIDE and owned_words[j, w] == 0):
+            if word == 0 or (word == _ALL_INSIDE and not (level_here and owned_words[j, w])):
                 continue
             for k in range(8 * w, min(8 * w + 8, width)):
                 case = active[j, k]
-                if case != 0 and (case != 255 or owns_level[j, k]):
+                if case != 0 and (case != 255 or (level_here and owns_level[j, k])):
                     cells[n] = j * width + k
                     cases[n] = case
                     n += 1
-    return n, n_inside
+    return n, n_inside, level_here
 
 
 @jit(**_JIT)
@@ -487,6 +495,49 @@ def _edge_point(u, v, fu, fv, level, out, base0, base1, base2):
     out[2] = (base2 + _COORDS[a, 2]) + t * (_COORDS[b, 2] - _COORDS[a, 2])
 
 
+@jit(inline="always")
+def _inside_and_level_bits(vals, used, level):
+    """(``_inside_bits``, ``_level_bits``) in one pass over the values."""
+    bits = 0
+    at_level = 0
+    for u in used:
+        bits |= (vals[u] >= level) << u
+        at_level |= (vals[u] == level) << u
+    return bits, at_level
+
+
+@jit(**_JIT)
+def _any_equal(values, level):
+    """Whether any of the (rows, 27) ``values`` equals the level."""
+    flat = values.reshape(values.size)
+    found = False
+    for x in range(flat.size):
+        found |= flat[x] == level
+    return found
+
+
+@jit(inline="always")
+def _tie_counts(vol, level, aux, i, lo, hi, cells, used, parity, virtual, slot_points,
+                slot_zero, slot_valid, owned_points, owned_point_slot, tet_points,
+                tie_triangles, vals, fill, taps):
+    """``count_layers`` for a cell that may have points at the level, ``cells[0]`` of
+    layer i, its values in ``vals[0]`` (filled here if ``fill``): (its cut slots, its
+    points at the level, its triangles, whether it has any such point). Called from a
+    loop of its own: in the loop over the other cells, even never run, it made that
+    loop slower."""
+    if fill:
+        _fill_cells(vol, i, lo, hi, cells, aux, used, vals, taps)
+    bits, at_level = _inside_and_level_bits(vals[0], used, level)
+    at_level &= _REAL_POINTS[virtual]
+    nan = _nan_bits(vals[0], used)
+    cut, points = _owned_vertices(bits, at_level, nan, parity, virtual, slot_points, slot_zero,
+                                  slot_valid, owned_points, owned_point_slot)
+    n_tris = 0
+    if virtual == 0:
+        n_tris = _tie_count(bits, at_level, nan, parity, tet_points, tie_triangles)
+    return _popcount(cut), _popcount(points), n_tris, at_level != 0
+
+
 @jit(**_JIT)
 def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, slot_valid,
                  tet_points, used, tri_count, corner_counts, owned_points, owned_point_slot,
@@ -505,12 +556,14 @@ def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, s
     found_cases = np.empty(found.size, dtype=np.uint8)
     n_found = 0
     vals = np.empty((_FILL_ROWS, 27))
+    corner_vals = np.empty((1, 27))  # a cell's values without aux: filled one by one
+    tie_rows = np.empty(layer_cells.size, dtype=np.int32)
     taps = np.empty((4, 4, 4))  # _fill_cells' work space
     m2 = hi[2] - lo[2] + 1
     for i in range(first, last):
-        n_active, n_inside = layer_activity(vol, level, aux, i, lo, hi, active, owns_level,
-                                            inside, flags, flags_base, scratch, ring_layers,
-                                            layer_cells, layer_cases)
+        n_active, n_inside, level_here = layer_activity(
+            vol, level, aux, i, lo, hi, active, owns_level, inside, flags, flags_base, scratch,
+            ring_layers, layer_cells, layer_cases)
         # element loops: an array-to-slice assignment compiles numba's shape-mismatch
         # message (string formatting), seconds of compilation for nothing
         if n_found + n_active > found.size:
@@ -526,47 +579,66 @@ def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, s
         n_face = 0
         n_level = 0
         e0 = 1 if i < hi[0] else 0
-        for row in range(n_active):
-            cell = layer_cells[row]
-            j = lo[1] + cell // m2
-            k = lo[2] + cell % m2
-            e1 = 1 if j < hi[1] else 0
-            e2 = 1 if k < hi[2] else 0
-            parity = (i + j + k) & 1
-            virtual = (1 - e0) << 2 | (1 - e1) << 1 | (1 - e2)
-            if aux is None:  # corners at the level (inside's bits 2, 3) need their values
-                if not (inside[j, k] | inside[j + e1, k] | inside[j, k + e2]
-                        | inside[j + e1, k + e2]) & 12:
+        # rows in batches whose values _fill_cells fills at once (one batch without aux);
+        # cells that may have points at the level after the others of their batch
+        batch = _FILL_ROWS if aux is not None else max(n_active, 1)
+        for start in range(0, n_active, batch):
+            stop = min(start + batch, n_active)
+            if aux is not None:
+                _fill_cells(vol, i, lo, hi, layer_cells[start:stop], aux, used, vals, taps)
+                # one vectorized look for a value at the level spares most batches a
+                # comparison per point (columns of unused points hold garbage: at worst,
+                # a batch is looked at more closely for nothing)
+                batch_ties = _any_equal(vals[:stop - start], level)
+            n_ties = 0
+            for row in range(start, stop):
+                cell = layer_cells[row]
+                j = lo[1] + cell // m2
+                k = lo[2] + cell % m2
+                e1 = 1 if j < hi[1] else 0
+                e2 = 1 if k < hi[2] else 0
+                parity = (i + j + k) & 1
+                virtual = (1 - e0) << 2 | (1 - e1) << 1 | (1 - e2)
+                if aux is None:  # corners at the level (inside's bits 2, 3)
+                    if level_here and (inside[j, k] | inside[j + e1, k] | inside[j, k + e2]
+                                       | inside[j + e1, k + e2]) & 12:
+                        tie_rows[n_ties] = row
+                        n_ties += 1
+                        continue
                     counts = corner_counts[parity, virtual, layer_cases[row]]
                     n_vert += counts[0]
                     n_face += counts[1]
                     continue
-                _fill_cells(vol, i, lo, hi, layer_cells[row:row + 1], aux, used, vals, taps)
-                cell_vals = vals[0]
-                at_level = _level_bits(cell_vals, used, level) & _REAL_POINTS[virtual]
-            else:
-                if row % _FILL_ROWS == 0:
-                    _fill_cells(vol, i, lo, hi, layer_cells[row:min(row + _FILL_ROWS, n_active)],
-                                aux, used, vals, taps)
-                cell_vals = vals[row % _FILL_ROWS]
-                at_level = _level_bits(cell_vals, used, level) & _REAL_POINTS[virtual]
-            bits = _inside_bits(cell_vals, used, level)
-            if at_level == 0:
+                if batch_ties:
+                    bits, at_level = _inside_and_level_bits(vals[row - start], used, level)
+                    if at_level & _REAL_POINTS[virtual]:
+                        tie_rows[n_ties] = row
+                        n_ties += 1
+                        continue
+                else:
+                    bits = _inside_bits(vals[row - start], used, level)
                 for s in range(slot_points.shape[0]):
                     if slot_valid[parity, s] and (virtual & ~slot_zero[s]) == 0:
                         n_vert += ((bits >> slot_points[s, 0]) ^ (bits >> slot_points[s, 1])) & 1
                 if virtual == 0:
                     for t in range(tet_points.shape[1]):
                         n_face += tri_count[_tet_mask(bits, tet_points[parity, t])]
-                continue
-            layer_cases[row] = TIE_CASE
-            nan = _nan_bits(cell_vals, used)
-            cut, points = _owned_vertices(bits, at_level, nan, parity, virtual, slot_points,
-                                          slot_zero, slot_valid, owned_points, owned_point_slot)
-            n_vert += _popcount(cut) + _popcount(points)
-            n_level += _popcount(points)
-            if virtual == 0:
-                n_face += _tie_count(bits, at_level, nan, parity, tet_points, tie_triangles)
+            for r in range(n_ties):
+                row = tie_rows[r]
+                j = lo[1] + layer_cells[row] // m2
+                k = lo[2] + layer_cells[row] % m2
+                virtual = (1 - e0) << 2 | (j == hi[1]) << 1 | (k == hi[2])
+                n_cut, n_points, n_tris, tie = _tie_counts(
+                    vol, level, aux, i, lo, hi, layer_cells[row:row + 1], used, (i + j + k) & 1,
+                    virtual, slot_points, slot_zero, slot_valid, owned_points, owned_point_slot,
+                    tet_points, tie_triangles,
+                    vals[row - start:row - start + 1] if aux is not None else corner_vals,
+                    aux is None, taps)
+                n_vert += n_cut + n_points
+                n_level += n_points
+                n_face += n_tris
+                if tie:
+                    layer_cases[row] = TIE_CASE
         for r in range(n_active):
             found[n_found + r] = layer_cells[r]
             found_cases[n_found + r] = layer_cases[r]
@@ -585,11 +657,12 @@ def _vertex_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid
                   cell_points, cell_ids, cell_vals, first_id, end_id, write, vertices, edge_ids,
                   affine, point, taps):
     """Number the vertices owned by the active cells ``cells`` of layer i (per cell: its
-    cut slots in slot order, then its points at the level, see ``_owned_vertices``);
-    write them (ids ``first_id`` up to ``end_id``, never past) if ``write``. Returns how
-    many there are. Cells whose case is ``TIE_CASE`` have points at the level; for the
-    others and schemes that read only the corners (``aux`` None) ``corner_slots`` gives
-    the cut owned slots of each corner case.
+    cut slots in slot order, then its points at the level, see ``_owned_vertices``; the
+    cells with points at the level after the others); write them (ids ``first_id`` up to
+    ``end_id``, never past) if ``write``. Returns how many there are. Cells whose case
+    is ``TIE_CASE`` have points at the level; for the others and schemes that read only
+    the corners (``aux`` None) ``corner_slots`` gives the cut owned slots of each corner
+    case.
 
     Sets ``cell_map[j - lo1, k - lo2]`` of each active cell to its row in ``cell_cut``
     and ``cell_points`` (its owned vertices, a bit each), ``cell_ids`` (ids of those
@@ -598,10 +671,10 @@ def _vertex_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid
     ``edge_ids`` is ``edge * n_slots + slot`` for a crossing, and ``-1 - point`` for a
     point at the level (``point`` numbering the doubled lattice in C order).
     """
-    n0, n1, n2 = vol.shape
     n_slots = slot_points.shape[0]
     m2 = cell_map.shape[1]
     local = 0
+    ties = 0
     e0 = 1 if i < hi[0] else 0
     _fill_cells(vol, i, lo, hi, cells, aux, used, cell_vals, taps)
     for row in range(cells.size):
@@ -615,13 +688,10 @@ def _vertex_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid
         vals = cell_vals[row]
         parity = (i + j + k) & 1
         virtual = (1 - e0) << 2 | (1 - e1) << 1 | (1 - e2)
-        points = 0
         if cases[row] == TIE_CASE:
-            at_level = _level_bits(vals, used, level) & _REAL_POINTS[virtual]
-            cut, points = _owned_vertices(_inside_bits(vals, used, level), at_level,
-                                          _nan_bits(vals, used), parity, virtual, slot_points,
-                                          slot_zero, slot_valid, owned_points, owned_point_slot)
-        elif aux is None:
+            ties += 1
+            continue
+        if aux is None:
             cut = corner_slots[parity, virtual, cases[row]]
         else:
             bits = _inside_bits(vals, used, level)
@@ -630,38 +700,79 @@ def _vertex_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid
                 if slot_valid[parity, s] and (virtual & ~slot_zero[s]) == 0:
                     cut |= (((bits >> slot_points[s, 0]) ^ (bits >> slot_points[s, 1])) & 1) << s
         cell_cut[row] = cut
-        cell_points[row] = points
-        for s in range(n_slots):
-            if not (cut >> s) & 1:
-                continue
-            u = slot_points[s, 0]
-            v = slot_points[s, 1]
-            cell_ids[row, s] = local
-            vid = first_id + local
-            if write and vid < end_id:
-                _edge_point(u, v, vals[u], vals[v], level, point, 2 * i, 2 * j, 2 * k)
-                _write_vertex(vertices, vid, affine, point)
-                if edge_ids.size:
-                    edge_ids[vid] = ((i * n1 + j) * n2 + k) * n_slots + s
-            local += 1
-        for r in range(owned_points.size if points else 0):
-            q = owned_point_slot[r]
-            if not (points >> q) & 1:
-                continue
-            u = owned_points[r]
-            cell_ids[row, n_slots + q] = local
-            vid = first_id + local
-            if write and vid < end_id:
-                g0 = 2 * i + _COORDS[u, 0]
-                g1 = 2 * j + _COORDS[u, 1]
-                g2 = 2 * k + _COORDS[u, 2]
-                point[0] = g0
-                point[1] = g1
-                point[2] = g2
-                _write_vertex(vertices, vid, affine, point)
-                if edge_ids.size:
-                    edge_ids[vid] = -1 - ((g0 * (2 * n1 - 1) + g1) * (2 * n2 - 1) + g2)
-            local += 1
+        cell_points[row] = 0
+        local = _slot_vertices(vol.shape, level, i, j, k, cut, slot_points, row, vals, cell_ids,
+                               local, first_id, end_id, write, vertices, edge_ids, affine, point)
+    # cells with points at the level come after the others: their code in the loop above,
+    # even never run, made it about 5 % slower
+    for row in range(cells.size if ties else 0):
+        if cases[row] != TIE_CASE:
+            continue
+        j = lo[1] + cells[row] // m2
+        k = lo[2] + cells[row] % m2
+        virtual = (1 - e0) << 2 | (j == hi[1]) << 1 | (k == hi[2])
+        local = _tie_vertices(vol.shape, level, i, j, k, (i + j + k) & 1, virtual, slot_points,
+                              slot_zero, slot_valid, used, owned_points, owned_point_slot, row,
+                              cell_vals[row], cell_cut, cell_points, cell_ids, local, first_id,
+                              end_id, write, vertices, edge_ids, affine, point)
+    return local
+
+
+@jit(inline="always")
+def _slot_vertices(shape, level, i, j, k, cut, slot_points, row, vals, cell_ids, local,
+                   first_id, end_id, write, vertices, edge_ids, affine, point):
+    """``_vertex_layer``'s numbering (and writing) of the crossings on the cut slots of
+    cell (i, j, k), from id ``first_id + local`` on; returns the next ``local``."""
+    n_slots = slot_points.shape[0]
+    for s in range(n_slots):
+        if not (cut >> s) & 1:
+            continue
+        u = slot_points[s, 0]
+        v = slot_points[s, 1]
+        cell_ids[row, s] = local
+        vid = first_id + local
+        if write and vid < end_id:
+            _edge_point(u, v, vals[u], vals[v], level, point, 2 * i, 2 * j, 2 * k)
+            _write_vertex(vertices, vid, affine, point)
+            if edge_ids.size:
+                edge_ids[vid] = ((i * shape[1] + j) * shape[2] + k) * n_slots + s
+        local += 1
+    return local
+
+
+@jit(inline="always")
+def _tie_vertices(shape, level, i, j, k, parity, virtual, slot_points, slot_zero, slot_valid,
+                  used, owned_points, owned_point_slot, row, vals, cell_cut, cell_points,
+                  cell_ids, local, first_id, end_id, write, vertices, edge_ids, affine, point):
+    """``_vertex_layer`` for a cell with points at the level: its cut slots whose crossing
+    is not on such a point, then its own points at the level."""
+    at_level = _level_bits(vals, used, level) & _REAL_POINTS[virtual]
+    cut, points = _owned_vertices(_inside_bits(vals, used, level), at_level,
+                                  _nan_bits(vals, used), parity, virtual, slot_points,
+                                  slot_zero, slot_valid, owned_points, owned_point_slot)
+    cell_cut[row] = cut
+    cell_points[row] = points
+    local = _slot_vertices(shape, level, i, j, k, cut, slot_points, row, vals, cell_ids, local,
+                           first_id, end_id, write, vertices, edge_ids, affine, point)
+    n_slots = slot_points.shape[0]
+    for r in range(owned_points.size):
+        q = owned_point_slot[r]
+        if not (points >> q) & 1:
+            continue
+        u = owned_points[r]
+        cell_ids[row, n_slots + q] = local
+        vid = first_id + local
+        if write and vid < end_id:
+            g0 = 2 * i + _COORDS[u, 0]
+            g1 = 2 * j + _COORDS[u, 1]
+            g2 = 2 * k + _COORDS[u, 2]
+            point[0] = g0
+            point[1] = g1
+            point[2] = g2
+            _write_vertex(vertices, vid, affine, point)
+            if edge_ids.size:
+                edge_ids[vid] = -1 - ((g0 * (2 * shape[1] - 1) + g1) * (2 * shape[2] - 1) + g2)
+        local += 1
     return local
 
 
@@ -682,46 +793,28 @@ def _dist2(p, q, metric):
             + 2.0 * (metric[0, 1] * d0 * d1 + metric[0, 2] * d0 * d2 + metric[1, 2] * d1 * d2))
 
 
-@jit(inline="always")
-def _distinct(tris, n, targets):
-    """1 if triangle n's corners are three distinct vertices (see ``_tie_point``), else 0."""
-    a = targets[tris[n, 0]]
-    b = targets[tris[n, 1]]
-    c = targets[tris[n, 2]]
-    return 0 if (a >= 0 and (a == b or a == c)) or (b >= 0 and b == c) else 1
-
-
 @jit(inline="always")  # a call per cell passes 12 arrays: inlined, emit is 8 % faster
-def _cell_triangles(vals, level, at_level, parity, used, tet_points, ring_edges, kind,
-                    edge_points, metric, positions, known, tris, targets):
+def _cell_triangles(vals, level, parity, used, tet_points, ring_edges, kind, edge_points, metric,
+                    positions, known, tris):
     """The triangles of one cell, as triples of cell-edge numbers in ``tris``; returns how
-    many. ``at_level`` has a bit set for each of its points at the level
-    (``_level_bits``), or is 0 where the caller knows there are none.
+    many. Where points of the cell are at the level, ``_drop_degenerate`` goes next.
 
     Quads are split along their shorter diagonal in the ``metric``; the crossings this
     needs go to ``positions[edge]`` (doubled local coordinates), computed once per cell
-    edge: ``known[edge]`` is set when they are (the caller clears it per cell). Where
-    points are at the level, ``targets[edge]`` is the point each used edge's crossing
-    lies on (``_tie_point``), and triangles without three distinct vertices are left out.
+    edge: ``known[edge]`` is set when they are (the caller clears it per cell).
     """
     bits = _inside_bits(vals, used, level)
-    nan = _nan_bits(vals, used) if at_level else 0
     n = 0
     for t in range(tet_points.shape[1]):
         mask = _tet_mask(bits, tet_points[parity, t])
         if kind[mask] == 0:
             continue
         ring = ring_edges[parity, t, mask]
-        if at_level:
-            for q in range(3 if kind[mask] == 1 else 4):
-                edge = ring[q]
-                targets[edge] = _tie_point(edge_points[parity, edge, 0],
-                                           edge_points[parity, edge, 1], bits, at_level, nan)
         if kind[mask] == 1:
             tris[n, 0] = ring[0]
             tris[n, 1] = ring[1]
             tris[n, 2] = ring[2]
-            n += _distinct(tris, n, targets) if at_level else 1
+            n += 1
             continue
         for q in range(4):
             edge = ring[q]
@@ -738,19 +831,43 @@ def _cell_triangles(vals, level, at_level, parity, used, tet_points, ring_edges,
         tris[n, 0] = ring[a0]
         tris[n, 1] = ring[a1]
         tris[n, 2] = ring[a2]
-        n += _distinct(tris, n, targets) if at_level else 1
-        tris[n, 0] = ring[b0]
-        tris[n, 1] = ring[b1]
-        tris[n, 2] = ring[b2]
-        n += _distinct(tris, n, targets) if at_level else 1
+        tris[n + 1, 0] = ring[b0]
+        tris[n + 1, 1] = ring[b1]
+        tris[n + 1, 2] = ring[b2]
+        n += 2
     return n
+
+
+@jit(inline="always")
+def _drop_degenerate(vals, level, parity, used, edge_points, tris, n, targets):
+    """Keep (in order) the first ``n`` triangles of ``_cell_triangles`` whose corners are
+    three distinct vertices, and return how many: ``targets[edge]`` is set to the point
+    each of their edges' crossing lies on, or -1 (``_tie_point``)."""
+    bits = _inside_bits(vals, used, level)
+    at_level = _level_bits(vals, used, level)
+    nan = _nan_bits(vals, used)
+    kept = 0
+    for r in range(n):
+        for c in range(3):
+            edge = tris[r, c]
+            targets[edge] = _tie_point(edge_points[parity, edge, 0],
+                                       edge_points[parity, edge, 1], bits, at_level, nan)
+        a = targets[tris[r, 0]]
+        b = targets[tris[r, 1]]
+        c = targets[tris[r, 2]]
+        if (a >= 0 and (a == b or a == c)) or (b >= 0 and b == c):
+            continue
+        for c in range(3):
+            tris[kept, c] = tris[r, c]
+        kept += 1
+    return kept
 
 
 @jit(**_JIT)
 def _cell_layer(lo, hi, i, level, used, tet_points, ring_edges, kind, edge_points, edge_owner,
-                edge_slot, cells, cases, cell_vals, map_lo, map_hi, cut_lo, cut_hi, points_lo, points_hi,
-                ids_lo, ids_hi, first_lo, first_hi, first_face, end_face, faces, metric, flip,
-                work):
+                edge_slot, cells, cases, cell_vals, map_lo, map_hi, cut_lo, cut_hi, points_lo,
+                points_hi, ids_lo, ids_hi, first_lo, first_hi, first_face, end_face, faces,
+                metric, flip, work):
     """Emit the triangles of cell layer i from its active cells ``cells``, their cases
     (``TIE_CASE`` where points are at the level) and their point values ``cell_vals``
     (owner layers i and i + 1 are numbered), as faces ``first_face``
@@ -759,50 +876,105 @@ def _cell_layer(lo, hi, i, level, used, tet_points, ring_edges, kind, edge_point
     positions, known, tris, edge_id, targets = work
     f = first_face
     m2 = map_lo.shape[1]
-    n_slots = ids_lo.shape[1] - 8
+    ties = 0
     for row in range(cells.size):
         j = lo[1] + cells[row] // m2
         k = lo[2] + cells[row] % m2
         if j == hi[1] or k == hi[2]:  # a virtual owner, not a cell
             continue
+        if cases[row] == TIE_CASE:
+            ties += 1
+            continue
         parity = (i + j + k) & 1
         known[:] = False
-        at_level = _level_bits(cell_vals[row], used, level) if cases[row] == TIE_CASE else 0
-        n = _cell_triangles(cell_vals[row], level, at_level, parity, used, tet_points,
-                            ring_edges, kind, edge_points, metric, positions, known, tris,
-                            targets)
+        n = _cell_triangles(cell_vals[row], level, parity, used, tet_points, ring_edges, kind,
+                            edge_points, metric, positions, known, tris)
         edge_id[:] = -1
         for r in range(n):
             for c in range(3):
                 edge = tris[r, c]
-                if edge_id[edge] >= 0:
-                    continue
-                point = targets[edge] if at_level else -1
-                if point < 0:  # the crossing's own vertex, made by the edge's owner
+                if edge_id[edge] < 0:
                     owner = edge_owner[parity, edge]
-                    column = edge_slot[parity, edge]
-                else:  # the vertex of the point at the level, made by the point's owner
-                    p0, p1, p2 = _COORDS[point, 0], _COORDS[point, 1], _COORDS[point, 2]
-                    owner = (p0 >> 1) << 2 | (p1 >> 1) << 1 | p2 >> 1
-                    column = n_slots + ((p0 & 1) << 2 | (p1 & 1) << 1 | p2 & 1)
-                jj = j - lo[1] + (owner >> 1 & 1)
-                kk = k - lo[2] + (owner & 1)
-                if owner >> 2:
-                    owner_row = map_hi[jj, kk]
-                    if owner_row < 0 or not _owns(cut_hi, points_hi, owner_row, column, n_slots):
-                        return -1
-                    edge_id[edge] = first_hi + ids_hi[owner_row, column]
-                else:
-                    owner_row = map_lo[jj, kk]
-                    if owner_row < 0 or not _owns(cut_lo, points_lo, owner_row, column, n_slots):
-                        return -1
-                    edge_id[edge] = first_lo + ids_lo[owner_row, column]
+                    jj = j - lo[1] + (owner >> 1 & 1)
+                    kk = k - lo[2] + (owner & 1)
+                    slot = edge_slot[parity, edge]
+                    if owner >> 2:
+                        owner_row = map_hi[jj, kk]
+                        if owner_row < 0 or not (cut_hi[owner_row] >> slot) & 1:
+                            return -1
+                        edge_id[edge] = first_hi + ids_hi[owner_row, slot]
+                    else:
+                        owner_row = map_lo[jj, kk]
+                        if owner_row < 0 or not (cut_lo[owner_row] >> slot) & 1:
+                            return -1
+                        edge_id[edge] = first_lo + ids_lo[owner_row, slot]
             if f < end_face:
                 faces[f, 0] = edge_id[tris[r, 0]]
                 faces[f, 1 + flip] = edge_id[tris[r, 1]]
                 faces[f, 2 - flip] = edge_id[tris[r, 2]]
             f += 1
+    # cells with points at the level after the others: their code in the loop above, even
+    # never run, made it 5-40 % slower
+    for row in range(cells.size if ties else 0):
+        j = lo[1] + cells[row] // m2
+        k = lo[2] + cells[row] % m2
+        if cases[row] != TIE_CASE or j == hi[1] or k == hi[2]:
+            continue
+        parity = (i + j + k) & 1
+        known[:] = False
+        n = _cell_triangles(cell_vals[row], level, parity, used, tet_points, ring_edges, kind,
+                            edge_points, metric, positions, known, tris)
+        f = _tie_faces(lo, i, j, k, level, parity, used, edge_points, edge_owner, edge_slot,
+                       cell_vals[row], map_lo, map_hi, cut_lo, cut_hi, points_lo, points_hi,
+                       ids_lo, ids_hi, first_lo, first_hi, f, end_face, faces, flip, n, work)
+        if f < 0:
+            return -1
     return f - first_face
+
+
+@jit(inline="always")
+def _tie_faces(lo, i, j, k, level, parity, used, edge_points, edge_owner, edge_slot, vals,
+               map_lo, map_hi, cut_lo, cut_hi, points_lo, points_hi, ids_lo, ids_hi, first_lo,
+               first_hi, f, end_face, faces, flip, n, work):
+    """``_cell_layer`` for cell (i, j, k) with points at the level, its ``n`` triangles in
+    ``work``: write those with three distinct vertices as faces from ``f`` on (crossings
+    on a point at the level are the vertex its owner made) and return the next face, or
+    -1 (see there)."""
+    positions, known, tris, edge_id, targets = work
+    n_slots = ids_lo.shape[1] - 8
+    n = _drop_degenerate(vals, level, parity, used, edge_points, tris, n, targets)
+    edge_id[:] = -1
+    for r in range(n):
+        for c in range(3):
+            edge = tris[r, c]
+            if edge_id[edge] >= 0:
+                continue
+            point = targets[edge]
+            if point < 0:  # the crossing's own vertex, made by the edge's owner
+                owner = edge_owner[parity, edge]
+                column = edge_slot[parity, edge]
+            else:  # the vertex of the point at the level, made by the point's owner
+                p0, p1, p2 = _COORDS[point, 0], _COORDS[point, 1], _COORDS[point, 2]
+                owner = (p0 >> 1) << 2 | (p1 >> 1) << 1 | p2 >> 1
+                column = n_slots + ((p0 & 1) << 2 | (p1 & 1) << 1 | p2 & 1)
+            jj = j - lo[1] + (owner >> 1 & 1)
+            kk = k - lo[2] + (owner & 1)
+            if owner >> 2:
+                owner_row = map_hi[jj, kk]
+                if owner_row < 0 or not _owns(cut_hi, points_hi, owner_row, column, n_slots):
+                    return -1
+                edge_id[edge] = first_hi + ids_hi[owner_row, column]
+            else:
+                owner_row = map_lo[jj, kk]
+                if owner_row < 0 or not _owns(cut_lo, points_lo, owner_row, column, n_slots):
+                    return -1
+                edge_id[edge] = first_lo + ids_lo[owner_row, column]
+        if f < end_face:
+            faces[f, 0] = edge_id[tris[r, 0]]
+            faces[f, 1 + flip] = edge_id[tris[r, 1]]
+            faces[f, 2 - flip] = edge_id[tris[r, 2]]
+        f += 1
+    return f
 
 
 @jit(inline="always")
@@ -941,7 +1113,7 @@ def measure_layers(vol, level, aux, lo, hi, first, last, tet_points, ring_edges,
     sums = np.zeros(3)
     m2 = hi[2] - lo[2] + 1
     for i in range(first, last):
-        n_active, _ = layer_activity(vol, level, aux, i, lo, hi, active, owns_level, inside,
+        n_active, _, _ = layer_activity(vol, level, aux, i, lo, hi, active, owns_level, inside,
                                      flags, flags_base, scratch, ring_layers, cells, cases)
         sums[:] = 0.0
         for row in range(n_active):
@@ -955,9 +1127,10 @@ def measure_layers(vol, level, aux, lo, hi, first, last, tet_points, ring_edges,
             vals = cell_vals[row % _FILL_ROWS]
             parity = (i + j + k) & 1
             known[:] = False
-            n = _cell_triangles(vals, level, _level_bits(vals, used, level), parity, used,
-                                tet_points, ring_edges, kind, edge_points, metric, positions,
-                                known, tris, targets)
+            n = _cell_triangles(vals, level, parity, used, tet_points, ring_edges, kind,
+                                edge_points, metric, positions, known, tris)
+            if _level_bits(vals, used, level):
+                n = _drop_degenerate(vals, level, parity, used, edge_points, tris, n, targets)
             for r in range(n):  # the crossings the quads did not need yet
                 for c in range(3):
                     edge = tris[r, c]
