@@ -89,7 +89,8 @@ def test_every_format_round_trips(tmp_path, name, extra):
     assert len(mesh.faces) == report["mesh"]["faces"]
     if not name.endswith(".stl"):
         assert len(mesh.vertices) == report["mesh"]["vertices"]
-    assert mesh.volume == pytest.approx(report["volume"], rel=1e-5)
+    cubic_mm = 1e9 if name.endswith(".glb") else 1.0  # glTF is in metres
+    assert mesh.volume * cubic_mm == pytest.approx(report["volume"], rel=1e-5)
     assert result.stderr == ""  # --quiet
 
 

@@ -242,10 +242,11 @@ def test_export_round_trip(tmp_path, sphere, name, ascii):
         np.testing.assert_allclose(mesh.triangles, sphere.vertices[sphere.faces], atol=1e-5)
     else:
         assert len(mesh.vertices) == len(sphere.vertices)
-    assert mesh.volume == pytest.approx(sphere.volume, rel=1e-6)
+    cubic_mm = 1e9 if name.endswith(".glb") else 1.0  # glTF is in metres
+    assert mesh.volume * cubic_mm == pytest.approx(sphere.volume, rel=1e-6)
     assert mesh.volume > 0
     head = path.read_bytes()[:200]
-    if name.endswith((".ply", ".obj")):
+    if not name.endswith(".glb"):  # GLB: see tests/test_interop.py
         assert b"SPACE=RAS" in head
     assert os.listdir(tmp_path) == [name]  # no temporary file left
 

@@ -71,10 +71,11 @@ def render(inputs, output, schemes, view, zoom, focus, size, shading, edges, bac
            force, opts):
     """Render meshes side by side into one PNG, all with the same camera.
 
-    Each INPUT_OR_MESH is a mesh file (PLY, OBJ, STL, OFF) or a volume / phantom,
+    Each INPUT_OR_MESH is a mesh file (PLY, OBJ, STL, OFF, GLB) or a volume / phantom,
     extracted on the fly with the extraction options below. Each panel's caption names
     the file or scheme/aux and the number of faces. Views are anatomical in RAS/LPS
-    (a volume's space; for mesh files, say --space ras or lps).
+    (a volume's space; for mesh files, the SPACE=RAS|LPS their header states, as mtiso
+    and 3D Slicer write it, else say --space ras or lps).
 
     \b
     Examples:
@@ -82,6 +83,8 @@ def render(inputs, output, schemes, view, zoom, focus, size, shading, edges, bac
       mtiso render head.nii.gz --schemes 6,24 --focus 70,-10,5 --zoom 4 --edges -o ear.png
       mtiso render a.ply b.ply --shading smooth -o ab.png
     """
+    import numpy as np
+
     from mtiso.io.export import check_output, make_folder
     from mtiso.io.meshread import is_mesh_file, load_mesh
     from mtiso.io.render import render_meshes
@@ -95,13 +98,14 @@ def render(inputs, output, schemes, view, zoom, focus, size, shading, edges, bac
     stages = len(inputs) - len(volumes) + len(volumes) * (1 + len(schemes)) + 1
     progress = Progress(stages, quiet=opts.quiet, verbose=opts.verbose)
     several_inputs = len(inputs) > 1
-    meshes, captions, spaces = [], [], []
+    meshes, captions, spaces, mesh_spaces = [], [], [], []
     for path in inputs:
         name = os.path.basename(str(path).rstrip("/")) or str(path)
         if is_mesh_file(path):
             with progress.stage("load", f"load {path}"):
-                mesh = load_mesh(path)
+                mesh, stated = load_mesh(path)
             meshes.append(mesh)
+            mesh_spaces.append((mesh, stated))
             captions.append(f"{name}  {len(mesh.faces):,} faces")
             continue
         volume = load_volume(path, opts.pipeline(), progress)
@@ -115,9 +119,15 @@ def render(inputs, output, schemes, view, zoom, focus, size, shading, edges, bac
             meshes.append(surface)
             prefix = f"{name}  " if several_inputs else ""
             captions.append(f"{prefix}{scheme}/{opts.aux}  {len(surface.faces):,} faces")
-    # the anatomical space: the volumes' (after --space), else --space for mesh files
+    # the anatomical space: the volumes' (after --space), else --space for mesh files,
+    # else the space the first mesh file states (SPACE=RAS|LPS, as Slicer reads it)
     space = spaces[0] if spaces else {"ras": "RAS", "lps": "LPS", "voxel": "voxel",
                                       None: None}[opts.space]
+    if space is None:
+        space = next((stated for _, stated in mesh_spaces if stated), None)
+    for mesh, stated in mesh_spaces:  # a mesh stated in the other anatomical space
+        if {stated, space} == {"RAS", "LPS"}:
+            mesh.apply_transform(np.diag([-1.0, -1.0, 1.0, 1.0]))
     make_folder(output)
     with progress.stage("render", f"render {len(meshes)} panel(s), {size[0]}x{size[1]}, "
                                   f"view {view}"):

@@ -6,8 +6,9 @@ renamed over an existing regular file. A failure or a signal leaves no partial
 file. Targets that are not regular files are never replaced: character devices
 (``/dev/null``), FIFOs and the file behind stdout/stderr (``/dev/stdout``) are
 written in place; folders, block devices, sockets and dangling symbolic links are
-refused. PLY and OBJ files state the world space in a header comment
-(``SPACE=RAS`` or ``SPACE=LPS``) as 3D Slicer does.
+refused. PLY, OBJ, STL and OFF files state the world space in their header
+(``SPACE=RAS`` or ``SPACE=LPS``) as 3D Slicer writes and reads it; GLB is in glTF's
+metres with +Y up, the source space and transform in ``asset.extras.mtiso``.
 """
 
 from __future__ import annotations
@@ -186,24 +187,106 @@ def encode_ply(vertices, faces, *, ascii=False, comment="mtiso") -> list:
 
 
 def _encode(surface, kind, ascii, space):
-    header = f"SPACE={space}" if space in ("RAS", "LPS") else "mtiso"
+    marker = space_marker(space)
     if kind == "ply":
-        return encode_ply(surface.vertices, surface.faces, ascii=ascii, comment=header)
+        return encode_ply(surface.vertices, surface.faces, ascii=ascii, comment=marker)
+    if kind == "stl":
+        return encode_stl(surface.vertices, surface.faces, ascii=ascii, header=marker)
+    if kind == "glb":
+        return encode_glb(surface.vertices, surface.faces, space=space)
     import trimesh.exchange.obj
     import trimesh.exchange.off
-    import trimesh.exchange.stl
 
     mesh = surface.to_trimesh()
     if kind == "obj":
         return trimesh.exchange.obj.export_obj(mesh, include_normals=False, include_color=False,
-                                               include_texture=False, header=header).encode()
-    if kind == "stl":
+                                               include_texture=False, header=marker).encode()
+    # OFF has comment lines after its first line; trimesh, MeshLab and VTK skip them
+    return trimesh.exchange.off.export_off(mesh).replace("OFF\n", f"OFF\n# {marker}\n",
+                                                          1).encode()
+
+
+def space_marker(space) -> str:
+    """The header text naming the world space, as 3D Slicer writes and reads it: it
+    looks for ``SPACE=RAS`` or ``SPACE=LPS`` anywhere in a file's header (PLY and OBJ
+    comments, STL's header) and takes a file without one as LPS."""
+    return f"SPACE={space}" if space in ("RAS", "LPS") else "mtiso"
+
+
+def encode_stl(vertices, faces, *, ascii=False, header="mtiso") -> list:
+    """An STL file, with ``header`` in binary STL's 80-byte header or after ASCII STL's
+    ``solid`` (where 3D Slicer reads a ``SPACE=`` marker). Facet normals are the unit
+    normals of the triangles (zero for a degenerate one); vertices float32.
+
+    Returns
+    -------
+    list of bytes-like
+        The file's contents in order, for :func:`write_atomic`; binary facets in chunks
+        of ``_STL_CHUNK``, so that temporaries stay small beside the file's 50 bytes a face.
+    """
+    if not ascii and header.startswith("solid"):  # readers would take the file for ASCII
+        raise ValueError("a binary STL header must not start with 'solid'")
+    vertices = np.asarray(vertices, dtype=np.float64)
+    name = header.replace("\n", " ")
+    facet = ("facet normal %.8g %.8g %.8g\nouter loop\n" + "vertex %.8g %.8g %.8g\n" * 3
+             + "endloop\nendfacet\n")
+    parts = ([f"solid {name}\n".encode()] if ascii
+             else [header.encode("ascii")[:80].ljust(80, b" "), np.uint32(len(faces)).tobytes()])
+    for start in range(0, len(faces), _STL_CHUNK):
+        corners = vertices[np.asarray(faces[start:start + _STL_CHUNK])]
+        normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+        lengths = np.linalg.norm(normals, axis=1, keepdims=True)
+        normals = np.divide(normals, lengths, out=np.zeros_like(normals), where=lengths > 0)
         if ascii:
-            return trimesh.exchange.stl.export_stl_ascii(mesh).encode()
-        return trimesh.exchange.stl.export_stl(mesh)
-    if kind == "off":
-        return trimesh.exchange.off.export_off(mesh).encode()
-    return mesh.export(file_type="glb")
+            rows = np.hstack([normals, corners.reshape(-1, 9)]).astype(np.float32).tolist()
+            parts.append("".join(facet % tuple(row) for row in rows).encode())
+            continue
+        records = np.zeros(len(corners), dtype=[("normal", "<f4", 3),
+                                                ("corners", "<f4", (3, 3)),
+                                                ("attributes", "<u2")])
+        records["normal"] = normals
+        records["corners"] = corners
+        parts.append(records)
+    if ascii:
+        parts.append(f"endsolid {name}\n".encode())
+    return parts
+
+
+_STL_CHUNK = 1 << 20  # faces
+
+
+def _gltf_matrix(space) -> np.ndarray:
+    """The 4x4 matrix from the surface's world coordinates (mm) to glTF's (metres, +Y
+    up): RAS and LPS map superior to +Y and anterior to -Z, the rotation Blender's glTF
+    importer undoes (so the mesh arrives in Blender as RAS, Z up); other spaces are
+    only scaled to metres (voxel indices are not scaled)."""
+    matrix = np.eye(4)
+    if space in ("RAS", "LPS"):
+        to_ras = np.diag([-1.0, -1.0, 1.0]) if space == "LPS" else np.eye(3)
+        ras_to_gltf = np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]])  # (R, S, -A)
+        matrix[:3, :3] = ras_to_gltf @ to_ras
+    if space != "voxel":
+        matrix[:3, :3] *= 0.001
+    return matrix
+
+
+def encode_glb(vertices, faces, *, space=None) -> bytes:
+    """A binary glTF file in glTF's frame (metres, +Y up: see ``_gltf_matrix``), with
+    ``asset.extras.mtiso`` recording the source space and the matrix (row-major) back
+    to the surface's coordinates."""
+    import trimesh
+    import trimesh.exchange.gltf
+
+    matrix = _gltf_matrix(space)
+    mesh = trimesh.Trimesh(np.asarray(vertices, dtype=np.float64) @ matrix[:3, :3].T, faces,
+                           process=False)
+    extras = {"space": space, "units": "voxel" if space == "voxel" else "mm",
+              "to_source": np.linalg.inv(matrix).tolist()}
+
+    def record(tree):
+        tree["asset"].setdefault("extras", {})["mtiso"] = extras
+
+    return trimesh.exchange.gltf.export_glb(trimesh.Scene(mesh), tree_postprocessor=record)
 
 
 class StagedWrite:
@@ -475,8 +558,9 @@ def save(surface, path, *, ascii=False, force=False, space=None):
         Text PLY/STL instead of binary (OBJ and OFF are always text, GLB binary).
     force : bool, keyword-only
         Replace an existing regular file.
-    space : {"RAS", "LPS", None}, keyword-only
-        Stated as ``SPACE=...`` in the PLY/OBJ header comment.
+    space : {"RAS", "LPS", "physical", "voxel", None}, keyword-only
+        The surface's world space: stated as ``SPACE=...`` in the PLY, OBJ, STL and OFF
+        header; GLB is converted to glTF's frame from it (see ``encode_glb``).
 
     Raises
     ------

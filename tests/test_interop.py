@@ -1,0 +1,176 @@
+"""Mesh files state their world space where the next tool looks for it (issue 15, part 1).
+
+3D Slicer reads ``SPACE=RAS`` / ``SPACE=LPS`` from PLY comments, OBJ's comment, and
+STL's header through VTK's readers (vtkPLYReader.GetComments, vtkOBJReader.GetComment,
+vtkSTLReader.GetHeader) and takes a file without one as LPS: the tests read the files
+back with those same readers and look for the marker as Slicer does (a substring).
+GLB is checked against glTF's frame (metres, +Y up).
+"""
+
+import json
+import struct
+
+import numpy as np
+import pytest
+
+import mtiso
+from mtiso.io import export
+from mtiso.io.meshread import load_mesh, stated_space
+
+trimesh = pytest.importorskip("trimesh")
+
+
+@pytest.fixture(scope="module")
+def surface():
+    """The quick start's sphere, moved off the origin so that every axis's sign shows."""
+    sphere = mtiso.extract(mtiso.load("phantom:sphere:radius=4").data, 0.0)
+    sphere.vertices = sphere.vertices + np.array([10.0, 20.0, 30.0])
+    return sphere
+
+
+def slicer_space(header):
+    """vtkMRMLModelStorageNode::GetCoordinateSystemFromFileHeader."""
+    if "SPACE=RAS" in header:
+        return "RAS"
+    if "SPACE=LPS" in header:
+        return "LPS"
+    return None
+
+
+def vtk_read(path, kind):
+    """(points, the header text Slicer looks at) through the VTK reader Slicer uses."""
+    vtk = pytest.importorskip("vtkmodules.all")
+    from vtkmodules.util.numpy_support import vtk_to_numpy
+
+    reader = {"stl": vtk.vtkSTLReader, "ply": vtk.vtkPLYReader, "obj": vtk.vtkOBJReader}[kind]()
+    reader.SetFileName(str(path))
+    reader.Update()
+    if kind == "stl":
+        header = reader.GetHeader() or ""
+    elif kind == "ply":
+        comments = reader.GetComments()
+        header = " ".join(comments.GetValue(i) for i in range(comments.GetNumberOfValues()))
+    else:
+        header = reader.GetComment() or ""
+    return vtk_to_numpy(reader.GetOutput().GetPoints().GetData()), header
+
+
+def sorted_rows(points):
+    points = np.asarray(points, dtype=np.float64)
+    return points[np.lexsort(points.T[::-1])]
+
+
+@pytest.mark.parametrize("space", ["RAS", "LPS"])
+@pytest.mark.parametrize("suffix, ascii", [(".ply", False), (".ply", True), (".obj", False),
+                                           (".stl", False), (".stl", True)])
+def test_slicer_reads_the_space_from_every_format_it_opens(tmp_path, surface, space, suffix,
+                                                           ascii):
+    path = tmp_path / f"mesh{suffix}"
+    export.save(surface, path, ascii=ascii, space=space)
+    points, header = vtk_read(path, suffix[1:])
+    assert slicer_space(header) == space
+    assert stated_space(path) == (space, None)
+    # the coordinates are the surface's, whatever the format stores per face
+    unique = np.unique(np.round(points.astype(np.float64), 3), axis=0)
+    expected = np.unique(np.round(surface.vertices.astype(np.float32).astype(np.float64), 3),
+                         axis=0)
+    assert unique.shape == expected.shape and np.allclose(unique, expected, atol=2e-3)
+
+
+@pytest.mark.parametrize("ascii", [False, True])
+def test_stl_is_closed_and_keeps_the_volume_for_trimesh(tmp_path, surface, ascii):
+    path = tmp_path / "mesh.stl"
+    export.save(surface, path, ascii=ascii, space="RAS")
+    mesh = trimesh.load(path)
+    assert mesh.is_watertight and mesh.is_winding_consistent
+    assert mesh.volume == pytest.approx(surface.volume, rel=1e-5)
+    with open(path, "rb") as f:
+        start = f.read(5)
+    assert (start == b"solid") == ascii  # a binary header must not look like ASCII STL
+
+
+def test_off_states_the_space_in_a_comment_that_readers_skip(tmp_path, surface):
+    path = tmp_path / "mesh.off"
+    export.save(surface, path, space="LPS")
+    lines = path.read_text().splitlines()
+    assert lines[0] == "OFF" and lines[1] == "# SPACE=LPS"
+    mesh = trimesh.load(path)
+    assert len(mesh.faces) == len(surface.faces) and mesh.is_watertight
+    assert stated_space(path) == ("LPS", None)
+
+
+def test_files_without_a_marker_state_no_space(tmp_path, surface):
+    for suffix in (".ply", ".stl", ".obj", ".off"):
+        path = tmp_path / f"other{suffix}"
+        surface.to_trimesh().export(path)
+        assert stated_space(path) == (None, None), suffix
+    path = tmp_path / "voxel.ply"
+    export.save(surface, path, space="voxel")
+    assert stated_space(path) == (None, None)
+
+
+def glb_json(path):
+    data = path.read_bytes()
+    assert data[:4] == b"glTF"
+    length = struct.unpack("<I", data[12:16])[0]
+    return json.loads(data[20:20 + length])
+
+
+@pytest.mark.parametrize("space, to_ras", [("RAS", (1, 1, 1)), ("LPS", (-1, -1, 1))])
+def test_glb_is_in_metres_with_superior_up_and_records_the_way_back(tmp_path, surface, space,
+                                                                    to_ras):
+    path = tmp_path / "mesh.glb"
+    export.save(surface, path, space=space)
+    extras = glb_json(path)["asset"]["extras"]["mtiso"]
+    assert extras["space"] == space and extras["units"] == "mm"
+    scene = trimesh.load(path)
+    (mesh,) = scene.dump()
+    ras = surface.vertices * np.array(to_ras)
+    # glTF: metres; +Y is superior, -Z anterior, +X right (Blender's importer makes it RAS)
+    expected = np.column_stack([ras[:, 0], ras[:, 2], -ras[:, 1]]) / 1000.0
+    assert np.allclose(mesh.vertices, expected, atol=1e-6)
+    assert mesh.is_watertight and mesh.volume > 0  # still wound outward
+    back, stated = load_mesh(str(path))
+    assert stated == space
+    assert np.allclose(sorted_rows(back.vertices), sorted_rows(surface.vertices), atol=1e-3)
+
+
+def test_render_reads_the_space_a_mesh_file_states(tmp_path):
+    pytest.importorskip("vtkmodules")
+    pytest.importorskip("PIL")
+    from click.testing import CliRunner
+    from PIL import Image
+
+    from mtiso.cli.main import cli
+    from mtiso.errors import UnavailableError
+    from mtiso.io.render import panel_layout, render_image
+
+    try:
+        render_image([(np.eye(3), np.array([[0, 1, 2]]))], size=(16, 16), captions=[""])
+    except UnavailableError as err:
+        pytest.skip(f"no offscreen OpenGL here: {err}")
+    # a small sphere at the patient's right of a big one: the same anatomy written in
+    # RAS and in LPS coordinates, each file saying which
+    big = trimesh.creation.icosphere(subdivisions=2, radius=2.0)
+    small = trimesh.creation.icosphere(subdivisions=2, radius=0.7)
+    ras = trimesh.util.concatenate([big, small.apply_translation([4.0, 0.0, 0.0])])
+    images = {}
+    for space, sign in (("RAS", 1.0), ("LPS", -1.0)):
+        mesh = mtiso.Surface(ras.vertices * np.array([sign, sign, 1.0]), ras.faces, 0.0, "6",
+                             "linear")
+        export.save(mesh, tmp_path / f"{space}.ply", space=space)
+        out = tmp_path / f"{space}.png"
+        result = CliRunner().invoke(cli, ["render", str(tmp_path / f"{space}.ply"), "-q",
+                                          "--view", "front", "--size", "200x120", "-o", str(out)])
+        assert result.exit_code == 0, result.output
+        with Image.open(out) as png:
+            image = np.asarray(png)
+        caption_height = panel_layout(1, image.shape[1::-1])[4]
+        images[space] = image[:-caption_height]  # the caption names the file
+    assert np.array_equal(images["RAS"], images["LPS"])
+    # seen from the front, the patient's right is on the image's left
+    foreground = (images["RAS"] != 255).any(axis=2)
+    columns = np.nonzero(foreground.any(axis=0))[0]
+    left_part = foreground[:, columns[0]:columns[0] + 10].sum()
+    right_part = foreground[:, columns[-1] - 10:columns[-1] + 1].sum()
+    assert left_part < right_part  # the small sphere is on the left
