@@ -8,6 +8,7 @@ GLB is checked against glTF's frame (metres, +Y up).
 """
 
 import json
+import os
 import struct
 
 import numpy as np
@@ -174,3 +175,65 @@ def test_render_reads_the_space_a_mesh_file_states(tmp_path):
     left_part = foreground[:, columns[0]:columns[0] + 10].sum()
     right_part = foreground[:, columns[-1] - 10:columns[-1] + 1].sum()
     assert left_part < right_part  # the small sphere is on the left
+
+
+# --- issue 15, part 2: the volumes nibabel reads -------------------------------------
+
+NIBABEL_DATA = __import__("nibabel.testing", fromlist=["data_path"]).data_path
+
+
+@pytest.mark.parametrize("name, index", [("tiny.mnc", None), ("minc1_1_scale.mnc", None),
+                                         ("phantom_EPI_asc_CLEAR_2_1.PAR", 1),
+                                         ("phantom_EPI_asc_CLEAR_2_1.REC", 1),
+                                         ("example4d+orig.HEAD", 2),
+                                         ("example4d+orig.BRIK.gz", 2),
+                                         ("scaled+tlrc.BRIK", None)])
+def test_volumes_nibabel_reads_come_with_its_values_and_affine(name, index):
+    import nibabel as nib
+    from mtiso.io.nifti import header_file
+
+    path = os.path.join(NIBABEL_DATA, name)
+    volume = mtiso.load(path, volume_index=index)
+    image = nib.load(header_file(path))
+    expected = np.asanyarray(image.dataobj)
+    expected = expected[..., index] if index is not None else expected.reshape(volume.shape)
+    assert volume.space == "RAS" and volume.format in ("minc", "parrec", "afni")
+    np.testing.assert_array_equal(volume.data, expected)
+    np.testing.assert_array_equal(volume.affine, image.affine)
+
+
+def test_analyze_pair_by_either_file_gives_the_nifti_mesh(tmp_path):
+    import nibabel as nib
+
+    data = mtiso.load("phantom:sphere:radius=5").data.astype(np.float32)
+    # Analyze stores voxel sizes and (SPM) an origin, no rotation: the NIfTI gets the
+    # affine nibabel reads back from it, so that both hold the same object
+    affine = np.array([[-1.2, 0, 0, 30], [0, 0.9, 0, -20], [0, 0, 1.5, 10], [0, 0, 0, 1]])
+    nib.Spm2AnalyzeImage(data, affine).to_filename(tmp_path / "b.hdr")
+    affine = nib.load(tmp_path / "b.hdr").affine
+    assert affine[0, 0] < 0 and np.count_nonzero(affine[:3, 3]) == 3  # not the identity
+    nib.Nifti1Image(data, affine).to_filename(tmp_path / "a.nii")
+    reference = mtiso.load(str(tmp_path / "a.nii"))
+    expected = mtiso.extract(reference.data, 0.0, affine=reference.affine)
+    for name in ("b.hdr", "b.img"):
+        volume = mtiso.load(str(tmp_path / name))
+        assert volume.format == "analyze" and volume.space == "RAS"
+        mesh = mtiso.extract(volume.data, 0.0, affine=volume.affine)
+        np.testing.assert_allclose(mesh.vertices, expected.vertices, atol=1e-4)
+        np.testing.assert_array_equal(mesh.faces, expected.faces)
+
+
+def test_minc2_without_h5py_is_one_line_naming_the_package(tmp_path):
+    import importlib.util
+    import subprocess
+    import sys
+
+    if importlib.util.find_spec("h5py") is not None:
+        pytest.skip("h5py is installed: MINC 2 reads")
+    path = os.path.join(NIBABEL_DATA, "minc2_1_scale.mnc")
+    result = subprocess.run([sys.executable, "-m", "mtiso", "extract", path, "-o",
+                             str(tmp_path / "m.ply")], capture_output=True, text=True)
+    assert result.returncode == 3  # input error
+    assert result.stderr.strip().splitlines() == [
+        f"Error: {path}: reading this file needs the Python package h5py (pip install h5py)"]
+    assert os.listdir(tmp_path) == []

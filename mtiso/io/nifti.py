@@ -1,4 +1,7 @@
-"""NIfTI-1/2 (``.nii``, ``.nii.gz``) and MGH (``.mgz``) volumes via nibabel."""
+"""Volumes nibabel reads: NIfTI-1/2 (``.nii``, ``.nii.gz``, ``.hdr/.img`` pairs), MGH
+(``.mgz``), Analyze 7.5 (``.hdr/.img``), MINC 1 and 2 (``.mnc``; MINC 2 needs h5py),
+Philips PAR/REC (``.par/.rec``) and AFNI (``.HEAD/.BRIK[.gz]``), all with nibabel's
+RAS affine."""
 
 from __future__ import annotations
 
@@ -46,12 +49,69 @@ def sniff_mgh(path) -> bool:
     return len(head) == 4 and struct.unpack(">i", head)[0] == 1
 
 
+# a data file's header file (nibabel opens images by their header)
+_HEADER_OF = {".img": ".hdr", ".rec": ".par", ".brik": ".head", ".brik.gz": ".head"}
+_FORMAT_OF_CLASS = {"Nifti1Image": "nifti", "Nifti2Image": "nifti", "Nifti1Pair": "nifti",
+                    "Nifti2Pair": "nifti", "MGHImage": "mgh", "AnalyzeImage": "analyze",
+                    "Spm99AnalyzeImage": "analyze", "Spm2AnalyzeImage": "analyze",
+                    "Minc1Image": "minc", "Minc2Image": "minc", "PARRECImage": "parrec",
+                    "AFNIImage": "afni"}
+
+
+def header_file(path) -> str:
+    """The file nibabel opens for ``path``: a data file's header (``x.img`` -> ``x.hdr``,
+    ``.rec`` -> ``.par``, ``.BRIK[.gz]`` -> ``.HEAD``, in the data file's case), else
+    ``path`` itself."""
+    path = str(path)
+    for data, header in _HEADER_OF.items():
+        if path.lower().endswith(data):
+            stem = path[:len(path) - len(data)]
+            upper = path[len(stem) + 1].isupper()
+            return stem + (header.upper() if upper else header)
+    return path
+
+
+def _expected_format(header) -> str:
+    """What the header file's suffix says it is, for messages."""
+    suffix = header.lower().rsplit(".", 2)
+    return {"hdr": "Analyze/NIfTI pair", "mnc": "MINC", "par": "PAR/REC",
+            "head": "AFNI"}.get(suffix[-1], "NIfTI/MGH")
+
+
+def sniff_analyze(path) -> bool:
+    """True for an Analyze 7.5 / NIfTI pair header (348 bytes, either byte order), or
+    a data file beside one."""
+    header = header_file(path)
+    head = _head(header, 348) if os.path.exists(header) else b""
+    return len(head) == 348 and 348 in (struct.unpack("<i", head[:4])[0],
+                                        struct.unpack(">i", head[:4])[0])
+
+
+def sniff_minc(path) -> bool:
+    """True for netCDF (MINC 1) or HDF5 (MINC 2) files."""
+    head = _head(path, 8)
+    return head[:3] == b"CDF" or head == b"\x89HDF\r\n\x1a\n"
+
+
+def sniff_parrec(path) -> bool:
+    """True for a Philips PAR file (or a REC beside one)."""
+    header = header_file(path)
+    return os.path.exists(header) and b"DATA DESCRIPTION FILE" in _head(header, 512).upper()
+
+
+def sniff_afni(path) -> bool:
+    """True for an AFNI HEAD file (or a BRIK beside one)."""
+    header = header_file(path)
+    return os.path.exists(header) and b"type = " in _head(header, 256)
+
+
 def read_nifti(path, *, volume_index=None):
-    """Read a NIfTI or MGH file into a RAS :class:`Volume`.
+    """Read a volume nibabel reads (see the module) into a RAS :class:`Volume`.
 
     Parameters
     ----------
     path : str
+        The image's header file, or its data file (``.img``, ``.rec``, ``.BRIK``).
     volume_index : int, optional
         Which volume of a 4D image (required when there are several).
 
@@ -75,15 +135,21 @@ def read_nifti(path, *, volume_index=None):
     from nibabel.imageglobals import logger
 
     path = os.fspath(path)
-    _check_dimensions(path)
+    opened = header_file(path)
+    _check_dimensions(opened)
     level = logger.level
     logger.setLevel(logging.CRITICAL + 1)  # nibabel's notes on the header: one line is ours
     try:
-        image = nib.load(path)
+        image = nib.load(opened)
+    except ModuleNotFoundError as err:  # MINC 2 is HDF5
+        raise InputError(path, f"reading this file needs the Python package {err.name} "
+                               f"(pip install {err.name})") from None
     except Exception as err:  # nibabel raises many types for corrupt headers
-        raise InputError(path, f"cannot read as NIfTI/MGH: {_reason(err)}") from None
+        raise InputError(path, f"cannot read as {_expected_format(opened)}: "
+                               f"{_reason(err)}") from None
     finally:
         logger.setLevel(level)
+    kind = _FORMAT_OF_CLASS.get(type(image).__name__, type(image).__name__.lower())
     shape = image.shape
     bad = next(((axis, n) for axis, n in enumerate(shape, 1) if n < 1), None)
     if bad is not None:  # dim 0xFFFF is -1 as the header's int16
@@ -107,10 +173,13 @@ def read_nifti(path, *, volume_index=None):
                                f"4D images")
     elif volume_index not in (None, 0):
         raise InputError(path, f"volume index {volume_index} out of range 0..0")
-    stored = image.dataobj.dtype
+    stored = image.get_data_dtype()
     if stored.kind not in "biuf":
         raise InputError(path, f"voxel type {stored} is not a scalar number")
-    gzipped = _check_claim(path, image, math.prod(shape[:3]))
+    # NIfTI and MGH are checked and streamed by mtiso (their corrupt headers are common);
+    # the other formats are read by nibabel as it knows them (per-volume scaling etc.)
+    gzipped = _check_claim(path, image, math.prod(shape[:3])) if kind in ("nifti", "mgh") \
+        else False
     index = int(volume_index) if len(shape) == 4 else 0
     try:
         if gzipped:
@@ -136,8 +205,7 @@ def read_nifti(path, *, volume_index=None):
     if not (data.flags.c_contiguous or data.flags.f_contiguous):
         data = np.ascontiguousarray(data)  # NIfTI is Fortran order: kept, extract reads it
     return Volume(data=data, affine=np.asarray(image.affine, float),
-                  space="RAS", source=path, format="nifti" if "nifti" in
-                  type(image).__name__.lower() else "mgh", meta=meta)
+                  space="RAS", source=path, format=kind, meta=meta)
 
 
 def _check_dimensions(path):
@@ -231,7 +299,7 @@ def _scaled(proxy, stored):
 
 def _float32_holds(image, scaled):
     """Whether float32 holds the scaled values (a slope of 1e38 would make them inf)."""
-    stored = image.dataobj.dtype
+    stored = image.get_data_dtype()
     if stored.kind in "iu":  # bounded by the stored type's ends, scaled: no pass over the data
         slope, inter = float(image.dataobj.slope), float(image.dataobj.inter)
         ends = np.iinfo(stored)
@@ -256,6 +324,10 @@ def _reason(err):
 
 
 LOADERS = [
-    Loader("nifti", (".nii", ".nii.gz", ".hdr"), sniff_nifti, read_nifti, ("volume_index",)),
+    Loader("nifti", (".nii", ".nii.gz"), sniff_nifti, read_nifti, ("volume_index",)),
     Loader("mgh", (".mgz", ".mgh"), sniff_mgh, read_nifti, ("volume_index",)),
+    Loader("analyze", (".hdr", ".img"), sniff_analyze, read_nifti, ("volume_index",)),
+    Loader("minc", (".mnc",), sniff_minc, read_nifti, ("volume_index",)),
+    Loader("parrec", (".par", ".rec"), sniff_parrec, read_nifti, ("volume_index",)),
+    Loader("afni", (".head", ".brik", ".brik.gz"), sniff_afni, read_nifti, ("volume_index",)),
 ]
