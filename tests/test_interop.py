@@ -237,3 +237,106 @@ def test_minc2_without_h5py_is_one_line_naming_the_package(tmp_path):
     assert result.stderr.strip().splitlines() == [
         f"Error: {path}: reading this file needs the Python package h5py (pip install h5py)"]
     assert os.listdir(tmp_path) == []
+
+
+# --- NRRD and MetaImage: 3D Slicer's and ITK's formats --------------------------------
+
+def _object():
+    """An off-centre ellipsoid phantom with a rotated, anisotropic RAS affine."""
+    data = mtiso.load("phantom:ellipsoid:radii=5x4x3,offset=1x-1x0.5").data.astype(np.float32)
+    angle = np.deg2rad(20)
+    rotation = np.array([[np.cos(angle), -np.sin(angle), 0], [np.sin(angle), np.cos(angle), 0],
+                         [0, 0, 1]])
+    affine = np.eye(4)
+    affine[:3, :3] = rotation @ np.diag([0.8, 1.1, 1.3])
+    affine[:3, 3] = [12.0, -30.0, 7.5]
+    return data, affine
+
+
+LPS_OF_RAS = np.diag([-1.0, -1.0, 1.0, 1.0])
+
+
+def _nifti_mesh(tmp_path, data, affine):
+    import nibabel as nib
+
+    nib.Nifti1Image(data, affine).to_filename(tmp_path / "ref.nii")
+    volume = mtiso.load(str(tmp_path / "ref.nii"))
+    return mtiso.extract(volume.data, 0.0, affine=volume.affine)
+
+
+def _same_object(volume, reference):
+    """The volume's mesh, taken to RAS, against the NIfTI one."""
+    mesh = mtiso.extract(volume.data, 0.0, affine=volume.affine)
+    to_ras = LPS_OF_RAS if volume.space == "LPS" else np.eye(4)
+    vertices = mesh.vertices @ to_ras[:3, :3].T
+    np.testing.assert_allclose(sorted_rows(vertices), sorted_rows(reference.vertices), atol=1e-4)
+    assert mesh.volume == pytest.approx(reference.volume, rel=1e-6)  # NIfTI's float32 sform
+
+
+@pytest.mark.parametrize("suffix, detached", [(".nrrd", False), (".nhdr", True),
+                                              (".seg.nrrd", False)])
+def test_nrrd_as_slicer_writes_it_is_the_nifti_object(tmp_path, suffix, detached):
+    nrrd = pytest.importorskip("nrrd")
+    data, affine = _object()
+    reference = _nifti_mesh(tmp_path, data, affine)
+    lps = LPS_OF_RAS @ affine
+    header = {"space": "left-posterior-superior", "space directions": lps[:3, :3].T,
+              "space origin": lps[:3, 3], "kinds": ["domain"] * 3}
+    path = tmp_path / f"volume{suffix}"
+    nrrd.write(str(path), data, header, detached_header=detached)
+    volume = mtiso.load(str(path))
+    assert volume.space == "LPS" and volume.format == "nrrd"
+    np.testing.assert_allclose(volume.affine, lps, atol=1e-12)
+    _same_object(volume, reference)
+
+
+def test_nrrd_4d_needs_a_volume_index_and_space_directions(tmp_path):
+    nrrd = pytest.importorskip("nrrd")
+    data, affine = _object()
+    stack = np.stack([data, -data], axis=0)  # a list axis first, as Slicer's segment layers
+    directions = np.vstack([np.full(3, np.nan), affine[:3, :3].T])
+    header = {"space": "right-anterior-superior", "space directions": directions,
+              "space origin": affine[:3, 3], "kinds": ["list", "domain", "domain", "domain"]}
+    path = tmp_path / "layers.nrrd"
+    nrrd.write(str(path), stack, header)
+    with pytest.raises(mtiso.errors.InputError, match="4D image with 2 volumes: choose one "
+                                                      "with --volume-index 0..1"):
+        mtiso.load(str(path))
+    volume = mtiso.load(str(path), volume_index=1)
+    assert volume.space == "RAS" and volume.meta["volumes"] == 2
+    np.testing.assert_array_equal(volume.data, -data)
+    np.testing.assert_allclose(volume.affine, affine)
+    bare = tmp_path / "bare.nrrd"
+    nrrd.write(str(bare), data)
+    with pytest.raises(mtiso.errors.InputError, match="has no 'space directions'"):
+        mtiso.load(str(bare))
+
+
+@pytest.mark.parametrize("suffix", [".mha", ".mhd"])
+def test_metaimage_is_the_nifti_object(tmp_path, suffix):
+    sitk = pytest.importorskip("SimpleITK")
+    data, affine = _object()
+    reference = _nifti_mesh(tmp_path, data, affine)
+    lps = LPS_OF_RAS @ affine
+    spacing = np.linalg.norm(lps[:3, :3], axis=0)
+    image = sitk.GetImageFromArray(data.transpose(2, 1, 0))  # ITK arrays are (k, j, i)
+    image.SetSpacing(spacing.tolist())
+    image.SetDirection((lps[:3, :3] / spacing).ravel().tolist())
+    image.SetOrigin(lps[:3, 3].tolist())
+    path = tmp_path / f"volume{suffix}"
+    sitk.WriteImage(image, str(path))
+    volume = mtiso.load(str(path))
+    assert volume.space == "LPS" and volume.format == "metaimage"
+    np.testing.assert_allclose(volume.affine, lps, atol=1e-9)
+    _same_object(volume, reference)
+
+
+def test_metaimage_without_simpleitk_names_the_extra(tmp_path, monkeypatch):
+    import sys
+
+    path = tmp_path / "v.mha"
+    path.write_bytes(b"ObjectType = Image\nNDims = 3\n")
+    monkeypatch.setitem(sys.modules, "SimpleITK", None)
+    with pytest.raises(mtiso.errors.InputError, match=r"v.mha: reading MetaImage needs "
+                                                      r"SimpleITK \(pip install 'mtiso\[itk\]'"):
+        mtiso.load(str(path))

@@ -9,10 +9,10 @@ each can sniff its format, so a file with an unknown or wrong suffix still loads
 
 from __future__ import annotations
 
-from mtiso.io import dicom, nifti, phantom, raw
+from mtiso.io import dicom, itk, nifti, phantom, raw
 from mtiso.io.registry import LOAD_OPTIONS, REGISTRY, Loader, find_loader, load, register
 
-for _format in (nifti, dicom, raw, phantom):
+for _format in (nifti, itk, dicom, raw, phantom):
     for _loader in _format.LOADERS:
         register(_loader)
 del _format, _loader
