@@ -667,3 +667,59 @@ def test_the_loader_options_of_the_command_line_are_those_of_load():
     from mtiso.io.registry import LOAD_OPTIONS
 
     assert LOADER_FIELDS == LOAD_OPTIONS
+
+
+# --- batch runs that lose nothing (issue 15, part 3) ---------------------------------
+
+def _batch(tmp_path):
+    """Two good inputs around a bad one (a text file posing as NIfTI)."""
+    np.save(tmp_path / "a.npy", mtiso.load(SPHERE).data)
+    np.save(tmp_path / "c.npy", mtiso.load("phantom:sphere:radius=4").data)
+    (tmp_path / "b.nii").write_text("not an image")
+    return [tmp_path / "a.npy", tmp_path / "b.nii", tmp_path / "c.npy"]
+
+
+def test_keep_going_runs_every_input_and_reports_failures_as_json_lines(tmp_path):
+    inputs = _batch(tmp_path)
+    out = tmp_path / "out"
+    result = run("extract", *inputs, "-l", "0", "--out-dir", out, "--json", "-q", "--keep-going")
+    assert result.exit_code == exitcodes.INPUT
+    assert sorted(os.listdir(out)) == ["a.ply", "c.ply"]  # every good result is there
+    assert result.stderr.strip().splitlines() == [
+        f"Error: {inputs[1]}: not a nifti file (its first bytes do not match)",
+        "Error: 1 of 3 inputs failed"]
+    lines = result.stdout.splitlines()
+    assert len(lines) == 3  # JSON Lines: one object per input, in order
+    first, failure, last = (json.loads(line) for line in lines)
+    assert first["input"]["source"] == str(inputs[0]) and last["input"]["source"] == str(inputs[2])
+    assert failure == {"input": str(inputs[1]), "exit_code": exitcodes.INPUT,
+                       "error": f"{inputs[1]}: not a nifti file (its first bytes do not match)"}
+
+
+def test_without_keep_going_a_batch_stops_but_keeps_what_was_done(tmp_path):
+    inputs = _batch(tmp_path)
+    result = run("extract", *inputs, "-l", "0", "--out-dir", tmp_path / "out", "--json", "-q")
+    assert result.exit_code == exitcodes.INPUT
+    assert os.listdir(tmp_path / "out") == ["a.ply"]
+    (line,) = result.stdout.splitlines()
+    assert json.loads(line)["input"]["source"] == str(inputs[0])
+
+
+def test_inputs_from_a_list_file_or_stdin(tmp_path):
+    inputs = _batch(tmp_path)
+    listing = tmp_path / "inputs.txt"
+    listing.write_text(f"# the good ones\n{inputs[0]}\n\n  {inputs[2]}  \n")
+    result = run("extract", "--from-list", listing, "-l", "0", "--json", "-q")
+    assert result.exit_code == 0, result.output
+    sources = [json.loads(line)["input"]["source"] for line in result.stdout.splitlines()]
+    assert sources == [str(inputs[0]), str(inputs[2])]
+    piped = CliRunner().invoke(cli, ["extract", "--from-list", "-", "-l", "0", "--json", "-q"],
+                               input=f"{inputs[2]}\n")
+    assert piped.exit_code == 0, piped.output
+    assert [json.loads(line)["input"]["source"] for line in piped.stdout.splitlines()] == [
+        str(inputs[2])]
+    assert_usage_error(run("extract", "--from-list", tmp_path / "missing.txt", "--json"),
+                       f"Invalid value for '--from-list': '{tmp_path / 'missing.txt'}': "
+                       f"No such file or directory")
+    assert_usage_error(run("extract", "--json"), "Missing argument 'INPUT...' (or --from-list "
+                                                 "FILE).")

@@ -10,7 +10,9 @@ import click
 
 from mtiso.cli import exitcodes
 from mtiso.cli.options import (Command, FiniteFloatRange, Progress, check_distinct, check_suffix,
-                               check_template, extraction_options, handle_errors)
+                               check_template, describe_error, extraction_options,
+                               handle_errors)
+from mtiso.errors import MtisoError
 
 EPILOG = """\b
 Examples:
@@ -30,7 +32,9 @@ def input_stem(input) -> str:
     if text.startswith("phantom:"):
         return text.split(":")[1] or "phantom"
     name = os.path.basename(os.path.normpath(text))
-    for suffix in (".nii.gz", ".nii", ".mgz", ".mgh", ".npy", ".raw", ".bin", ".dcm", ".gz"):
+    for suffix in (".nii.gz", ".nii", ".mgz", ".mgh", ".seg.nrrd", ".nrrd", ".nhdr", ".mha",
+                   ".mhd", ".mnc", ".hdr", ".img", ".par", ".rec", ".brik.gz", ".brik", ".head",
+                   ".npy", ".raw", ".bin", ".dcm", ".gz"):
         if name.lower().endswith(suffix) and len(name) > len(suffix):
             return name[: -len(suffix)]
     return name
@@ -99,8 +103,29 @@ def _extract_one(input, opts, *, output, report_path, ascii, largest, smooth, de
     return result.report
 
 
+def read_input_list(source) -> list:
+    """The inputs listed one per line in the file ``source`` (``-``: stdin); blank lines
+    and lines starting with ``#`` are skipped."""
+    if source == "-":
+        text = click.get_text_stream("stdin").read()
+    else:
+        try:
+            with open(source, encoding="utf-8") as f:
+                text = f.read()
+        except (OSError, UnicodeDecodeError) as err:
+            reason = getattr(err, "strerror", None) or "not a UTF-8 text file"
+            raise click.BadParameter(f"{source!r}: {reason}", param_hint="'--from-list'")
+    return [line.strip() for line in text.splitlines()
+            if line.strip() and not line.lstrip().startswith("#")]
+
+
 @click.command(cls=Command, epilog=EPILOG, context_settings={"help_option_names": ["-h", "--help"]})
-@click.argument("inputs", nargs=-1, required=True, metavar="INPUT...")
+@click.argument("inputs", nargs=-1, required=False, metavar="INPUT...")
+@click.option("--from-list", "input_list", default=None, metavar="FILE",
+              help="Also read inputs from FILE, one per line ('-': stdin; # comments).")
+@click.option("--keep-going", is_flag=True,
+              help="Go on after an input fails; exit with the highest code met and say how "
+                   "many failed.")
 @click.option("-o", "--output", default=None, metavar="PATH",
               help="Mesh file; the suffix picks the format: .ply (binary) .obj .stl .off .glb. "
                    "With several inputs a template with {stem}, {scheme}, {level}. "
@@ -118,32 +143,51 @@ def _extract_one(input, opts, *, output, report_path, ascii, largest, smooth, de
                    "keeping the mesh closed and manifold.")
 @click.option("--report", "report_path", default=None, metavar="PATH.json",
               help="Write the accuracy report (JSON); a template like -o.")
-@click.option("--json", "json_out", is_flag=True, help="Print the report (JSON) to stdout.")
+@click.option("--json", "json_out", is_flag=True,
+              help="Print each input's report to stdout as one JSON line (JSON Lines), as it "
+                   "is done; a failed input's line has input, error and exit_code.")
 @click.option("-f", "--force", is_flag=True, help="Overwrite existing output files.")
 @extraction_options
 @handle_errors
-def extract(inputs, output, out_dir, ascii, largest, smooth, decimate, report_path, json_out,
-            force, opts):
+def extract(inputs, input_list, keep_going, output, out_dir, ascii, largest, smooth, decimate,
+            report_path, json_out, force, opts):
     """Extract the isosurface of each INPUT and write it as a mesh.
 
-    INPUT is a NIfTI (.nii, .nii.gz), MGH (.mgz), DICOM folder or file, raw (.raw,
-    .bin with --shape and --dtype), .npy file, or phantom:NAME[:key=value,...]
-    (sphere, ellipsoid, torus; e.g. phantom:sphere:radius=10,spacing=0.5).
+    INPUT is a NIfTI (.nii, .nii.gz), MGH (.mgz), Analyze, MINC, PAR/REC, AFNI, NRRD,
+    MetaImage, DICOM folder or file, raw (.raw, .bin with --shape and --dtype), .npy
+    file, or phantom:NAME[:key=value,...] (sphere, ellipsoid, torus; e.g.
+    phantom:sphere:radius=10,spacing=0.5). Several inputs run one after the other;
+    --keep-going goes on past a failed one.
     Vertices are in millimetres in the chosen --space, triangles wound outward.
     """
     from mtiso.analysis.meshops import check_available
     from mtiso.pipeline import json_default
 
+    inputs = list(inputs) + (read_input_list(input_list) if input_list is not None else [])
+    if not inputs:
+        raise click.UsageError("Missing argument 'INPUT...' (or --from-list FILE).")
     plan = _plan_outputs(inputs, output=output, out_dir=out_dir, report=report_path,
                          json_out=json_out, ascii=ascii, scheme=opts.scheme)
     check_available(smooth=bool(smooth), decimate=bool(decimate))
     argv = list(sys.argv)
-    reports = []
+    failed, worst = 0, 0
     for input, (target, report_target) in zip(inputs, plan):
-        reports.append(_extract_one(input, opts, output=target, report_path=report_target,
-                                    ascii=ascii, largest=largest, smooth=smooth,
-                                    decimate=decimate, json_out=json_out, force=force,
-                                    argv=argv))
-    if json_out:
-        payload = reports[0] if len(reports) == 1 else reports
-        click.echo(json.dumps(payload, indent=2, default=json_default))
+        try:
+            report = _extract_one(input, opts, output=target, report_path=report_target,
+                                  ascii=ascii, largest=largest, smooth=smooth,
+                                  decimate=decimate, json_out=json_out, force=force, argv=argv)
+        except (MtisoError, MemoryError) as err:
+            if not keep_going:
+                raise  # handle_errors says it and exits
+            message, code = describe_error(err)
+            click.echo(f"Error: {message}", err=True)
+            if json_out:
+                click.echo(json.dumps({"input": str(input), "error": message,
+                                       "exit_code": code}))
+            failed, worst = failed + 1, max(worst, code)
+            continue
+        if json_out:  # one line per input, as it is done: a later failure loses nothing
+            click.echo(json.dumps(report, default=json_default))
+    if failed:
+        click.echo(f"Error: {failed} of {len(inputs)} inputs failed", err=True)
+        sys.exit(worst)

@@ -328,6 +328,16 @@ def extraction_options(command):
     return _collecting(command, list(_OPTIONS.values()), OPTION_NAMES)
 
 
+def describe_error(err) -> tuple:
+    """(one-line message, exit code) of a library error or a MemoryError (what did not
+    fit, and what helps)."""
+    if isinstance(err, MemoryError):
+        from mtiso.io.sizes import out_of_memory
+
+        return out_of_memory(err, click.get_current_context().params), exitcodes.code_for(err)
+    return str(err), exitcodes.code_for(err)
+
+
 def handle_errors(command):
     """Decorator: turn library errors into ``Error: <file>: <problem>`` and an exit code,
     and SIGINT, SIGTERM and SIGHUP into ``Error: interrupted`` (exit 128 + signal
@@ -338,15 +348,10 @@ def handle_errors(command):
         previous = _catch_signals()
         try:
             return command(*args, **kwargs)
-        except MtisoError as err:
-            click.echo(f"Error: {err}", err=True)
-            sys.exit(exitcodes.code_for(err))
-        except MemoryError as err:  # a big input or mesh: say what did not fit, and what helps
-            from mtiso.io.sizes import out_of_memory
-
-            params = click.get_current_context().params
-            click.echo(f"Error: {out_of_memory(err, params)}", err=True)
-            sys.exit(exitcodes.code_for(err))
+        except (MtisoError, MemoryError) as err:
+            message, code = describe_error(err)
+            click.echo(f"Error: {message}", err=True)
+            sys.exit(code)
         except KeyboardInterrupt as err:
             _stop(err, previous)
         except SystemError as err:
