@@ -2,6 +2,7 @@
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -723,3 +724,23 @@ def test_inputs_from_a_list_file_or_stdin(tmp_path):
                        f"No such file or directory")
     assert_usage_error(run("extract", "--json"), "Missing argument 'INPUT...' (or --from-list "
                                                  "FILE).")
+
+
+def test_jobs_in_processes_give_the_bytes_and_lines_of_one_process(tmp_path):
+    inputs = _batch(tmp_path)
+    outputs = {}
+    out = tmp_path / "out"
+    for jobs in ("1", "2"):
+        shutil.rmtree(out, ignore_errors=True)
+        result = run("extract", *inputs, "-l", "0", "-s", "24", "--out-dir", out, "--json",
+                     "-q", "--keep-going", "-j", jobs)
+        assert result.exit_code == exitcodes.INPUT, result.output
+        assert result.stderr.strip().splitlines()[-1] == "Error: 1 of 3 inputs failed"
+        lines = [json.loads(line) for line in result.stdout.splitlines()]
+        for line in lines:  # what differs from run to run, or says how it ran
+            line.pop("timing", None)
+            line.pop("command_line", None)
+            line.get("components", {}).pop("calibration", None)  # shipped or in memory
+        outputs[jobs] = lines, {name: (out / name).read_bytes() for name in os.listdir(out)}
+    assert sorted(outputs["2"][1]) == ["a.ply", "c.ply"]
+    assert outputs["2"] == outputs["1"]

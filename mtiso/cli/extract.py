@@ -123,6 +123,9 @@ def read_input_list(source) -> list:
 @click.argument("inputs", nargs=-1, required=False, metavar="INPUT...")
 @click.option("--from-list", "input_list", default=None, metavar="FILE",
               help="Also read inputs from FILE, one per line ('-': stdin; # comments).")
+@click.option("-j", "--jobs", "processes", type=click.IntRange(min=1), default=1, metavar="N",
+              help="Run N inputs at once in worker processes; stdout and files are those of "
+                   "-j 1 (stderr lines come as inputs finish).")
 @click.option("--keep-going", is_flag=True,
               help="Go on after an input fails; exit with the highest code met and say how "
                    "many failed.")
@@ -149,7 +152,7 @@ def read_input_list(source) -> list:
 @click.option("-f", "--force", is_flag=True, help="Overwrite existing output files.")
 @extraction_options
 @handle_errors
-def extract(inputs, input_list, keep_going, output, out_dir, ascii, largest, smooth, decimate,
+def extract(inputs, input_list, processes, keep_going, output, out_dir, ascii, largest, smooth, decimate,
             report_path, json_out, force, opts):
     """Extract the isosurface of each INPUT and write it as a mesh.
 
@@ -161,7 +164,6 @@ def extract(inputs, input_list, keep_going, output, out_dir, ascii, largest, smo
     Vertices are in millimetres in the chosen --space, triangles wound outward.
     """
     from mtiso.analysis.meshops import check_available
-    from mtiso.pipeline import json_default
 
     inputs = list(inputs) + (read_input_list(input_list) if input_list is not None else [])
     if not inputs:
@@ -170,24 +172,77 @@ def extract(inputs, input_list, keep_going, output, out_dir, ascii, largest, smo
                          json_out=json_out, ascii=ascii, scheme=opts.scheme)
     check_available(smooth=bool(smooth), decimate=bool(decimate))
     argv = list(sys.argv)
+    jobs = [(input, dict(output=target, report_path=report_target, ascii=ascii,
+                         largest=largest, smooth=smooth, decimate=decimate, json_out=json_out,
+                         force=force, argv=argv))
+            for input, (target, report_target) in zip(inputs, plan)]
+    if processes > 1 and len(jobs) > 1:
+        outcomes = _in_processes(jobs, opts, processes, click.get_current_context().params)
+    else:
+        outcomes = (_outcome(input, opts, options, keep_going) for input, options in jobs)
     failed, worst = 0, 0
-    for input, (target, report_target) in zip(inputs, plan):
-        try:
-            report = _extract_one(input, opts, output=target, report_path=report_target,
-                                  ascii=ascii, largest=largest, smooth=smooth,
-                                  decimate=decimate, json_out=json_out, force=force, argv=argv)
-        except (MtisoError, MemoryError) as err:
-            if not keep_going:
-                raise  # handle_errors says it and exits
-            message, code = describe_error(err)
+    try:
+        for (input, _), outcome in zip(jobs, outcomes):
+            if outcome[0] == "usage":
+                raise click.UsageError(outcome[1])
+            if outcome[0] == "ok":
+                if json_out:  # one line per input, as it is done: a later failure loses nothing
+                    click.echo(outcome[1])
+                continue
+            _, message, code = outcome
             click.echo(f"Error: {message}", err=True)
+            if not keep_going:
+                sys.exit(code)
             if json_out:
                 click.echo(json.dumps({"input": str(input), "error": message,
                                        "exit_code": code}))
             failed, worst = failed + 1, max(worst, code)
-            continue
-        if json_out:  # one line per input, as it is done: a later failure loses nothing
-            click.echo(json.dumps(report, default=json_default))
+    finally:
+        outcomes.close()  # a pool cancels the inputs not started
     if failed:
         click.echo(f"Error: {failed} of {len(inputs)} inputs failed", err=True)
         sys.exit(worst)
+
+
+def _outcome(input, opts, options, keep_going=True, params=None):
+    """("ok", the report as one JSON line or None), ("error", message, exit code) for a
+    library error (raised instead without ``keep_going``, where handle_errors says it),
+    or, in a worker process, ("usage", message)."""
+    from mtiso.pipeline import json_default
+
+    try:
+        report = _extract_one(input, opts, **options)
+    except (MtisoError, MemoryError) as err:
+        if not keep_going:
+            raise
+        return ("error", *describe_error(err, params))
+    return "ok", None if report is None else json.dumps(report, default=json_default)
+
+
+def _in_processes(jobs, opts, processes, params):
+    """The outcomes of ``jobs`` (see :func:`_outcome`) computed by ``processes`` worker
+    processes, yielded in the order of the jobs (so that stdout and the files are those
+    of one process); the pool is shut down, unstarted jobs cancelled, when the caller
+    stops asking."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    # spawn: a forked numba thread pool can deadlock; workers load the cached kernels
+    pool = ProcessPoolExecutor(max_workers=min(processes, len(jobs)),
+                               mp_context=multiprocessing.get_context("spawn"))
+    try:
+        futures = [pool.submit(_worker, input, opts, options, params) for input, options in jobs]
+        for future in futures:
+            yield future.result()
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _worker(input, opts, options, params):
+    """:func:`_outcome` in a worker process, for :func:`_in_processes`."""
+    with click.Context(extract, info_name="extract") as context:
+        context.params.update(params)
+        try:
+            return _outcome(input, opts, options, params=params)
+        except click.ClickException as err:
+            return "usage", err.format_message()

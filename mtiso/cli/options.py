@@ -328,13 +328,15 @@ def extraction_options(command):
     return _collecting(command, list(_OPTIONS.values()), OPTION_NAMES)
 
 
-def describe_error(err) -> tuple:
+def describe_error(err, params=None) -> tuple:
     """(one-line message, exit code) of a library error or a MemoryError (what did not
-    fit, and what helps)."""
+    fit, and what helps, from the command's ``params``: by default the current ones)."""
     if isinstance(err, MemoryError):
         from mtiso.io.sizes import out_of_memory
 
-        return out_of_memory(err, click.get_current_context().params), exitcodes.code_for(err)
+        if params is None:
+            params = click.get_current_context().params
+        return out_of_memory(err, params), exitcodes.code_for(err)
     return str(err), exitcodes.code_for(err)
 
 
