@@ -744,3 +744,26 @@ def test_jobs_in_processes_give_the_bytes_and_lines_of_one_process(tmp_path):
         outputs[jobs] = lines, {name: (out / name).read_bytes() for name in os.listdir(out)}
     assert sorted(outputs["2"][1]) == ["a.ply", "c.ply"]
     assert outputs["2"] == outputs["1"]
+
+
+@pytest.mark.parametrize("jobs", ["1", "2"])
+def test_a_bar_over_inputs_on_a_terminal_with_the_summaries_above_it(tmp_path, monkeypatch,
+                                                                     jobs):
+    from mtiso.cli import extract as extract_command
+
+    monkeypatch.setattr(extract_command, "_on_terminal", lambda: True)
+    inputs = _batch(tmp_path)
+    result = run("extract", *inputs, "-l", "0", "--out-dir", tmp_path / "out", "--keep-going",
+                 "-j", jobs)
+    assert result.exit_code == exitcodes.INPUT
+    text = result.stderr
+    assert "3/3" in text and "input" in text  # tqdm's bar, to its end
+    summaries = [line for line in text.splitlines() if "vertices," in line]
+    assert [line.split(":")[0] for line in summaries] == [
+        str(tmp_path / "out" / "a.ply"), str(tmp_path / "out" / "c.ply")]  # in input order
+    assert "[1/" not in text  # no stage lines under the bar
+    quiet = run("extract", *inputs, "-l", "0", "--out-dir", tmp_path / "q", "--keep-going",
+                "-q", "-j", jobs)
+    assert quiet.stderr.strip().splitlines() == [  # no bar
+        f"Error: {inputs[1]}: not a nifti file (its first bytes do not match)",
+        "Error: 1 of 3 inputs failed"]

@@ -76,13 +76,17 @@ def _plan_outputs(inputs, *, output, out_dir, report, json_out, ascii, scheme):
 
 
 def _extract_one(input, opts, *, output, report_path, ascii, largest, smooth, decimate,
-                 json_out, force, argv):
+                 json_out, force, argv, bar=None, stage_lines=True):
+    """Run the pipeline on ``input``: (its report or None, the summary to show or None).
+    Stage lines go above ``bar`` (a progress bar over inputs), or nowhere without
+    ``stage_lines``."""
     from mtiso import pipeline  # here: `mtiso --help` imports every command
 
     options = opts.pipeline(largest=largest, smooth=smooth, decimate=decimate, output=output,
                             report=report_path, build_report=json_out, summary=not opts.quiet,
                             ascii=ascii, force=force, argv=argv)
-    progress = Progress(options.stage_count(), quiet=opts.quiet, verbose=opts.verbose)
+    progress = Progress(options.stage_count(), quiet=opts.quiet, verbose=opts.verbose, bar=bar)
+    progress.live = progress.live and stage_lines
     try:
         result = pipeline.run(input, options, on_stage=progress.show)
     except pipeline.OptionError as err:
@@ -90,17 +94,20 @@ def _extract_one(input, opts, *, output, report_path, ascii, largest, smooth, de
             raise click.UsageError(str(err)) from None
         raise click.BadParameter(str(err), param_hint=f"'--{err.option}'") from None
     surface = result.surface
-    if result.report is not None and not json_out:  # the report as a table on the terminal
+    summary = None
+    if opts.quiet:
+        pass
+    elif result.report is not None and not json_out:  # the report as a table on the terminal
         from mtiso.analysis.report import format_report
 
-        progress.note(format_report(result.report))
+        summary = format_report(result.report)
     elif result.measures is not None:
-        progress.note(f"{result.output or input}: {len(surface.vertices)} vertices, "
-                      f"{len(surface.faces)} triangles, level {result.level:g} "
-                      f"({result.level_method}), scheme {surface.scheme}, aux {surface.aux}, "
-                      f"space {result.volume.space}, volume {result.measures[0]:.6g} mm^3, "
-                      f"area {result.measures[1]:.6g} mm^2")
-    return result.report
+        summary = (f"{result.output or input}: {len(surface.vertices)} vertices, "
+                   f"{len(surface.faces)} triangles, level {result.level:g} "
+                   f"({result.level_method}), scheme {surface.scheme}, aux {surface.aux}, "
+                   f"space {result.volume.space}, volume {result.measures[0]:.6g} mm^3, "
+                   f"area {result.measures[1]:.6g} mm^2")
+    return result.report, summary
 
 
 def read_input_list(source) -> list:
@@ -176,21 +183,31 @@ def extract(inputs, input_list, processes, keep_going, output, out_dir, ascii, l
                          largest=largest, smooth=smooth, decimate=decimate, json_out=json_out,
                          force=force, argv=argv))
             for input, (target, report_target) in zip(inputs, plan)]
+    bar = _input_bar(len(jobs), opts.quiet)
     if processes > 1 and len(jobs) > 1:
+        for _, options in jobs:  # the workers' stage lines would interleave
+            options["stage_lines"] = False
         outcomes = _in_processes(jobs, opts, processes, click.get_current_context().params)
     else:
-        outcomes = (_outcome(input, opts, options, keep_going) for input, options in jobs)
+        outcomes = (_outcome(input, opts, dict(options, bar=bar), keep_going)
+                    for input, options in jobs)
+    say = (lambda line: bar.write(line, file=sys.stderr)) if bar is not None else (
+        lambda line: click.echo(line, err=True))
     failed, worst = 0, 0
     try:
         for (input, _), outcome in zip(jobs, outcomes):
+            if bar is not None:
+                bar.update(1)
             if outcome[0] == "usage":
                 raise click.UsageError(outcome[1])
             if outcome[0] == "ok":
+                if outcome[2] is not None:
+                    say(outcome[2])
                 if json_out:  # one line per input, as it is done: a later failure loses nothing
                     click.echo(outcome[1])
                 continue
             _, message, code = outcome
-            click.echo(f"Error: {message}", err=True)
+            say(f"Error: {message}")
             if not keep_going:
                 sys.exit(code)
             if json_out:
@@ -199,24 +216,39 @@ def extract(inputs, input_list, processes, keep_going, output, out_dir, ascii, l
             failed, worst = failed + 1, max(worst, code)
     finally:
         outcomes.close()  # a pool cancels the inputs not started
+        if bar is not None:
+            bar.close()
     if failed:
         click.echo(f"Error: {failed} of {len(inputs)} inputs failed", err=True)
         sys.exit(worst)
 
 
+def _input_bar(count, quiet):
+    """A progress bar over several inputs on a terminal (tqdm), else None."""
+    if count < 2 or quiet or not _on_terminal():
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=count, unit="input", file=sys.stderr, dynamic_ncols=True)
+
+
+def _on_terminal() -> bool:
+    return sys.stderr.isatty()
+
+
 def _outcome(input, opts, options, keep_going=True, params=None):
-    """("ok", the report as one JSON line or None), ("error", message, exit code) for a
-    library error (raised instead without ``keep_going``, where handle_errors says it),
-    or, in a worker process, ("usage", message)."""
+    """("ok", the report as one JSON line or None, the summary or None), ("error",
+    message, exit code) for a library error (raised instead without ``keep_going``,
+    where handle_errors says it), or, in a worker process, ("usage", message)."""
     from mtiso.pipeline import json_default
 
     try:
-        report = _extract_one(input, opts, **options)
+        report, summary = _extract_one(input, opts, **options)
     except (MtisoError, MemoryError) as err:
         if not keep_going:
             raise
         return ("error", *describe_error(err, params))
-    return "ok", None if report is None else json.dumps(report, default=json_default)
+    return "ok", None if report is None else json.dumps(report, default=json_default), summary
 
 
 def _in_processes(jobs, opts, processes, params):

@@ -428,36 +428,44 @@ class Progress(Stages):
     :func:`mtiso.pipeline.run`.
     """
 
-    def __init__(self, stages: int, *, quiet=False, verbose=False):
+    def __init__(self, stages: int, *, quiet=False, verbose=False, bar=None):
         super().__init__(self.show)
         self.stages = stages
         self.quiet = quiet
         self.verbose = verbose and not quiet
-        self.live = not quiet and (verbose or sys.stderr.isatty())
+        # under a bar over several inputs (see mtiso.cli.extract) stage lines would only
+        # scroll it away: the summary and warnings are written above it
+        self.live = not quiet and bar is None and (verbose or sys.stderr.isatty())
+        self.bar = bar
         self.done = 0
         if not quiet and sys.stderr.isatty():
             from mtiso.kernels import on_first_compile
 
             on_first_compile(self._compiling)
 
+    def _echo(self, message):
+        if self.bar is not None:
+            self.bar.write(message, file=sys.stderr)
+        else:
+            click.echo(message, err=True)
+
     def _compiling(self, module):
         what = _COMPILED.get(module.split(".")[1], "mtiso's numba functions")
-        click.echo(f"      compiling {what} (once: later runs load them from numba's cache)",
-                   err=True)
+        self._echo(f"      compiling {what} (once: later runs load them from numba's cache)")
 
     def note(self, message: str):
         """A message shown unless quiet (the summary)."""
         if not self.quiet:
-            click.echo(message, err=True)
+            self._echo(message)
 
     def show(self, event, key, value):
         if event == "begin":
             self.done += 1
             if self.live:
-                click.echo(f"[{self.done}/{self.stages}] {value}", err=True)
+                self._echo(f"[{self.done}/{self.stages}] {value}")
         elif event == "end":
             self.detail(f"      {key}: {value:.3f} s")
         elif event == "warning":  # even when quiet: the output is not what was asked
-            click.echo(f"Warning: {value}", err=True)
+            self._echo(f"Warning: {value}")
         elif self.verbose:
-            click.echo(value() if callable(value) else value, err=True)
+            self._echo(value() if callable(value) else value)
