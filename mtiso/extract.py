@@ -22,7 +22,7 @@ _AUX_CODE = {"linear": 0, "cubic": 1}
 
 
 def extract(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0), affine=None,
-            close=False) -> Surface:
+            close=False, inside="above") -> Surface:
     """Extract the isosurface ``volume == level`` by marching tetrahedra.
 
     Parameters
@@ -52,6 +52,11 @@ def extract(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
         Close surfaces that leave the volume, as if the volume were padded with one
         layer of background: its minimum if that is below ``level``, else a value as
         far below ``level`` as the data reach above it (at least 1).
+    inside : {"above", "below"}, optional
+        Which side of ``level`` is inside: ``value >= level`` (default), or ``value <=
+        level`` (negative statistical maps, CT air), the surface then wound outward
+        around the low values. "below" extracts the negated volume at ``-level`` (a
+        copy of the volume, in a signed type wide enough for integers).
 
     Returns
     -------
@@ -66,18 +71,22 @@ def extract(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
     ------
     ValueError
         For a volume that is not 3D or smaller than 2x2x2, a non-finite level, an
-        unknown scheme or aux, bad spacing, a bad affine, or an affine given with a
-        Volume.
+        unknown scheme, aux or inside, bad spacing, a bad affine, or an affine given
+        with a Volume.
     """
     volume, affine, space = _unpack_volume(volume, affine)
-    volume, level, name, affine = _prepare(volume, level, scheme, aux, spacing, affine, close)
+    volume, level, name, affine = _prepare(volume, level, scheme, aux, spacing, affine, close,
+                                           inside)
     shape = np.array(volume.shape, dtype=np.int64)
-    vertices, faces, _, inside = _extract_block(volume, level, name, aux, np.zeros(3, np.int64),
-                                                shape - 1, affine, with_edge_ids=False)
+    vertices, faces, _, n_inside = _extract_block(volume, level, name, aux,
+                                                  np.zeros(3, np.int64), shape - 1, affine,
+                                                  with_edge_ids=False)
     if len(faces) == 0:
         warnings.warn(_empty_message(volume, level), UserWarning, stacklevel=2)
+    level = -level if inside == "below" else level  # the caller's
     return Surface(vertices=vertices, faces=faces, level=level, scheme=name, aux=aux,
-                   affine=affine, closed=bool(close), space=space, inside_points=inside)
+                   affine=affine, closed=bool(close), space=space, inside_points=n_inside,
+                   inside=inside)
 
 
 def _unpack_volume(volume, affine):
@@ -98,7 +107,7 @@ class Measures(NamedTuple):
 
 
 def measure(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0), affine=None,
-            close=False) -> Measures:
+            close=False, inside="above") -> Measures:
     """Volume and area of the isosurface :func:`extract` would give, without building it.
 
     Takes the same arguments as :func:`extract` and walks the same triangles, but keeps
@@ -117,7 +126,8 @@ def measure(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
     from mtiso.kernels.lattice import lattice
 
     volume, affine, _ = _unpack_volume(volume, affine)
-    volume, level, name, affine = _prepare(volume, level, scheme, aux, spacing, affine, close)
+    volume, level, name, affine = _prepare(volume, level, scheme, aux, spacing, affine, close,
+                                           inside)
     t = scheme_tables(name)
     lo = np.zeros(3, dtype=np.int64)
     hi = np.array(volume.shape, dtype=np.int64) - 1
@@ -223,10 +233,16 @@ def _run(chunks, work):
         return [future.result() for future in [pool.submit(work, a, b) for a, b in chunks]]
 
 
-def _prepare(volume, level, scheme, aux, spacing, affine, close):
-    """Validated (volume, level, canonical scheme, affine), padded for ``close``."""
+def _prepare(volume, level, scheme, aux, spacing, affine, close, inside="above"):
+    """Validated (volume, level, canonical scheme, affine), negated for ``inside``
+    "below", padded for ``close``."""
     volume = _check_volume(volume)
     level = _check_level(level)
+    if inside not in ("above", "below"):
+        raise ValueError(f"inside must be 'above' or 'below', got {inside!r}")
+    if inside == "below":
+        volume, level = np.negative(volume, dtype=_NEGATED.get(volume.dtype.type,
+                                                               volume.dtype)), -level
     name = canonical_scheme(scheme)
     if aux not in AUX:
         raise ValueError(f"unknown aux {aux!r}; choose one of {', '.join(AUX)}")
@@ -235,6 +251,10 @@ def _prepare(volume, level, scheme, aux, spacing, affine, close):
         volume = _pad_with_background(volume, level)
         affine = affine @ _translation(-1.0)
     return volume, level, name, affine
+
+
+# a signed kernel dtype that holds every negated value of an integer dtype
+_NEGATED = {np.uint8: np.int16, np.uint16: np.int32, np.int16: np.int32, np.int32: np.float64}
 
 
 def _check_volume(volume):

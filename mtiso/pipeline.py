@@ -52,7 +52,7 @@ class Options:
     ----------
     level : float, "otsu" or None
         None: the volume's true level (phantoms), else Otsu's threshold.
-    scheme, aux, close
+    scheme, aux, close, inside
         As :func:`mtiso.extract`.
     space : {"ras", "lps", "voxel", None}
         World space of the vertices (None: the input's own).
@@ -77,6 +77,7 @@ class Options:
     aux: str = "linear"
     space: str | None = None
     close: bool = True
+    inside: str = "above"
     load: dict = field(default_factory=dict)
     largest: bool = False
     smooth: int | None = None
@@ -166,7 +167,8 @@ def choose_level(volume, level) -> tuple[float, str]:
     return value, method
 
 
-def extract_surface(volume, level: float, *, scheme="6", aux="linear", close=True):
+def extract_surface(volume, level: float, *, scheme="6", aux="linear", close=True,
+                    inside="above"):
     """:func:`mtiso.extract` of ``volume``, refusing an empty surface.
 
     Raises
@@ -181,7 +183,7 @@ def extract_surface(volume, level: float, *, scheme="6", aux="linear", close=Tru
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=".*empty surface.*", category=UserWarning)
         try:
-            surface = extract(volume, level, scheme=scheme, aux=aux, close=close)
+            surface = extract(volume, level, scheme=scheme, aux=aux, close=close, inside=inside)
         except ValueError as err:
             raise InputError(volume.source, str(err)) from None
     if surface.is_empty and not surface.inside_points:
@@ -376,7 +378,7 @@ def run(input, options: Options, on_stage=None) -> Result:
     with stages.stage("extract", f"extract level {level:g} ({method}), scheme {options.scheme}, "
                                  f"aux {options.aux}, space {volume.space}"):
         surface = extract_surface(volume, level, scheme=options.scheme, aux=options.aux,
-                                  close=options.close)
+                                  close=options.close, inside=options.inside)
     stages.detail(f"      {len(surface.vertices)} vertices, {len(surface.faces)} triangles")
     result = Result(volume, surface, level, method, dict(stages.timing))
     if options.postprocess:

@@ -32,6 +32,8 @@ class Surface:
     space : str, optional
         The world space of the vertices (``"RAS"``, ``"LPS"``, ``"physical"``,
         ``"voxel"``), that of the :class:`~mtiso.Volume` extracted; None for an array.
+    inside : {"above", "below"}
+        Which side of ``level`` the surface encloses (see :func:`mtiso.extract`).
     edge_ids : ndarray of int64, shape (n,), optional
         Global identity of the lattice edge each vertex lies on, when the surface was
         made block-wise (``extract`` does not make them).
@@ -50,6 +52,7 @@ class Surface:
     space: str | None = None
     edge_ids: np.ndarray | None = None
     inside_points: int | None = None
+    inside: str = "above"
 
     def __len__(self) -> int:
         return len(self.faces)

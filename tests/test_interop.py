@@ -340,3 +340,48 @@ def test_metaimage_without_simpleitk_names_the_extra(tmp_path, monkeypatch):
     with pytest.raises(mtiso.errors.InputError, match=r"v.mha: reading MetaImage needs "
                                                       r"SimpleITK \(pip install 'mtiso\[itk\]'"):
         mtiso.load(str(path))
+
+
+# --- inside below the level (issue 15, part 4) ----------------------------------------
+
+@pytest.mark.parametrize("dtype", [np.float32, np.uint8, np.int16, np.uint16, np.int32])
+def test_inside_below_is_the_surface_of_the_low_values_wound_outward(dtype):
+    field = mtiso.load("phantom:sphere:radius=5").data  # positive inside the sphere
+    if dtype == np.float32:
+        high, level = field.astype(dtype), 0.25
+        low, low_level = -high, -level
+    else:  # small integers, low inside the sphere, in every dtype's range
+        high, level = np.rint(field * 7 + 80).astype(dtype), 80.5
+        low, low_level = (160 - high.astype(np.int64)).astype(dtype), 160 - level
+    below = mtiso.extract(low, low_level, inside="below", close=True)
+    sphere = mtiso.extract(high, level, close=True)
+    # the low values' region is the high values' one: the same mesh, bit for bit
+    assert np.array_equal(below.vertices, sphere.vertices)
+    assert np.array_equal(below.faces, sphere.faces)
+    assert below.level == low_level and below.inside == "below" and below.volume > 0
+    # and it is the negated volume's surface, also where it is closed at the border
+    open_side = mtiso.extract(high, level, inside="below", close=True)
+    negated = mtiso.extract(-high.astype(np.float64), -level, close=True)
+    assert np.array_equal(open_side.faces, negated.faces)
+    assert np.array_equal(open_side.vertices, negated.vertices)
+    measured = mtiso.measure(low, low_level, inside="below", close=True)
+    assert measured.volume == pytest.approx(below.volume, rel=1e-12)
+
+
+def test_inside_must_be_above_or_below():
+    with pytest.raises(ValueError, match="inside must be 'above' or 'below', got 'under'"):
+        mtiso.extract(np.zeros((3, 3, 3)), 0.0, inside="under")
+
+
+def test_cli_inside_below_reports_it_and_no_phantom_truth(tmp_path):
+    from click.testing import CliRunner
+
+    from mtiso.cli.main import cli
+
+    result = CliRunner().invoke(cli, ["extract", "phantom:sphere:radius=5", "--inside", "below",
+                                      "-o", str(tmp_path / "s.ply"), "--json", "-q"])
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.stdout)
+    assert report["inside"] == "below" and report["truth"] is None
+    assert report["mesh"]["watertight"] and report["volume"] > 0
+    assert report["voxel_volume"] > report["volume"] * 0.5

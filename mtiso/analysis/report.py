@@ -92,13 +92,16 @@ def build_report(volume, surface, *, level, level_method, timing=None, argv=None
         "scheme": surface.scheme,
         "aux": surface.aux,
         "closed": bool(surface.closed),
+        "inside": surface.inside,
         "postprocess": steps,
         "mesh": mesh_summary(stats, len(vertices), len(faces)),
         "volume": _number(mesh_volume),
         "area": _number(stats["area"]),
         # the voxels of the whole volume: not those of the one component kept
         "voxel_volume": None if dropped else voxel_volume,
-        "truth": _truth(volume.truth, mesh_volume, stats["area"]),
+        # a phantom's truth is that of its inside above the level
+        "truth": _truth(volume.truth, mesh_volume, stats["area"])
+        if surface.inside == "above" else None,
     }
     if dropped:
         report["voxel_volume_all_components"] = voxel_volume
@@ -119,9 +122,12 @@ def build_report(volume, surface, *, level, level_method, timing=None, argv=None
 
 
 def _inside_points(volume, surface, level):
-    """Values >= level: as the extraction counted them, else counted again."""
+    """Values inside (>= level, or <= level for ``inside`` "below"): as the extraction
+    counted them, else counted again."""
     if surface.inside_points is not None and surface.level == level:
         return surface.inside_points
+    if surface.inside == "below":
+        return int(np.count_nonzero(volume.data <= level))
     return count_at_least(volume.data, level)
 
 

@@ -118,7 +118,8 @@ def compare(input, schemes, aux, output, as_json, render_path, force, **options)
         with progress.stage(f"{scheme}/{rule}", f"extract and report: scheme {scheme}, "
                                                 f"aux {rule}"):
             start = time.perf_counter()
-            surface = extract_surface(volume, level, scheme=scheme, aux=rule, close=opts.close)
+            surface = extract_surface(volume, level, scheme=scheme, aux=rule, close=opts.close,
+                                          inside=opts.inside)
             timing = {"load": progress.timing["load"], "extract": time.perf_counter() - start}
             reports.append(build_report(volume, surface, level=level, level_method=method,
                                         timing=timing, argv=argv))

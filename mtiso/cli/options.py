@@ -211,6 +211,7 @@ class ExtractionOptions:
     aux: str = "linear"
     space: str | None = None  # ras | lps | voxel; None = the input's own space
     close: bool = True
+    inside: str = "above"
     volume_index: int | None = _loader_option()
     series: str | None = _loader_option()
     shape: tuple | None = _loader_option()
@@ -232,7 +233,8 @@ class ExtractionOptions:
         from mtiso import pipeline
 
         return pipeline.Options(level=self.level, scheme=self.scheme, aux=self.aux,
-                                space=self.space, close=self.close, load=self.load_options(),
+                                space=self.space, close=self.close, inside=self.inside,
+                                load=self.load_options(),
                                 **options)
 
 
@@ -259,6 +261,9 @@ _OPTIONS = {
     "close": click.option(
         "--close/--no-close", default=True, show_default=True,
         help="Close the surface where it leaves the volume."),
+    "inside": click.option(
+        "--inside", type=click.Choice(["above", "below"]), default="above", show_default=True,
+        help="Inside is value >= level (above) or <= level (below: negative maps, CT air)."),
     "volume_index": click.option(
         "--volume-index", type=click.IntRange(min=0), default=None, metavar="N",
         help="Which volume of a 4D input (0-based)."),

@@ -115,7 +115,7 @@ def render(inputs, output, schemes, view, zoom, focus, size, shading, edges, bac
             with progress.stage("extract", f"extract level {level:g} ({method}), scheme "
                                            f"{scheme}, aux {opts.aux}"):
                 surface = extract_surface(volume, level, scheme=scheme, aux=opts.aux,
-                                          close=opts.close)
+                                          close=opts.close, inside=opts.inside)
             meshes.append(surface)
             prefix = f"{name}  " if several_inputs else ""
             captions.append(f"{prefix}{scheme}/{opts.aux}  {len(surface.faces):,} faces")
