@@ -443,8 +443,9 @@ def _merged_components(vertices, faces, merged, count):
     for f in range(faces.shape[0]):
         k = label[_find(parent, merged[faces[f, 0]])]
         a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
-        if n_faces[k] == 0:
-            origins[k] = vertices[a]
+        if n_faces[k] == 0:  # by element: a row assignment costs numba seconds to compile
+            for axis in range(3):
+                origins[k, axis] = vertices[a, axis]
         n_faces[k] += 1
         ax, ay, az = vertices[a, 0], vertices[a, 1], vertices[a, 2]
         ux, uy, uz = vertices[b, 0] - ax, vertices[b, 1] - ay, vertices[b, 2] - az
