@@ -359,8 +359,13 @@ def _angle_stats(angles, weights, quantiles):
             [(np.searchsorted(cumulative, q * total) + 1) * 0.01 for q in quantiles])
 
 
+KERNELS, NUMPY = -1, 10 ** 9  # mesh.SMALL_MESH: every mesh takes the kernels; numpy
+
+
+@pytest.mark.parametrize("small_mesh", [KERNELS, NUMPY])
 @pytest.mark.parametrize("piece_min", [None, 100])  # one piece; 16 of them
-def test_surface_statistics_match_a_slow_numpy_reference(piece_min, monkeypatch):
+def test_surface_statistics_match_a_slow_numpy_reference(piece_min, small_mesh, monkeypatch):
+    monkeypatch.setattr(mesh, "SMALL_MESH", small_mesh)
     if piece_min:
         monkeypatch.setattr(mesh, "PIECE_MIN", piece_min)
     vertices, faces, data = _test_mesh()
@@ -438,6 +443,7 @@ def test_surface_statistics_match_a_slow_numpy_reference(piece_min, monkeypatch)
 
 @pytest.mark.skipif(numba.config.NUMBA_NUM_THREADS < 2, reason="needs 2 numba threads")
 def test_surface_statistics_do_not_depend_on_the_thread_count(monkeypatch):
+    monkeypatch.setattr(mesh, "SMALL_MESH", KERNELS)
     monkeypatch.setattr(mesh, "PIECE_MIN", 100)  # 16 pieces of this small mesh
     vertices, faces, data = _test_mesh()
     assert len(mesh._bounds(len(faces))) == mesh.PIECES
@@ -456,6 +462,72 @@ def test_surface_statistics_do_not_depend_on_the_thread_count(monkeypatch):
             np.testing.assert_array_equal(one[key], two[key])
         else:
             assert one[key] == two[key], key  # the same bits, not just close
+
+
+def _assert_same_statistics(one, two):
+    assert one.keys() == two.keys()
+    for key in one:
+        if isinstance(one[key], np.ndarray):
+            np.testing.assert_array_equal(one[key], two[key])
+        else:
+            assert one[key] == two[key], key  # the same bits, not just close
+
+
+def _numpy_and_kernel_cases():
+    """(vertices, faces, keyword arguments) of surface_statistics: every hand-built
+    mesh, under a random volume and a skewed affine (gradient normals) and with zero
+    reference normals; the damaged extracted mesh; an off-lattice sphere with its
+    analytic normals; a mesh without faces."""
+    rng = np.random.default_rng(11)
+    skewed = np.array([[0.9, 0.2, 0, -1.5], [0, 1.1, -0.3, 0.5], [0.1, 0, -1.2, 2.0],
+                       [0, 0, 0, 1]])
+    cases = {}
+    for name, ((vertices, faces), *_) in HAND_MESHES.items():
+        data = rng.integers(-50, 50, size=(5, 4, 6)).astype(np.int16)
+        cases[f"{name}, gradient"] = (vertices, faces, {"data": data, "affine": skewed})
+        cases[f"{name}, zero reference"] = (vertices, faces,
+                                            {"reference": np.zeros((len(faces), 3))})
+    vertices, faces, data = _test_mesh()
+    data[3, 4, 5] = np.nan  # a few faces without a gradient
+    cases["damaged extracted mesh"] = (vertices, faces, {"data": data, "affine": np.eye(4),
+                                                         "degenerate_area": 1e-12})
+    scene, centre = _sphere_scene(6.0, (0.31, 0.17, 0.42))
+    surface = mtiso.extract(scene.data, 0.0, scheme="24")
+    cases["sphere, analytic normals"] = (surface.vertices, surface.faces, {
+        "reference": scene.truth.normal(mesh.face_centroids(surface.vertices, surface.faces))})
+    cases["no faces"] = (TET_VERTICES, np.empty((0, 3), np.int64),
+                         {"data": np.zeros((3, 3, 3)), "affine": np.eye(4)})
+    return cases
+
+
+NUMPY_AND_KERNEL_CASES = _numpy_and_kernel_cases()
+
+
+@pytest.mark.parametrize("piece_min", [None, 7])  # one piece; several
+@pytest.mark.parametrize("case", list(NUMPY_AND_KERNEL_CASES))
+def test_small_meshes_in_numpy_give_the_kernels_results(case, piece_min, monkeypatch):
+    vertices, faces, options = NUMPY_AND_KERNEL_CASES[case]
+    if piece_min:
+        monkeypatch.setattr(mesh, "PIECE_MIN", piece_min)
+    results = []
+    for small_mesh in (KERNELS, NUMPY):
+        monkeypatch.setattr(mesh, "SMALL_MESH", small_mesh)
+        results.append(surface_statistics(vertices, faces, **options))
+    _assert_same_statistics(*results)
+
+
+def test_the_quick_start_mesh_calls_no_kernel(monkeypatch):
+    """Nothing for numba to compile in the report of the README's quick start."""
+    def kernel(*args):
+        raise AssertionError("a kernel was called")
+
+    volume = mtiso.load("phantom:sphere:radius=10")
+    surface = mtiso.extract(volume, 0.0)
+    for name in ("_merge_positions", "_vertex_fans", "_merged_components", "_measure_faces",
+                 "_measure_fans", "_sort_edges", "_match_buckets"):
+        monkeypatch.setattr(mesh, name, kernel)
+    report = build_report(volume, surface, level=0.0, level_method="phantom")
+    assert report["mesh"]["watertight"] and report["normals"]["reference"] == "analytic"
 
 
 def test_angle_bins_are_those_of_the_library_arccos():
@@ -483,6 +555,12 @@ def test_angle_bins_are_those_of_the_library_arccos():
     angles, bins = fast(cosines)
     np.testing.assert_array_equal(bins, np.minimum((expected / 0.01).astype(np.int64), 18000))
     np.testing.assert_allclose(angles, expected, rtol=1e-15, atol=1e-13)
+    # the plain numpy one of small meshes: the kernel's bits
+    from mtiso.analysis import smallmesh
+
+    numpy_angles, numpy_bins = smallmesh._degrees_and_bin(np.clip(cosines, -1, 1))
+    np.testing.assert_array_equal(numpy_bins, bins)
+    np.testing.assert_array_equal(numpy_angles, angles)
 
 
 def test_count_at_least_is_numpys_count_without_the_mask(monkeypatch):

@@ -27,6 +27,11 @@ PIECES = 16  # the work partition: at most this many pieces ...
 PIECE_MIN = 4096  # ... of at least this many items (faces, vertices, voxels)
 BIN_WIDTH = 0.01  # degrees: the angle histograms the percentiles are read from
 N_BINS = 18000  # 0 to 180 degrees (plus one bin for 180 itself)
+# up to this many faces (with finite vertices) surface_statistics runs in plain numpy
+# (mtiso.analysis.smallmesh): the same results, in up to ~0.2 s more than the kernels
+# (measured: 0.12 s against 0.02 s at 11k faces), without their ~10 s of compilation
+# on a first run
+SMALL_MESH = 20_000
 
 
 def _bounds(n):
@@ -604,11 +609,13 @@ def surface_statistics(vertices, faces, *, reference=None, data=None, affine=Non
     """Topology, components, measures and angle statistics of a triangle mesh, as a
     reader that merges vertices at equal positions sees it.
 
-    The serial passes (the position merge, the faces around each merged vertex, the
-    components) run beside a parallel one over the faces; then a parallel one over the
-    fans of the merged vertices finds the edges, their faces and the angles across the
-    manifold ones. Memory: about 12 bytes a face and 20 a vertex, besides the input
-    (and ``reference``); no per-face array is returned.
+    Up to :data:`SMALL_MESH` faces, in plain numpy (:mod:`mtiso.analysis.smallmesh`,
+    the same results, nothing to compile). Otherwise the serial passes (the position
+    merge, the faces around each merged vertex, the components) run beside a parallel
+    one over the faces; then a parallel one over the fans of the merged vertices finds
+    the edges, their faces and the angles across the manifold ones. Memory: about 12
+    bytes a face and 20 a vertex, besides the input (and ``reference``); no per-face
+    array is returned.
 
     Parameters
     ----------
@@ -660,19 +667,33 @@ def surface_statistics(vertices, faces, *, reference=None, data=None, affine=Non
         data, inverse, translation = np.zeros((1, 1, 1)), np.eye(3), np.zeros(3)
     quality_hist = np.zeros((len(_bounds(m)), N_BINS + 1), np.int64)
     accuracy_hist = np.zeros((len(_bounds(m)), N_BINS + 1))
-    with _pool(max(m, n_vertices)) as pool:
-        # the serial passes beside the faces' parallel one, which needs none of them
-        serial = pool and pool.submit(_topology, vertices, faces)
-        face_sums = _each_piece(pool, lambda piece, lo, hi: _measure_faces(
-            vertices, faces, lo, hi, reference, data, inverse, translation,
-            float(degenerate_area), quality_hist[piece], accuracy_hist[piece]), m)
-        merged, count, start, fan, components = (serial.result() if pool
-                                                 else _topology(vertices, faces))
+    if m <= SMALL_MESH and np.isfinite(vertices).all():
+        from mtiso.analysis import smallmesh
+
+        normals = smallmesh.face_normals(vertices, faces)
+        face_sums = smallmesh.measure_faces(
+            vertices, faces, normals, reference, np.asarray(data), inverse, translation,
+            float(degenerate_area), quality_hist, accuracy_hist)
+        merged, count = smallmesh.merge_positions(vertices)
+        components = smallmesh.merged_components(vertices, faces, merged, count)
         smooth_hist = np.zeros((len(_bounds(count)), N_BINS + 1))
-        (used, n_edges, boundary, nonmanifold, misoriented, pinched), (
-            pair_weight, pair_angle) = _fan_counts(vertices, faces, merged, count, start, fan,
-                                                   pool, smooth_hist, np.empty(0, np.int8))
-    del merged, start, fan
+        fan_sums = smallmesh.measure_fans(faces, merged, count, normals, smooth_hist)
+        del merged, normals
+    else:
+        with _pool(max(m, n_vertices)) as pool:
+            # the serial passes beside the faces' parallel one, which needs none of them
+            serial = pool and pool.submit(_topology, vertices, faces)
+            face_sums = _each_piece(pool, lambda piece, lo, hi: _measure_faces(
+                vertices, faces, lo, hi, reference, data, inverse, translation,
+                float(degenerate_area), quality_hist[piece], accuracy_hist[piece]), m)
+            merged, count, start, fan, components = (serial.result() if pool
+                                                     else _topology(vertices, faces))
+            smooth_hist = np.zeros((len(_bounds(count)), N_BINS + 1))
+            fan_sums = _fan_sums(vertices, faces, merged, count, start, fan, pool,
+                                 smooth_hist, np.empty(0, np.int8))
+        del merged, start, fan
+    (used, n_edges, boundary, nonmanifold, misoriented, pinched), (
+        pair_weight, pair_angle) = _add_fan_sums(fan_sums)
     comp_faces, comp_volume, comp_area = components
     # the pieces' partial sums added in piece order
     area, weight, weighted_angle = np.array([r[:3] for r in face_sums]).sum(axis=0)
@@ -690,10 +711,14 @@ def surface_statistics(vertices, faces, *, reference=None, data=None, affine=Non
             "quality": (float(slivers / m) if m else None, quantiles)}
 
 
-def _fan_counts(vertices, faces, merged, count, start, fan, pool, hist, defects):
-    """:func:`_measure_fans` over the pieces of the merged vertices, summed in order."""
-    sums = _each_piece(pool, lambda piece, lo, hi: _measure_fans(
+def _fan_sums(vertices, faces, merged, count, start, fan, pool, hist, defects):
+    """:func:`_measure_fans` over the pieces of the merged vertices: each piece's sums."""
+    return _each_piece(pool, lambda piece, lo, hi: _measure_fans(
         vertices, faces, merged, start, fan, lo, hi, hist[piece], defects), count)
+
+
+def _add_fan_sums(sums):
+    """The pieces' fan counts and sums, added in piece order."""
     counts = np.array([r[:6] for r in sums], dtype=np.int64).reshape(-1, 6).sum(axis=0)
     return [int(n) for n in counts], np.array([r[6:] for r in sums]).reshape(-1, 2).sum(axis=0)
 
@@ -726,9 +751,9 @@ def mesh_topology(vertices, faces, *, degenerate_area=0.0, defects=False):
     merged, count, start, fan, (comp_faces, _, _) = _topology(vertices, faces)
     marks = np.zeros(count if defects else 0, np.int8)
     with _pool(count) as pool:
-        (used, n_edges, boundary, nonmanifold, misoriented, pinched), _ = _fan_counts(
-            vertices, faces, merged, count, start, fan, pool,
-            np.zeros((len(_bounds(count)), N_BINS + 1)), marks)
+        (used, n_edges, boundary, nonmanifold, misoriented, pinched), _ = _add_fan_sums(
+            _fan_sums(vertices, faces, merged, count, start, fan, pool,
+                      np.zeros((len(_bounds(count)), N_BINS + 1)), marks))
     p, q, r = (vertices[faces[:, k]] for k in range(3))
     degenerate = 0.5 * np.linalg.norm(np.cross(q - p, r - p), axis=1) <= degenerate_area
     found = {}
