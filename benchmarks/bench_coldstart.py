@@ -6,10 +6,13 @@ In a temporary NUMBA_CACHE_DIR and MTISO_CACHE_DIR (so nothing is cached), times
 README's quick start cold, then the same command on new input dtypes (int16 and uint8
 .npy volumes of the same sphere), each cold and then warm, then the quick start warm,
 and prints issue 10's targets: quick start cold <= 10 s, a new dtype adds <= 4 s to
-its warm run. ``--repeat`` repeats everything in fresh caches and keeps the best.
+its warm run; and the report's share of each cold run (its ``timing.report``, which
+holds any compilation of the report's numba code). ``--repeat`` repeats everything in
+fresh caches and keeps the best.
 """
 
 import argparse
+import json
 import os
 import subprocess
 import sys
@@ -36,16 +39,24 @@ def timed(args, folder, env):
     return time.perf_counter() - start
 
 
+def report_seconds(args, folder):
+    """The report's own time in the run of ``args`` (the last argument is its file)."""
+    with open(os.path.join(folder, args[-1])) as handle:
+        return json.load(handle)["timing"]["report"]
+
+
 def one_round():
     with tempfile.TemporaryDirectory() as folder:
         env = dict(os.environ, NUMBA_CACHE_DIR=os.path.join(folder, "numba"),
                    MTISO_CACHE_DIR=os.path.join(folder, "mtiso"))
-        times = {"quick start, cold": timed(QUICK_START, folder, env)}
+        times = {"quick start, cold": timed(QUICK_START, folder, env),
+                 "  of which the report": report_seconds(QUICK_START, folder)}
         for dtype in ("int16", "uint8"):
             np.save(os.path.join(folder, f"{dtype}.npy"), sphere(dtype))
             args = ["extract", f"{dtype}.npy", "-l", "50", "-o", f"{dtype}.ply", "--report",
                     f"{dtype}.json"]
             times[f"{dtype} .npy, cold"] = timed(args, folder, env)
+            times[f"  of which the {dtype} report"] = report_seconds(args, folder)
             times[f"{dtype} .npy, warm"] = timed(args, folder, env)
         times["quick start, warm"] = timed(QUICK_START, folder, env)
     return times
@@ -60,7 +71,7 @@ def main():
         for name, seconds in one_round().items():
             best[name] = min(best.get(name, seconds), seconds)
     for name, seconds in best.items():
-        print(f"{name:22s} {seconds:6.2f} s")
+        print(f"{name:29s} {seconds:6.2f} s")
     cold = best["quick start, cold"]
     print(f"target: quick start cold <= 10 s: {cold:.2f} s, {'met' if cold <= 10 else 'NOT met'}")
     for dtype in ("int16", "uint8"):
