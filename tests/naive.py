@@ -8,7 +8,12 @@
   edge once (a closed, consistently wound 2-manifold).
 * ``edge_uses`` and ``at_level``: the same when parts of the surface touch along
   points at exactly the level (edges in 2k faces, both ends at such points).
+* ``label_grid``, ``label_tet_volumes``, ``label_volumes`` and ``label_triangles``: label
+  maps (SCHEMES.md, "Label maps"), per tet and per label.
 """
+
+import itertools
+from collections import Counter
 
 import numpy as np
 
@@ -131,3 +136,137 @@ def at_level(vertices, volume, level, aux):
     g = doubled[on_lattice].astype(np.int64)
     result[on_lattice] = grid[g[:, 0], g[:, 1], g[:, 2]] == level
     return result
+
+
+def label_grid(labels):
+    """The label at every doubled-lattice point: the most frequent label among the lattice
+    points it is the mean of, ties to the smaller."""
+    labels = np.asarray(labels)
+    shape = tuple(2 * n - 1 for n in labels.shape)
+    grid = np.empty(shape, dtype=np.int64)
+    for g in itertools.product(*(range(n) for n in shape)):
+        around = itertools.product(*([c // 2] if c % 2 == 0 else [c // 2, c // 2 + 1] for c in g))
+        counts = Counter(int(labels[p]) for p in around)
+        grid[g] = min(counts, key=lambda label: (-counts[label], label))
+    return grid
+
+
+def _label_tets(labels, scheme):
+    """(doubled corners (4, 3), their 4 labels) of every tet of every cell, and the
+    labels of cells whose points all share one (then the tets fill the cell)."""
+    grid = label_grid(labels)
+    tets = {parity: SCHEMES[scheme].tet_points(parity) for parity in (0, 1)}
+    n0, n1, n2 = np.asarray(labels).shape
+    for i, j, k in itertools.product(range(n0 - 1), range(n1 - 1), range(n2 - 1)):
+        block = grid[2 * i:2 * i + 3, 2 * j:2 * j + 3, 2 * k:2 * k + 3]
+        if (block == block[0, 0, 0]).all():
+            yield None, [int(block[0, 0, 0])]
+            continue
+        for tet in tets[(i + j + k) % 2]:
+            g = tet + 2 * np.array([i, j, k])
+            yield g, [int(x) for x in grid[g[:, 0], g[:, 1], g[:, 2]]]
+
+
+def label_tet_volumes(points, labels):
+    """Volume of each label's region in the tet ``points`` (4, 3) with corner labels
+    ``labels``, from tets: with 2 labels the inside of one label's indicator at 0.5;
+    with 3 or 4 a quarter of the tet per corner (its barycentric cell), and on each face
+    with 2 labels the tet (centroid, the 2 midpoints and the centroid of the face around
+    the lone corner) goes from the lone corner's label to the others'."""
+    points = np.asarray(points, dtype=float)
+    whole = _tet_volume(points)
+    distinct = sorted(set(labels))
+    if len(distinct) <= 2:
+        return {label: tet_inside_volume(points, [float(x == label) for x in labels], 0.5)
+                for label in distinct}
+    volumes = {label: 0.0 for label in distinct}
+    for label in labels:
+        volumes[label] += whole / 4
+    centroid = points.mean(axis=0)
+    for face in itertools.combinations(range(4), 3):
+        face_labels = [labels[v] for v in face]
+        if len(set(face_labels)) != 2:
+            continue
+        lone = next(v for v in face if face_labels.count(labels[v]) == 1)
+        w, x = [v for v in face if v != lone]
+        piece = _tet_volume(np.array([centroid, (points[lone] + points[w]) / 2,
+                                      points[list(face)].mean(axis=0),
+                                      (points[lone] + points[x]) / 2]))
+        volumes[labels[lone]] -= piece
+        volumes[labels[w]] += piece
+    return volumes
+
+
+def label_volumes(labels, scheme):
+    """Per label, the sum over all tets of its region's volume (index units)."""
+    total = Counter()
+    for points, tet_labels in _label_tets(labels, scheme):
+        if points is None:
+            total[tet_labels[0]] += 1.0
+        else:
+            total.update(label_tet_volumes(points / 2.0, tet_labels))
+    return dict(total)
+
+
+def _positive(triangle, away_from):
+    """``triangle`` (3 points) wound so that its normal points away from ``away_from``."""
+    a, b, c = (np.array(p) for p in triangle)
+    if np.cross(b - a, c - a) @ (np.array(away_from) - a) > 0:
+        return (triangle[0], triangle[2], triangle[1])
+    return tuple(triangle)
+
+
+def label_triangles(labels, scheme):
+    """Per label, its separating triangles as triples of vertex positions (24 times the
+    index coordinates, tuples of ints), wound outward from the label, tet by tet.
+
+    A 2-2 quad is split along its shorter diagonal, on a tie the one between the first
+    and third cut edges of mtiso's marching table for the label (what ``extract`` does:
+    that rule is the kernels' own, not re-derived here)."""
+    from mtiso.schemes.tables import TET_EDGES, marching_table
+
+    kind, ring_edges = marching_table()
+    out = {}
+    for points, tet_labels in _label_tets(labels, scheme):
+        if points is None:
+            continue
+        doubled = [tuple(int(c) for c in p) for p in points]
+        mid = lambda u, v: tuple(6 * (a + b) for a, b in zip(doubled[u], doubled[v]))  # noqa: E731
+        centroid = tuple(3 * sum(c) for c in zip(*doubled))
+        corner = lambda v: tuple(12 * c for c in doubled[v])  # noqa: E731
+        distinct = set(tet_labels)
+        if len(distinct) == 2:
+            for label in distinct:
+                inside = [v for v in range(4) if tet_labels[v] == label]
+                outside = [v for v in range(4) if tet_labels[v] != label]
+                if len(inside) != 2:
+                    lone = inside[0] if len(inside) == 1 else outside[0]
+                    tris = [[mid(lone, v) for v in range(4) if v != lone]]
+                else:
+                    mask = sum(1 << v for v in inside)
+                    ring = [mid(*TET_EDGES[e]) for e in ring_edges[mask]]
+                    d02 = np.subtract(ring[0], ring[2])
+                    d13 = np.subtract(ring[1], ring[3])
+                    if d02 @ d02 <= d13 @ d13:
+                        tris = [[ring[0], ring[1], ring[2]], [ring[0], ring[2], ring[3]]]
+                    else:
+                        tris = [[ring[0], ring[1], ring[3]], [ring[1], ring[2], ring[3]]]
+                out.setdefault(label, []).extend(_positive(t, corner(inside[0])) for t in tris)
+            continue
+        for face in itertools.combinations(range(4), 3):
+            face_labels = [tet_labels[v] for v in face]
+            if len(set(face_labels)) == 2:
+                lone = next(v for v in face if face_labels.count(tet_labels[v]) == 1)
+                w, x = [v for v in face if v != lone]
+                pairs = [((centroid, mid(lone, w), mid(lone, x)), lone, w)]
+            elif len(set(face_labels)) == 3:
+                face_centre = tuple(4 * sum(c) for c in zip(*(doubled[v] for v in face)))
+                pairs = [((centroid, mid(u, w), face_centre), u, w)
+                         for u, w in itertools.combinations(face, 2)]
+            else:
+                continue
+            for triangle, u, w in pairs:
+                for side in (u, w):
+                    out.setdefault(tet_labels[side], []).append(
+                        _positive(triangle, corner(side)))
+    return out
