@@ -1,7 +1,7 @@
 """mtiso: isosurfaces of volumes by marching tetrahedra, with error estimates.
 
-Public API: :func:`extract`, :func:`measure`, :func:`load`, :class:`Volume`,
-:class:`GroundTruth`, :class:`Surface`, :data:`SCHEMES`.
+Public API: :func:`extract`, :func:`extract_labels`, :func:`measure`, :func:`load`,
+:class:`Volume`, :class:`GroundTruth`, :class:`Surface`, :data:`SCHEMES`.
 """
 
 __version__ = "0.1.0"
@@ -10,6 +10,7 @@ from mtiso.surface import Surface  # noqa: E402
 from mtiso.volume import GroundTruth, Volume  # noqa: E402
 from mtiso.schemes import SCHEMES  # noqa: E402
 from mtiso.extract import Measures, extract, measure  # noqa: E402
+from mtiso.labels import extract_labels  # noqa: E402
 
 
 def load(path, **options):
@@ -22,5 +23,5 @@ def load(path, **options):
     return _load(path, **options)
 
 
-__all__ = ["extract", "measure", "Measures", "load", "Volume", "GroundTruth", "Surface", "SCHEMES",
+__all__ = ["extract", "extract_labels", "measure", "Measures", "load", "Volume", "GroundTruth", "Surface", "SCHEMES",
            "__version__"]
