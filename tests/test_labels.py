@@ -1,0 +1,238 @@
+"""Label maps (issue 14): one surface per label, the regions partitioning the box and
+adjacent labels sharing their interface exactly.
+
+References come from tests/naive.py, per tet and per label, from the rule in
+docs/SCHEMES.md ("Label maps") alone: the aux-point votes, each label's region volume
+from tets, and its triangles as exact positions.
+"""
+
+import itertools
+import warnings
+from collections import Counter
+
+import numpy as np
+import pytest
+
+import mtiso
+from mtiso import SCHEMES
+from naive import label_triangles, label_volumes, mesh_edges_ok
+
+SCHEME_NAMES = list(SCHEMES)
+CORNER_SCHEMES = [name for name, s in SCHEMES.items() if s.corners_only]
+SEEDS = range(3)
+
+
+def voronoi_map(seed, max_side=12, dtype=np.int16):
+    """A random label map: 3 to 6 labels (0 among them) on nearest-seed cells, each axis
+    5 to ``max_side`` long, with a sprinkle of single voxels of random labels so that
+    cells with 3 and 4 labels are common."""
+    rng = np.random.default_rng(seed)
+    shape = tuple(rng.integers(5, max_side + 1, size=3))
+    n_labels = int(rng.integers(3, 7))
+    seeds = rng.uniform(0, shape, size=(n_labels, 3))
+    points = np.stack(np.meshgrid(*(np.arange(n) for n in shape), indexing="ij"), axis=-1)
+    nearest = np.argmin(((points[..., None, :] - seeds) ** 2).sum(axis=-1), axis=-1)
+    values = rng.permutation(np.arange(n_labels) * 3)  # labels 0, 3, 6, ...: not 0..k-1
+    labels = values[nearest]
+    sprinkle = rng.random(shape) < 0.05
+    labels[sprinkle] = rng.choice(values, size=int(sprinkle.sum()))
+    return labels.astype(dtype)
+
+
+def triangles_by_position(surface, scale=24):
+    """The surface's triangles as a multiset of position triples (``scale`` times the
+    index coordinates rounded to ints; the identity affine), each rotated to start at its
+    smallest corner (so that equal oriented triangles compare equal)."""
+    scaled = surface.vertices * scale
+    positions = np.rint(scaled).astype(np.int64)
+    assert np.abs(positions - scaled).max() < 1e-9, "a vertex off the 1/24 lattice"
+    keys = [tuple(p) for p in positions.tolist()]
+    return Counter(_rotated(tuple(keys[v] for v in face)) for face in surface.faces.tolist())
+
+
+def _rotated(triangle):
+    first = triangle.index(min(triangle))
+    return triangle[first:] + triangle[:first]
+
+
+def _reversed(triangle):
+    return _rotated((triangle[0], triangle[2], triangle[1]))
+
+
+@pytest.mark.parametrize("scheme", SCHEME_NAMES)
+def test_triangles_are_the_reference_ones(scheme):
+    """Every label's triangles are those of the per-tet, per-label reference, exactly."""
+    labels = voronoi_map(10, max_side=7)
+    reference = label_triangles(labels, scheme)
+    surfaces = mtiso.extract_labels(labels, list(np.unique(labels)), scheme=scheme)
+    assert set(reference) == set(surfaces)
+    for label, surface in surfaces.items():
+        expected = Counter(_rotated(t) for t in reference[label])
+        assert triangles_by_position(surface) == expected, f"label {label}"
+
+
+@pytest.mark.parametrize("scheme, seed", list(itertools.product(SCHEME_NAMES, SEEDS)))
+def test_regions_partition_the_box_and_meshes_enclose_them(scheme, seed):
+    labels = voronoi_map(seed)
+    padded = np.pad(labels, 1)  # what close=True does: outside is label 0
+    regions = label_volumes(padded, scheme)
+    box = float(np.prod(np.array(padded.shape) - 1))
+    assert sum(regions.values()) == pytest.approx(box, rel=0, abs=1e-9)
+    surfaces = mtiso.extract_labels(labels, scheme=scheme, close=True)
+    assert set(surfaces) == set(np.unique(labels).tolist()) - {0}
+    for label, surface in surfaces.items():
+        assert surface.volume == pytest.approx(regions[label], rel=0, abs=1e-9), f"label {label}"
+        assert surface.inside_points == np.count_nonzero(labels == label)
+
+
+@pytest.mark.parametrize("scheme, seed", list(itertools.product(SCHEME_NAMES, SEEDS)))
+def test_meshes_closed_and_interfaces_shared(scheme, seed):
+    """Each label's mesh is closed and consistently wound once vertices at equal positions
+    are merged, has no zero-area face, and every one of its triangles is another
+    label's, reversed: the shared triangles of two labels are the same vertex triples
+    with opposite orientation."""
+    labels = voronoi_map(seed)
+    everything = [int(label) for label in np.unique(labels)]
+    surfaces = mtiso.extract_labels(labels, everything, scheme=scheme, close=True)
+    triangles = {}
+    for label, surface in surfaces.items():
+        if label == 0:  # open at the padding
+            continue
+        _, merged = np.unique(surface.vertices, axis=0, return_inverse=True)
+        merged = merged.ravel()[surface.faces]
+        assert mesh_edges_ok(merged) == (True, True), f"label {label}"
+        corners = surface.vertices[surface.faces]
+        twice_areas = np.linalg.norm(np.cross(corners[:, 1] - corners[:, 0],
+                                              corners[:, 2] - corners[:, 0]), axis=1)
+        assert twice_areas.min() > 1e-6
+    for label, surface in surfaces.items():
+        triangles[label] = triangles_by_position(surface)
+    for label, own in triangles.items():
+        if label == 0:
+            continue
+        shared = Counter()
+        for other, theirs in triangles.items():
+            if other == label:
+                continue
+            reversed_theirs = Counter({_reversed(t): n for t, n in theirs.items()})
+            common = own & reversed_theirs
+            assert not (own & theirs), f"labels {label} and {other} share a same-way triangle"
+            shared += common
+        assert shared == own, f"label {label} has triangles no other label has, reversed"
+
+
+def separated_two_label_map(seed):
+    """Labels 1 and 2 on random cells for x < 6, a slab of 1 for 6 <= x < 9 and 3
+    beyond: no cell holds 3 labels (2 is at least 3 voxels from 3)."""
+    rng = np.random.default_rng(seed)
+    labels = np.where(rng.random((12, 7, 8)) < 0.5, 1, 2).astype(np.uint8)
+    labels[6:9] = 1
+    labels[9:] = 3
+    labels[9:, 2:5, 3:6] = 1  # label 1 reaches into 3, so that their interface bends
+    return labels
+
+
+@pytest.mark.parametrize("scheme", CORNER_SCHEMES)
+@pytest.mark.parametrize("affine", [np.diag([1.0, 1.0, 1.0, 1.0]),
+                                    np.diag([0.7, 1.3, 2.0, 1.0]),
+                                    np.array([[0.0, -1.2, 0.3, 4.0], [0.9, 0.0, 0.0, -2.0],
+                                              [0.0, 0.4, 1.1, 1.0], [0.0, 0.0, 0.0, 1.0]])])
+def test_two_labels_equal_the_mask_extraction(scheme, affine):
+    """Where every tet sees at most 2 labels, each label's mesh is extract(mask, 0.5):
+    the same vertex positions (bit for bit) and faces up to order. Only for the corner
+    schemes: with auxiliary points the mask's values there are means (cut off the
+    midpoints) where the labels are votes."""
+    labels = separated_two_label_map(5)
+    surfaces = mtiso.extract_labels(labels, scheme=scheme, affine=affine)
+    assert set(surfaces) == {1, 2, 3}
+    for label, surface in surfaces.items():
+        binary = mtiso.extract((labels == label).astype(np.uint8), 0.5, scheme=scheme,
+                               affine=affine)
+        assert _oriented_triangles(surface) == _oriented_triangles(binary), f"label {label}"
+        assert len(surface.vertices) == len(binary.vertices)
+
+
+def _oriented_triangles(surface):
+    keys = [tuple(p) for p in surface.vertices.tolist()]
+    return Counter(_rotated(tuple(keys[v] for v in face)) for face in surface.faces.tolist())
+
+
+def test_mirrored_affine_keeps_normals_outward():
+    labels = voronoi_map(1, max_side=8)
+    mirror = np.diag([-1.0, 2.0, 1.0, 1.0])
+    plain = mtiso.extract_labels(labels, close=True)
+    mirrored = mtiso.extract_labels(labels, close=True, affine=mirror)
+    for label in plain:
+        assert mirrored[label].volume == pytest.approx(2 * plain[label].volume, rel=1e-12)
+        assert plain[label].volume > 0
+
+
+@pytest.mark.parametrize("scheme", ["6", "48"])
+def test_deterministic_bytes_in_every_layout(scheme):
+    """Same bytes on a rerun, in Fortran order, and from another integer dtype."""
+    labels = voronoi_map(2)
+    first = mtiso.extract_labels(labels, scheme=scheme, close=True)
+    for variant in (labels, np.asfortranarray(labels), labels.astype(np.int32),
+                    labels.astype(np.float32)):
+        again = mtiso.extract_labels(variant, scheme=scheme, close=True)
+        assert list(again) == list(first)
+        for label in first:
+            assert again[label].vertices.tobytes() == first[label].vertices.tobytes()
+            assert again[label].faces.tobytes() == first[label].faces.tobytes()
+
+
+def test_volume_input_uses_its_affine_and_space():
+    labels = voronoi_map(3, max_side=7)
+    affine = np.diag([2.0, 1.0, 0.5, 1.0])
+    affine[:3, 3] = (10.0, -5.0, 1.0)
+    volume = mtiso.Volume(data=labels, affine=affine, space="RAS", source="test", format="array")
+    from_volume = mtiso.extract_labels(volume)
+    from_array = mtiso.extract_labels(labels, affine=affine)
+    for label, surface in from_volume.items():
+        assert surface.space == "RAS"
+        assert np.array_equal(surface.vertices, from_array[label].vertices)
+
+
+def test_absent_label_gives_an_empty_surface_and_a_warning():
+    labels = voronoi_map(4, max_side=6)
+    absent = int(labels.max()) + 1
+    with pytest.warns(UserWarning, match=str(absent)):
+        surfaces = mtiso.extract_labels(labels, [absent, int(labels.max())])
+    assert surfaces[absent].is_empty and not surfaces[int(labels.max())].is_empty
+
+
+def test_uniform_map_without_close_has_no_triangles():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        surfaces = mtiso.extract_labels(np.full((4, 4, 4), 7, dtype=np.uint8))
+    assert list(surfaces) == [7] and surfaces[7].is_empty
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(volume=np.zeros((3, 3))), "3D"),
+    (dict(volume=np.zeros((1, 3, 3))), "2x2x2"),
+    (dict(volume=np.full((3, 3, 3), 0.5)), "integer labels"),
+    (dict(volume=np.full((3, 3, 3), np.nan)), "integer labels"),
+    (dict(volume=np.full((3, 3, 3), 2 ** 60, dtype=np.int64)), "2\\*\\*53"),
+    (dict(labels=[]), "non-empty"),
+    (dict(labels=[1, True]), "integers"),
+    (dict(labels=[1.0]), "integers"),
+    (dict(labels="1"), "iterable"),
+    (dict(labels=[2, 2]), "repeat"),
+    (dict(scheme="7"), "unknown scheme"),
+    (dict(spacing=(1.0, 0.0, 1.0)), "spacing"),
+    (dict(affine=np.eye(3)), "4x4"),
+])
+def test_bad_arguments(kwargs, match):
+    arguments = dict(volume=np.arange(27).reshape(3, 3, 3) % 3)
+    arguments.update(kwargs)
+    volume = arguments.pop("volume")
+    with pytest.raises(ValueError, match=match):
+        mtiso.extract_labels(volume, **arguments)
+
+
+def test_affine_with_a_volume_is_refused():
+    volume = mtiso.Volume(data=np.zeros((3, 3, 3), dtype=np.uint8), affine=np.eye(4),
+                          space="voxel", source="test", format="array")
+    with pytest.raises(ValueError, match="affine"):
+        mtiso.extract_labels(volume, affine=np.eye(4))
