@@ -7,6 +7,7 @@ from tets, and its triangles as exact positions.
 """
 
 import itertools
+import os
 import warnings
 from collections import Counter
 
@@ -236,3 +237,72 @@ def test_affine_with_a_volume_is_refused():
                           space="voxel", source="test", format="array")
     with pytest.raises(ValueError, match="affine"):
         mtiso.extract_labels(volume, affine=np.eye(4))
+
+
+# --- the command: mtiso extract --labels ----------------------------------------------
+
+def _run(*args):
+    from click.testing import CliRunner
+
+    from mtiso.cli.main import cli
+
+    return CliRunner().invoke(cli, [str(a) for a in args], catch_exceptions=False)
+
+
+@pytest.fixture
+def label_file(tmp_path):
+    path = tmp_path / "seg.npy"
+    np.save(path, voronoi_map(6, max_side=9))
+    return path
+
+
+def test_command_writes_one_mesh_per_label(label_file, tmp_path):
+    from mtiso.io.meshread import load_mesh
+
+    out = tmp_path / "meshes"
+    result = _run("extract", label_file, "--labels", "all", "--out-dir", out, "-o",
+                  "{stem}_{label}.ply")
+    assert result.exit_code == 0, result.output
+    expected = mtiso.extract_labels(mtiso.load(str(label_file)), close=True)
+    assert sorted(os.listdir(out)) == sorted(f"seg_{label}.ply" for label in expected)
+    for label, surface in expected.items():
+        mesh = load_mesh(str(out / f"seg_{label}.ply"))
+        assert len(mesh.faces) == len(surface.faces)
+        assert np.allclose(mesh.vertices, surface.vertices, atol=1e-5)
+
+
+def test_command_takes_a_list_and_ranges(label_file, tmp_path):
+    labels = sorted(set(np.load(label_file).ravel().tolist()))
+    chosen = f"{labels[1]},{labels[2]}-{labels[2] + 1},999"
+    result = _run("extract", label_file, "--labels", chosen, "-o", tmp_path / "{label}.stl")
+    assert result.exit_code == 0, result.output
+    assert sorted(p.name for p in tmp_path.glob("*.stl")) == sorted(
+        f"{label}.stl" for label in labels[1:3])
+    assert "not in the volume: 999" in result.stderr
+
+
+@pytest.mark.parametrize("args, code, pattern", [
+    (("--labels", "all", "-l", "1"), 2, "'--level' does not apply"),
+    (("--labels", "all", "--aux", "linear"), 2, "'--aux' does not apply"),
+    (("--labels", "1-3", "-o", "one.ply"), 2, "need {label}"),
+    (("--labels", "1-x"), 2, "not a label or a range"),
+    (("--labels", "5-2"), 2, "ends before it starts"),
+    (("--labels", "999"), 4, "none of the labels"),
+])
+def test_command_refuses(label_file, tmp_path, args, code, pattern):
+    if "-o" not in args:
+        args = args + ("-o", tmp_path / "{label}.ply")
+    result = _run("extract", label_file, *args)
+    assert result.exit_code == code, result.output
+    assert pattern in result.stderr and "Traceback" not in result.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["seg.npy"]
+
+
+def test_command_refuses_a_map_that_is_not_labels(tmp_path):
+    path = tmp_path / "intensity.npy"
+    np.save(path, np.linspace(0, 1, 64).reshape(4, 4, 4))
+    result = _run("extract", path, "--labels", "all", "-o", tmp_path / "{label}.ply")
+    assert result.exit_code == 3
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("Error: ") and "integer labels" in lines[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["intensity.npy"]

@@ -9,6 +9,7 @@ import sys
 import click
 
 from mtiso.cli import exitcodes
+from mtiso.cli.labels import check_label_options, extract_label_meshes, parse_labels
 from mtiso.cli.options import (Command, FiniteFloatRange, Progress, check_distinct, check_suffix,
                                check_template, describe_error, extraction_options,
                                handle_errors)
@@ -22,6 +23,7 @@ Examples:
   mtiso extract a.nii b.nii --out-dir meshes/          (meshes/a.ply, meshes/b.ply)
   mtiso extract *.nii.gz -o '{stem}_{scheme}_{level}.ply'
   mtiso extract scan.raw --shape 256x256x128 --dtype int16 --spacing 0.5x0.5x1 -o s.ply
+  mtiso extract aseg.nii.gz --labels 2,41,10-13 -o 'aseg_{label}.ply'
 
 """ + exitcodes.help_text()
 
@@ -157,10 +159,15 @@ def read_input_list(source) -> list:
               help="Print each input's report to stdout as one JSON line (JSON Lines), as it "
                    "is done; a failed input's line has input, error and exit_code.")
 @click.option("-f", "--force", is_flag=True, help="Overwrite existing output files.")
+@click.option("--labels", default=None, metavar="all|N,M|N-M", callback=parse_labels,
+              help="INPUT is a label map: write one mesh per label (all: every label but 0; "
+                   "or a comma list of labels and ranges), all in one pass; -o is a template "
+                   "with {label} (default {label}.ply in --out-dir). Not with --level, --aux, "
+                   "--largest, --smooth, --decimate, --report, --json.")
 @extraction_options
 @handle_errors
 def extract(inputs, input_list, processes, keep_going, output, out_dir, ascii, largest, smooth, decimate,
-            report_path, json_out, force, opts):
+            report_path, json_out, force, labels, opts):
     """Extract the isosurface of each INPUT and write it as a mesh.
 
     INPUT is a NIfTI (.nii, .nii.gz), MGH (.mgz), Analyze, MINC, PAR/REC, AFNI, NRRD,
@@ -175,6 +182,12 @@ def extract(inputs, input_list, processes, keep_going, output, out_dir, ascii, l
     inputs = list(inputs) + (read_input_list(input_list) if input_list is not None else [])
     if not inputs:
         raise click.UsageError("Missing argument 'INPUT...' (or --from-list FILE).")
+    if labels is not None:
+        template = check_label_options(click.get_current_context(), inputs, labels, output,
+                                       out_dir)
+        extract_label_meshes(inputs[0], opts, labels, template, ascii=ascii, force=force,
+                             stem=input_stem(inputs[0]))
+        return
     plan = _plan_outputs(inputs, output=output, out_dir=out_dir, report=report_path,
                          json_out=json_out, ascii=ascii, scheme=opts.scheme)
     check_available(smooth=bool(smooth), decimate=bool(decimate))

@@ -1,0 +1,146 @@
+"""``mtiso extract --labels``: one mesh per label of a label map, by
+:func:`mtiso.extract_labels` (one pass over the volume for all labels)."""
+
+from __future__ import annotations
+
+import os
+import re
+
+import click
+
+from mtiso.cli.options import Progress, check_distinct, check_suffix
+
+LABEL_TEMPLATE_FIELDS = ("stem", "scheme", "label")
+# options of the isosurface mode that mean nothing for a label map
+NOT_WITH_LABELS = ("level", "aux", "largest", "smooth", "decimate", "report_path", "json_out",
+                   "processes", "keep_going")
+_ITEM = re.compile(r"^(\d+)(?:-(\d+))?$")
+
+
+def parse_labels(ctx, param, value):
+    """click callback: ``all`` stays ``"all"``; ``1,2,17`` and ``1-40`` become a tuple of
+    inclusive ranges ``(first, last)``; None stays None."""
+    if value is None or value == "all":
+        return value
+    ranges = []
+    for item in str(value).split(","):
+        match = _ITEM.match(item.strip())
+        if not match:
+            raise click.BadParameter(f"{item.strip()!r} is not a label or a range; write "
+                                     "all, or a comma list of N and N-M (e.g. 1,2,10-40)")
+        first = int(match.group(1))
+        last = int(match.group(2) or first)
+        if last < first:
+            raise click.BadParameter(f"{item.strip()!r}: the range ends before it starts")
+        ranges.append((first, last))
+    return tuple(ranges)
+
+
+def check_label_options(ctx, inputs, labels, output, out_dir):
+    """The output template of a label run (``{label}`` filled in later); usage errors for
+    what label mode does not take."""
+    for name in NOT_WITH_LABELS:
+        if ctx.get_parameter_source(name) not in (None, click.core.ParameterSource.DEFAULT):
+            option = next(p for p in ctx.command.params if p.name == name).opts[-1]
+            raise click.UsageError(f"Option '{option}' does not apply with --labels.")
+    if len(inputs) != 1:
+        raise click.UsageError("--labels takes one INPUT.")
+    if output is None and out_dir is None:
+        raise click.UsageError("--labels writes one mesh per label: give -o TEMPLATE "
+                               "(e.g. '{label}.ply') or --out-dir")
+    template = output or "{label}.ply"
+    _check_fields(template)
+    if out_dir is not None:
+        template = os.path.join(out_dir.replace("{", "{{").replace("}", "}}"), template)
+    single = labels != "all" and len(labels) == 1 and labels[0][0] == labels[0][1]
+    if "{label}" not in template and not single:
+        raise click.BadParameter(f"{template!r}: several labels need {{label}} in the name",
+                                 param_hint=["-o", "--output"])
+    from mtiso.io.export import FORMATS
+
+    check_suffix(template, FORMATS, ["-o", "--output"], "mesh")
+    return template
+
+
+def _check_fields(template):
+    import string
+
+    try:
+        parts = list(string.Formatter().parse(template))
+    except ValueError as err:
+        raise click.BadParameter(f"{template!r}: {err} (write {{{{ and }}}} for braces)",
+                                 param_hint=["-o", "--output"]) from None
+    for _, name, spec, conversion in parts:
+        if name is not None and (name not in LABEL_TEMPLATE_FIELDS or spec or conversion):
+            raise click.BadParameter(
+                f"{template!r}: {{{name}}} is not a field with --labels; use "
+                f"{', '.join('{' + f + '}' for f in LABEL_TEMPLATE_FIELDS)}",
+                param_hint=["-o", "--output"])
+
+
+def extract_label_meshes(input, opts, labels, template, *, ascii, force, stem):
+    """Load ``input``, extract the ``labels`` (``"all"`` or ranges) and write a mesh per
+    label present (labels that are not present, or whose surface is empty, are named
+    on stderr and skipped)."""
+    import numpy as np
+
+    from mtiso import pipeline
+    from mtiso.errors import EmptySurfaceError, InputError
+    from mtiso.io import export
+    from mtiso.labels import extract_labels
+
+    progress = Progress(3, quiet=opts.quiet, verbose=opts.verbose)
+    volume = pipeline.load_volume(input, opts.pipeline(), progress)
+    try:
+        with progress.stage("extract", f"extract labels, scheme {opts.scheme}, "
+                                       f"space {volume.space}"):
+            if labels == "all":
+                wanted = None
+            else:
+                present = np.unique(volume.data)
+                inside = np.zeros(len(present), dtype=bool)
+                for first, last in labels:
+                    inside |= (present >= first) & (present <= last)
+                wanted = [int(label) for label in present[inside]]
+                missing = sorted({first for first, last in labels if first == last}
+                                 - set(wanted))
+                if missing:
+                    progress.note(f"labels not in the volume: "
+                                  f"{', '.join(str(label) for label in missing)}")
+                if not wanted:
+                    raise EmptySurfaceError(input, "none of the labels asked for is in the "
+                                                   "volume: nothing written")
+            surfaces = extract_labels(volume, wanted, scheme=opts.scheme, close=opts.close)
+    except ValueError as err:  # a map that is not labels (floats, NaN, ...)
+        if isinstance(err, InputError):
+            raise
+        raise InputError(volume.source, str(err)) from None
+    empty = [label for label, surface in surfaces.items() if surface.is_empty]
+    if empty:
+        progress.note(f"labels with an empty surface (not written): "
+                      f"{', '.join(str(label) for label in empty)}")
+    paths = {label: template.format(stem=stem, scheme=opts.scheme, label=label)
+             for label, surface in surfaces.items() if not surface.is_empty}
+    if not paths:
+        raise EmptySurfaceError(input, "no label has a surface: nothing written")
+    check_distinct([("-o", path) for path in paths.values()], [input])
+    for path in paths.values():
+        export.check_output(path, force=force)
+    staged = []
+    try:
+        with progress.stage("write", f"write {len(paths)} meshes"):
+            for label, path in paths.items():
+                export.make_folder(path)
+                staged.append(export.stage_mesh(surfaces[label], path, ascii=ascii, force=force,
+                                                space=volume.space))
+        for pending in staged:
+            pending.commit()
+    finally:
+        for pending in staged:  # a step failed: no temporary file is left
+            pending.discard()
+    for label, path in paths.items():
+        surface = surfaces[label]
+        volume_mm3, area = surface.measures()
+        progress.note(f"{path}: label {label}, {len(surface.vertices)} vertices, "
+                      f"{len(surface.faces)} triangles, volume {volume_mm3:.6g} mm^3, "
+                      f"area {area:.6g} mm^2")
