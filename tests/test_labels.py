@@ -266,7 +266,7 @@ def test_command_writes_one_mesh_per_label(label_file, tmp_path):
     expected = mtiso.extract_labels(mtiso.load(str(label_file)), close=True)
     assert sorted(os.listdir(out)) == sorted(f"seg_{label}.ply" for label in expected)
     for label, surface in expected.items():
-        mesh = load_mesh(str(out / f"seg_{label}.ply"))
+        mesh, _ = load_mesh(str(out / f"seg_{label}.ply"))
         assert len(mesh.faces) == len(surface.faces)
         assert np.allclose(mesh.vertices, surface.vertices, atol=1e-5)
 
