@@ -86,21 +86,25 @@ def extract_labels(volume, labels=None, *, scheme="6", spacing=(1.0, 1.0, 1.0), 
     sides, keys = _label_triangles(volume, name, a3.T @ a3, key_strides)
     if np.linalg.det(a3) < 0:
         keys = keys[:, [0, 2, 1]]
-    absent = [label for label in wanted if label not in voxels]
+    absent = [label for label in wanted if label not in voxels and not (close and label == 0)]
     if absent:
         warnings.warn(f"labels not in the volume (empty surfaces): "
                       f"{', '.join(str(label) for label in absent)}", UserWarning, stacklevel=2)
 
+    # one vertex per position, numbered in order of position, for all labels at once
+    unique, inverse = np.unique(keys.ravel(), return_inverse=True)
+    positions = _positions(unique, key_strides, affine)
+    corners = inverse.reshape(-1, 3).astype(np.int64)
     # each triangle is label u's as it is and label w's reversed
     side_labels = np.concatenate([sides[:, 0], sides[:, 1]]).astype(np.int64)
-    side_keys = np.concatenate([keys, keys[:, [0, 2, 1]]])
+    side_corners = np.concatenate([corners, corners[:, [0, 2, 1]]])
     order = np.argsort(side_labels, kind="stable")
     sorted_labels = side_labels[order]
     surfaces = {}
     for label in wanted:
         rows = order[np.searchsorted(sorted_labels, label):
                      np.searchsorted(sorted_labels, label, side="right")]
-        vertices, faces = _welded(side_keys[rows], key_strides, affine)
+        vertices, faces = _compacted(positions, side_corners[rows])
         surfaces[label] = Surface(vertices=vertices, faces=faces, level=0.5, scheme=name,
                                   aux="labels", affine=affine, closed=bool(close), space=space,
                                   inside_points=voxels.get(label, 0))
@@ -166,17 +170,24 @@ def _label_triangles(volume, scheme, metric, key_strides):
                              _PART_WEIGHT, key_strides)
 
 
-def _welded(keys, key_strides, affine):
-    """Vertices (sorted by position) and faces of triangles given by their corners' keys."""
-    unique, inverse = np.unique(keys.ravel(), return_inverse=True)
-    faces = inverse.reshape(-1, 3).astype(np.int64)
-    doubled = np.stack([unique // key_strides[0], unique % key_strides[0] // key_strides[1],
-                        unique % key_strides[1]], axis=1) / (_KEY_SCALE / 2)
-    vertices = np.empty((len(unique), 3))
+def _positions(keys, key_strides, affine):
+    """World positions of vertex keys (24 times index coordinates as one number)."""
+    doubled = np.stack([keys // key_strides[0], keys % key_strides[0] // key_strides[1],
+                        keys % key_strides[1]], axis=1) / (_KEY_SCALE / 2)
+    vertices = np.empty((len(keys), 3))
     for r in range(3):  # as the kernels map vertices, so that equal points are equal bits
         vertices[:, r] = (affine[r, 0] * doubled[:, 0] + affine[r, 1] * doubled[:, 1]
                           + affine[r, 2] * doubled[:, 2]) * 0.5 + affine[r, 3]
-    return vertices, faces
+    return vertices
+
+
+def _compacted(positions, faces):
+    """The vertices ``faces`` use (in their order in ``positions``) and the faces
+    renumbered to them."""
+    used = np.zeros(len(positions), dtype=bool)
+    used[faces] = True
+    renumber = np.cumsum(used) - 1
+    return positions[used], renumber[faces]
 
 
 @functools.lru_cache(maxsize=32)

@@ -158,6 +158,23 @@ def _oriented_triangles(surface):
     return Counter(_rotated(tuple(keys[v] for v in face)) for face in surface.faces.tolist())
 
 
+@pytest.mark.parametrize("scheme", ["6", "24"])
+def test_close_without_background_in_the_map(scheme):
+    """close=True adds label 0 around a map that has none: every label's mesh still
+    encloses its region, and label 0 (asked for) bounds the padding."""
+    labels = voronoi_map(7, max_side=8) + 1
+    regions = label_volumes(np.pad(labels, 1), scheme)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # label 0 is not absent: the padding holds it
+        surfaces = mtiso.extract_labels(labels, [0] + sorted(set(labels.ravel().tolist())),
+                                        scheme=scheme, close=True)
+    assert set(surfaces) == set(regions)
+    for label, surface in surfaces.items():
+        if label != 0:
+            assert surface.volume == pytest.approx(regions[label], rel=0, abs=1e-9)
+    assert surfaces[0].inside_points == 0 and not surfaces[0].is_empty
+
+
 def test_mirrored_affine_keeps_normals_outward():
     labels = voronoi_map(1, max_side=8)
     mirror = np.diag([-1.0, 2.0, 1.0, 1.0])
