@@ -13,7 +13,7 @@ from mtiso.cli.options import Progress, check_distinct, check_suffix
 LABEL_TEMPLATE_FIELDS = ("stem", "scheme", "label")
 # options of the isosurface mode that mean nothing for a label map
 NOT_WITH_LABELS = ("level", "aux", "largest", "smooth", "decimate", "report_path", "json_out",
-                   "processes", "keep_going")
+                   "processes", "keep_going", "inside")
 _ITEM = re.compile(r"^(\d+)(?:-(\d+))?$")
 
 
