@@ -11,13 +11,11 @@ import numpy as np
 
 from mtiso.kernels import KERNEL_DTYPES
 from mtiso.schemes import AUX, canonical_scheme, scheme_tables
-from mtiso.schemes.tables import marching_table
 from mtiso.surface import Surface
 from mtiso.volume import Volume
 
 # other numeric dtypes are converted (a copy) to the nearest kernel dtype that holds them
 _WIDEN = {np.dtype(np.bool_): np.uint8, np.dtype(np.int8): np.int16, np.dtype(np.float16): np.float32}
-_KIND = marching_table()[0]  # triangles per inside-mask of a tet: 0, 1 or 2
 _AUX_CODE = {"linear": 0, "cubic": 1}
 
 
@@ -135,9 +133,8 @@ def measure(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
     linear = np.ascontiguousarray(affine[:3, :3])
     vol = lattice(volume)
     _run(_chunks(0, int(hi[0]), volume), lambda a, b: march.measure_layers(
-        vol, level, _kernel_aux(t, aux), lo, hi, a, b, t.tet_points, t.ring_edges,
-        t.edge_points, t.used_points, _KIND, linear, np.ascontiguousarray(linear.T @ linear),
-        sums))
+        vol, level, _kernel_aux(t, aux), lo, hi, a, b, t, linear,
+        np.ascontiguousarray(linear.T @ linear), sums))
     six_volume, twice_area, faces = sums.sum(axis=0)
     sign = -1.0 if np.linalg.det(linear) < 0 else 1.0
     return Measures(volume=float(sign * six_volume / 6.0), area=float(twice_area / 2.0),
@@ -168,9 +165,7 @@ def _extract_block(volume, level, scheme, aux, lo, hi, affine, *, with_edge_ids=
     owner_chunks = chunks[:-1] + [(chunks[-1][0], chunks[-1][1] + 1)]  # layer hi0 owns edges too
     vol = lattice(volume)
     found = _run(owner_chunks, lambda a, b: march.count_layers(
-        vol, level, code, lo, hi, a, b, t.slot_points, t.slot_zero_axes, t.slot_valid,
-        t.tet_points, t.used_points, _KIND, t.corner_counts, t.owned_points,
-        t.owned_point_slot, t.tie_triangles, counts))
+        vol, level, code, lo, hi, a, b, t, counts))
     cells = np.concatenate([chunk_cells for chunk_cells, _ in found])
     cases = np.concatenate([chunk_cases for _, chunk_cases in found])
     first_cell = np.concatenate(([0], np.cumsum(counts[:, 2])))
@@ -188,11 +183,8 @@ def _extract_block(volume, level, scheme, aux, lo, hi, affine, *, with_edge_ids=
         flip = int(np.linalg.det(a3) < 0)
         max_active = int(counts[:, 2].max())
         problems = _run(chunks, lambda a, b: march.emit_layers(
-            vol, level, code, lo, hi, a, b, t.slot_points, t.slot_zero_axes, t.slot_valid,
-            t.tet_points, t.ring_edges, t.edge_points, t.edge_owner, t.edge_slot,
-            t.used_points, _KIND, t.corner_slots, t.owned_points, t.owned_point_slot, cells,
-            cases, first_cell, first_vertex, first_face, max_active, vertices, edge_ids, faces,
-            affine3, metric, flip))
+            vol, level, code, lo, hi, a, b, t, cells, cases, first_cell, first_vertex,
+            first_face, max_active, vertices, edge_ids, faces, affine3, metric, flip))
         for problem, layer in problems:
             if problem:
                 raise RuntimeError(f"internal error in the kernels (scheme {scheme}, aux {aux}, "

@@ -312,7 +312,6 @@ def test_same_bytes_for_one_or_two_threads():
 @pytest.mark.parametrize("scheme", ["5e", "5o", "6"])
 def test_corner_case_counts_equal_the_per_cell_counts(scheme):
     """Schemes that read only corners count from a table; it must agree with the walk."""
-    from mtiso.extract import _KIND
     from mtiso.kernels import march
     from mtiso.kernels.lattice import lattice
     from mtiso.schemes import scheme_tables
@@ -325,10 +324,7 @@ def test_corner_case_counts_equal_the_per_cell_counts(scheme):
         for aux in (None, 0):  # by corner case, and by the per-cell walk of linear aux
             counts = np.zeros((hi[0] - lo[0] + 1, 5), np.int64)
             cells = march.count_layers(lattice(volume), 2.0, aux, lo, hi, int(lo[0]),
-                                       int(hi[0]) + 1, t.slot_points, t.slot_zero_axes,
-                                       t.slot_valid, t.tet_points, t.used_points, _KIND,
-                                       t.corner_counts, t.owned_points, t.owned_point_slot,
-                                       t.tie_triangles, counts)
+                                       int(hi[0]) + 1, t, counts)
             results.append((counts, cells))
         assert results[0][0][:, 1].sum() > 0
         np.testing.assert_array_equal(results[0][0], results[1][0])
@@ -372,6 +368,21 @@ def test_blocks_join_by_edge_ids(scheme, aux):
             np.testing.assert_array_equal(position[key], vertices[vid])
     assert joined == {tuple(sorted(whole_ids[f])) for f in whole_faces}
     np.testing.assert_array_equal(np.array([position[k] for k in whole_ids]), whole_vertices)
+
+
+def test_the_kernel_tables_are_one_typed_object():
+    """One object carries every table the kernels read, the marching table's ``kind``
+    among them, as int64 arrays numba can take without copies."""
+    from mtiso.schemes import scheme_tables
+    from mtiso.schemes.tables import marching_table
+
+    for name in SCHEMES:
+        tables = scheme_tables(name)
+        assert isinstance(tables, tuple) and tables._fields
+        for field in tables._fields:
+            array = getattr(tables, field)
+            assert array.dtype == np.int64 and array.flags.c_contiguous, (name, field)
+        np.testing.assert_array_equal(tables.kind, marching_table()[0])
 
 
 @pytest.mark.parametrize("kwargs,message", [

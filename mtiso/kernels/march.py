@@ -12,8 +12,9 @@ Two passes over layers of cells along axis 0 (as in VTK's flying edges):
 
 ``measure_layers`` walks the same triangles and only sums their volume and area.
 One per-cell walker (``_cell_triangles``) serves both, so they cannot disagree.
-All release the GIL, so the caller runs chunks on threads. They assume validated
-input: the ``Lattice`` of a volume (``mtiso.kernels.lattice``: one build serves every
+All release the GIL, so the caller runs chunks on threads. They take a scheme's
+tables as one object, ``tables`` (``mtiso.schemes.tables.SchemeTables``), and assume
+validated input: the ``Lattice`` of a volume (``mtiso.kernels.lattice``: one build serves every
 dtype and order), and a cell range
 ``lo <= cell < hi`` inside it (owner cells run to ``hi`` inclusive; those at ``hi``
 only own edges on the range's upper faces).
@@ -434,11 +435,13 @@ def _tie_point(u, v, bits, at_level, nan):
 
 
 @jit(inline="always")
-def _owned_vertices(bits, at_level, nan, parity, virtual, slot_points, slot_zero, slot_valid,
-                    owned_points, owned_point_slot):
+def _owned_vertices(bits, at_level, nan, parity, virtual, tables):
     """(cut, points) of a cell: bit s of cut set where it owns slot s, cut and not lying
     on a point at the level; bit q of points where it owns point slot q and that point
     is at the level (a vertex of its own, which such crossings share)."""
+    slot_points, slot_zero = tables.slot_points, tables.slot_zero_axes
+    slot_valid = tables.slot_valid
+    owned_points, owned_point_slot = tables.owned_points, tables.owned_point_slot
     cut = 0
     for s in range(slot_points.shape[0]):
         if slot_valid[parity, s] and (virtual & ~slot_zero[s]) == 0:
@@ -457,8 +460,9 @@ def _owned_vertices(bits, at_level, nan, parity, virtual, slot_points, slot_zero
 
 
 @jit(inline="always")
-def _tie_count(bits, at_level, nan, parity, tet_points, tie_triangles):
+def _tie_count(bits, at_level, nan, parity, tables):
     """The triangles a real cell with points at the level emits (``tie_triangles``)."""
+    tet_points, tie_triangles = tables.tet_points, tables.tie_triangles
     n = 0
     for t in range(tet_points.shape[1]):
         corners = tet_points[parity, t]
@@ -517,31 +521,27 @@ def _any_equal(values, level):
 
 
 @jit(inline="always")
-def _tie_counts(vol, level, aux, i, lo, hi, cells, used, parity, virtual, slot_points,
-                slot_zero, slot_valid, owned_points, owned_point_slot, tet_points,
-                tie_triangles, vals, fill, taps):
+def _tie_counts(vol, level, aux, i, lo, hi, cells, parity, virtual, tables, vals, fill, taps):
     """``count_layers`` for a cell that may have points at the level, ``cells[0]`` of
     layer i, its values in ``vals[0]`` (filled here if ``fill``): (its cut slots, its
     points at the level, its triangles, whether it has any such point). Called from a
     loop of its own: in the loop over the other cells, even never run, it made that
     loop slower."""
+    used = tables.used_points
     if fill:
         _fill_cells(vol, i, lo, hi, cells, aux, used, vals, taps)
     bits, at_level = _inside_and_level_bits(vals[0], used, level)
     at_level &= _REAL_POINTS[virtual]
     nan = _nan_bits(vals[0], used)
-    cut, points = _owned_vertices(bits, at_level, nan, parity, virtual, slot_points, slot_zero,
-                                  slot_valid, owned_points, owned_point_slot)
+    cut, points = _owned_vertices(bits, at_level, nan, parity, virtual, tables)
     n_tris = 0
     if virtual == 0:
-        n_tris = _tie_count(bits, at_level, nan, parity, tet_points, tie_triangles)
+        n_tris = _tie_count(bits, at_level, nan, parity, tables)
     return _popcount(cut), _popcount(points), n_tris, at_level != 0
 
 
 @jit(**_JIT)
-def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, slot_valid,
-                 tet_points, used, tri_count, corner_counts, owned_points, owned_point_slot,
-                 tie_triangles, out):
+def count_layers(vol, level, aux, lo, hi, first, last, tables, out):
     """Count owner layers ``first <= i < last``: ``out[i - lo0]`` = (vertices owned:
     ``_owned_vertices``, triangles, active cells, inside points of lattice layer i, the
     vertices among them that are points at the level). Returns the active cells of all
@@ -550,6 +550,10 @@ def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, s
     ``emit_layers`` need not look for them again. For schemes that read only the corners
     ``aux`` is None, and a lookup of the cell's corner case in ``corner_counts`` replaces
     the per-cell work where no corner is at the level."""
+    slot_points, slot_zero = tables.slot_points, tables.slot_zero_axes
+    slot_valid = tables.slot_valid
+    tet_points, used, kind = tables.tet_points, tables.used_points, tables.kind
+    corner_counts = tables.corner_counts
     active, owns_level, inside, flags, flags_base, scratch, ring_layers, layer_cells, \
         layer_cases = _activity_buffers(vol, lo, hi)
     found = np.empty(max(16, 4 * active.shape[0]), dtype=np.int32)
@@ -622,16 +626,15 @@ def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, s
                         n_vert += ((bits >> slot_points[s, 0]) ^ (bits >> slot_points[s, 1])) & 1
                 if virtual == 0:
                     for t in range(tet_points.shape[1]):
-                        n_face += tri_count[_tet_mask(bits, tet_points[parity, t])]
+                        n_face += kind[_tet_mask(bits, tet_points[parity, t])]
             for r in range(n_ties):
                 row = tie_rows[r]
                 j = lo[1] + layer_cells[row] // m2
                 k = lo[2] + layer_cells[row] % m2
                 virtual = (1 - e0) << 2 | (j == hi[1]) << 1 | (k == hi[2])
                 n_cut, n_points, n_tris, tie = _tie_counts(
-                    vol, level, aux, i, lo, hi, layer_cells[row:row + 1], used, (i + j + k) & 1,
-                    virtual, slot_points, slot_zero, slot_valid, owned_points, owned_point_slot,
-                    tet_points, tie_triangles,
+                    vol, level, aux, i, lo, hi, layer_cells[row:row + 1], (i + j + k) & 1,
+                    virtual, tables,
                     vals[row - start:row - start + 1] if aux is not None else corner_vals,
                     aux is None, taps)
                 n_vert += n_cut + n_points
@@ -652,8 +655,7 @@ def count_layers(vol, level, aux, lo, hi, first, last, slot_points, slot_zero, s
 
 
 @jit(**_JIT)
-def _vertex_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid, used,
-                  corner_slots, owned_points, owned_point_slot, cells, cases, cell_map, cell_cut,
+def _vertex_layer(vol, level, aux, i, lo, hi, tables, cells, cases, cell_map, cell_cut,
                   cell_points, cell_ids, cell_vals, first_id, end_id, write, vertices, edge_ids,
                   affine, point, taps):
     """Number the vertices owned by the active cells ``cells`` of layer i (per cell: its
@@ -671,6 +673,9 @@ def _vertex_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid
     ``edge_ids`` is ``edge * n_slots + slot`` for a crossing, and ``-1 - point`` for a
     point at the level (``point`` numbering the doubled lattice in C order).
     """
+    slot_points, slot_zero = tables.slot_points, tables.slot_zero_axes
+    slot_valid = tables.slot_valid
+    used, corner_slots = tables.used_points, tables.corner_slots
     n_slots = slot_points.shape[0]
     m2 = cell_map.shape[1]
     local = 0
@@ -701,7 +706,7 @@ def _vertex_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid
                     cut |= (((bits >> slot_points[s, 0]) ^ (bits >> slot_points[s, 1])) & 1) << s
         cell_cut[row] = cut
         cell_points[row] = 0
-        local = _slot_vertices(vol.shape, level, i, j, k, cut, slot_points, row, vals, cell_ids,
+        local = _slot_vertices(vol.shape, level, i, j, k, cut, tables, row, vals, cell_ids,
                                local, first_id, end_id, write, vertices, edge_ids, affine, point)
     # cells with points at the level come after the others: their code in the loop above,
     # even never run, made it about 5 % slower
@@ -711,18 +716,18 @@ def _vertex_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid
         j = lo[1] + cells[row] // m2
         k = lo[2] + cells[row] % m2
         virtual = (1 - e0) << 2 | (j == hi[1]) << 1 | (k == hi[2])
-        local = _tie_vertices(vol.shape, level, i, j, k, (i + j + k) & 1, virtual, slot_points,
-                              slot_zero, slot_valid, used, owned_points, owned_point_slot, row,
+        local = _tie_vertices(vol.shape, level, i, j, k, (i + j + k) & 1, virtual, tables, row,
                               cell_vals[row], cell_cut, cell_points, cell_ids, local, first_id,
                               end_id, write, vertices, edge_ids, affine, point)
     return local
 
 
 @jit(inline="always")
-def _slot_vertices(shape, level, i, j, k, cut, slot_points, row, vals, cell_ids, local,
+def _slot_vertices(shape, level, i, j, k, cut, tables, row, vals, cell_ids, local,
                    first_id, end_id, write, vertices, edge_ids, affine, point):
     """``_vertex_layer``'s numbering (and writing) of the crossings on the cut slots of
     cell (i, j, k), from id ``first_id + local`` on; returns the next ``local``."""
+    slot_points = tables.slot_points
     n_slots = slot_points.shape[0]
     for s in range(n_slots):
         if not (cut >> s) & 1:
@@ -741,20 +746,21 @@ def _slot_vertices(shape, level, i, j, k, cut, slot_points, row, vals, cell_ids,
 
 
 @jit(inline="always")
-def _tie_vertices(shape, level, i, j, k, parity, virtual, slot_points, slot_zero, slot_valid,
-                  used, owned_points, owned_point_slot, row, vals, cell_cut, cell_points,
-                  cell_ids, local, first_id, end_id, write, vertices, edge_ids, affine, point):
+def _tie_vertices(shape, level, i, j, k, parity, virtual, tables, row, vals, cell_cut,
+                  cell_points, cell_ids, local, first_id, end_id, write, vertices, edge_ids,
+                  affine, point):
     """``_vertex_layer`` for a cell with points at the level: its cut slots whose crossing
     is not on such a point, then its own points at the level."""
+    used, owned_points, owned_point_slot = tables.used_points, tables.owned_points, \
+        tables.owned_point_slot
     at_level = _level_bits(vals, used, level) & _REAL_POINTS[virtual]
     cut, points = _owned_vertices(_inside_bits(vals, used, level), at_level,
-                                  _nan_bits(vals, used), parity, virtual, slot_points,
-                                  slot_zero, slot_valid, owned_points, owned_point_slot)
+                                  _nan_bits(vals, used), parity, virtual, tables)
     cell_cut[row] = cut
     cell_points[row] = points
-    local = _slot_vertices(shape, level, i, j, k, cut, slot_points, row, vals, cell_ids, local,
+    local = _slot_vertices(shape, level, i, j, k, cut, tables, row, vals, cell_ids, local,
                            first_id, end_id, write, vertices, edge_ids, affine, point)
-    n_slots = slot_points.shape[0]
+    n_slots = tables.slot_points.shape[0]
     for r in range(owned_points.size):
         q = owned_point_slot[r]
         if not (points >> q) & 1:
@@ -793,9 +799,8 @@ def _dist2(p, q, metric):
             + 2.0 * (metric[0, 1] * d0 * d1 + metric[0, 2] * d0 * d2 + metric[1, 2] * d1 * d2))
 
 
-@jit(inline="always")  # a call per cell passes 12 arrays: inlined, emit is 8 % faster
-def _cell_triangles(vals, level, parity, used, tet_points, ring_edges, kind, edge_points, metric,
-                    positions, known, tris):
+@jit(inline="always")  # a call per cell: inlined, emit is 8 % faster
+def _cell_triangles(vals, level, parity, tables, metric, positions, known, tris):
     """The triangles of one cell, as triples of cell-edge numbers in ``tris``; returns how
     many. Where points of the cell are at the level, ``_drop_degenerate`` goes next.
 
@@ -803,7 +808,9 @@ def _cell_triangles(vals, level, parity, used, tet_points, ring_edges, kind, edg
     needs go to ``positions[edge]`` (doubled local coordinates), computed once per cell
     edge: ``known[edge]`` is set when they are (the caller clears it per cell).
     """
-    bits = _inside_bits(vals, used, level)
+    tet_points, ring_edges, kind = tables.tet_points, tables.ring_edges, tables.kind
+    edge_points = tables.edge_points
+    bits = _inside_bits(vals, tables.used_points, level)
     n = 0
     for t in range(tet_points.shape[1]):
         mask = _tet_mask(bits, tet_points[parity, t])
@@ -839,10 +846,11 @@ def _cell_triangles(vals, level, parity, used, tet_points, ring_edges, kind, edg
 
 
 @jit(inline="always")
-def _drop_degenerate(vals, level, parity, used, edge_points, tris, n, targets):
+def _drop_degenerate(vals, level, parity, tables, tris, n, targets):
     """Keep (in order) the first ``n`` triangles of ``_cell_triangles`` whose corners are
     three distinct vertices, and return how many: ``targets[edge]`` is set to the point
     each of their edges' crossing lies on, or -1 (``_tie_point``)."""
+    used, edge_points = tables.used_points, tables.edge_points
     bits = _inside_bits(vals, used, level)
     at_level = _level_bits(vals, used, level)
     nan = _nan_bits(vals, used)
@@ -864,15 +872,15 @@ def _drop_degenerate(vals, level, parity, used, edge_points, tris, n, targets):
 
 
 @jit(**_JIT)
-def _cell_layer(lo, hi, i, level, used, tet_points, ring_edges, kind, edge_points, edge_owner,
-                edge_slot, cells, cases, cell_vals, map_lo, map_hi, cut_lo, cut_hi, points_lo,
-                points_hi, ids_lo, ids_hi, first_lo, first_hi, first_face, end_face, faces,
-                metric, flip, work):
+def _cell_layer(lo, hi, i, level, tables, cells, cases, cell_vals, map_lo, map_hi, cut_lo,
+                cut_hi, points_lo, points_hi, ids_lo, ids_hi, first_lo, first_hi, first_face,
+                end_face, faces, metric, flip, work):
     """Emit the triangles of cell layer i from its active cells ``cells``, their cases
     (``TIE_CASE`` where points are at the level) and their point values ``cell_vals``
     (owner layers i and i + 1 are numbered), as faces ``first_face``
     up to ``end_face``, never past. Returns how many triangles the cells make, or -1 if
     one of them has a vertex its owner did not make (an owner not listed active)."""
+    edge_owner, edge_slot = tables.edge_owner, tables.edge_slot
     positions, known, tris, edge_id, targets = work
     f = first_face
     m2 = map_lo.shape[1]
@@ -887,8 +895,8 @@ def _cell_layer(lo, hi, i, level, used, tet_points, ring_edges, kind, edge_point
             continue
         parity = (i + j + k) & 1
         known[:] = False
-        n = _cell_triangles(cell_vals[row], level, parity, used, tet_points, ring_edges, kind,
-                            edge_points, metric, positions, known, tris)
+        n = _cell_triangles(cell_vals[row], level, parity, tables, metric, positions, known,
+                            tris)
         edge_id[:] = -1
         for r in range(n):
             for c in range(3):
@@ -922,27 +930,28 @@ def _cell_layer(lo, hi, i, level, used, tet_points, ring_edges, kind, edge_point
             continue
         parity = (i + j + k) & 1
         known[:] = False
-        n = _cell_triangles(cell_vals[row], level, parity, used, tet_points, ring_edges, kind,
-                            edge_points, metric, positions, known, tris)
-        f = _tie_faces(lo, i, j, k, level, parity, used, edge_points, edge_owner, edge_slot,
-                       cell_vals[row], map_lo, map_hi, cut_lo, cut_hi, points_lo, points_hi,
-                       ids_lo, ids_hi, first_lo, first_hi, f, end_face, faces, flip, n, work)
+        n = _cell_triangles(cell_vals[row], level, parity, tables, metric, positions, known,
+                            tris)
+        f = _tie_faces(lo, i, j, k, level, parity, tables, cell_vals[row], map_lo, map_hi,
+                       cut_lo, cut_hi, points_lo, points_hi, ids_lo, ids_hi, first_lo, first_hi,
+                       f, end_face, faces, flip, n, work)
         if f < 0:
             return -1
     return f - first_face
 
 
 @jit(inline="always")
-def _tie_faces(lo, i, j, k, level, parity, used, edge_points, edge_owner, edge_slot, vals,
-               map_lo, map_hi, cut_lo, cut_hi, points_lo, points_hi, ids_lo, ids_hi, first_lo,
-               first_hi, f, end_face, faces, flip, n, work):
+def _tie_faces(lo, i, j, k, level, parity, tables, vals, map_lo, map_hi, cut_lo, cut_hi,
+               points_lo, points_hi, ids_lo, ids_hi, first_lo, first_hi, f, end_face, faces, flip,
+               n, work):
     """``_cell_layer`` for cell (i, j, k) with points at the level, its ``n`` triangles in
     ``work``: write those with three distinct vertices as faces from ``f`` on (crossings
     on a point at the level are the vertex its owner made) and return the next face, or
     -1 (see there)."""
+    edge_owner, edge_slot = tables.edge_owner, tables.edge_slot
     positions, known, tris, edge_id, targets = work
     n_slots = ids_lo.shape[1] - 8
-    n = _drop_degenerate(vals, level, parity, used, edge_points, tris, n, targets)
+    n = _drop_degenerate(vals, level, parity, tables, tris, n, targets)
     edge_id[:] = -1
     for r in range(n):
         for c in range(3):
@@ -995,9 +1004,7 @@ def _work_buffers(n_edges, n_tets):
 
 
 @jit(**_JIT)
-def emit_layers(vol, level, aux, lo, hi, start, stop, slot_points, slot_zero, slot_valid,
-                tet_points, ring_edges, edge_points, edge_owner, edge_slot, used, kind,
-                corner_slots, owned_points, owned_point_slot, cells, cases, first_cell,
+def emit_layers(vol, level, aux, lo, hi, start, stop, tables, cells, cases, first_cell,
                 first_vertex, first_face, max_active, vertices, edge_ids, faces, affine, metric,
                 flip):
     """Write the vertices owned by layers ``start..stop-1`` (and ``hi0`` if ``stop == hi0``)
@@ -1011,7 +1018,7 @@ def emit_layers(vol, level, aux, lo, hi, start, stop, slot_points, slot_zero, sl
     """
     m1 = hi[1] - lo[1] + 1
     m2 = hi[2] - lo[2] + 1
-    n_slots = slot_points.shape[0]
+    n_slots = tables.slot_points.shape[0]
     rows = max(max_active, 1)
     cell_maps = np.full((2, m1, m2), -1, dtype=np.int32)  # -1: not an active cell
     cell_cut = np.empty((2, rows), dtype=np.int64)
@@ -1020,26 +1027,22 @@ def emit_layers(vol, level, aux, lo, hi, start, stop, slot_points, slot_zero, sl
     cell_vals = np.empty((2, rows, 27))
     point = np.empty(3)
     taps = np.empty((4, 4, 4))  # _fill_cells' work space
-    work = _work_buffers(edge_points.shape[1], tet_points.shape[1])
+    work = _work_buffers(tables.edge_points.shape[1], tables.tet_points.shape[1])
     for i in range(start, stop + 1):
         b = i & 1
         layer = i - lo[0]
         here = slice(first_cell[layer], first_cell[layer + 1])
-        made = _vertex_layer(vol, level, aux, i, lo, hi, slot_points, slot_zero, slot_valid,
-                             used, corner_slots, owned_points, owned_point_slot, cells[here],
-                             cases[here], cell_maps[b], cell_cut[b], cell_points[b],
-                             cell_ids[b], cell_vals[b], first_vertex[layer],
-                             first_vertex[layer + 1], i < stop or i == hi[0], vertices,
-                             edge_ids, affine, point, taps)
+        made = _vertex_layer(vol, level, aux, i, lo, hi, tables, cells[here], cases[here],
+                             cell_maps[b], cell_cut[b], cell_points[b], cell_ids[b], cell_vals[b],
+                             first_vertex[layer], first_vertex[layer + 1],
+                             i < stop or i == hi[0], vertices, edge_ids, affine, point, taps)
         if made != first_vertex[layer + 1] - first_vertex[layer]:
             return VERTEX_COUNT, i
         if i == start:
             continue
         a = 1 - b  # cell layer i - 1 emits, with owner layers i - 1 and i numbered
         below = slice(first_cell[layer - 1], first_cell[layer])
-        made = _cell_layer(lo, hi, i - 1, level, used, tet_points, ring_edges, kind,
-                           edge_points, edge_owner, edge_slot, cells[below], cases[below],
-                           cell_vals[a],
+        made = _cell_layer(lo, hi, i - 1, level, tables, cells[below], cases[below], cell_vals[a],
                            cell_maps[a], cell_maps[b], cell_cut[a], cell_cut[b],
                            cell_points[a], cell_points[b], cell_ids[a], cell_ids[b],
                            first_vertex[layer - 1], first_vertex[layer],
@@ -1095,19 +1098,20 @@ def _accumulate(a, b, c, sums):
 
 
 @jit(**_JIT)
-def measure_layers(vol, level, aux, lo, hi, first, last, tet_points, ring_edges, edge_points,
-                   used, kind, affine, metric, out):
+def measure_layers(vol, level, aux, lo, hi, first, last, tables, affine, metric, out):
     """Volume and area of the surface of cell layers ``first..last-1`` without building it.
 
     ``out[i - lo0]`` = (6 x signed volume, 2 x area, triangles), in the world units of
     the 3x3 ``affine`` (``metric`` = its Gram matrix), about the centre of cell
     (lo0, lo1, lo2). The triangles are exactly those ``emit_layers`` writes.
     """
+    used, edge_points = tables.used_points, tables.edge_points
     active, owns_level, inside, flags, flags_base, scratch, ring_layers, cells, cases = \
         _activity_buffers(vol, lo, hi)
     cell_vals = np.empty((_FILL_ROWS, 27))
     taps = np.empty((4, 4, 4))  # _fill_cells' work space
-    positions, known, tris, _, targets = _work_buffers(edge_points.shape[1], tet_points.shape[1])
+    positions, known, tris, _, targets = _work_buffers(edge_points.shape[1],
+                                                       tables.tet_points.shape[1])
     world = np.empty((edge_points.shape[1], 3))
     point = np.empty(3)
     sums = np.zeros(3)
@@ -1127,10 +1131,9 @@ def measure_layers(vol, level, aux, lo, hi, first, last, tet_points, ring_edges,
             vals = cell_vals[row % _FILL_ROWS]
             parity = (i + j + k) & 1
             known[:] = False
-            n = _cell_triangles(vals, level, parity, used, tet_points, ring_edges, kind,
-                                edge_points, metric, positions, known, tris)
+            n = _cell_triangles(vals, level, parity, tables, metric, positions, known, tris)
             if _level_bits(vals, used, level):
-                n = _drop_degenerate(vals, level, parity, used, edge_points, tris, n, targets)
+                n = _drop_degenerate(vals, level, parity, tables, tris, n, targets)
             for r in range(n):  # the crossings the quads did not need yet
                 for c in range(3):
                     edge = tris[r, c]

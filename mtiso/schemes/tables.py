@@ -16,7 +16,7 @@ its own, made by its owner, and every cut edge whose crossing lies on it (SCHEME
 from __future__ import annotations
 
 import itertools
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -78,9 +78,11 @@ def marching_table():
     return kind, edges
 
 
-@dataclass(frozen=True)
-class SchemeTables:
-    """Integer tables of one scheme, indexed by cell parity first where it matters.
+class SchemeTables(NamedTuple):
+    """Integer tables of one scheme, indexed by cell parity first where it matters: the
+    one object the kernels take (numba types a NamedTuple of arrays field by field, so
+    ``tables.slot_points`` in a kernel costs what a separate argument did, and a table
+    cannot be passed in another's place). All int64, C-contiguous.
 
     tets : (2, T, 4, 3) local tet corners, positively oriented
     tet_points : (2, T, 4) local point index (0..26) of each tet corner
@@ -94,6 +96,7 @@ class SchemeTables:
     used_points : (P,) local point indices the scheme reads (sorted)
     ring_edges : (2, T, 16, 4) for tet t and inside-mask m, the cell edges of the
         marching table's triangle or quad, counter-clockwise from outside (-1 unused)
+    kind : (16,) the marching table's triangles per inside-mask of a tet: 0, 1 or 2
     owned_points : (Q,) local point index of each point slot the scheme uses, by slot
         number ``4x + 2y + z`` for the owned point ``(x, y, z)`` in ``{0, 1}^3``
     owned_point_slot : (Q,) that slot number (0..7); its bits are the axes along which
@@ -123,15 +126,12 @@ class SchemeTables:
     slot_valid: np.ndarray
     used_points: np.ndarray
     ring_edges: np.ndarray
+    kind: np.ndarray
     corner_counts: np.ndarray
     corner_slots: np.ndarray
     owned_points: np.ndarray
     owned_point_slot: np.ndarray
     tie_triangles: np.ndarray
-
-    @property
-    def n_slots(self) -> int:
-        return len(self.slot_points)
 
 
 def build_tables(by_parity) -> SchemeTables:
@@ -202,7 +202,7 @@ def build_tables(by_parity) -> SchemeTables:
                         edge_points=edge_points, edge_owner=edge_owner, edge_slot=edge_slot,
                         slot_points=slot_points, slot_zero_axes=slot_zero_axes, slot_valid=slot_valid,
                         used_points=np.array(used, dtype=np.int64),
-                        ring_edges=np.ascontiguousarray(ring_edges, dtype=np.int64),
+                        ring_edges=np.ascontiguousarray(ring_edges, dtype=np.int64), kind=kind,
                         owned_points=np.array([point_index(_slot_point(q)) for q in owned_slot],
                                               dtype=np.int64),
                         owned_point_slot=np.array(owned_slot, dtype=np.int64),
