@@ -370,6 +370,20 @@ def test_blocks_join_by_edge_ids(scheme, aux):
     np.testing.assert_array_equal(np.array([position[k] for k in whole_ids]), whole_vertices)
 
 
+def test_import_builds_no_scheme_tables():
+    """The tables are built on first use, per scheme (building all seven was most of the
+    import time), and then shared."""
+    import subprocess
+    import sys
+
+    code = ("import mtiso, mtiso.schemes as s; print(s._tables.cache_info().currsize); "
+            "t = s.scheme_tables('24b'); print(s._tables.cache_info().currsize, "
+            "t is mtiso.SCHEMES['24'].tables)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         check=True).stdout.split()
+    assert out == ["0", "1", "True"]
+
+
 def test_the_kernel_tables_are_one_typed_object():
     """One object carries every table the kernels read, the marching table's ``kind``
     among them, as int64 arrays numba can take without copies."""

@@ -10,6 +10,7 @@ derived from these lists by :mod:`mtiso.schemes.tables`; a new scheme is a new l
 
 from __future__ import annotations
 
+import functools
 import itertools
 from dataclasses import dataclass, field
 
@@ -142,7 +143,8 @@ class Scheme:
 
     @property
     def tables(self) -> SchemeTables:
-        return _TABLES[self.name]
+        """The kernels' tables (:func:`scheme_tables`), built on first use."""
+        return _tables(self.name)
 
     @property
     def corners_only(self) -> bool:
@@ -206,7 +208,6 @@ SCHEMES = {
     )
 }
 _ALIASES = {alias: s.name for s in SCHEMES.values() for alias in (s.name, *s.aliases)}
-_TABLES = {name: build_tables(s._by_parity) for name, s in SCHEMES.items()}
 
 AUX = ("linear", "cubic")
 
@@ -221,7 +222,14 @@ def canonical_scheme(name) -> str:
 
 
 def scheme_tables(name) -> SchemeTables:
-    return _TABLES[canonical_scheme(name)]
+    """The kernels' tables of a scheme or alias, built (and checked) on first use, then
+    cached; ValueError for an unknown name."""
+    return _tables(canonical_scheme(name))
+
+
+@functools.cache  # building all seven at import was most of `import mtiso`
+def _tables(name) -> SchemeTables:
+    return build_tables(SCHEMES[name]._by_parity)
 
 
 __all__ = ["SCHEMES", "AUX", "Scheme", "canonical_scheme", "scheme_tables"]
