@@ -1,16 +1,16 @@
 """mtiso: isosurfaces of volumes by marching tetrahedra, with error estimates.
 
-Public API: :func:`extract`, :func:`extract_labels`, :func:`measure`, :func:`load`,
-:class:`Volume`, :class:`GroundTruth`, :class:`Surface`, :data:`SCHEMES`.
+Public API: :func:`extract`, :func:`extract_block`, :func:`extract_labels`, :func:`measure`,
+:func:`load`, :class:`Volume`, :class:`GroundTruth`, :class:`Surface`, :data:`SCHEMES`.
 """
 
-__version__ = "0.1.0"
+from mtiso.surface import Surface
+from mtiso.volume import GroundTruth, Volume
+from mtiso.schemes import SCHEMES
+from mtiso.extract import Measures, extract, extract_block, measure
+from mtiso.labels import extract_labels
 
-from mtiso.surface import Surface  # noqa: E402
-from mtiso.volume import GroundTruth, Volume  # noqa: E402
-from mtiso.schemes import SCHEMES  # noqa: E402
-from mtiso.extract import Measures, extract, measure  # noqa: E402
-from mtiso.labels import extract_labels  # noqa: E402
+__version__ = "0.1.0"
 
 
 def load(path, **options):
@@ -23,5 +23,5 @@ def load(path, **options):
     return _load(path, **options)
 
 
-__all__ = ["extract", "extract_labels", "measure", "Measures", "load", "Volume", "GroundTruth", "Surface", "SCHEMES",
-           "__version__"]
+__all__ = ["extract", "extract_block", "extract_labels", "measure", "Measures", "load", "Volume",
+           "GroundTruth", "Surface", "SCHEMES", "__version__"]

@@ -1,4 +1,5 @@
-"""extract(): validation, padding, kernel dispatch, world mapping and winding."""
+"""extract(), extract_block() and measure(): validation, padding, kernel dispatch, world
+mapping and winding."""
 
 from __future__ import annotations
 
@@ -87,6 +88,70 @@ def extract(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
                    inside=inside)
 
 
+def extract_block(volume, level, lo, hi, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
+                  affine=None) -> Surface:
+    """The part of :func:`extract`'s surface in the cells ``lo <= cell < hi``, with the
+    global identity of each vertex, so that blocks join into the whole surface.
+
+    Cell ``(i, j, k)`` is the cube between lattice points ``(i, j, k)`` and
+    ``(i + 1, j + 1, k + 1)``. Values at auxiliary points are made from the whole
+    ``volume``, so a block's vertices and triangles are exactly those of the whole
+    surface there, bit for bit, and a vertex on a face two blocks share is the same
+    vertex, with the same id, in both.
+
+    Parameters
+    ----------
+    volume : Volume or ndarray, shape (n0, n1, n2)
+        As :func:`extract`.
+    level : float
+        As :func:`extract`.
+    lo, hi : sequence of 3 int
+        The block's first cell and the cell past its last, per axis:
+        ``0 <= lo < hi <= n - 1``.
+    scheme, aux, spacing, affine
+        As :func:`extract` (there is no ``close``: pad the whole volume instead).
+
+    Returns
+    -------
+    Surface
+        The block's welded mesh, as :func:`extract` makes it, with ``edge_ids``: vertex
+        ``v`` lies on the lattice edge numbered ``edge_ids[v] >= 0``, or is the point at
+        the level numbered ``-1 - edge_ids[v]``; the numbers depend only on the volume's
+        shape, not on the block. Joining blocks by these ids gives the whole surface.
+        Empty, without a warning, when nothing crosses ``level`` in the block.
+
+    Raises
+    ------
+    ValueError
+        For what :func:`extract` refuses, and for ``lo``/``hi`` that are not 3 integers
+        each or not a non-empty block of the volume's cells.
+    """
+    volume, affine, space = _unpack_volume(volume, affine)
+    volume, level, name, affine = _prepare(volume, level, scheme, aux, spacing, affine, False)
+    lo, hi = _check_block(lo, hi, volume.shape)
+    vertices, faces, edge_ids, _ = _extract_block(volume, level, name, aux, lo, hi, affine)
+    return Surface(vertices=vertices, faces=faces, level=level, scheme=name, aux=aux,
+                   affine=affine, space=space, edge_ids=edge_ids)
+
+
+def _check_block(lo, hi, shape):
+    """``lo`` and ``hi`` as int64 arrays, checked to bound a non-empty block of cells."""
+    bounds = []
+    for label, value in (("lo", lo), ("hi", hi)):
+        values = np.asarray(value)
+        if values.shape != (3,) or not (values.dtype.kind in "iu" or (
+                values.dtype.kind == "f" and np.all(values == np.round(values)))):
+            raise ValueError(f"{label} must be 3 integers, got {value!r}")
+        bounds.append(values.astype(np.int64))
+    lo, hi = bounds
+    cells = np.array(shape, dtype=np.int64) - 1
+    if not (np.all(0 <= lo) and np.all(lo < hi) and np.all(hi <= cells)):
+        raise ValueError(f"lo and hi must satisfy 0 <= lo < hi <= {tuple(cells.tolist())} "
+                         f"(the cells per axis), got lo {tuple(lo.tolist())}, "
+                         f"hi {tuple(hi.tolist())}")
+    return lo, hi
+
+
 def _unpack_volume(volume, affine):
     """The array, affine and space of ``volume``, a :class:`Volume` or an array."""
     if not isinstance(volume, Volume):
@@ -143,7 +208,8 @@ def measure(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
 
 def _extract_block(volume, level, scheme, aux, lo, hi, affine, *, with_edge_ids=True):
     """Vertices, faces and global edge ids of the cells ``lo <= cell < hi`` of ``volume``,
-    and the number of lattice points ``lo <= point <= hi`` at or above ``level``.
+    and the number of lattice points ``lo <= point <= hi`` at or above ``level``, for
+    validated input (``extract_block`` is the public door).
 
     Values at auxiliary points use the whole array, so a block of a bigger volume
     yields exactly that region's part of the whole surface. Vertex ``v`` lies on

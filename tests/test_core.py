@@ -194,8 +194,6 @@ def test_fortran_order_gives_the_same_mesh(dtype):
 def test_fortran_order_over_many_layers_chunks_and_blocks(scheme):
     """Fortran-ordered volumes keep the inside flags of 32 layers at a time: deep enough
     to refill them, big enough to be split between threads, and as a block."""
-    from mtiso.extract import _extract_block
-
     rng = np.random.default_rng(12)
     volume = np.round(smooth_field((75, 40, 41), seed=12) * 40).astype(np.int16)
     volume[rng.random(volume.shape) < 0.01] += 1  # level-valued voxels scattered around
@@ -209,10 +207,10 @@ def test_fortran_order_over_many_layers_chunks_and_blocks(scheme):
     assert mtiso.measure(f_order, level, scheme=scheme) == mtiso.measure(c_order, level,
                                                                          scheme=scheme)
     lo, hi = np.array([33, 5, 7]), np.array([70, 31, 40])
-    blocks = [_extract_block(v, level, scheme, "linear", lo, hi, np.eye(4))
-              for v in (c_order, f_order)]
-    for c_part, f_part in zip(*blocks):
-        np.testing.assert_array_equal(c_part, f_part)
+    c_block, f_block = [mtiso.extract_block(v, level, lo, hi, scheme=scheme)
+                        for v in (c_order, f_order)]
+    for part in ("vertices", "faces", "edge_ids"):
+        np.testing.assert_array_equal(getattr(c_block, part), getattr(f_block, part))
 
 
 @pytest.mark.parametrize("order", ["C", "F"])
@@ -332,12 +330,11 @@ def test_corner_case_counts_equal_the_per_cell_counts(scheme):
 
 
 def test_no_duplicate_vertices_for_distinct_edges():
-    from mtiso.extract import _extract_block
-
     volume = smooth_field((10, 10, 10), seed=4)
     level = float(np.median(volume))
-    vertices, faces, edge_ids, _ = _extract_block(volume, level, "48", "linear", np.zeros(3),
-                                               np.array(volume.shape) - 1, np.eye(4))
+    block = mtiso.extract_block(volume, level, (0, 0, 0), np.array(volume.shape) - 1,
+                                scheme="48")
+    vertices, faces, edge_ids = block.vertices, block.faces, block.edge_ids
     assert len(np.unique(edge_ids)) == len(vertices)
     assert len(np.unique(faces)) == len(vertices)  # every vertex is used
     surface = mtiso.extract(volume, level, scheme="48")
@@ -347,20 +344,18 @@ def test_no_duplicate_vertices_for_distinct_edges():
 
 @pytest.mark.parametrize("scheme,aux", [("5e", "linear"), ("24", "cubic"), ("48", "cubic")])
 def test_blocks_join_by_edge_ids(scheme, aux):
-    from mtiso.extract import _extract_block
-
     volume = smooth_field((11, 12, 13), seed=8)
     level = float(np.median(volume))
     shape = np.array(volume.shape) - 1
-    whole_vertices, whole_faces, whole_ids, _ = _extract_block(volume, level, scheme, aux,
-                                                            np.zeros(3), shape, np.eye(4))
+    whole = mtiso.extract_block(volume, level, (0, 0, 0), shape, scheme=scheme, aux=aux)
+    whole_vertices, whole_faces, whole_ids = whole.vertices, whole.faces, whole.edge_ids
     cuts = [(0, 5, shape[0]), (0, 4, shape[1]), (0, 7, shape[2])]  # 8 blocks
     joined, position = set(), {}
     for corner in itertools.product((0, 1), repeat=3):
         lo = [cuts[axis][c] for axis, c in enumerate(corner)]
         hi = [cuts[axis][c + 1] for axis, c in enumerate(corner)]
-        vertices, faces, ids, _ = _extract_block(volume, level, scheme, aux, np.array(lo),
-                                              np.array(hi), np.eye(4))
+        block = mtiso.extract_block(volume, level, lo, hi, scheme=scheme, aux=aux)
+        vertices, faces, ids = block.vertices, block.faces, block.edge_ids
         # join by global edge id: triangles as sets of ids, one position per id
         joined |= {tuple(sorted(ids[f])) for f in faces}
         for vid, key in enumerate(ids):
@@ -368,6 +363,49 @@ def test_blocks_join_by_edge_ids(scheme, aux):
             np.testing.assert_array_equal(position[key], vertices[vid])
     assert joined == {tuple(sorted(whole_ids[f])) for f in whole_faces}
     np.testing.assert_array_equal(np.array([position[k] for k in whole_ids]), whole_vertices)
+
+
+def test_a_block_of_all_cells_is_the_extracted_surface():
+    """extract_block over every cell is extract's mesh, world mapping and winding included
+    (a mirroring affine flips it), with a Volume's affine and space taken from it."""
+    volume = smooth_field((9, 10, 8), seed=6)
+    level = float(np.median(volume))
+    affine = np.eye(4)
+    affine[:3, :3] = _rotation(2) @ np.diag([0.8, -1.2, 1.1])
+    affine[:3, 3] = (4.0, -2.0, 7.0)
+    cells = np.array(volume.shape) - 1
+    for scheme, aux in (("6", "linear"), ("24a", "cubic")):
+        surface = mtiso.extract(volume, level, scheme=scheme, aux=aux, affine=affine)
+        block = mtiso.extract_block(volume, level, (0, 0, 0), cells, scheme=scheme, aux=aux,
+                                    affine=affine)
+        assert block.vertices.tobytes() == surface.vertices.tobytes()
+        assert block.faces.tobytes() == surface.faces.tobytes()
+        assert len(np.unique(block.edge_ids)) == len(block.vertices)
+    wrapped = mtiso.Volume(data=volume, affine=affine, space="RAS")
+    block = mtiso.extract_block(wrapped, level, (0, 0, 0), cells)
+    assert block.space == "RAS"
+    np.testing.assert_array_equal(block.affine, affine)
+    assert block.vertices.tobytes() == mtiso.extract(volume, level, affine=affine).vertices.tobytes()
+
+
+@pytest.mark.parametrize("lo,hi,message", [
+    ((0, 0), (2, 2, 2), "lo must be 3 integers"),
+    ((0, 0, 0), (2, 2, 2.5), "hi must be 3 integers"),
+    ((0, 0, 0), "abc", "hi must be 3 integers"),
+    ((0, -1, 0), (2, 2, 2), r"lo and hi must satisfy 0 <= lo < hi <= \(3, 4, 5\)"),
+    ((0, 2, 0), (2, 2, 2), "lo and hi must satisfy"),
+    ((0, 0, 0), (3, 4, 6), "lo and hi must satisfy"),
+])
+def test_bad_blocks_raise_value_errors(lo, hi, message):
+    with pytest.raises(ValueError, match=message):
+        mtiso.extract_block(np.zeros((4, 5, 6)), 0.5, lo, hi)
+
+
+def test_blocks_refuse_what_extract_refuses():
+    with pytest.raises(ValueError, match="unknown scheme '7'"):
+        mtiso.extract_block(np.zeros((3, 3, 3)), 0.5, (0, 0, 0), (2, 2, 2), scheme="7")
+    with pytest.raises(ValueError, match="volume must be 3D"):
+        mtiso.extract_block(np.zeros((3, 3)), 0.5, (0, 0, 0), (2, 2, 2))
 
 
 def test_import_builds_no_scheme_tables():

@@ -523,13 +523,11 @@ def oriented(triangles):
 def test_ties_blocks_join_by_ids(scheme, aux):
     """Points at the level are vertices of their own; blocks still join by matching ids,
     one position per id, to the whole volume's triangles."""
-    from mtiso.extract import _extract_block
-
     for volume, level in ((random_ints(seed=8, shape=(11, 12, 13), high=3), 1.0),
                           (ball_mask(shape=(11, 12, 13), centre=(5, 6, 6), radius=4.2), 0.5)):
         shape = np.array(volume.shape) - 1
-        whole_vertices, whole_faces, whole_ids, _ = _extract_block(
-            volume, level, scheme, aux, np.zeros(3), shape, np.eye(4))
+        whole = mtiso.extract_block(volume, level, (0, 0, 0), shape, scheme=scheme, aux=aux)
+        whole_vertices, whole_faces, whole_ids = whole.vertices, whole.faces, whole.edge_ids
         assert len(np.unique(whole_ids)) == len(whole_vertices)
         assert degenerate_faces(whole_vertices, whole_faces) == 0
         cuts = [(0, 5, shape[0]), (0, 4, shape[1]), (0, 7, shape[2])]  # 8 blocks
@@ -537,8 +535,8 @@ def test_ties_blocks_join_by_ids(scheme, aux):
         for corner in itertools.product((0, 1), repeat=3):
             lo = [cuts[axis][c] for axis, c in enumerate(corner)]
             hi = [cuts[axis][c + 1] for axis, c in enumerate(corner)]
-            block_vertices, faces, block_ids, _ = _extract_block(
-                volume, level, scheme, aux, np.array(lo), np.array(hi), np.eye(4))
+            block = mtiso.extract_block(volume, level, lo, hi, scheme=scheme, aux=aux)
+            block_vertices, faces, block_ids = block.vertices, block.faces, block.edge_ids
             assert len(np.unique(block_ids)) == len(block_vertices)
             assert np.unique(faces).size == len(block_vertices)
             joined.append(block_ids[faces])
