@@ -163,11 +163,12 @@ def read_input_list(source) -> list:
               help="INPUT is a label map: write one mesh per label (all: every label but 0; "
                    "or a comma list of labels and ranges), all in one pass; -o is a template "
                    "with {label} (default {label}.ply in --out-dir). Not with --level, --aux, "
-                   "--largest, --smooth, --decimate, --report, --json, -j, --keep-going.")
+                   "--inside, --largest, --smooth, --decimate, --report, --json, -j, "
+                   "--keep-going.")
 @extraction_options
 @handle_errors
-def extract(inputs, input_list, processes, keep_going, output, out_dir, ascii, largest, smooth, decimate,
-            report_path, json_out, force, labels, opts):
+def extract(inputs, input_list, processes, keep_going, output, out_dir, ascii, largest, smooth,
+            decimate, report_path, json_out, force, labels, opts):
     """Extract the isosurface of each INPUT and write it as a mesh.
 
     INPUT is a NIfTI (.nii, .nii.gz), MGH (.mgz), Analyze, MINC, PAR/REC, AFNI, NRRD,
