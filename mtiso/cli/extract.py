@@ -116,7 +116,7 @@ def read_input_list(source) -> list:
     """The inputs listed one per line in the file ``source`` (``-``: stdin); blank lines
     and lines starting with ``#`` are skipped."""
     if source == "-":
-        text = click.get_text_stream("stdin").read()
+        text = sys.stdin.read()
     else:
         try:
             with open(source, encoding="utf-8") as f:
