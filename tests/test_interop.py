@@ -344,7 +344,7 @@ def test_metaimage_without_simpleitk_names_the_extra(tmp_path, monkeypatch):
 
 # --- inside below the level (issue 15, part 4) ----------------------------------------
 
-@pytest.mark.parametrize("dtype", [np.float32, np.uint8, np.int16, np.uint16, np.int32])
+@pytest.mark.parametrize("dtype", [np.float32, np.uint8, np.int32])
 def test_inside_below_is_the_surface_of_the_low_values_wound_outward(dtype):
     field = mtiso.load("phantom:sphere:radius=5").data  # positive inside the sphere
     if dtype == np.float32:

@@ -20,7 +20,7 @@ from naive import label_triangles, label_volumes, mesh_edges_ok
 
 SCHEME_NAMES = list(SCHEMES)
 CORNER_SCHEMES = [name for name, s in SCHEMES.items() if s.corners_only]
-SEEDS = range(3)
+SEEDS = range(2)  # random maps per scheme: the CI budget (10 min) is tight
 
 
 def voronoi_map(seed, max_side=12, dtype=np.int16):
