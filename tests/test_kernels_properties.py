@@ -23,7 +23,7 @@ from hypothesis.extra.numpy import arrays
 import mtiso
 from mtiso.extract import KERNEL_DTYPES, _pad_with_background
 from mtiso.kernels import BOUNDSCHECK
-from naive import at_level, edge_uses
+from naive import at_level, doubled_grid, edge_uses
 
 SCHEMES = list(mtiso.SCHEMES)
 EXAMPLES = 300
@@ -78,13 +78,17 @@ def check_extraction(volume, level, scheme, aux, close):
         assert (balance == 0).all(), "not closed or not consistently wound"
         # parts may touch along points at the level, or pinch where NaN cuts at midpoints
         touching = edges[counts != 2]
-        if np.isfinite(volume).all():  # infinities make NaN among the aux values too
-            padded = _pad_with_background(volume, level)  # index space of the padded volume
+        padded = _pad_with_background(volume, level)  # index space of the padded volume
+        # infinities, and cubic sums of finite extremes that overflow, make NaN aux values
+        if np.isfinite(doubled_grid(padded, aux)).all():
             assert at_level(vertices + 1, padded, level, aux)[touching].all(), \
                 "a non-manifold edge away from the points at the level"
         assert measures.volume == pytest.approx(surface.volume, rel=1e-9, abs=1e-12)
 
 
+# finite, but the cubic aux values overflow to inf and NaN: NaN cuts pinch the surface
+OVERFLOW = (np.where(np.arange(8).reshape(2, 2, 2) == 7, -np.finfo(np.float64).max, 0.0),
+            0.0, "12", "cubic", True)
 ISSUE_11 = (np.array([[[-0.67739886, np.nan], [-1.0, 0.48005384]],
                       [[0.47001874, -1.0958383], [1.6194421, 0.53025603]]], np.float32),
             0.551470671053063, "48", "cubic", True)
@@ -96,6 +100,7 @@ ISSUE_11 = (np.array([[[-0.67739886, np.nan], [-1.0, 0.48005384]],
           suppress_health_check=[HealthCheck.too_slow])
 @given(cases())
 @example(ISSUE_11)
+@example(OVERFLOW)
 def test_kernel_properties(case):
     check_extraction(*case)
 
