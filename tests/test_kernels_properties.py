@@ -117,9 +117,10 @@ def test_the_build_checks_bounds():
 
 def start_bounds_checked_run(output):
     """Start this file's tests in the bounds-checked build, in a subprocess writing to the
-    open file ``output``. tests/conftest.py starts it as soon as this test is collected:
-    compiling that build takes minutes, which then pass beside the rest of the suite."""
-    env = dict(os.environ, MTISO_BOUNDSCHECK="1")
+    open file ``output``. tests/conftest.py starts it beside the rest of the suite:
+    compiling that build takes minutes. Without LLVM's optimizations (NUMBA_OPT=0) it
+    compiles 30 % faster; the bounds checks are the same, and the examples are tiny."""
+    env = dict(os.environ, MTISO_BOUNDSCHECK="1", NUMBA_OPT="0")
     return subprocess.Popen([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
                              __file__], env=env, stdout=output, stderr=subprocess.STDOUT,
                             cwd=os.path.dirname(__file__))

@@ -1,0 +1,60 @@
+"""Compile the suite's numba kernels up front, in two processes at once.
+
+From an empty cache, compiling is most of a run of the suite (about 270 s of 530 on
+the 2-core CI machine, nearly all in one process). ``tests/conftest.py`` therefore
+compiles, before the first test, ``in_this_process()`` while a subprocess compiles
+``beside()``; numba's on-disk cache hands every kernel to the tests (and to the
+``mtiso`` processes they start). The two halves take about the same time. With a warm
+cache both are loads of a few seconds.
+"""
+
+import dataclasses
+import warnings
+
+import numpy as np
+
+import mtiso
+
+# the dtypes and orders the suite gives the report's kernels (nibabel's files are int16,
+# Fortran order) and the label kernels
+REPORT_VOLUMES = [(np.float64, "C"), (np.float32, "C"), (np.int16, "C"), (np.int16, "F")]
+LABEL_DTYPES = [np.uint8, np.int16, np.int32, np.float32]
+
+
+def _field(shape=(6, 7, 8)):
+    """A small smooth field with a closed level set at 0."""
+    grid = np.indices(shape).astype(np.float64)
+    centre = (np.array(shape) - 1) / 2
+    return 6.0 - np.sqrt(((grid - centre[:, None, None, None]) ** 2).sum(axis=0))
+
+
+def in_this_process():
+    """The corner schemes' kernels (scheme 6, the quick start's) and the report's, with
+    its big-mesh path (more than 20,000 faces) for every volume the suite gives it."""
+    from mtiso.analysis.report import build_report
+
+    mtiso.extract(_field(), 0.0, scheme="6")
+    sphere = mtiso.load("phantom:sphere:radius=28")
+    for dtype, order in REPORT_VOLUMES:
+        scale = 1000 if np.dtype(dtype).kind == "i" else 1
+        data = np.asarray(sphere.data * scale, dtype=dtype, order=order)
+        volume = dataclasses.replace(sphere, data=data, truth=None)
+        surface = mtiso.extract(volume, 0.0)
+        build_report(volume, surface, level=0.0, level_method="given")
+
+
+def beside():
+    """The kernels of schemes with auxiliary points, ``measure``'s and the label map's."""
+    field = _field()
+    mtiso.extract(field, 0.0, scheme="12")
+    for scheme in ("6", "12"):
+        mtiso.measure(field, 0.0, scheme=scheme)
+    labels = (field > 0).astype(np.uint8) + (field > 3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        for dtype in LABEL_DTYPES:
+            mtiso.extract_labels(labels.astype(dtype))
+
+
+if __name__ == "__main__":
+    beside()
