@@ -22,10 +22,10 @@ LABEL_DTYPES = [np.uint8, np.int16, np.int32, np.float32]
 
 
 def _field(shape=(6, 7, 8)):
-    """A small smooth field with a closed level set at 0."""
+    """A small smooth field with a closed level set at 0 (a sphere of radius 2)."""
     grid = np.indices(shape).astype(np.float64)
     centre = (np.array(shape) - 1) / 2
-    return 6.0 - np.sqrt(((grid - centre[:, None, None, None]) ** 2).sum(axis=0))
+    return 2.0 - np.sqrt(((grid - centre[:, None, None, None]) ** 2).sum(axis=0))
 
 
 def in_this_process():
@@ -49,7 +49,7 @@ def beside():
     mtiso.extract(field, 0.0, scheme="12")
     for scheme in ("6", "12"):
         mtiso.measure(field, 0.0, scheme=scheme)
-    labels = (field > 0).astype(np.uint8) + (field > 3)
+    labels = (field > 0).astype(np.uint8) + (field > 1)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
         for dtype in LABEL_DTYPES:
