@@ -4,19 +4,16 @@ mapping and winding."""
 from __future__ import annotations
 
 import math
-import numbers
 import warnings
 from typing import NamedTuple
 
 import numpy as np
 
-from mtiso.kernels import KERNEL_DTYPES
+from mtiso.arguments import (check_affine, check_level, check_volume, spacing_affine, translation,
+                             unpack_volume)
 from mtiso.schemes import AUX, canonical_scheme, scheme_tables
 from mtiso.surface import Surface
-from mtiso.volume import Volume
 
-# other numeric dtypes are converted (a copy) to the nearest kernel dtype that holds them
-_WIDEN = {np.dtype(np.bool_): np.uint8, np.dtype(np.int8): np.int16, np.dtype(np.float16): np.float32}
 _AUX_CODE = {"linear": 0, "cubic": 1}
 
 
@@ -73,7 +70,7 @@ def extract(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
         unknown scheme, aux or inside, bad spacing, a bad affine, or an affine given
         with a Volume.
     """
-    volume, affine, space = _unpack_volume(volume, affine)
+    volume, affine, space = unpack_volume(volume, affine)
     volume, level, name, affine = _prepare(volume, level, scheme, aux, spacing, affine, close,
                                            inside)
     shape = np.array(volume.shape, dtype=np.int64)
@@ -126,7 +123,7 @@ def extract_block(volume, level, lo, hi, *, scheme="6", aux="linear", spacing=(1
         For what :func:`extract` refuses, and for ``lo``/``hi`` that are not 3 integers
         each or not a non-empty block of the volume's cells.
     """
-    volume, affine, space = _unpack_volume(volume, affine)
+    volume, affine, space = unpack_volume(volume, affine)
     volume, level, name, affine = _prepare(volume, level, scheme, aux, spacing, affine, False)
     lo, hi = _check_block(lo, hi, volume.shape)
     vertices, faces, edge_ids, _ = _extract_block(volume, level, name, aux, lo, hi, affine)
@@ -150,15 +147,6 @@ def _check_block(lo, hi, shape):
                          f"(the cells per axis), got lo {tuple(lo.tolist())}, "
                          f"hi {tuple(hi.tolist())}")
     return lo, hi
-
-
-def _unpack_volume(volume, affine):
-    """The array, affine and space of ``volume``, a :class:`Volume` or an array."""
-    if not isinstance(volume, Volume):
-        return volume, affine, None
-    if affine is not None:
-        raise ValueError("affine must not be given with a Volume: its own affine is used")
-    return volume.data, volume.affine, volume.space
 
 
 class Measures(NamedTuple):
@@ -188,7 +176,7 @@ def measure(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
     from mtiso.kernels import march
     from mtiso.kernels.lattice import lattice
 
-    volume, affine, _ = _unpack_volume(volume, affine)
+    volume, affine, _ = unpack_volume(volume, affine)
     volume, level, name, affine = _prepare(volume, level, scheme, aux, spacing, affine, close,
                                            inside)
     t = scheme_tables(name)
@@ -294,8 +282,8 @@ def _run(chunks, work):
 def _prepare(volume, level, scheme, aux, spacing, affine, close, inside="above"):
     """Validated (volume, level, canonical scheme, affine), negated for ``inside``
     "below", padded for ``close``."""
-    volume = _check_volume(volume)
-    level = _check_level(level)
+    volume = check_volume(volume)
+    level = check_level(level)
     if inside not in ("above", "below"):
         raise ValueError(f"inside must be 'above' or 'below', got {inside!r}")
     if inside == "below":
@@ -304,71 +292,15 @@ def _prepare(volume, level, scheme, aux, spacing, affine, close, inside="above")
     name = canonical_scheme(scheme)
     if aux not in AUX:
         raise ValueError(f"unknown aux {aux!r}; choose one of {', '.join(AUX)}")
-    affine = _check_affine(affine) if affine is not None else _spacing_affine(spacing)
+    affine = check_affine(affine) if affine is not None else spacing_affine(spacing)
     if close:  # the padded volume's index 0 is index -1 of the user's
         volume = _pad_with_background(volume, level)
-        affine = affine @ _translation(-1.0)
+        affine = affine @ translation(-1.0)
     return volume, level, name, affine
 
 
 # a signed kernel dtype that holds every negated value of an integer dtype
 _NEGATED = {np.uint8: np.int16, np.uint16: np.int32, np.int16: np.int32, np.int32: np.float64}
-
-
-def _check_volume(volume):
-    volume = np.asarray(volume)
-    if volume.ndim != 3:
-        raise ValueError(f"volume must be 3D, got {volume.ndim}D with shape {volume.shape}")
-    if min(volume.shape) < 2:
-        raise ValueError(f"volume must be at least 2x2x2, got shape {volume.shape}")
-    if volume.dtype in _WIDEN:
-        return volume.astype(_WIDEN[volume.dtype])
-    if volume.dtype.kind not in "biuf":
-        raise ValueError(f"volume must be numeric, got dtype {volume.dtype}")
-    if volume.dtype.type not in KERNEL_DTYPES:
-        return volume.astype(np.float64)  # wide integers: float64 holds their order
-    if not (volume.flags.c_contiguous or volume.flags.f_contiguous):
-        return np.ascontiguousarray(volume)
-    return volume
-
-
-def _check_level(level):
-    if isinstance(level, (bool, np.bool_)) or not isinstance(level, (numbers.Real, np.number)):
-        raise ValueError(f"level must be a real number, got {level!r}")
-    level = float(level)
-    if not math.isfinite(level):
-        raise ValueError(f"level must be finite, got {level}")
-    return level
-
-
-def _spacing_affine(spacing):
-    try:
-        values = [float(s) for s in spacing]
-    except (TypeError, ValueError):
-        raise ValueError(f"spacing must be 3 positive numbers, got {spacing!r}") from None
-    if len(values) != 3 or not all(math.isfinite(s) and s > 0 for s in values):
-        raise ValueError(f"spacing must be 3 positive numbers, got {spacing!r}")
-    return np.diag(values + [1.0])
-
-
-def _check_affine(affine):
-    a = np.asarray(affine, dtype=np.float64)
-    if a.shape != (4, 4):
-        raise ValueError(f"affine must be a 4x4 matrix, got shape {a.shape}")
-    if not np.isfinite(a).all():
-        raise ValueError("affine must be finite")
-    if not np.allclose(a[3], [0, 0, 0, 1]):
-        raise ValueError(f"affine's last row must be [0, 0, 0, 1], got {a[3].tolist()}")
-    scale = np.abs(a[:3, :3]).max(axis=0)  # per column, so that any voxel size passes
-    if not (scale > 0).all() or not abs(np.linalg.det(a[:3, :3] / scale)) > 1e-9:
-        raise ValueError("affine is singular (its 3x3 part has determinant 0)")
-    return a
-
-
-def _translation(offset):
-    t = np.eye(4)
-    t[:3, 3] = offset
-    return t
 
 
 def _background_below(volume, level):

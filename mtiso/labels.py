@@ -10,8 +10,7 @@ import warnings
 
 import numpy as np
 
-from mtiso.extract import (_check_affine, _check_volume, _spacing_affine, _translation,
-                           _unpack_volume)
+from mtiso.arguments import check_affine, check_volume, spacing_affine, translation, unpack_volume
 from mtiso.schemes import canonical_scheme, scheme_tables
 from mtiso.schemes.tables import TET_EDGES, marching_table
 from mtiso.surface import Surface
@@ -71,15 +70,15 @@ def extract_labels(volume, labels=None, *, scheme="6", spacing=(1.0, 1.0, 1.0), 
         to number its vertices, bad labels, an unknown scheme, bad spacing, a bad
         affine, or an affine given with a Volume.
     """
-    volume, affine, space = _unpack_volume(volume, affine)
+    volume, affine, space = unpack_volume(volume, affine)
     volume = _check_label_map(volume)
     name = canonical_scheme(scheme)
-    affine = _check_affine(affine) if affine is not None else _spacing_affine(spacing)
+    affine = check_affine(affine) if affine is not None else spacing_affine(spacing)
     present, voxels = _label_counts(volume)
     wanted = _check_labels(labels, present)
     if close:  # the padded map's index 0 is index -1 of the user's
         volume = np.pad(volume, 1)
-        affine = affine @ _translation(-1.0)
+        affine = affine @ translation(-1.0)
     key_strides = _key_strides(volume.shape)
 
     a3 = np.ascontiguousarray(affine[:3, :3])
@@ -116,7 +115,7 @@ def _check_label_map(volume):
     if array.dtype.kind in "iu" and array.dtype.itemsize == 8 and array.size and (
             int(array.max()) > 2 ** 53 or int(array.min()) < -2 ** 53):
         raise ValueError("label map values must lie within +-2**53 (they are read as float64)")
-    volume = _check_volume(array)
+    volume = check_volume(array)
     if volume.dtype.kind == "f":
         with np.errstate(invalid="ignore"):
             integral = bool(np.all(volume == np.round(volume)))  # False for NaN and inf

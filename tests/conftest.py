@@ -1,78 +1,101 @@
-"""Shared fixtures: the kernels compiled up front on both cores, and the bounds-checked
-property run beside the suite."""
+"""The kernels compiled up front on two cores, and the bounds-checked property run beside
+the suite; with or without pytest-xdist (``-n``).
+
+On a run of the whole suite (``test_kernels_under_bounds_checks`` is collected), the
+first test process (xdist's ``gw0``, or the only one) starts ``tests/warm_kernels.py``
+in a subprocess (half the kernels, then the bounds-checked run) and compiles the other
+half itself; every test process waits for both halves before its first test. They meet
+through files in a folder named after the run.
+"""
 
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
-import threading
+import time
 
 import pytest
 
 import warm_kernels
+from mtiso.kernels import BOUNDSCHECK
 
 TESTS = os.path.dirname(__file__)
-_HELPER = {}
+WAIT_LIMIT = 1800  # seconds: past that, tests go on and compile what they need
+_RUN = {}
 
 
-class _Beside:
-    """The second core's work, started at collection: ``warm_kernels.beside()``, then the
-    bounds-checked property run (``test_kernels_under_bounds_checks`` waits for it)."""
+def _starts_the_helper():
+    return os.environ.get("PYTEST_XDIST_WORKER", "gw0") == "gw0"
 
-    def __init__(self):
-        self.output = tempfile.TemporaryFile(mode="w+")
-        self.warm = subprocess.Popen([sys.executable, warm_kernels.__file__], cwd=TESTS,
-                                     stdout=self.output, stderr=subprocess.STDOUT)
-        self.bounds_checked = None
-        self._chain = threading.Thread(target=self._start_bounds_checked, daemon=True)
-        self._chain.start()
 
-    def _start_bounds_checked(self):
-        from test_kernels_properties import start_bounds_checked_run
-
-        self.warm.wait()
-        self.bounds_checked = start_bounds_checked_run(self.output)
-
-    def bounds_checked_run(self):
-        self._chain.join()
-        return self.bounds_checked, self.output
-
-    def stop(self):
-        self._chain.join()
-        for process in (self.warm, self.bounds_checked):
-            if process.poll() is None:  # the session ended before a test waited for it
-                process.kill()
-                process.wait()
-        self.output.close()
+def _wait_for(path):
+    """Wait until ``path`` exists (or WAIT_LIMIT passes, or the helper died); its text."""
+    helper = _RUN.get("helper")
+    deadline = time.monotonic() + WAIT_LIMIT
+    while not os.path.exists(path):
+        if time.monotonic() > deadline or (helper is not None and helper.poll() is not None
+                                           and not os.path.exists(path)):
+            return None
+        time.sleep(0.5)
+    with open(path) as file:
+        return file.read()
 
 
 def pytest_collection_modifyitems(session, config, items):
-    """On a run of the whole suite (the bounds-checked test is collected), start the
-    second core's work now and wait for the bounds-checked run last."""
-    if os.environ.get("MTISO_BOUNDSCHECK") == "1":  # that run itself
+    """On a run of the whole suite, wait for the bounds-checked run last, and start the
+    helper from the first test process."""
+    if BOUNDSCHECK:  # that run itself
         return
     waits = [item for item in items if item.name == "test_kernels_under_bounds_checks"]
-    if waits:
-        items[:] = [item for item in items if item not in waits] + waits
-        _HELPER["beside"] = _Beside()
+    if not waits:
+        return
+    items[:] = [item for item in items if item not in waits] + waits
+    run_id = getattr(config, "workerinput", {}).get("testrunuid", str(os.getpid()))
+    _RUN["folder"] = folder = os.path.join(tempfile.gettempdir(), f"mtiso-tests-{run_id}")
+    if _starts_the_helper():
+        os.makedirs(folder, exist_ok=True)
+        _RUN["helper"] = subprocess.Popen([sys.executable, warm_kernels.__file__, folder],
+                                          cwd=TESTS)
 
 
 @pytest.fixture(scope="session", autouse=True)
 def _kernels_compiled():
-    """Compile this process's half of the kernels while the other half compiles beside."""
-    if "beside" in _HELPER:
-        warm_kernels.in_this_process()
-        _HELPER["beside"].warm.wait()
+    """This process's half of the kernels (the first test process), then both halves."""
+    if "folder" not in _RUN:
+        return
+    folder = _RUN["folder"]
+    if _starts_the_helper():
+        try:
+            warm_kernels.in_this_process()
+        finally:
+            warm_kernels.write_whole(folder, "in_this_process.done", "")
+    for part in ("in_this_process.done", "beside.done"):
+        _wait_for(os.path.join(folder, part))
 
 
 @pytest.fixture
 def bounds_checked_run():
-    """(the running subprocess, its output file)."""
-    if "beside" not in _HELPER:
+    """(exit code, output) of the bounds-checked run."""
+    if "folder" not in _RUN:
         pytest.skip("the bounds-checked run was not started")
-    return _HELPER["beside"].bounds_checked_run()
+    code = _wait_for(os.path.join(_RUN["folder"], "bounds-checked.rc"))
+    with open(os.path.join(_RUN["folder"], "bounds-checked.log")) as log:
+        output = log.read()
+    shutil.rmtree(_RUN["folder"], ignore_errors=True)  # the last reader of the folder
+    if code is None:
+        pytest.fail("the bounds-checked run did not finish:\n" + output[-6000:])
+    return int(code), output
 
 
-def pytest_unconfigure(config):
-    if "beside" in _HELPER:
-        _HELPER["beside"].stop()
+def pytest_sessionfinish(session, exitstatus):
+    """The first test process waits for its helper (another test process may still wait
+    for the bounds-checked run), unless the run stops early: then it stops the helper."""
+    helper = _RUN.get("helper")
+    if helper is None:
+        return
+    if session.shouldstop or session.shouldfail or exitstatus == pytest.ExitCode.INTERRUPTED:
+        helper.kill()
+        helper.wait()
+        shutil.rmtree(_RUN["folder"], ignore_errors=True)
+    helper.wait()

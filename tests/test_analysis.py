@@ -2,14 +2,13 @@
 
 import json
 import math
-import warnings
 
 import numba
 import numpy as np
 import pytest
 
 import mtiso
-from mtiso.analysis import calibration, mesh
+from mtiso.analysis import mesh
 from mtiso.analysis.report import build_report, format_report
 from mtiso.analysis.mesh import (_degrees_and_bin, count_at_least, edge_table, face_components,
                                  surface_statistics)

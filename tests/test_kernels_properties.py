@@ -21,8 +21,8 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 import mtiso
-from mtiso.extract import KERNEL_DTYPES, _pad_with_background
-from mtiso.kernels import BOUNDSCHECK
+from mtiso.extract import _pad_with_background
+from mtiso.kernels import BOUNDSCHECK, KERNEL_DTYPES
 from naive import at_level, doubled_grid, edge_uses
 
 SCHEMES = list(mtiso.SCHEMES)
@@ -115,20 +115,21 @@ def test_the_build_checks_bounds():
         march._curvature(lattice(np.zeros((2, 2, 2))), 2, 0, 1, 0, 1, 0.0, np.empty((2, 2)))
 
 
-def start_bounds_checked_run(output):
-    """Start this file's tests in the bounds-checked build, in a subprocess writing to the
-    open file ``output``. tests/conftest.py starts it beside the rest of the suite:
-    compiling that build takes minutes. Without LLVM's optimizations (NUMBA_OPT=0) it
-    compiles 30 % faster; the bounds checks are the same, and the examples are tiny."""
-    env = dict(os.environ, MTISO_BOUNDSCHECK="1", NUMBA_OPT="0")
-    return subprocess.Popen([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
-                             __file__], env=env, stdout=output, stderr=subprocess.STDOUT,
-                            cwd=os.path.dirname(__file__))
+def run_bounds_checked(output):
+    """Run this file's tests in the bounds-checked build, in a subprocess writing to the
+    open file ``output``; return its exit code. tests/conftest.py runs it beside the rest
+    of the suite (tests/warm_kernels.py): compiling that build takes minutes. Without
+    LLVM's optimizations (NUMBA_OPT=0) it compiles 30 % faster; the bounds checks are the
+    same, and the examples are tiny."""
+    env = {name: value for name, value in os.environ.items()
+           if not name.startswith("PYTEST_XDIST")}
+    env.update(MTISO_BOUNDSCHECK="1", NUMBA_OPT="0")
+    return subprocess.call([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+                            __file__], env=env, stdout=output, stderr=subprocess.STDOUT,
+                           cwd=os.path.dirname(__file__))
 
 
 @pytest.mark.skipif(BOUNDSCHECK, reason="this build is already bounds-checked")
 def test_kernels_under_bounds_checks(bounds_checked_run):
-    process, output = bounds_checked_run
-    returncode = process.wait()
-    output.seek(0)
-    assert returncode == 0, output.read()[-6000:]
+    returncode, output = bounds_checked_run
+    assert returncode == 0, output[-6000:]

@@ -1,14 +1,21 @@
 """Compile the suite's numba kernels up front, in two processes at once.
 
-From an empty cache, compiling is most of a run of the suite (about 270 s of 530 on
+From an empty cache, compiling is half of a run of the suite (about 270 s of 530 on
 the 2-core CI machine, nearly all in one process). ``tests/conftest.py`` therefore
-compiles, before the first test, ``in_this_process()`` while a subprocess compiles
-``beside()``; numba's on-disk cache hands every kernel to the tests (and to the
-``mtiso`` processes they start). The two halves take about the same time. With a warm
-cache both are loads of a few seconds.
+compiles, before the first test, ``in_this_process()`` in one test process while this
+file, run as ``python warm_kernels.py FOLDER``, compiles ``beside()`` and then runs the
+bounds-checked property tests; numba's on-disk cache hands every kernel to the tests
+(and to the ``mtiso`` processes they start). The two halves take about the same time;
+with a warm cache both are loads of a few seconds.
+
+FOLDER receives, each written whole: ``beside.done`` (empty, or why ``beside()``
+failed), ``bounds-checked.log``, and ``bounds-checked.rc`` (the run's exit code).
 """
 
 import dataclasses
+import os
+import sys
+import traceback
 import warnings
 
 import numpy as np
@@ -56,5 +63,26 @@ def beside():
             mtiso.extract_labels(labels.astype(dtype))
 
 
+def write_whole(folder, name, text):
+    """Write ``folder/name`` so that a reader sees it whole or not at all."""
+    path = os.path.join(folder, name)
+    with open(path + ".part", "w") as file:
+        file.write(text)
+    os.replace(path + ".part", path)
+
+
+def main(folder):
+    try:
+        beside()
+        write_whole(folder, "beside.done", "")
+    except Exception:  # the tests that need these kernels compile them and show the error
+        write_whole(folder, "beside.done", traceback.format_exc())
+    from test_kernels_properties import run_bounds_checked
+
+    with open(os.path.join(folder, "bounds-checked.log"), "w") as log:
+        code = run_bounds_checked(log)
+    write_whole(folder, "bounds-checked.rc", str(code))
+
+
 if __name__ == "__main__":
-    beside()
+    main(sys.argv[1])

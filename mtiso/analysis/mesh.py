@@ -34,7 +34,7 @@ N_BINS = 18000  # 0 to 180 degrees (plus one bin for 180 itself)
 SMALL_MESH = 20_000
 
 
-def _bounds(n):
+def piece_bounds(n):
     """The pieces ``(lo, hi)`` of ``range(n)``: a function of ``n`` only."""
     pieces = max(1, min(PIECES, n // PIECE_MIN))
     return [(piece * n // pieces, (piece + 1) * n // pieces) for piece in range(pieces)]
@@ -44,14 +44,14 @@ def _pool(n):
     """A context giving a pool of ``numba.get_num_threads()`` threads for work on ``n``
     items, or None (all in this thread) for one thread or a single piece."""
     threads = numba.get_num_threads()
-    if threads == 1 or len(_bounds(n)) == 1:
+    if threads == 1 or len(piece_bounds(n)) == 1:
         return contextlib.nullcontext()
     return ThreadPoolExecutor(max_workers=threads)
 
 
 def _each_piece(pool, work, n):
     """``[work(piece, lo, hi) for each piece lo:hi of range(n)]``, run by ``pool``."""
-    pieces = list(enumerate(_bounds(n)))
+    pieces = list(enumerate(piece_bounds(n)))
     if pool is None or len(pieces) == 1:
         return [work(piece, lo, hi) for piece, (lo, hi) in pieces]
     return [future.result() for future in [pool.submit(work, piece, lo, hi)
@@ -153,7 +153,7 @@ def edge_table(faces, n_vertices):
             start, entry, lo, hi, pairs, start[lo] // 2), n_vertices)
     counts = np.array(results, dtype=np.int64).reshape(-1, 4)
     pairs = np.concatenate([pairs[start[lo] // 2:start[lo] // 2 + n]
-                            for (lo, _), n in zip(_bounds(n_vertices), counts[:, 3])])
+                            for (lo, _), n in zip(piece_bounds(n_vertices), counts[:, 3])])
     n_edges, boundary, nonmanifold, _ = (int(n) for n in counts.sum(axis=0))
     return n_edges, boundary, nonmanifold, pairs
 
@@ -665,8 +665,8 @@ def surface_statistics(vertices, faces, *, reference=None, data=None, affine=Non
     else:
         reference = np.ascontiguousarray(reference, dtype=np.float64)
         data, inverse, translation = np.zeros((1, 1, 1)), np.eye(3), np.zeros(3)
-    quality_hist = np.zeros((len(_bounds(m)), N_BINS + 1), np.int64)
-    accuracy_hist = np.zeros((len(_bounds(m)), N_BINS + 1))
+    quality_hist = np.zeros((len(piece_bounds(m)), N_BINS + 1), np.int64)
+    accuracy_hist = np.zeros((len(piece_bounds(m)), N_BINS + 1))
     if m <= SMALL_MESH and np.isfinite(vertices).all():
         from mtiso.analysis import smallmesh
 
@@ -676,7 +676,7 @@ def surface_statistics(vertices, faces, *, reference=None, data=None, affine=Non
             float(degenerate_area), quality_hist, accuracy_hist)
         merged, count = smallmesh.merge_positions(vertices)
         components = smallmesh.merged_components(vertices, faces, merged, count)
-        smooth_hist = np.zeros((len(_bounds(count)), N_BINS + 1))
+        smooth_hist = np.zeros((len(piece_bounds(count)), N_BINS + 1))
         fan_sums = smallmesh.measure_fans(faces, merged, count, normals, smooth_hist)
         del merged, normals
     else:
@@ -688,7 +688,7 @@ def surface_statistics(vertices, faces, *, reference=None, data=None, affine=Non
                 float(degenerate_area), quality_hist[piece], accuracy_hist[piece]), m)
             merged, count, start, fan, components = (serial.result() if pool
                                                      else _topology(vertices, faces))
-            smooth_hist = np.zeros((len(_bounds(count)), N_BINS + 1))
+            smooth_hist = np.zeros((len(piece_bounds(count)), N_BINS + 1))
             fan_sums = _fan_sums(vertices, faces, merged, count, start, fan, pool,
                                  smooth_hist, np.empty(0, np.int8))
         del merged, start, fan
@@ -753,7 +753,7 @@ def mesh_topology(vertices, faces, *, degenerate_area=0.0, defects=False):
     with _pool(count) as pool:
         (used, n_edges, boundary, nonmanifold, misoriented, pinched), _ = _add_fan_sums(
             _fan_sums(vertices, faces, merged, count, start, fan, pool,
-                      np.zeros((len(_bounds(count)), N_BINS + 1)), marks))
+                      np.zeros((len(piece_bounds(count)), N_BINS + 1)), marks))
     p, q, r = (vertices[faces[:, k]] for k in range(3))
     degenerate = 0.5 * np.linalg.norm(np.cross(q - p, r - p), axis=1) <= degenerate_area
     found = {}

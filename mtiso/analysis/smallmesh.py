@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from mtiso.analysis.mesh import BIN_WIDTH, N_BINS, _bounds
+from mtiso.analysis.mesh import BIN_WIDTH, N_BINS, piece_bounds
 
 
 def _sequential_sum(values):
@@ -190,7 +190,7 @@ def measure_faces(vertices, faces, normals, reference, data, inverse, translatio
     accuracy, accuracy_bin = _degrees_and_bin(
         np.where(directed, ex * rx + ey * ry + ez * rz, 1.0))
     sums = []
-    for piece, (lo, hi) in enumerate(_bounds(len(faces))):
+    for piece, (lo, hi) in enumerate(piece_bounds(len(faces))):
         quality_hist[piece] += np.bincount(quality_bin[lo:hi], minlength=N_BINS + 1)
         keep = lo + np.flatnonzero(directed[lo:hi])
         accuracy_hist[piece] += np.bincount(accuracy_bin[keep], area[keep], N_BINS + 1)
@@ -242,7 +242,7 @@ def measure_fans(faces, merged, count, normals, hist):
     used = np.bincount(corner.ravel(), minlength=count) > 0
     manifold_vertex = edge_vertex[manifold]
     sums = []
-    for piece, (first_vertex, last_vertex) in enumerate(_bounds(count)):
+    for piece, (first_vertex, last_vertex) in enumerate(piece_bounds(count)):
         edges = (first_vertex <= edge_vertex) & (edge_vertex < last_vertex)
         on = faces_on_edge[edges]
         keep = np.flatnonzero((first_vertex <= manifold_vertex)
