@@ -445,7 +445,7 @@ def test_surface_statistics_do_not_depend_on_the_thread_count(monkeypatch):
     monkeypatch.setattr(mesh, "SMALL_MESH", KERNELS)
     monkeypatch.setattr(mesh, "PIECE_MIN", 100)  # 16 pieces of this small mesh
     vertices, faces, data = _test_mesh()
-    assert len(mesh._bounds(len(faces))) == mesh.PIECES
+    assert len(mesh.piece_bounds(len(faces))) == mesh.PIECES
     results = []
     before = numba.get_num_threads()
     try:

@@ -162,12 +162,13 @@ def test_the_shipped_file_is_what_write_shipped_writes(tmp_path, monkeypatch):
     assert "write_shipped(" in script
 
 
-def test_a_cache_path_that_is_not_a_regular_file_is_left_alone(unshipped):
+def test_a_cache_path_that_is_not_a_regular_file_is_left_alone(unshipped, monkeypatch):
     # the cache is written by the one atomic writer, which never replaces a socket
     path = calibration._cache_path("5o", "linear")
     path.parent.mkdir(parents=True)
+    monkeypatch.chdir(path.parent)  # a socket's path has at most 107 bytes: bind a short one
     with socket.socket(socket.AF_UNIX) as server:
-        server.bind(str(path))
+        server.bind(path.name)
         assert calibration.calibration_table("5o", "linear")["cached"] == "computed"
     assert stat.S_ISSOCK(os.lstat(path).st_mode)
     assert os.listdir(path.parent) == [path.name]
