@@ -454,13 +454,7 @@ def test_surface_statistics_do_not_depend_on_the_thread_count(monkeypatch):
             results.append(surface_statistics(vertices, faces, data=data, affine=np.eye(4)))
     finally:
         numba.set_num_threads(before)
-    one, two = results
-    assert one.keys() == two.keys()
-    for key in one:
-        if isinstance(one[key], np.ndarray):
-            np.testing.assert_array_equal(one[key], two[key])
-        else:
-            assert one[key] == two[key], key  # the same bits, not just close
+    _assert_same_statistics(*results)
 
 
 def _assert_same_statistics(one, two):

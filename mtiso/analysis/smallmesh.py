@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from mtiso.analysis.mesh import BIN_WIDTH, N_BINS, piece_bounds
+from mtiso.analysis.mesh import BIN_WIDTH, N_BINS, asin_ratio, piece_bounds
 
 
 def _sequential_sum(values):
@@ -23,27 +23,17 @@ def _sequential_sum(values):
     return float(np.cumsum(values)[-1]) if len(values) else 0.0
 
 
-def _asin_ratio(z):
-    """:func:`mtiso.analysis.mesh._asin_ratio`, elementwise."""
-    p = z * (1.66666666666666657415e-01 + z * (-3.25565818622400915405e-01 + z * (
-        2.01212532134862925881e-01 + z * (-4.00555345006794114027e-02 + z * (
-            7.91534994289814532176e-04 + z * 3.47933107596021167570e-05)))))
-    q = 1.0 + z * (-2.40339491173441421878e+00 + z * (2.02094576023350569471e+00 + z * (
-        -6.88283971605453293030e-01 + z * 7.70381505559019352791e-02)))
-    return p / q
-
-
 def _acos(x):
     """:func:`mtiso.analysis.mesh._acos`, elementwise, for x in [-1, 1]."""
     middle = 1.57079632679489655800e+00 - (x - (6.12323399573676603587e-17
-                                                - x * _asin_ratio(x * x)))
+                                                - x * asin_ratio(x * x)))
     z = (1.0 + x) * 0.5
     s = np.sqrt(z)
-    negative = 3.14159265358979311600e+00 - 2.0 * (s + (_asin_ratio(z) * s
+    negative = 3.14159265358979311600e+00 - 2.0 * (s + (asin_ratio(z) * s
                                                          - 6.12323399573676603587e-17))
     z = (1.0 - x) * 0.5
     s = np.sqrt(z)
-    positive = 2.0 * (s + s * _asin_ratio(z))
+    positive = 2.0 * (s + s * asin_ratio(z))
     return np.where(np.abs(x) < 0.5, middle, np.where(x < 0, negative, positive))
 
 
