@@ -14,11 +14,12 @@ import subprocess
 import sys
 import tempfile
 import time
+import warnings
 
 import pytest
 
 import warm_kernels
-from mtiso.kernels import BOUNDSCHECK
+from mtiso.kernels import BOUNDSCHECK, on_first_compile
 
 TESTS = os.path.dirname(__file__)
 WAIT_LIMIT = 1800  # seconds: past that, tests go on and compile what they need
@@ -42,9 +43,22 @@ def _wait_for(path):
         return file.read()
 
 
+def pytest_configure(config):
+    def compiled(module):
+        if "collected" not in _RUN:
+            _RUN["compiled while collecting"] = module
+
+    on_first_compile(compiled)
+
+
 def pytest_collection_modifyitems(session, config, items):
     """On a run of the whole suite, wait for the bounds-checked run last, and start the
     helper from the first test process."""
+    _RUN["collected"] = True
+    if "compiled while collecting" in _RUN:  # in every test process, before the warm-up
+        raise pytest.UsageError(
+            f"numba compiled {_RUN['compiled while collecting']} while pytest collected the "
+            "tests: a test module computes with the kernels when imported; do it in the test")
     if BOUNDSCHECK:  # that run itself
         return
     waits = [item for item in items if item.name == "test_kernels_under_bounds_checks"]
@@ -66,12 +80,17 @@ def _kernels_compiled():
         return
     folder = _RUN["folder"]
     if _starts_the_helper():
-        try:
-            warm_kernels.in_this_process()
-        finally:
-            warm_kernels.write_whole(folder, "in_this_process.done", "")
+        warm_kernels.write_whole(folder, "in_this_process.done",
+                                 warm_kernels.failure_of(warm_kernels.in_this_process))
     for part in ("in_this_process.done", "beside.done"):
-        _wait_for(os.path.join(folder, part))
+        failure = _wait_for(os.path.join(folder, part))
+        if failure is None:
+            failure = "it did not finish"
+            if _starts_the_helper():  # the helper died: the other test processes go on
+                failure = f"the helper exited with code {_RUN['helper'].returncode}"
+                warm_kernels.write_whole(folder, part, failure)
+        if failure:  # the tests still pass, compiling what they need: slower, not wrong
+            warnings.warn(f"the kernels' warm-up failed ({part}): {failure}")
 
 
 @pytest.fixture
@@ -98,4 +117,7 @@ def pytest_sessionfinish(session, exitstatus):
         helper.kill()
         helper.wait()
         shutil.rmtree(_RUN["folder"], ignore_errors=True)
-    helper.wait()
+        return
+    if helper.wait() and not os.path.exists(os.path.join(_RUN["folder"], "bounds-checked.rc")):
+        # it died before the bounds-checked run's end: the process waiting for it goes on
+        warm_kernels.write_whole(_RUN["folder"], "bounds-checked.rc", str(helper.returncode))

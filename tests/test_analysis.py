@@ -466,8 +466,23 @@ def _assert_same_statistics(one, two):
             assert one[key] == two[key], key  # the same bits, not just close
 
 
+def _damaged_extracted_mesh():
+    vertices, faces, data = _test_mesh()
+    data[3, 4, 5] = np.nan  # a few faces without a gradient
+    return vertices, faces, {"data": data, "affine": np.eye(4), "degenerate_area": 1e-12}
+
+
+def _sphere_with_analytic_normals():
+    scene, centre = _sphere_scene(6.0, (0.31, 0.17, 0.42))
+    surface = mtiso.extract(scene.data, 0.0, scheme="24")
+    reference = scene.truth.normal(mesh.face_centroids(surface.vertices, surface.faces))
+    return surface.vertices, surface.faces, {"reference": reference}
+
+
 def _numpy_and_kernel_cases():
-    """(vertices, faces, keyword arguments) of surface_statistics: every hand-built
+    """name: (vertices, faces, keyword arguments) of surface_statistics, or a function
+    that makes them (the extracted meshes: extracting while pytest collects would compile
+    kernels in every test process before tests/conftest.py's warm-up). Every hand-built
     mesh, under a random volume and a skewed affine (gradient normals) and with zero
     reference normals; the damaged extracted mesh; an off-lattice sphere with its
     analytic normals; a mesh without faces."""
@@ -480,14 +495,8 @@ def _numpy_and_kernel_cases():
         cases[f"{name}, gradient"] = (vertices, faces, {"data": data, "affine": skewed})
         cases[f"{name}, zero reference"] = (vertices, faces,
                                             {"reference": np.zeros((len(faces), 3))})
-    vertices, faces, data = _test_mesh()
-    data[3, 4, 5] = np.nan  # a few faces without a gradient
-    cases["damaged extracted mesh"] = (vertices, faces, {"data": data, "affine": np.eye(4),
-                                                         "degenerate_area": 1e-12})
-    scene, centre = _sphere_scene(6.0, (0.31, 0.17, 0.42))
-    surface = mtiso.extract(scene.data, 0.0, scheme="24")
-    cases["sphere, analytic normals"] = (surface.vertices, surface.faces, {
-        "reference": scene.truth.normal(mesh.face_centroids(surface.vertices, surface.faces))})
+    cases["damaged extracted mesh"] = _damaged_extracted_mesh
+    cases["sphere, analytic normals"] = _sphere_with_analytic_normals
     cases["no faces"] = (TET_VERTICES, np.empty((0, 3), np.int64),
                          {"data": np.zeros((3, 3, 3)), "affine": np.eye(4)})
     return cases
@@ -499,7 +508,8 @@ NUMPY_AND_KERNEL_CASES = _numpy_and_kernel_cases()
 @pytest.mark.parametrize("piece_min", [None, 7])  # one piece; several
 @pytest.mark.parametrize("case", list(NUMPY_AND_KERNEL_CASES))
 def test_small_meshes_in_numpy_give_the_kernels_results(case, piece_min, monkeypatch):
-    vertices, faces, options = NUMPY_AND_KERNEL_CASES[case]
+    case = NUMPY_AND_KERNEL_CASES[case]
+    vertices, faces, options = case() if callable(case) else case
     if piece_min:
         monkeypatch.setattr(mesh, "PIECE_MIN", piece_min)
     results = []

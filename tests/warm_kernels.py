@@ -9,7 +9,8 @@ bounds-checked property tests; numba's on-disk cache hands every kernel to the t
 with a warm cache both are loads of a few seconds.
 
 FOLDER receives, each written whole: ``beside.done`` (empty, or why ``beside()``
-failed), ``bounds-checked.log``, and ``bounds-checked.rc`` (the run's exit code).
+failed: the test processes warn), ``bounds-checked.log``, and ``bounds-checked.rc``
+(the run's exit code).
 """
 
 import dataclasses
@@ -71,12 +72,18 @@ def write_whole(folder, name, text):
     os.replace(path + ".part", path)
 
 
-def main(folder):
+def failure_of(warm_up):
+    """Run ``warm_up()``; "" or its traceback (the tests that need the kernels it did not
+    compile compile them themselves, and show the error)."""
     try:
-        beside()
-        write_whole(folder, "beside.done", "")
-    except Exception:  # the tests that need these kernels compile them and show the error
-        write_whole(folder, "beside.done", traceback.format_exc())
+        warm_up()
+    except Exception:
+        return traceback.format_exc()
+    return ""
+
+
+def main(folder):
+    write_whole(folder, "beside.done", failure_of(beside))
     from test_kernels_properties import run_bounds_checked
 
     with open(os.path.join(folder, "bounds-checked.log"), "w") as log:
