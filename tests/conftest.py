@@ -2,14 +2,16 @@
 the suite; with or without pytest-xdist (``-n``).
 
 On a run of the whole suite (``test_kernels_under_bounds_checks`` is collected), the
-first test process (xdist's ``gw0``, or the only one) starts ``tests/warm_kernels.py``
-in a subprocess (half the kernels, then the bounds-checked run) and compiles the other
-half itself; every test process waits for both halves before its first test. They meet
-through files in a folder named after the run.
+first test process (xdist's ``gw0``, or the only one) starts two helpers,
+``tests/warm_kernels.py`` with ``beside`` (half the kernels) and with
+``bounds-checked`` (that build's property run: the longest job, so it starts first), and
+compiles the other half itself; every test process waits for both halves before its
+first test. They meet through files in a folder named after the run.
 """
 
 import os
 import shutil
+import signal
 import subprocess
 import sys
 import tempfile
@@ -23,16 +25,18 @@ from mtiso.kernels import BOUNDSCHECK, on_first_compile
 
 TESTS = os.path.dirname(__file__)
 WAIT_LIMIT = 1800  # seconds: past that, tests go on and compile what they need
-_RUN = {}
+_RUN = {"helpers": {}}  # helpers: the file each writes last -> its process
 
 
-def _starts_the_helper():
+def _starts_the_helpers():
     return os.environ.get("PYTEST_XDIST_WORKER", "gw0") == "gw0"
 
 
-def _wait_for(path):
-    """Wait until ``path`` exists (or WAIT_LIMIT passes, or the helper died); its text."""
-    helper = _RUN.get("helper")
+def _wait_for(name):
+    """Wait until ``name`` is in the run's folder; its text, or None if WAIT_LIMIT passed
+    or the helper that writes it died without."""
+    path = os.path.join(_RUN["folder"], name)
+    helper = _RUN["helpers"].get(name)
     deadline = time.monotonic() + WAIT_LIMIT
     while not os.path.exists(path):
         if time.monotonic() > deadline or (helper is not None and helper.poll() is not None
@@ -67,10 +71,12 @@ def pytest_collection_modifyitems(session, config, items):
     items[:] = [item for item in items if item not in waits] + waits
     run_id = getattr(config, "workerinput", {}).get("testrunuid", str(os.getpid()))
     _RUN["folder"] = folder = os.path.join(tempfile.gettempdir(), f"mtiso-tests-{run_id}")
-    if _starts_the_helper():
+    if _starts_the_helpers():
         os.makedirs(folder, exist_ok=True)
-        _RUN["helper"] = subprocess.Popen([sys.executable, warm_kernels.__file__, folder],
-                                          cwd=TESTS)
+        for job, name in (("bounds-checked", "bounds-checked.rc"), ("beside", "beside.done")):
+            _RUN["helpers"][name] = subprocess.Popen(  # a session: stopped with its children
+                [sys.executable, warm_kernels.__file__, folder, job], cwd=TESTS,
+                start_new_session=True)
 
 
 @pytest.fixture(scope="session", autouse=True)
@@ -79,15 +85,15 @@ def _kernels_compiled():
     if "folder" not in _RUN:
         return
     folder = _RUN["folder"]
-    if _starts_the_helper():
+    if _starts_the_helpers():
         warm_kernels.write_whole(folder, "in_this_process.done",
                                  warm_kernels.failure_of(warm_kernels.in_this_process))
     for part in ("in_this_process.done", "beside.done"):
-        failure = _wait_for(os.path.join(folder, part))
+        failure = _wait_for(part)
         if failure is None:
             failure = "it did not finish"
-            if _starts_the_helper():  # the helper died: the other test processes go on
-                failure = f"the helper exited with code {_RUN['helper'].returncode}"
+            if part in _RUN["helpers"]:  # the helper died: the other test processes go on
+                failure = f"the helper exited with code {_RUN['helpers'][part].returncode}"
                 warm_kernels.write_whole(folder, part, failure)
         if failure:  # the tests still pass, compiling what they need: slower, not wrong
             warnings.warn(f"the kernels' warm-up failed ({part}): {failure}")
@@ -98,9 +104,12 @@ def bounds_checked_run():
     """(exit code, output) of the bounds-checked run."""
     if "folder" not in _RUN:
         pytest.skip("the bounds-checked run was not started")
-    code = _wait_for(os.path.join(_RUN["folder"], "bounds-checked.rc"))
-    with open(os.path.join(_RUN["folder"], "bounds-checked.log")) as log:
-        output = log.read()
+    code = _wait_for("bounds-checked.rc")
+    try:
+        with open(os.path.join(_RUN["folder"], "bounds-checked.log")) as log:
+            output = log.read()
+    except FileNotFoundError:
+        output = ""
     shutil.rmtree(_RUN["folder"], ignore_errors=True)  # the last reader of the folder
     if code is None:
         pytest.fail("the bounds-checked run did not finish:\n" + output[-6000:])
@@ -108,16 +117,18 @@ def bounds_checked_run():
 
 
 def pytest_sessionfinish(session, exitstatus):
-    """The first test process waits for its helper (another test process may still wait
-    for the bounds-checked run), unless the run stops early: then it stops the helper."""
-    helper = _RUN.get("helper")
-    if helper is None:
-        return
+    """The first test process waits for its helpers (another test process may still wait
+    for the bounds-checked run), unless the run stops early: then it stops them."""
+    helpers = _RUN["helpers"]
     if session.shouldstop or session.shouldfail or exitstatus == pytest.ExitCode.INTERRUPTED:
-        helper.kill()
-        helper.wait()
-        shutil.rmtree(_RUN["folder"], ignore_errors=True)
+        for helper in helpers.values():
+            if helper.poll() is None:
+                os.killpg(helper.pid, signal.SIGKILL)
+            helper.wait()
+        if helpers:
+            shutil.rmtree(_RUN["folder"], ignore_errors=True)
         return
-    if helper.wait() and not os.path.exists(os.path.join(_RUN["folder"], "bounds-checked.rc")):
-        # it died before the bounds-checked run's end: the process waiting for it goes on
-        warm_kernels.write_whole(_RUN["folder"], "bounds-checked.rc", str(helper.returncode))
+    for name, helper in helpers.items():
+        if helper.wait() and not os.path.exists(os.path.join(_RUN["folder"], name)):
+            # it died before it wrote its file: the process waiting for it goes on
+            warm_kernels.write_whole(_RUN["folder"], name, str(helper.returncode))

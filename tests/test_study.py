@@ -91,13 +91,13 @@ def reference_measures(data, scheme, aux, level=0.0):
     total_area = total_faces = 0.0
     for parity in (0, 1):
         cells = active[active.sum(axis=1) % 2 == parity]
-        for tet in SCHEMES[scheme].tet_points(parity):
-            g = 2 * cells[:, None, :] + tet[None]
-            values = grid[g[..., 0], g[..., 1], g[..., 2]]
-            volume, area, faces = _tet_pieces(g / 2.0, values, level)
-            total_volume += volume.sum()
-            total_area += area.sum()
-            total_faces += faces.sum()
+        # every tet of every cell at once: (cells x tets, 4 corners, 3)
+        g = (2 * cells[:, None, None, :] + SCHEMES[scheme].tet_points(parity)).reshape(-1, 4, 3)
+        values = grid[g[..., 0], g[..., 1], g[..., 2]]
+        volume, area, faces = _tet_pieces(g / 2.0, values, level)
+        total_volume += volume.sum()
+        total_area += area.sum()
+        total_faces += faces.sum()
     return total_volume, total_area, int(total_faces)
 
 

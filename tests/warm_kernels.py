@@ -3,10 +3,11 @@
 From an empty cache, compiling is half of a run of the suite (about 270 s of 530 on
 the 2-core CI machine, nearly all in one process). ``tests/conftest.py`` therefore
 compiles, before the first test, ``in_this_process()`` in one test process while this
-file, run as ``python warm_kernels.py FOLDER``, compiles ``beside()`` and then runs the
-bounds-checked property tests; numba's on-disk cache hands every kernel to the tests
-(and to the ``mtiso`` processes they start). The two halves take about the same time;
-with a warm cache both are loads of a few seconds.
+file, run as ``python warm_kernels.py FOLDER beside``, compiles ``beside()``; numba's
+on-disk cache hands every kernel to the tests (and to the ``mtiso`` processes they
+start). The two halves take about the same time; with a warm cache both are loads of
+a few seconds. ``python warm_kernels.py FOLDER bounds-checked`` runs the bounds-checked
+property tests (a build of its own, compiled as well) at the same time.
 
 FOLDER receives, each written whole: ``beside.done`` (empty, or why ``beside()``
 failed: the test processes warn), ``bounds-checked.log``, and ``bounds-checked.rc``
@@ -37,11 +38,13 @@ def _field(shape=(6, 7, 8)):
 
 
 def in_this_process():
-    """The corner schemes' kernels (scheme 6, the quick start's) and the report's, with
-    its big-mesh path (more than 20,000 faces) for every volume the suite gives it."""
+    """The corner schemes' kernels (scheme 6, the quick start's), ``measure``'s, and the
+    report's with its big-mesh path (more than 20,000 faces) for every volume the suite
+    gives it."""
     from mtiso.analysis.report import build_report
 
-    mtiso.extract(_field(), 0.0, scheme="6")
+    field = _field()
+    mtiso.extract(field, 0.0, scheme="6")
     sphere = mtiso.load("phantom:sphere:radius=28")
     for dtype, order in REPORT_VOLUMES:
         scale = 1000 if np.dtype(dtype).kind == "i" else 1
@@ -49,19 +52,23 @@ def in_this_process():
         volume = dataclasses.replace(sphere, data=data, truth=None)
         surface = mtiso.extract(volume, 0.0)
         build_report(volume, surface, level=0.0, level_method="given")
+    mtiso.measure(field, 0.0, scheme="6")
 
 
 def beside():
-    """The kernels of schemes with auxiliary points, ``measure``'s and the label map's."""
+    """The label map's kernels, then those of the schemes with auxiliary points and their
+    ``measure``. In this order because both halves compile some kernels (the readers of
+    the volume, the per-cell walker): the first process to need one compiles it and the
+    other loads it from the cache, if the first has finished it by then; the label
+    kernels share nothing and give the other half that head start."""
     field = _field()
-    mtiso.extract(field, 0.0, scheme="12")
-    for scheme in ("6", "12"):
-        mtiso.measure(field, 0.0, scheme=scheme)
     labels = (field > 0).astype(np.uint8) + (field > 1)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
         for dtype in LABEL_DTYPES:
             mtiso.extract_labels(labels.astype(dtype))
+    mtiso.extract(field, 0.0, scheme="12")
+    mtiso.measure(field, 0.0, scheme="12")
 
 
 def write_whole(folder, name, text):
@@ -82,8 +89,10 @@ def failure_of(warm_up):
     return ""
 
 
-def main(folder):
-    write_whole(folder, "beside.done", failure_of(beside))
+def main(folder, job):
+    if job == "beside":
+        write_whole(folder, "beside.done", failure_of(beside))
+        return
     from test_kernels_properties import run_bounds_checked
 
     with open(os.path.join(folder, "bounds-checked.log"), "w") as log:
@@ -92,4 +101,4 @@ def main(folder):
 
 
 if __name__ == "__main__":
-    main(sys.argv[1])
+    main(*sys.argv[1:])
