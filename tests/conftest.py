@@ -48,6 +48,7 @@ def _wait_for(name):
 
 
 def pytest_configure(config):
+    """Note a kernel compiled before the tests are collected (a cold cache only)."""
     def compiled(module):
         if "collected" not in _RUN:
             _RUN["compiled while collecting"] = module
@@ -57,7 +58,7 @@ def pytest_configure(config):
 
 def pytest_collection_modifyitems(session, config, items):
     """On a run of the whole suite, wait for the bounds-checked run last, and start the
-    helper from the first test process."""
+    helpers from the first test process."""
     _RUN["collected"] = True
     if "compiled while collecting" in _RUN:  # in every test process, before the warm-up
         raise pytest.UsageError(
