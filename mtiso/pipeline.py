@@ -167,6 +167,16 @@ def choose_level(volume, level) -> tuple[float, str]:
     return value, method
 
 
+def _warn_of_a_label_map(volume, level, inside, stages):
+    from mtiso.analysis.levels import label_map_values
+
+    count = label_map_values(volume.data, level)
+    if count is not None:
+        stages.warn(f"{volume.source}: level {level:g} is one of the {count} values of this "
+                    f"integer volume: if it is a label map, this meshes label {level:g} together "
+                    f"with every label {inside} it; --labels {level:g} meshes that label alone")
+
+
 def extract_surface(volume, level: float, *, scheme="6", aux="linear", close=True,
                     inside="above"):
     """:func:`mtiso.extract` of ``volume``, refusing an empty surface.
@@ -374,6 +384,8 @@ def run(input, options: Options, on_stage=None) -> Result:
     check_measurable(volume)
     start = time.perf_counter()
     level, method = choose_level(volume, options.level)
+    if method == "given":
+        _warn_of_a_label_map(volume, level, options.inside, stages)
     stages.timing["level"] = time.perf_counter() - start
     with stages.stage("extract", f"extract level {level:g} ({method}), scheme {options.scheme}, "
                                  f"aux {options.aux}, space {volume.space}"):

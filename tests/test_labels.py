@@ -323,3 +323,36 @@ def test_command_refuses_a_map_that_is_not_labels(tmp_path):
     lines = result.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("Error: ") and "integer labels" in lines[0]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["intensity.npy"]
+
+
+# --- a label map given a level (issue 14) ---------------------------------------------
+
+def test_label_map_values_counts_slab_by_slab():
+    from mtiso.analysis.levels import label_map_values
+
+    labels = voronoi_map(3, max_side=9)
+    values = np.unique(labels)
+    for slab in (1, 40, 1 << 22):  # a row, a few rows, the whole volume per slab
+        assert label_map_values(labels, float(values[1]), slab=slab) == len(values)
+        assert label_map_values(labels, values[1] + 0.5, slab=slab) is None  # between labels
+        assert label_map_values(labels, float(values[1]), most=len(values) - 1,
+                                slab=slab) is None
+    extremes = np.zeros((3, 3, 3), np.int16)
+    extremes[0, 0, 0], extremes[2, 2, 2] = -32768, 32767  # no overflow in the offsets
+    assert label_map_values(extremes, 32767.0) == 3
+    assert label_map_values(labels.astype(np.float32), float(values[1])) is None
+    intensities = np.arange(1000, dtype=np.int16).reshape(10, 10, 10)
+    assert label_map_values(intensities, 5.0) is None
+
+
+def test_a_level_equal_to_a_label_warns_and_points_to_labels(label_file, tmp_path):
+    label = sorted(set(np.load(label_file).ravel().tolist()))[1]
+    count = len(np.unique(np.load(label_file)))
+    result = _run("extract", label_file, "-l", label, "-o", tmp_path / "one.ply", "-q")
+    assert result.exit_code == 0, result.output
+    assert result.stderr == (
+        f"Warning: {label_file}: level {label} is one of the {count} values of this integer "
+        f"volume: if it is a label map, this meshes label {label} together with every label "
+        f"above it; --labels {label} meshes that label alone\n")
+    result = _run("extract", label_file, "-l", label + 0.5, "-o", tmp_path / "two.ply", "-q")
+    assert result.exit_code == 0 and result.stderr == ""

@@ -1,4 +1,4 @@
-"""Data range and automatic iso-levels (Otsu's threshold)."""
+"""Data range, automatic iso-levels (Otsu's threshold), and label maps given a level."""
 
 from __future__ import annotations
 
@@ -119,3 +119,31 @@ def encloses_nothing(surface, *, chunk=1 << 14) -> bool:
             return False
     area = surface.area
     return area == 0 or abs(surface.volume) <= 1e-9 * area ** 1.5  # a ball has 0.094
+
+
+LABEL_MAP_VALUES = 128  # at most this many distinct values: a label map (FreeSurfer's aseg
+# has about 45, TotalSegmentator 118; an intensity image has hundreds or thousands)
+
+
+def label_map_values(data, level, *, most=LABEL_MAP_VALUES, slab=1 << 22) -> int | None:
+    """The number of distinct values of an integer volume that looks like a label map at
+    ``level``: ``level`` is one of at most ``most`` distinct values. None otherwise.
+
+    Extracting one value of a label map meshes it together with every label above it;
+    the caller warns and points to label extraction. Counts slab by slab (about
+    ``slab`` voxels at a time), so memory stays small, and stops at ``most + 1``.
+    """
+    data = np.asarray(data)
+    if data.dtype.kind not in "iu" or data.size == 0 or level != np.floor(level):
+        return None
+    low, high = int(data.min()), int(data.max())
+    if not low <= level <= high or high - low >= 1 << 24:
+        return None
+    present = np.zeros(high - low + 1, dtype=bool)
+    rows = max(1, slab // max(1, data[0].size))
+    for start in range(0, data.shape[0], rows):
+        values = data[start:start + rows].ravel()
+        present |= np.bincount(values.astype(np.intp) - low, minlength=len(present)) > 0
+        if np.count_nonzero(present) > most:
+            return None
+    return int(np.count_nonzero(present)) if present[int(level) - low] else None
