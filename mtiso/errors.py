@@ -26,6 +26,15 @@ class InputError(MtisoError, ValueError):
     """The input is missing, unreadable, corrupt or not a usable volume."""
 
 
+class SeveralVolumesError(InputError):
+    """A 4D input holds ``volumes`` volumes and none was chosen."""
+
+    def __init__(self, source, volumes):
+        self.volumes = int(volumes)
+        super().__init__(source, f"4D image with {volumes} volumes: choose one with "
+                                 f"--volume-index 0..{volumes - 1}")
+
+
 class EmptySurfaceError(MtisoError):
     """The extraction produced no triangles (level outside the data, nothing inside)."""
 

@@ -239,6 +239,23 @@ def test_four_d_input_needs_volume_index(tmp_path):
     assert result.exit_code == 0, result.output
 
 
+def test_info_describes_every_volume_of_a_4d_image():
+    source = NIBABEL_DATA / "example4d.nii.gz"
+    result = run("info", source, "--json")
+    assert result.exit_code == 0, result.output
+    described = json.loads(result.stdout)
+    assert described["source"] == str(source) and len(described["volumes"]) == 2
+    for index, facts in enumerate(described["volumes"]):
+        data = np.asanyarray(nib.load(source).dataobj[..., index])
+        assert (facts["volume_index"], facts["volumes"]) == (index, 2)
+        assert facts["shape"] == list(data.shape)
+        assert facts["range"] == [float(data.min()), float(data.max())]
+        assert facts == json.loads(run("info", source, "--volume-index", index,
+                                       "--json").stdout)
+    text = run("info", source).stdout
+    assert text.startswith("volume 0 of 2:\nsource:") and "\n\nvolume 1 of 2:\n" in text
+
+
 def _bad_files(tmp_path):
     (tmp_path / "text.nii").write_text("hello\n" * 100)
     good = (NIBABEL_DATA / "example4d.nii.gz").read_bytes()

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import click
@@ -125,7 +126,8 @@ def _series_listing(input, opts):
 @handle_errors
 def info(input, json_out, opts):
     """Describe INPUT: format, shape, dtype, spacing, orientation, world bounding box,
-    value range, percentiles, Otsu threshold and, for DICOM, the series found."""
+    value range, percentiles, Otsu threshold and, for DICOM, the series found; every
+    volume of a 4D file unless --volume-index picks one."""
     series = _series_listing(input, opts)
     if series is not None:
         if json_out:
@@ -136,9 +138,23 @@ def info(input, json_out, opts):
             click.echo(f"  {s['uid']}  {s['modality']:<4} {s['size']:>9}  {s['files']:>4} files"
                        f"  {s['description']}")
         return
+    from mtiso.errors import SeveralVolumesError
     from mtiso.pipeline import load_volume  # here: `mtiso --help` imports every command
 
-    facts = describe(load_volume(input, opts.pipeline()))
+    options = opts.pipeline()
+    try:
+        facts = describe(load_volume(input, options))
+    except SeveralVolumesError as several:  # a 4D file, no --volume-index: every volume
+        every = [describe(load_volume(input, dataclasses.replace(
+                     options, load={**options.load, "volume_index": index})))
+                 for index in range(several.volumes)]
+        if json_out:
+            click.echo(json.dumps({"source": input, "volumes": every}, indent=2))
+            return
+        for index, facts in enumerate(every):
+            click.echo(f"{'' if index == 0 else chr(10)}volume {index} of {several.volumes}:")
+            _print(facts)
+        return
     if json_out:
         click.echo(json.dumps(facts, indent=2))
     else:

@@ -13,7 +13,7 @@ import os
 
 import numpy as np
 
-from mtiso.errors import InputError
+from mtiso.errors import InputError, SeveralVolumesError
 from mtiso.io.registry import Loader
 from mtiso.volume import Volume
 
@@ -52,8 +52,7 @@ def _select(path, data, spatial, volume_index):
     axis = spatial.index(False)
     count = data.shape[axis]
     if volume_index is None and count > 1:
-        raise InputError(path, f"4D image with {count} volumes: choose one with "
-                               f"--volume-index 0..{count - 1}")
+        raise SeveralVolumesError(path, count)
     index = int(volume_index or 0)
     if not 0 <= index < count:
         raise InputError(path, f"volume index {index} out of range 0..{count - 1}")

@@ -14,7 +14,7 @@ import struct
 
 import numpy as np
 
-from mtiso.errors import InputError
+from mtiso.errors import InputError, SeveralVolumesError
 from mtiso.io.registry import Loader
 from mtiso.io.sizes import check_memory, describe_claim, format_bytes
 from mtiso.volume import Volume
@@ -160,8 +160,7 @@ def read_nifti(path, *, volume_index=None):
         shape = shape[:3]
     if len(shape) == 4:
         if volume_index is None:
-            raise InputError(path, f"4D image with {shape[3]} volumes: choose one with "
-                                   f"--volume-index 0..{shape[3] - 1}")
+            raise SeveralVolumesError(path, shape[3])
         if not 0 <= volume_index < shape[3]:
             raise InputError(path, f"volume index {volume_index} out of range "
                                    f"0..{shape[3] - 1}")
