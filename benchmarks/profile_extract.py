@@ -79,7 +79,7 @@ def main():
     totals = {}
     timed(march, "count_layers", totals)
     timed(march, "emit_layers", totals)
-    timed(extract_module, "_pad_with_background", totals)
+    timed(extract_module, "pad_with_background", totals)
     print(f"threads: {args.threads}; load average {os.getloadavg()[0]:.2f}; "
           f"{'CPU' if args.threads == 1 else 'wall'} ms, best of {args.repeat} (each part's best "
           f"on its own)")
@@ -109,7 +109,7 @@ def main():
                       f"triangles")
                 continue
             count, emit = best[label, "count_layers"], best[label, "emit_layers"]
-            pad = best.get((label, "_pad_with_background"), 0.0)
+            pad = best.get((label, "pad_with_background"), 0.0)
             rest = best[label, "all"] - count - emit - pad if args.threads == 1 else float("nan")
             ratios = (f"{best[label, 'all'] / best['vtkFlyingEdges3D', 'all']:5.2f}x vtk  "
                       f"{best[label, 'all'] / best['skimage lewiner', 'all']:5.2f}x skimage")

@@ -294,7 +294,7 @@ def _prepare(volume, level, scheme, aux, spacing, affine, close, inside="above")
         raise ValueError(f"unknown aux {aux!r}; choose one of {', '.join(AUX)}")
     affine = check_affine(affine) if affine is not None else spacing_affine(spacing)
     if close:  # the padded volume's index 0 is index -1 of the user's
-        volume = _pad_with_background(volume, level)
+        volume = pad_with_background(volume, level)
         affine = affine @ translation(-1.0)
     return volume, level, name, affine
 
@@ -330,7 +330,22 @@ def _background_below(volume, level):
     return np.dtype(np.float64), float(below)
 
 
-def _pad_with_background(volume, level):
+def pad_with_background(volume, level):
+    """The volume that ``close=True`` meshes: ``volume`` with one layer of background
+    around it, a value below ``level`` (the volume's minimum if that is below it).
+
+    Parameters
+    ----------
+    volume : ndarray, shape (n0, n1, n2)
+        A validated kernel volume.
+    level : float
+
+    Returns
+    -------
+    ndarray, shape (n0 + 2, n1 + 2, n2 + 2)
+        In the volume's order; its dtype, or a wider one that holds the background.
+        Its index ``(1, 1, 1)`` is the volume's ``(0, 0, 0)``.
+    """
     dtype, value = _background_below(volume, level)
     order = "F" if volume.flags.f_contiguous and not volume.flags.c_contiguous else "C"
     padded = np.empty(tuple(n + 2 for n in volume.shape), dtype=dtype, order=order)

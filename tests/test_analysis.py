@@ -10,7 +10,7 @@ import pytest
 import mtiso
 from mtiso.analysis import mesh
 from mtiso.analysis.report import build_report, format_report
-from mtiso.analysis.mesh import (_degrees_and_bin, count_at_least, edge_table, face_components,
+from mtiso.analysis.mesh import (degrees_and_bin, count_at_least, edge_table, face_components,
                                  surface_statistics)
 from mtiso.analysis.normals import gradient_normals
 from mtiso.analysis.spheres import sphere_volume
@@ -545,7 +545,7 @@ def test_angle_bins_are_those_of_the_library_arccos():
     def fast(cosines):
         angles, bins = np.empty(len(cosines)), np.empty(len(cosines), np.int64)
         for i in range(len(cosines)):
-            angles[i], bins[i] = _degrees_and_bin(cosines[i])
+            angles[i], bins[i] = degrees_and_bin(cosines[i])
         return angles, bins
 
     rng = np.random.default_rng(3)
@@ -561,7 +561,7 @@ def test_angle_bins_are_those_of_the_library_arccos():
     # the plain numpy one of small meshes: the kernel's bits
     from mtiso.analysis import smallmesh
 
-    numpy_angles, numpy_bins = smallmesh._degrees_and_bin(np.clip(cosines, -1, 1))
+    numpy_angles, numpy_bins = smallmesh.degrees_and_bin(np.clip(cosines, -1, 1))
     np.testing.assert_array_equal(numpy_bins, bins)
     np.testing.assert_array_equal(numpy_angles, angles)
 

@@ -116,7 +116,7 @@ WRONG_CACHE_FILES = {
 
 @pytest.mark.parametrize("content", WRONG_CACHE_FILES.values(), ids=WRONG_CACHE_FILES.keys())
 def test_a_wrong_cache_file_is_rebuilt(unshipped, content):
-    path = calibration._cache_path("6", "linear")
+    path = calibration.cache_path("6", "linear")
     path.parent.mkdir(parents=True)
     path.write_text(content)
     table = calibration.calibration_table("6", "linear")
@@ -127,7 +127,7 @@ def test_a_wrong_cache_file_is_rebuilt(unshipped, content):
 
 
 def test_a_report_with_a_wrong_cache_file_succeeds(unshipped, tmp_path):
-    path = calibration._cache_path("6", "linear")
+    path = calibration.cache_path("6", "linear")
     path.parent.mkdir(parents=True)
     path.write_text("{}")
     result = CliRunner().invoke(cli, ["extract", "phantom:sphere:radius=4", "--json", "-q"])
@@ -164,7 +164,7 @@ def test_the_shipped_file_is_what_write_shipped_writes(tmp_path, monkeypatch):
 
 def test_a_cache_path_that_is_not_a_regular_file_is_left_alone(unshipped, monkeypatch):
     # the cache is written by the one atomic writer, which never replaces a socket
-    path = calibration._cache_path("5o", "linear")
+    path = calibration.cache_path("5o", "linear")
     path.parent.mkdir(parents=True)
     monkeypatch.chdir(path.parent)  # a socket's path has at most 107 bytes: bind a short one
     with socket.socket(socket.AF_UNIX) as server:

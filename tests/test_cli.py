@@ -344,10 +344,10 @@ def test_info_facts(tmp_path):
 
 
 def test_info_lists_dicom_series(tmp_path):
-    from test_io_dicom import _simple_affine, _stack, write_series
+    from test_io_dicom import simple_affine, stack, write_series
 
-    write_series(tmp_path / "a", _stack(), _simple_affine(), series_uid="1.2.3.1")
-    write_series(tmp_path / "b", _stack(n=3), _simple_affine(), series_uid="1.2.3.2")
+    write_series(tmp_path / "a", stack(), simple_affine(), series_uid="1.2.3.1")
+    write_series(tmp_path / "b", stack(n=3), simple_affine(), series_uid="1.2.3.2")
     result = run("info", tmp_path)
     assert result.exit_code == 0
     assert "2 DICOM series" in result.stdout and "1.2.3.2" in result.stdout

@@ -10,12 +10,12 @@ import pytest
 from mtiso.cli import options
 
 FIRST_COMPILE = """
-import sys
+import numpy as np
+from mtiso.analysis.mesh import count_at_least
 from mtiso.kernels import on_first_compile
-from mtiso.kernels import march
 on_first_compile(lambda module: print("compiling", module))
-march._window(1, 5, True)
-march._window(1.5, 5, False)  # a second compile: no second call
+count_at_least(np.zeros(3), 0.0)  # a small cached kernel
+count_at_least(np.zeros(3, np.float32), 0.0)  # a second compile: no second call
 print("done")
 """
 
@@ -25,7 +25,7 @@ def test_on_first_compile_calls_back_once_and_not_for_a_cache_load():
         env = dict(os.environ, NUMBA_CACHE_DIR=cache)
         runs = [subprocess.run([sys.executable, "-c", FIRST_COMPILE], env=env, text=True,
                                capture_output=True, check=True).stdout for _ in range(2)]
-    assert runs == ["compiling mtiso.kernels.march\ndone\n", "done\n"]
+    assert runs == ["compiling mtiso.analysis.mesh\ndone\n", "done\n"]
 
 
 class _Terminal:

@@ -10,7 +10,7 @@ import pytest
 
 import mtiso
 from mtiso import SCHEMES
-from mtiso.extract import _pad_with_background
+from mtiso.extract import pad_with_background
 from naive import at_level, edge_uses, enclosed_volume, mesh_edges_ok
 
 SCHEME_NAMES = list(SCHEMES)
@@ -48,7 +48,7 @@ def test_random_smooth_field_closed_and_exact(scheme, aux):
     volume = smooth_field((7, 8, 9), seed=len(scheme) + (aux == "cubic"))
     level = float(np.median(volume))
     surface = mtiso.extract(volume, level, scheme=scheme, aux=aux, close=True)
-    padded = _pad_with_background(volume, level)
+    padded = pad_with_background(volume, level)
     assert len(surface.faces) > 50
     assert_closed_outward(surface, padded, level, scheme, aux)
 
@@ -476,7 +476,7 @@ def test_everything_inside_with_close_gives_the_box():
         warnings.simplefilter("error")
         surface = mtiso.extract(volume, 0.5, close=True)
     assert mesh_edges_ok(surface.faces) == (True, True)
-    padded = _pad_with_background(volume, 0.5)
+    padded = pad_with_background(volume, 0.5)
     assert surface.volume == pytest.approx(enclosed_volume(padded, 0.5, "6", "linear"), rel=1e-9)
 
 

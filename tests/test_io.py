@@ -14,7 +14,7 @@ from mtiso.io.export import save
 from mtiso.analysis.levels import data_range, otsu_threshold
 from mtiso.analysis.mesh import face_components
 from mtiso.analysis.meshops import decimate, largest_component, smooth_taubin
-from mtiso.io.phantom import _ellipsoid_area
+from mtiso.io.phantom import ellipsoid_area
 from mtiso.volume import to_space
 
 nib = pytest.importorskip("nibabel")
@@ -48,15 +48,15 @@ def test_phantom_field_is_zero_on_its_surface_and_normal_is_its_gradient(spec):
 
 
 def test_ellipsoid_area_quadrature_matches_closed_forms():
-    assert _ellipsoid_area(5, 5, 5) == pytest.approx(4 * math.pi * 25, rel=1e-12)
+    assert ellipsoid_area(5, 5, 5) == pytest.approx(4 * math.pi * 25, rel=1e-12)
     a, c = 6.0, 2.0  # oblate spheroid: 2 pi a^2 (1 + (1 - e^2)/e atanh e)
     e = math.sqrt(1 - c * c / (a * a))
     oblate = 2 * math.pi * a * a * (1 + (1 - e * e) / e * math.atanh(e))
-    assert _ellipsoid_area(a, a, c) == pytest.approx(oblate, rel=1e-12)
+    assert ellipsoid_area(a, a, c) == pytest.approx(oblate, rel=1e-12)
     a, c = 2.0, 6.0  # prolate: 2 pi a^2 (1 + c/(a e) asin e)
     e = math.sqrt(1 - a * a / (c * c))
     prolate = 2 * math.pi * a * a * (1 + c / (a * e) * math.asin(e))
-    assert _ellipsoid_area(a, a, c) == pytest.approx(prolate, rel=1e-12)
+    assert ellipsoid_area(a, a, c) == pytest.approx(prolate, rel=1e-12)
 
 
 @pytest.mark.parametrize("spec, problem", [

@@ -165,7 +165,7 @@ def test_nifti_dicom_raw_coincide_in_world_space(tmp_path):
     assert from_nifti.volume > 0
 
 
-def _simple_affine(step=2.0):
+def simple_affine(step=2.0):
     affine = np.eye(4)
     affine[:3, 0] = (0, 0, step)
     affine[:3, 1] = (0, 0.8, 0)
@@ -174,22 +174,22 @@ def _simple_affine(step=2.0):
     return affine
 
 
-def _stack(n=6, rows=8, cols=9):
+def stack(n=6, rows=8, cols=9):
     return (np.arange(n * rows * cols) % 97).astype(np.int16).reshape(n, rows, cols)
 
 
 def test_series_geometry_rescale_and_file_order(tmp_path):
-    stored = _stack()
-    write_series(tmp_path, stored, _simple_affine(), slope=2.0, intercept=-5.0, seed=1)
+    stored = stack()
+    write_series(tmp_path, stored, simple_affine(), slope=2.0, intercept=-5.0, seed=1)
     volume = mtiso.load(str(tmp_path))
     np.testing.assert_array_equal(volume.data, stored * 2.0 - 5.0)
-    np.testing.assert_allclose(volume.affine, _simple_affine(), atol=1e-9)
+    np.testing.assert_allclose(volume.affine, simple_affine(), atol=1e-9)
     assert volume.spacing == pytest.approx((2.0, 0.8, 0.7))
     assert volume.meta["files"] == 6 and volume.format == "dicom"
 
 
 def test_file_list_loads_like_the_folder(tmp_path):
-    paths = write_series(tmp_path, _stack(), _simple_affine(), seed=2)
+    paths = write_series(tmp_path, stack(), simple_affine(), seed=2)
     from_list = mtiso.load(sorted(paths, reverse=True))
     np.testing.assert_array_equal(from_list.data, mtiso.load(str(tmp_path)).data)
     assert from_list.data.dtype == np.int16  # no rescale: stored type kept
@@ -201,20 +201,20 @@ def _expect(path, pattern, error=InputError, **options):
 
 
 def test_duplicate_slice(tmp_path):
-    paths = write_series(tmp_path, _stack(), _simple_affine())
+    paths = write_series(tmp_path, stack(), simple_affine())
     shutil.copy(paths[2], tmp_path / "copy.dcm")
     _expect(tmp_path, "duplicate slices")
 
 
 def test_missing_slice(tmp_path):
-    paths = write_series(tmp_path, _stack(), _simple_affine(), seed=0)
+    paths = write_series(tmp_path, stack(), simple_affine(), seed=0)
     positions = [float(pydicom.dcmread(p).ImagePositionPatient[2]) for p in paths]
     os.remove(paths[int(np.argsort(positions)[3])])
     _expect(tmp_path, r"missing slices: 1 slice\(s\) of 2 mm")
 
 
 def test_non_uniform_spacing(tmp_path):
-    paths = write_series(tmp_path, _stack(), _simple_affine())
+    paths = write_series(tmp_path, stack(), simple_affine())
     ds = pydicom.dcmread(paths[0])
     ds.ImagePositionPatient = _ds(np.array(ds.ImagePositionPatient, float) + [0, 0, 0.7])
     ds.save_as(paths[0])
@@ -222,24 +222,24 @@ def test_non_uniform_spacing(tmp_path):
 
 
 def test_gantry_tilt(tmp_path):
-    tilted = _simple_affine()
+    tilted = simple_affine()
     tilted[:3, 0] = (0, 0.3, 2.0)  # each slice shifted along the columns
-    write_series(tmp_path, _stack(), tilted)
+    write_series(tmp_path, stack(), tilted)
     _expect(tmp_path, "tilted by 8.53 degrees")
 
 
 def test_mixed_sizes(tmp_path):
-    write_series(tmp_path, _stack(), _simple_affine(), series_uid="1.2.3.4")
+    write_series(tmp_path, stack(), simple_affine(), series_uid="1.2.3.4")
     smaller = tmp_path / "small"
-    write_series(smaller, _stack(n=1, rows=5), _simple_affine() @ np.diag([1, 1, 1, 1]),
+    write_series(smaller, stack(n=1, rows=5), simple_affine() @ np.diag([1, 1, 1, 1]),
                  series_uid="1.2.3.4")
     _expect(tmp_path, r"mixed image sizes in one series: 8x9 \(6 files\), 5x9 \(1 files\)")
 
 
 def test_several_series_listed_and_one_picked(tmp_path):
-    write_series(tmp_path / "a", _stack(), _simple_affine(), series_uid="1.2.3.1",
+    write_series(tmp_path / "a", stack(), simple_affine(), series_uid="1.2.3.1",
                  description="first")
-    write_series(tmp_path / "b", _stack(n=4), _simple_affine(), series_uid="1.2.3.2",
+    write_series(tmp_path / "b", stack(n=4), simple_affine(), series_uid="1.2.3.2",
                  description="second")
     _expect(tmp_path, r"2 series found, choose one with --series: 1\.2\.3\.1 .*'first'.*1\.2\.3\.2")
     assert mtiso.load(str(tmp_path), series="1.2.3.2").shape == (4, 8, 9)
@@ -295,8 +295,8 @@ def test_enhanced_multiframe_with_functional_groups(tmp_path):
     """Frames stored out of order, geometry and rescale in the functional groups."""
     from pydicom.sequence import Sequence
 
-    stored = _stack(n=5)
-    affine = _simple_affine(step=1.5)
+    stored = stack(n=5)
+    affine = simple_affine(step=1.5)
     order = [3, 0, 4, 1, 2]
     ds = Dataset()
     ds.file_meta = FileMetaDataset()
@@ -336,8 +336,8 @@ def test_enhanced_multiframe_with_functional_groups(tmp_path):
 
 
 def test_one_slice_file_loads_its_series_from_the_folder(tmp_path):
-    paths = write_series(tmp_path, _stack(), _simple_affine(), series_uid="1.2.3.9")
-    write_series(tmp_path, _stack(n=3), _simple_affine(), series_uid="1.2.3.8", prefix="other")
+    paths = write_series(tmp_path, stack(), simple_affine(), series_uid="1.2.3.9")
+    write_series(tmp_path, stack(n=3), simple_affine(), series_uid="1.2.3.8", prefix="other")
     volume = mtiso.load(paths[2])
     np.testing.assert_array_equal(volume.data, mtiso.load(str(tmp_path), series="1.2.3.9").data)
 
@@ -367,7 +367,7 @@ def _by_position(paths):
 def test_a_truncated_slice_is_an_error_naming_it(tmp_path, which, size, inside):
     """The last slice cut short used to vanish (11 of 12 slices, exit 0), a middle one
     to show up as "missing slices"; from the folder or from another slice alike."""
-    paths = _by_position(write_series(tmp_path, _stack(n=12), _simple_affine()))
+    paths = _by_position(write_series(tmp_path, stack(n=12), simple_affine()))
     cut = paths[which]
     with open(cut, "r+b") as f:
         f.truncate(size)
@@ -378,14 +378,14 @@ def test_a_truncated_slice_is_an_error_naming_it(tmp_path, which, size, inside):
 
 def test_an_empty_slice_file_is_an_error_naming_it(tmp_path):
     """Disk full leaves empty files: an empty .dcm in a series folder is not skipped."""
-    paths = _by_position(write_series(tmp_path, _stack(n=12), _simple_affine()))
+    paths = _by_position(write_series(tmp_path, stack(n=12), simple_affine()))
     open(paths[-1], "wb").close()
     (tmp_path / "notes.txt").write_text("other files are skipped")
     _fails(_info(tmp_path), 3, f"{paths[-1]}: not a DICOM file (0 bytes: truncated?)")
 
 
 def test_an_image_file_without_its_image_attributes_is_named(tmp_path):
-    paths = write_series(tmp_path, _stack(), _simple_affine())
+    paths = write_series(tmp_path, stack(), simple_affine())
     ds = pydicom.dcmread(paths[1])
     del ds.Rows, ds.Columns, ds.PixelData
     ds.save_as(paths[1])
@@ -402,7 +402,7 @@ def test_one_named_file_is_read_whatever_its_neighbours(tmp_path):
            f"{os.path.join(folder, 'rtdose_1frame.dcm')}: a single slice is not a volume "
            f"(need at least 2)")
     # a slice of a good series beside unreadable and unrelated DICOM files
-    paths = write_series(tmp_path, _stack(), _simple_affine())
+    paths = write_series(tmp_path, stack(), simple_affine())
     for name in ("badVR.dcm", "UN_sequence.dcm", "rtdose.dcm"):
         shutil.copy(get_testdata_file(name), tmp_path)
     (tmp_path / "junk.dcm").write_bytes(b"\0" * 128 + b"DICM" + b"\xff" * 40)
@@ -429,7 +429,7 @@ def _edit(paths, key, value):
      "ImageOrientationPatient row and column directions are not perpendicular"),
 ])
 def test_bad_geometry_and_rescale_say_what_is_wrong(tmp_path, key, value, every, problem):
-    paths = sorted(write_series(tmp_path, _stack(), _simple_affine()))
+    paths = sorted(write_series(tmp_path, stack(), simple_affine()))
     _edit(paths if every else paths[2:3], key, value)
     _fails(_info(tmp_path), 3, f"{paths[0] if every else paths[2]}: {problem}")
 

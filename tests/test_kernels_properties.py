@@ -21,7 +21,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 import mtiso
-from mtiso.extract import _pad_with_background
+from mtiso.extract import pad_with_background
 from mtiso.kernels import BOUNDSCHECK, KERNEL_DTYPES
 from naive import at_level, doubled_grid, edge_uses
 
@@ -78,7 +78,7 @@ def check_extraction(volume, level, scheme, aux, close):
         assert (balance == 0).all(), "not closed or not consistently wound"
         # parts may touch along points at the level, or pinch where NaN cuts at midpoints
         touching = edges[counts != 2]
-        padded = _pad_with_background(volume, level)  # index space of the padded volume
+        padded = pad_with_background(volume, level)  # index space of the padded volume
         # infinities, and cubic sums of finite extremes that overflow, make NaN aux values
         if np.isfinite(doubled_grid(padded, aux)).all():
             assert at_level(vertices + 1, padded, level, aux)[touching].all(), \
@@ -108,11 +108,10 @@ def test_kernel_properties(case):
 @pytest.mark.skipif(not BOUNDSCHECK, reason="runs in the bounds-checked build "
                                             "(test_kernels_under_bounds_checks)")
 def test_the_build_checks_bounds():
-    from mtiso.kernels import march
-    from mtiso.kernels.lattice import lattice
+    from mtiso.kernels.values import LINEAR, point_value
 
-    with pytest.raises(IndexError):  # layer 2 of a 2-layer volume
-        march._curvature(lattice(np.zeros((2, 2, 2))), 2, 0, 1, 0, 1, 0.0, np.empty((2, 2)))
+    with pytest.raises(IndexError):  # the midpoint of two lattice points, from a block of one
+        point_value(np.zeros((1, 1, 1)), np.zeros(3, np.int64), (4, 4, 4), 1, 0, 0, LINEAR)
 
 
 def run_bounds_checked(output):

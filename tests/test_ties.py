@@ -19,7 +19,7 @@ from hypothesis import strategies as st
 
 import mtiso
 from mtiso import SCHEMES
-from mtiso.extract import _pad_with_background
+from mtiso.extract import pad_with_background
 from naive import doubled_grid, enclosed_volume
 
 SCHEME_NAMES = list(SCHEMES)
@@ -219,7 +219,7 @@ def check_tie_mesh(surface, volume, level, scheme, aux):
     """Assert everything issue 13 asks of ``surface``, extracted with ``close=True``;
     return the number of genuine non-manifold edges (inside parts touching along a line
     at the level: their faces are those the spec puts there, checked here)."""
-    padded = _pad_with_background(np.asarray(volume), level)
+    padded = pad_with_background(np.asarray(volume), level)
     ref = Reference(padded, level, scheme, aux)
     vertices, faces = surface.vertices, surface.faces
     assert len(faces) > 0
@@ -315,7 +315,7 @@ def test_the_reference_volume_is_naive_enclosed_volume(scheme, aux):
     """The vectorized per-tet reference here is tests/naive.py's oracle."""
     small_mask = ball_mask(shape=(7, 6, 7), centre=(3, 2.5, 3), radius=2.4)
     for volume, level in ((random_ints(shape=(5, 6, 4)), 2.0), (small_mask, 0.5)):
-        padded = _pad_with_background(volume, level)
+        padded = pad_with_background(volume, level)
         low, high, _, _ = Reference(padded, level, scheme, aux).measures()
         assert low == high
         assert low == pytest.approx(enclosed_volume(padded, level, scheme, aux), rel=REL)
@@ -329,7 +329,7 @@ def test_a_lone_point_at_the_level_leaves_an_empty_surface(scheme, aux, corner):
     collapses onto the point, so there is no triangle and no vertex."""
     volume = np.zeros((5, 4, 6), np.int16)
     volume[corner] = 1
-    padded = _pad_with_background(volume, 1.0)
+    padded = pad_with_background(volume, 1.0)
     low, high, _, area = Reference(padded, 1.0, scheme, aux).measures()
     assert low == high == area == 0.0
     with pytest.warns(UserWarning, match="empty surface"):
@@ -454,7 +454,7 @@ def test_random_ties_close_after_merging_and_match_the_reference(case):
         surface = mtiso.extract(volume, level, scheme=scheme, aux=aux, close=True)
     if surface.is_empty:  # every polygon collapsed: nothing encloses or covers anything
         assert surface.vertices.shape == (0, 3), "vertices of an empty surface"
-        padded = _pad_with_background(volume, level)
+        padded = pad_with_background(volume, level)
         low, high, area_low, area_high = Reference(padded, level, scheme, aux).measures()
         assert abs(low) <= ABS and abs(high) <= ABS and area_high <= ABS
         assert mtiso.measure(volume, level, scheme=scheme, aux=aux, close=True).faces == 0

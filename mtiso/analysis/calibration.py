@@ -51,7 +51,8 @@ def cache_dir() -> Path:
     return Path(base) / "mtiso"
 
 
-def _cache_path(scheme, aux):
+def cache_path(scheme, aux):
+    """The file the computed calibration of ``scheme`` and ``aux`` is cached in."""
     from mtiso import __version__
 
     return cache_dir() / f"calibration-{__version__}-f{_FORMAT}-{scheme}-{aux}.json"
@@ -141,7 +142,7 @@ def calibration_table(scheme, aux):
         return dict(_memory[key], cached="memory")
     table, source = shipped_tables().get(key), "shipped"
     if table is None:
-        path = _cache_path(scheme, aux)
+        path = cache_path(scheme, aux)
         try:
             table, source = json.loads(path.read_text()), "disk"
         except (OSError, ValueError):

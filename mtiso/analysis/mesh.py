@@ -241,7 +241,7 @@ def _acos(x):
 
 
 @numba.njit(cache=True, inline="always")
-def _degrees_and_bin(cosine):
+def degrees_and_bin(cosine):
     """The angle (degrees) of a cosine, and its 0.01-degree histogram bin.
 
     The bin is the one ``np.degrees(np.arccos(cosine)) / BIN_WIDTH`` falls in: where
@@ -307,7 +307,7 @@ def _measure_faces(vertices, faces, lo, hi, reference, data, inverse, translatio
         mid = s0 + s1 + s2 - short - long_
         smallest, bin_ = 0.0, 0
         if mid * long_ > 0:
-            smallest, bin_ = _degrees_and_bin(
+            smallest, bin_ = degrees_and_bin(
                 (mid * mid + long_ * long_ - short * short) / (2.0 * mid * long_))
         quality_hist[bin_] += 1
         slivers += smallest < 10.0
@@ -323,7 +323,7 @@ def _measure_faces(vertices, faces, lo, hi, reference, data, inverse, translatio
             rx, ry, rz = interpolated_normal(differences, inverse, fx, fy, fz)
         # skip faces without a direction: zero area, or where the gradient vanishes
         if area > 0 and rx * rx + ry * ry + rz * rz > 0.25:
-            angle, bin_ = _degrees_and_bin(ex * rx + ey * ry + ez * rz)
+            angle, bin_ = degrees_and_bin(ex * rx + ey * ry + ez * rz)
             weight_sum += area
             angle_sum += area * angle
             accuracy_hist[bin_] += area
@@ -559,7 +559,7 @@ def _measure_fans(vertices, faces, merged, start, fan, lo, hi, hist, defects):
                     gx, gy, gz, g_area = _face_normal(vertices, faces, g)
                     weight = min(f_area, g_area)  # 0: a degenerate face
                     if weight > 0:
-                        angle, bin_ = _degrees_and_bin(fx * gx + fy * gy + fz * gz)
+                        angle, bin_ = degrees_and_bin(fx * gx + fy * gy + fz * gz)
                         weight_sum += weight
                         angle_sum += weight * angle
                         hist[bin_] += weight

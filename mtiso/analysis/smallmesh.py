@@ -37,8 +37,8 @@ def _acos(x):
     return np.where(np.abs(x) < 0.5, middle, np.where(x < 0, negative, positive))
 
 
-def _degrees_and_bin(cosine):
-    """:func:`mtiso.analysis.mesh._degrees_and_bin`, elementwise (finite cosines)."""
+def degrees_and_bin(cosine):
+    """:func:`mtiso.analysis.mesh.degrees_and_bin`, elementwise (finite cosines)."""
     c = np.minimum(1.0, np.maximum(-1.0, cosine))
     angle = np.degrees(_acos(c))
     scaled = angle * (1.0 / BIN_WIDTH)
@@ -169,7 +169,7 @@ def measure_faces(vertices, faces, normals, reference, data, inverse, translatio
     mid = s0 + s1 + s2 - short - long_
     has_angle = mid * long_ > 0
     safe = np.where(has_angle, 2.0 * mid * long_, 1.0)
-    smallest, quality_bin = _degrees_and_bin(
+    smallest, quality_bin = degrees_and_bin(
         np.where(has_angle, (mid * mid + long_ * long_ - short * short) / safe, 1.0))
     if len(reference):
         rx, ry, rz = reference[:, 0], reference[:, 1], reference[:, 2]
@@ -177,7 +177,7 @@ def measure_faces(vertices, faces, normals, reference, data, inverse, translatio
         rx, ry, rz = _gradient_reference(vertices, faces, data, inverse, translation)
     with np.errstate(invalid="ignore"):  # NaN reference normals are skipped
         directed = (area > 0) & (rx * rx + ry * ry + rz * rz > 0.25)
-    accuracy, accuracy_bin = _degrees_and_bin(
+    accuracy, accuracy_bin = degrees_and_bin(
         np.where(directed, ex * rx + ey * ry + ez * rz, 1.0))
     sums = []
     for piece, (lo, hi) in enumerate(piece_bounds(len(faces))):
@@ -228,7 +228,7 @@ def measure_fans(faces, merged, count, normals, hist):
     f, g = owner[begin[manifold]], owner[begin[manifold] + 1]
     (fx, fy, fz, area), (gx, gy, gz) = normals, (normals[k][g] for k in range(3))
     weight = np.minimum(area[f], area[g])  # 0: a degenerate face
-    angle, bins = _degrees_and_bin(fx[f] * gx + fy[f] * gy + fz[f] * gz)
+    angle, bins = degrees_and_bin(fx[f] * gx + fy[f] * gy + fz[f] * gz)
     used = np.bincount(corner.ravel(), minlength=count) > 0
     manifold_vertex = edge_vertex[manifold]
     sums = []

@@ -28,7 +28,7 @@ from mtiso.io.sizes import check_memory, short_number
 from mtiso.volume import GroundTruth, Volume
 
 
-def _ellipsoid_area(a, b, c, nodes=256):
+def ellipsoid_area(a, b, c, nodes=256):
     """Area of an ellipsoid by Gauss-Legendre in cos(theta) and the trapezoid rule in phi.
 
     The integrand is smooth and periodic, so both rules converge spectrally; with
@@ -71,7 +71,7 @@ class _Ellipsoid:
         self.extent = tuple(self.radii)
         a, b, c = self.radii
         self.truth = {"volume": 4.0 / 3.0 * math.pi * a * b * c,
-                      "area": _ellipsoid_area(a, b, c)}
+                      "area": ellipsoid_area(a, b, c)}
 
     def field(self, p):
         # (1 - |p / radii|) scaled by the smallest radius: a distance near the surface
