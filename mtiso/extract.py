@@ -18,7 +18,7 @@ _AUX_CODE = {"linear": 0, "cubic": 1}
 
 
 def extract(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0), affine=None,
-            close=False, inside="above") -> Surface:
+            close=False, inside="above", normals=False) -> Surface:
     """Extract the isosurface ``volume == level`` by marching tetrahedra.
 
     Parameters
@@ -53,6 +53,11 @@ def extract(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
         level`` (negative statistical maps, CT air), the surface then wound outward
         around the low values. "below" extracts the negated volume at ``-level`` (a
         copy of the volume, in a signed type wide enough for integers).
+    normals : bool, optional
+        Also give each vertex the outward unit normal of the data (minus the gradient
+        for ``inside`` "above": central differences at the lattice points, trilinearly
+        interpolated at the vertex and mapped to the world, as VTK and scikit-image
+        compute them; the padding included with ``close``): ``Surface.normals``.
 
     Returns
     -------
@@ -79,10 +84,15 @@ def extract(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
                                                   with_edge_ids=False)
     if len(faces) == 0:
         warnings.warn(_empty_message(volume, level), UserWarning, stacklevel=2)
+    vertex_normals = None
+    if normals:
+        from mtiso.analysis.normals import gradient_normals
+
+        vertex_normals = gradient_normals(volume, affine, vertices)  # the negated for "below"
     level = -level if inside == "below" else level  # the caller's
     return Surface(vertices=vertices, faces=faces, level=level, scheme=name, aux=aux,
                    affine=affine, closed=bool(close), space=space, inside_points=n_inside,
-                   inside=inside)
+                   inside=inside, normals=vertex_normals)
 
 
 def extract_block(volume, level, lo, hi, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),

@@ -60,6 +60,9 @@ class Options:
         Options of :func:`mtiso.load` (``volume_index``, ``shape``, ...).
     largest, smooth, decimate
         Post-processing: keep the largest component, Taubin passes, fraction removed.
+    normals : bool
+        Vertex normals from the data gradient (:func:`mtiso.extract`), written to PLY,
+        OBJ and GLB; not with post-processing (it moves or drops the vertices).
     output, report : str, optional
         Mesh and report (JSON) paths; ``{level}`` is filled in once the level is known.
     build_report : bool
@@ -82,6 +85,7 @@ class Options:
     largest: bool = False
     smooth: int | None = None
     decimate: float | None = None
+    normals: bool = False
     output: str | None = None
     report: str | None = None
     build_report: bool = False
@@ -167,6 +171,19 @@ def choose_level(volume, level) -> tuple[float, str]:
     return value, method
 
 
+def _check_normals(options):
+    from mtiso.io.export import NORMAL_FORMATS, mesh_format
+
+    if not options.normals:
+        return
+    if options.postprocess:
+        raise OptionError("--normals does not apply with --largest, --smooth or --decimate "
+                          "(they move or drop the vertices)")
+    if options.output is not None and mesh_format(options.output) not in NORMAL_FORMATS:
+        raise OptionError(f"--normals: {options.output!r} is a format without vertex normals; "
+                          f"they are written to {', '.join(NORMAL_FORMATS)}")
+
+
 def _warn_of_a_label_map(volume, level, inside, stages):
     from mtiso.analysis.levels import label_map_values
 
@@ -178,7 +195,7 @@ def _warn_of_a_label_map(volume, level, inside, stages):
 
 
 def extract_surface(volume, level: float, *, scheme="6", aux="linear", close=True,
-                    inside="above"):
+                    inside="above", normals=False):
     """:func:`mtiso.extract` of ``volume``, refusing an empty surface.
 
     Raises
@@ -193,7 +210,8 @@ def extract_surface(volume, level: float, *, scheme="6", aux="linear", close=Tru
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", message=".*empty surface.*", category=UserWarning)
         try:
-            surface = extract(volume, level, scheme=scheme, aux=aux, close=close, inside=inside)
+            surface = extract(volume, level, scheme=scheme, aux=aux, close=close, inside=inside,
+                              normals=normals)
         except ValueError as err:
             raise InputError(volume.source, str(err)) from None
     if surface.is_empty and not surface.inside_points:
@@ -377,6 +395,7 @@ def run(input, options: Options, on_stage=None) -> Result:
     started = time.perf_counter()
     stages = Stages(on_stage)
     output, report_path, force = options.output, options.report, options.force
+    _check_normals(options)
     for path in (output, report_path):
         if path is not None and "{level}" not in path:
             export.check_output(path, force=force)
@@ -390,7 +409,8 @@ def run(input, options: Options, on_stage=None) -> Result:
     with stages.stage("extract", f"extract level {level:g} ({method}), scheme {options.scheme}, "
                                  f"aux {options.aux}, space {volume.space}"):
         surface = extract_surface(volume, level, scheme=options.scheme, aux=options.aux,
-                                  close=options.close, inside=options.inside)
+                                  close=options.close, inside=options.inside,
+                                  normals=options.normals)
     stages.detail(f"      {len(surface.vertices)} vertices, {len(surface.faces)} triangles")
     result = Result(volume, surface, level, method, dict(stages.timing))
     if options.postprocess:

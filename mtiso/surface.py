@@ -40,6 +40,10 @@ class Surface:
     inside_points : int, optional
         How many values of the volume are at or above ``level`` (padding for
         ``closed`` excluded), counted by ``extract`` as it scans them.
+    normals : ndarray of float64, shape (n, 3), optional
+        Outward unit normal at each vertex from the data gradient (``extract(...,
+        normals=True)``); zero where the gradient vanishes. Mesh operations that move or
+        drop vertices drop them.
     """
 
     vertices: np.ndarray
@@ -53,6 +57,7 @@ class Surface:
     edge_ids: np.ndarray | None = None
     inside_points: int | None = None
     inside: str = "above"
+    normals: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.faces)

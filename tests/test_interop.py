@@ -385,3 +385,62 @@ def test_cli_inside_below_reports_it_and_no_phantom_truth(tmp_path):
     assert report["inside"] == "below" and report["truth"] is None
     assert report["mesh"]["watertight"] and report["volume"] > 0
     assert report["voxel_volume"] > report["volume"] * 0.5
+
+
+# --- vertex normals from the data gradient (issue 15, section 4) ---------------------
+
+def test_normals_are_the_analytic_ones_outward_and_unit():
+    sphere = mtiso.load("phantom:sphere:radius=10,offset=0.31x0.17x0.23")
+    surface = mtiso.extract(sphere, 0.0, normals=True, close=True)
+    assert surface.normals.shape == surface.vertices.shape
+    np.testing.assert_allclose(np.linalg.norm(surface.normals, axis=1), 1.0, atol=1e-12)
+    cosines = np.einsum("ij,ij->i", surface.normals, sphere.truth.normal(surface.vertices))
+    assert np.degrees(np.arccos(np.clip(cosines, -1, 1))).max() < 1.0  # measured: 0.2
+    below = mtiso.extract(sphere, 0.0, normals=True, inside="below")  # outward of the rest
+    cosines = np.einsum("ij,ij->i", below.normals, sphere.truth.normal(below.vertices))
+    assert cosines.max() < -0.99
+    assert mtiso.extract(sphere, 0.0).normals is None
+
+
+def test_normals_are_written_and_read_back(tmp_path):
+    from mtiso.io.export import save
+
+    surface = mtiso.extract(mtiso.load("phantom:ellipsoid:radii=6x5x4"), 0.0, normals=True,
+                            close=True)
+    for name, ascii in (("binary.ply", False), ("text.ply", True), ("mesh.obj", False)):
+        save(surface, tmp_path / name, ascii=ascii, space="RAS")
+        mesh = trimesh.load(tmp_path / name, process=False, maintain_order=True)
+        np.testing.assert_allclose(mesh.vertices, surface.vertices, atol=1e-5)
+        np.testing.assert_allclose(mesh.vertex_normals, surface.normals, atol=1e-6, err_msg=name)
+    save(surface, tmp_path / "scene.glb", space="RAS")
+    (mesh,) = trimesh.load(tmp_path / "scene.glb", process=False).geometry.values()
+    ras = surface.normals  # glTF's frame: +Y superior, -Z anterior, +X right
+    np.testing.assert_allclose(mesh.vertex_normals,
+                               np.column_stack([ras[:, 0], ras[:, 2], -ras[:, 1]]), atol=1e-6)
+    save(mtiso.extract(mtiso.load("phantom:sphere:radius=4"), 0.0), tmp_path / "plain.ply")
+    assert b"property float nx" not in (tmp_path / "plain.ply").read_bytes()[:400]
+
+
+def test_normals_option_of_the_command(tmp_path):
+    from click.testing import CliRunner
+
+    from mtiso.cli.main import cli
+
+    def run(*args):
+        return CliRunner().invoke(cli, ["extract", "phantom:sphere:radius=5", "-q", *args])
+
+    result = run("--normals", "-o", str(tmp_path / "s.ply"))
+    assert result.exit_code == 0, result.output
+    expected = mtiso.extract(mtiso.load("phantom:sphere:radius=5"), 0.0, normals=True, close=True)
+    mesh = trimesh.load(tmp_path / "s.ply", process=False)
+    np.testing.assert_allclose(mesh.vertex_normals, expected.normals, atol=1e-6)
+    for args, message in (
+            (["-o", str(tmp_path / "s.stl")],
+             f"Error: --normals: {str(tmp_path / 's.stl')!r} is a format without vertex "
+             "normals; they are written to ply, obj, glb"),
+            (["--smooth", "2", "-o", str(tmp_path / "t.ply")],
+             "Error: --normals does not apply with --largest, --smooth or --decimate (they "
+             "move or drop the vertices)")):
+        result = run("--normals", *args)
+        assert result.exit_code == 2 and result.stderr.strip().splitlines()[-1] == message
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["s.ply"]  # nothing else written

@@ -20,7 +20,8 @@ from mtiso.errors import UnavailableError
 
 def _with_mesh(surface, vertices, faces):
     return dataclasses.replace(surface, vertices=np.ascontiguousarray(vertices, np.float64),
-                               faces=np.ascontiguousarray(faces, np.int64), edge_ids=None)
+                               faces=np.ascontiguousarray(faces, np.int64), edge_ids=None,
+                               normals=None)
 
 
 # option -> (module it needs, the package that has it, the extra that installs it)

@@ -151,8 +151,9 @@ def _is_own_output(status):
     return False
 
 
-def encode_ply(vertices, faces, *, ascii=False, comment="mtiso") -> list:
-    """A PLY file: float32 x, y, z per vertex and a uchar-counted int32 list per face.
+def encode_ply(vertices, faces, *, ascii=False, comment="mtiso", normals=None) -> list:
+    """A PLY file: float32 x, y, z (and nx, ny, nz) per vertex and a uchar-counted int32
+    list per face.
 
     Written directly with numpy because the default output format should not pay
     for importing trimesh (and the scipy it pulls in); trimesh reads it back.
@@ -164,6 +165,9 @@ def encode_ply(vertices, faces, *, ascii=False, comment="mtiso") -> list:
     ascii : bool, keyword-only
     comment : str, keyword-only
         One header comment line (e.g. ``SPACE=RAS``).
+    normals : ndarray, shape (n, 3), optional, keyword-only
+        Vertex normals, written as ``nx``, ``ny``, ``nz`` (the names VTK, MeshLab,
+        Blender and trimesh read).
 
     Returns
     -------
@@ -171,10 +175,13 @@ def encode_ply(vertices, faces, *, ascii=False, comment="mtiso") -> list:
         The file's contents in order (header, vertices, faces), for
         :func:`write_atomic`: the binary parts are written without joining them.
     """
-    header = ("ply\nformat {} 1.0\ncomment {}\nelement vertex {}\nproperty float x\n"
-              "property float y\nproperty float z\nelement face {}\n"
+    names = ("x", "y", "z") + (("nx", "ny", "nz") if normals is not None else ())
+    header = ("ply\nformat {} 1.0\ncomment {}\nelement vertex {}\n{}element face {}\n"
               "property list uchar int vertex_indices\nend_header\n").format(
-        "ascii" if ascii else "binary_little_endian", comment, len(vertices), len(faces))
+        "ascii" if ascii else "binary_little_endian", comment, len(vertices),
+        "".join(f"property float {name}\n" for name in names), len(faces))
+    if normals is not None:
+        vertices = np.hstack([vertices, normals])
     if ascii:
         vertex_lines = "\n".join(" ".join(f"{c:.8g}" for c in v)
                                  for v in np.asarray(vertices, np.float32))
@@ -186,21 +193,29 @@ def encode_ply(vertices, faces, *, ascii=False, comment="mtiso") -> list:
     return [header.encode(), np.ascontiguousarray(vertices, dtype="<f4"), face_records]
 
 
+# the formats that hold vertex normals (Surface.normals), for the writers' callers
+NORMAL_FORMATS = ("ply", "obj", "glb")
+
+
 def _encode(surface, kind, ascii, space):
     marker = space_marker(space)
     if kind == "ply":
-        return encode_ply(surface.vertices, surface.faces, ascii=ascii, comment=marker)
+        return encode_ply(surface.vertices, surface.faces, ascii=ascii, comment=marker,
+                          normals=surface.normals)
     if kind == "stl":
         return encode_stl(surface.vertices, surface.faces, ascii=ascii, header=marker)
     if kind == "glb":
-        return encode_glb(surface.vertices, surface.faces, space=space)
+        return encode_glb(surface.vertices, surface.faces, space=space, normals=surface.normals)
     import trimesh.exchange.obj
     import trimesh.exchange.off
 
     mesh = surface.to_trimesh()
     if kind == "obj":
-        return trimesh.exchange.obj.export_obj(mesh, include_normals=False, include_color=False,
-                                               include_texture=False, header=marker).encode()
+        if surface.normals is not None:
+            mesh.vertex_normals = surface.normals
+        return trimesh.exchange.obj.export_obj(mesh, include_normals=surface.normals is not None,
+                                               include_color=False, include_texture=False,
+                                               header=marker).encode()
     # OFF has comment lines after its first line; trimesh, MeshLab and VTK skip them
     return trimesh.exchange.off.export_off(mesh).replace("OFF\n", f"OFF\n# {marker}\n",
                                                           1).encode()
@@ -270,23 +285,29 @@ def _gltf_matrix(space) -> np.ndarray:
     return matrix
 
 
-def encode_glb(vertices, faces, *, space=None) -> bytes:
+def encode_glb(vertices, faces, *, space=None, normals=None) -> bytes:
     """A binary glTF file in glTF's frame (metres, +Y up: see ``_gltf_matrix``), with
     ``asset.extras.mtiso`` recording the source space and the matrix (row-major) back
-    to the surface's coordinates."""
+    to the surface's coordinates; ``normals`` (vertex normals) turned into that frame."""
     import trimesh
     import trimesh.exchange.gltf
 
     matrix = _gltf_matrix(space)
     mesh = trimesh.Trimesh(np.asarray(vertices, dtype=np.float64) @ matrix[:3, :3].T, faces,
                            process=False)
+    if normals is not None:  # a rotation and a uniform scale: normals turn with the points
+        turned = np.asarray(normals, dtype=np.float64) @ matrix[:3, :3].T
+        lengths = np.linalg.norm(turned, axis=1, keepdims=True)
+        mesh.vertex_normals = np.divide(turned, lengths, out=np.zeros_like(turned),
+                                        where=lengths > 0)
     extras = {"space": space, "units": "voxel" if space == "voxel" else "mm",
               "to_source": np.linalg.inv(matrix).tolist()}
 
     def record(tree):
         tree["asset"].setdefault("extras", {})["mtiso"] = extras
 
-    return trimesh.exchange.gltf.export_glb(trimesh.Scene(mesh), tree_postprocessor=record)
+    return trimesh.exchange.gltf.export_glb(trimesh.Scene(mesh), tree_postprocessor=record,
+                                            include_normals=normals is not None)
 
 
 class StagedWrite:
