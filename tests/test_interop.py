@@ -395,7 +395,7 @@ def test_normals_are_the_analytic_ones_outward_and_unit():
     assert surface.normals.shape == surface.vertices.shape
     np.testing.assert_allclose(np.linalg.norm(surface.normals, axis=1), 1.0, atol=1e-12)
     cosines = np.einsum("ij,ij->i", surface.normals, sphere.truth.normal(surface.vertices))
-    assert np.degrees(np.arccos(np.clip(cosines, -1, 1))).max() < 1.0  # measured: 0.2
+    assert np.degrees(np.arccos(np.clip(cosines, -1, 1))).max() < 0.5  # measured: 0.14
     below = mtiso.extract(sphere, 0.0, normals=True, inside="below")  # outward of the rest
     cosines = np.einsum("ij,ij->i", below.normals, sphere.truth.normal(below.vertices))
     assert cosines.max() < -0.99
