@@ -152,7 +152,9 @@ def info(input, json_out, opts):
             click.echo(json.dumps({"source": input, "volumes": every}, indent=2))
             return
         for index, facts in enumerate(every):
-            click.echo(f"{'' if index == 0 else chr(10)}volume {index} of {several.volumes}:")
+            if index:
+                click.echo()
+            click.echo(f"volume {index} of {several.volumes}:")
             _print(facts)
         return
     if json_out:
