@@ -50,7 +50,7 @@ def doubled_grid(volume, aux):
 def _tet_volume(p):
     """|det(p1 - p0, p2 - p0, p3 - p0)| / 6, the determinant by cofactors (np.linalg.det
     takes 25 us a call, most of the label references' time)."""
-    (a, b, c), (d, e, f), (g, h, i) = (np.asarray(p[1:]) - p[0]).tolist()
+    (a, b, c), (d, e, f), (g, h, i) = (p[1:] - p[0]).tolist()
     return abs(a * (e * i - f * h) - b * (d * i - f * g) + c * (d * h - e * g)) / 6.0
 
 

@@ -1,5 +1,6 @@
 """The error report: topology, measures, truth, components, normals, calibration cache."""
 
+import functools
 import json
 import math
 
@@ -10,7 +11,7 @@ import pytest
 import mtiso
 from mtiso.analysis import mesh
 from mtiso.analysis.report import build_report, format_report
-from mtiso.analysis.mesh import (degrees_and_bin, count_at_least, edge_table, face_components,
+from mtiso.analysis.mesh import (count_at_least, degrees_and_bin, edge_table, face_components,
                                  surface_statistics)
 from mtiso.analysis.normals import gradient_normals
 from mtiso.analysis.spheres import sphere_volume
@@ -466,12 +467,14 @@ def _assert_same_statistics(one, two):
             assert one[key] == two[key], key  # the same bits, not just close
 
 
+@functools.cache  # each case runs for two piece sizes
 def _damaged_extracted_mesh():
     vertices, faces, data = _test_mesh()
     data[3, 4, 5] = np.nan  # a few faces without a gradient
     return vertices, faces, {"data": data, "affine": np.eye(4), "degenerate_area": 1e-12}
 
 
+@functools.cache
 def _sphere_with_analytic_normals():
     scene, centre = _sphere_scene(6.0, (0.31, 0.17, 0.42))
     surface = mtiso.extract(scene.data, 0.0, scheme="24")

@@ -1,13 +1,13 @@
 """Compile the suite's numba kernels up front, in two processes at once.
 
-From an empty cache, compiling is half of a run of the suite (about 270 s of 530 on
-the 2-core CI machine, nearly all in one process). ``tests/conftest.py`` therefore
-compiles, before the first test, ``in_this_process()`` in one test process while this
-file, run as ``python warm_kernels.py FOLDER beside``, compiles ``beside()``; numba's
-on-disk cache hands every kernel to the tests (and to the ``mtiso`` processes they
-start). The two halves take about the same time; with a warm cache both are loads of
-a few seconds. ``python warm_kernels.py FOLDER bounds-checked`` runs the bounds-checked
-property tests (a build of its own, compiled as well) at the same time.
+From an empty cache, compiling is more than half of the suite's CPU time (on the 2-core
+CI machine about 430 of 700 s, the bounds-checked build included). ``tests/conftest.py``
+therefore compiles, before the first test, ``in_this_process()`` in one test process
+while this file, run as ``python warm_kernels.py FOLDER beside``, compiles ``beside()``;
+numba's on-disk cache hands every kernel to the tests (and to the ``mtiso`` processes
+they start). The two halves take about the same time; with a warm cache both are loads
+of a few seconds. ``python warm_kernels.py FOLDER bounds-checked`` runs the
+bounds-checked property tests (a build of its own, compiled as well) at the same time.
 
 FOLDER receives, each written whole: ``beside.done`` (empty, or why ``beside()``
 failed: the test processes warn), ``bounds-checked.log``, and ``bounds-checked.rc``

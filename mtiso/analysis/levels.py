@@ -137,7 +137,7 @@ def label_map_values(data, level, *, most=LABEL_MAP_VALUES, slab=1 << 22) -> int
     if data.dtype.kind not in "iu" or data.size == 0 or level != np.floor(level):
         return None
     low, high = int(data.min()), int(data.max())
-    if not low <= level <= high or high - low >= 1 << 24:
+    if not low <= level <= high or high - low >= 1 << 16:  # a bincount per slab stays small
         return None
     present = np.zeros(high - low + 1, dtype=bool)
     rows = max(1, slab // max(1, data[0].size))
