@@ -7,8 +7,11 @@ README's quick start cold, then the same command on new input dtypes (int16 and 
 .npy volumes of the same sphere), each cold and then warm, then the quick start warm,
 and prints issue 10's targets: quick start cold <= 10 s, a new dtype adds <= 4 s to
 its warm run; and the report's share of each cold run (its ``timing.report``, which
-holds any compilation of the report's numba code). ``--repeat`` repeats everything in
-fresh caches and keeps the best.
+holds any compilation of the report's numba code). Volumes that small run the kernels
+interpreted on a cold cache, so it then times a first volume too big for that (a 64^3
+float32 sphere: the compile), a new dtype after it (int16), and the quick start once
+more, now with the compiled kernels in the cache. ``--repeat`` repeats
+everything in fresh caches and keeps the best.
 """
 
 import argparse
@@ -53,12 +56,18 @@ def one_round():
                  "  of which the report": report_seconds(QUICK_START, folder)}
         for dtype in ("int16", "uint8"):
             np.save(os.path.join(folder, f"{dtype}.npy"), sphere(dtype))
-            args = ["extract", f"{dtype}.npy", "-l", "50", "-o", f"{dtype}.ply", "--report",
+            args = ["extract", f"{dtype}.npy", "-l", "49.5", "-o", f"{dtype}.ply", "--report",
                     f"{dtype}.json"]
             times[f"{dtype} .npy, cold"] = timed(args, folder, env)
             times[f"  of which the {dtype} report"] = report_seconds(args, folder)
             times[f"{dtype} .npy, warm"] = timed(args, folder, env)
         times["quick start, warm"] = timed(QUICK_START, folder, env)
+        for dtype in ("float32", "int16"):
+            np.save(os.path.join(folder, f"big_{dtype}.npy"), sphere(dtype, n=64, radius=28))
+            args = ["extract", f"big_{dtype}.npy", "-l", "49.5", "-o", f"big_{dtype}.ply"]
+            times[f"64^3 {dtype}, cold"] = timed(args, folder, env)
+            times[f"64^3 {dtype}, warm"] = timed(args, folder, env)
+        times["quick start, compiled"] = timed(QUICK_START, folder, env)
     return times
 
 
@@ -74,10 +83,12 @@ def main():
         print(f"{name:29s} {seconds:6.2f} s")
     cold = best["quick start, cold"]
     print(f"target: quick start cold <= 10 s: {cold:.2f} s, {'met' if cold <= 10 else 'NOT met'}")
-    for dtype in ("int16", "uint8"):
-        added = best[f"{dtype} .npy, cold"] - best[f"{dtype} .npy, warm"]
-        print(f"target: a new dtype ({dtype}) adds <= 4 s: {added:+.2f} s, "
+    for name in ("int16 .npy", "uint8 .npy", "64^3 int16"):
+        added = best[f"{name}, cold"] - best[f"{name}, warm"]
+        print(f"target: a new dtype ({name}) adds <= 4 s: {added:+.2f} s, "
               f"{'met' if added <= 4 else 'NOT met'}")
+    print(f"not a target: the first volume that compiles adds "
+          f"{best['64^3 float32, cold'] - best['64^3 float32, warm']:.1f} s")
 
 
 if __name__ == "__main__":

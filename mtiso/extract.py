@@ -4,6 +4,8 @@ mapping and winding."""
 from __future__ import annotations
 
 import math
+import os
+import time
 import warnings
 from typing import NamedTuple
 
@@ -192,10 +194,12 @@ def measure(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
     t = scheme_tables(name)
     lo = np.zeros(3, dtype=np.int64)
     hi = np.array(volume.shape, dtype=np.int64) - 1
-    sums = np.zeros((hi[0], 3))
     linear = np.ascontiguousarray(affine[:3, :3])
     vol = lattice(volume)
-    _run(_chunks(0, int(hi[0]), volume), lambda a, b: march.measure_layers(
+
+    sums = np.zeros((hi[0], 3))
+    # always compiled: studies and calibrations measure many volumes
+    _run(_chunks(0, int(hi[0]), volume, march), lambda a, b: march.measure_layers(
         vol, level, _kernel_aux(t, aux), lo, hi, a, b, t, linear,
         np.ascontiguousarray(linear.T @ linear), sums))
     six_volume, twice_area, faces = sums.sum(axis=0)
@@ -216,18 +220,28 @@ def _extract_block(volume, level, scheme, aux, lo, hi, affine, *, with_edge_ids=
     blocks join by matching ids on their shared faces. Without ``with_edge_ids`` the
     ids are not made (an empty array), saving 8 bytes a vertex.
     """
-    from mtiso.kernels import march
     from mtiso.kernels.lattice import lattice
 
     t = scheme_tables(scheme)
-    code = _kernel_aux(t, aux)
     lo = np.ascontiguousarray(lo, dtype=np.int64)
     hi = np.ascontiguousarray(hi, dtype=np.int64)
-    chunks = _chunks(int(lo[0]), int(hi[0]), volume)
+    vol = lattice(volume)
+    # a float64 (numba's type for a Python float too): numpy would compare float32 values
+    # with a Python float in float32, and the interpreted kernels would see other ties
+    level = np.float64(level)
+    return _with_kernels(_work(int(np.prod(hi - lo)), t, aux), lambda march: _march_block(
+        march, vol, volume, level, t, _kernel_aux(t, aux), f"scheme {scheme}, aux {aux}", lo, hi,
+        affine, with_edge_ids))
+
+
+def _march_block(march, vol, volume, level, t, code, what, lo, hi, affine, with_edge_ids):
+    """``_extract_block``'s work with the kernels of ``march`` (compiled or interpreted)."""
+    from mtiso.kernels.march import EMIT_PROBLEMS
+
+    chunks = _chunks(int(lo[0]), int(hi[0]), volume, march)
 
     counts = np.zeros((hi[0] - lo[0] + 1, 5), dtype=np.int64)
     owner_chunks = chunks[:-1] + [(chunks[-1][0], chunks[-1][1] + 1)]  # layer hi0 owns edges too
-    vol = lattice(volume)
     found = _run(owner_chunks, lambda a, b: march.count_layers(
         vol, level, code, lo, hi, a, b, t, counts))
     cells = np.concatenate([chunk_cells for chunk_cells, _ in found])
@@ -251,8 +265,8 @@ def _extract_block(volume, level, scheme, aux, lo, hi, affine, *, with_edge_ids=
             first_face, max_active, vertices, edge_ids, faces, affine3, metric, flip))
         for problem, layer in problems:
             if problem:
-                raise RuntimeError(f"internal error in the kernels (scheme {scheme}, aux {aux}, "
-                                   f"{volume.dtype}): {march.EMIT_PROBLEMS[problem]} in "
+                raise RuntimeError(f"internal error in the kernels ({what}, {volume.dtype}): "
+                                   f"{EMIT_PROBLEMS[problem]} in "
                                    f"layer {layer}; please report it")
         if counts[:, 4].any():  # points at the level that no triangle ended up using
             kept = march.drop_unused_vertices(vertices, faces, edge_ids)
@@ -266,11 +280,60 @@ def _kernel_aux(tables, aux):
     return None if tables.used_points.size == 8 else _AUX_CODE[aux]
 
 
-def _chunks(first, last, volume):
-    """Split cell layers ``first..last-1`` for the threads; the output does not depend on it."""
+# the work (see _work) up to which a first run interprets the kernels rather than compiling
+# them: about 2.5 s interpreted (the README's quick start is 217,000: 1.3 s), against about
+# a minute for compiling them (benchmarks/bench_coldstart.py)
+_INTERPRET_UP_TO = 400_000
+# seconds of interpreted kernels after which a process compiles them (a batch of many small
+# volumes): a first run loses at most this much to interpreting
+_INTERPRET_SECONDS = 10.0
+_interpreted_seconds = [0.0]
+
+
+def _work(cells, tables, aux):
+    """The interpreted kernels' time for ``cells`` cells, in units of about 6 us: a cell
+    costs about 5 tets' worth of activity scan, and cubic auxiliary points triple it."""
+    cubic = aux == "cubic" and tables.used_points.size > 8
+    return cells * (5 + len(tables.tets[0])) * (3 if cubic else 1)
+
+
+def _with_kernels(work, run):
+    """``run(march)`` with the compiled kernels, or with their plain-Python form when they
+    are not compiled yet (nor in numba's cache), the work is small enough that
+    interpreting it is quicker than compiling, and this process has not interpreted for
+    long. ``MTISO_INTERPRET`` in the environment overrides the choice, for tests and
+    debugging: ``1`` always interprets, ``0`` never."""
+    from mtiso.kernels import NotCompiled, cached_only, interpreted, march
+
+    def interpret():
+        start = time.perf_counter()
+        try:
+            with np.errstate(all="ignore"):  # numpy's scalars warn where numba's do not
+                return run(interpreted(march))
+        finally:
+            _interpreted_seconds[0] += time.perf_counter() - start
+
+    choice = os.environ.get("MTISO_INTERPRET", "")
+    if choice == "1":
+        return interpret()
+    if (choice == "0" or work > _INTERPRET_UP_TO
+            or _interpreted_seconds[0] > _INTERPRET_SECONDS):
+        return run(march)
+    try:
+        with cached_only():
+            return run(march)
+    except NotCompiled:
+        return interpret()
+
+
+def _chunks(first, last, volume, march):
+    """Split cell layers ``first..last-1`` for the threads; the output does not depend on it
+    (one chunk for the interpreted kernels, which hold the GIL)."""
     from numba import get_num_threads
 
-    threads = get_num_threads()
+    from mtiso.kernels import march as compiled
+
+    threads = get_num_threads() if march is compiled else 1
     layer_cells = volume.shape[1] * volume.shape[2]
     n_chunks = 1 if threads == 1 or (last - first) * layer_cells < 100_000 else 4 * threads
     n_chunks = max(1, min(n_chunks, last - first))

@@ -23,6 +23,10 @@ import pytest
 import warm_kernels
 from mtiso.kernels import BOUNDSCHECK, on_first_compile
 
+# the suite tests the compiled kernels, so it compiles them even for the small volumes that
+# a cold first run would interpret (tests/test_interpreted.py tests that choice); its
+# helpers and the mtiso processes it starts inherit this
+os.environ["MTISO_INTERPRET"] = "0"
 TESTS = os.path.dirname(__file__)
 WAIT_LIMIT = 1800  # seconds: past that, tests go on and compile what they need
 _RUN = {"helpers": {}}  # helpers: the file each writes last -> its process

@@ -9,8 +9,11 @@ that build is cached in a folder of its own (``boundscheck/`` under ``NUMBA_CACH
 or under this package's ``__pycache__``) and never mixes with the release build.
 """
 
+import contextlib
 import os
 import tempfile
+import threading
+import types
 
 import numpy as np
 
@@ -52,6 +55,43 @@ def jit(**options):
     return decorate
 
 
+class NotCompiled(Exception):
+    """A kernel of mtiso was about to compile inside :func:`cached_only`."""
+
+
+_CALLBACKS = []  # on_first_compile's, each called once
+_REFUSING = [0]  # cached_only blocks open now
+_LISTENING = []
+
+
+def _listen():
+    """Register, once, the one listener of numba's compile events: it refuses compiles inside
+    ``cached_only`` (before any callback, so that no "compiling" line announces a compile
+    that does not happen), else calls and forgets the waiting callbacks."""
+    from numba.core import event
+
+    if _LISTENING:
+        return
+    _LISTENING.append(True)
+
+    class CompileStart(event.Listener):
+        def on_start(self, ev):
+            module = ev.data["dispatcher"].py_func.__module__
+            if not module.startswith("mtiso."):
+                return
+            if _REFUSING[0]:
+                raise NotCompiled(module)
+            callbacks = _CALLBACKS[:]
+            del _CALLBACKS[:]
+            for callback in callbacks:
+                callback(module)
+
+        def on_end(self, ev):
+            pass
+
+    event.register("numba:compile", CompileStart())
+
+
 def on_first_compile(callback):
     """Call ``callback(module)`` once, when numba next starts compiling a function of mtiso
     (``module`` is its module's name, e.g. ``"mtiso.kernels.march"``).
@@ -60,18 +100,66 @@ def on_first_compile(callback):
     the cache is not a compile. So the callback runs on a first run (or the first after
     an upgrade), before the seconds that compiling takes: for a "compiling ..." line.
     """
-    from numba.core import event
+    _listen()
+    _CALLBACKS.append(callback)
 
-    class FirstCompile(event.Listener):
-        def on_start(self, ev):
-            module = ev.data["dispatcher"].py_func.__module__
-            if module.startswith("mtiso.") and self in listeners:
-                listeners.remove(self)
-                event.unregister("numba:compile", self)
-                callback(module)
 
-        def on_end(self, ev):
-            pass
+@contextlib.contextmanager
+def cached_only():
+    """Within the block, a kernel of mtiso that numba would compile (it is neither compiled
+    in this process nor in numba's cache) raises :class:`NotCompiled` instead, before
+    it runs: a caller can then run the kernels' plain-Python form (:func:`interpreted`)."""
+    _listen()
+    with _LOCK:
+        _REFUSING[0] += 1
+    try:
+        yield
+    finally:
+        with _LOCK:
+            _REFUSING[0] -= 1
 
-    listeners = [FirstCompile()]
-    event.register("numba:compile", listeners[0])
+
+def interpreted(module):
+    """The jitted functions of ``module`` as plain Python, a namespace by name.
+
+    Each is the function numba was given, with globals in which every jitted function
+    (of any module) is replaced by its plain form in turn, so that running one compiles
+    nothing. Thousands of times slower than compiled, but immediate: for volumes so
+    small that compiling (about a minute on a first run) would be most of the time.
+    The kernels are written so that both give the same bytes (tests/test_interpreted.py).
+    """
+    with _LOCK:
+        if module.__name__ not in _INTERPRETED:
+            namespace = _plain_namespace(module.__dict__, {})
+            _INTERPRETED[module.__name__] = types.SimpleNamespace(**{
+                name: value for name, value in namespace.items()
+                if _is_dispatcher(module.__dict__.get(name))})
+        return _INTERPRETED[module.__name__]
+
+
+_LOCK = threading.Lock()
+_INTERPRETED = {}
+
+
+def _is_dispatcher(value):
+    from numba.core.dispatcher import Dispatcher
+
+    return isinstance(value, Dispatcher)
+
+
+def _plain_namespace(globals_, namespaces):
+    """A copy of a module's globals with its jitted functions in plain form (``namespaces``
+    maps module names to the copies being made, so that modules importing from each
+    other end)."""
+    name = globals_["__name__"]
+    if name in namespaces:
+        return namespaces[name]
+    namespace = namespaces[name] = {}
+    for key, value in globals_.items():
+        if _is_dispatcher(value):
+            func = value.py_func
+            value = types.FunctionType(func.__code__,
+                                       _plain_namespace(func.__globals__, namespaces),
+                                       func.__name__, func.__defaults__, func.__closure__)
+        namespace[key] = value
+    return namespace

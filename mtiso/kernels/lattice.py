@@ -58,7 +58,7 @@ def _flag_layer(values, strides, i, top, lo, hi, level, inside):
         tie = False
         for k in range(width):
             row[k] = (below[k] >= level) | (above[k] >= level) << 1
-            n += row[k] & 1
+            n += int(row[k] & 1)  # int: a uint8 sum in plain Python (kernels.interpreted)
             tie |= (below[k] == level) | (above[k] == level)
         if tie:  # rare: apart, so that the loop above stays as fast as it was without
             for k in range(width):

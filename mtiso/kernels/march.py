@@ -102,7 +102,7 @@ def layer_activity(vol, level, aux, i, lo, hi, active, owns_level, inside, flags
                 below = layer_flags[k, i - base]
                 above = layer_flags[k, top - base]
                 row[k] = (below & 1) | (above & 1) << 1 | (below & 2) << 1 | (above & 2) << 2
-                n_inside += row[k] & 1
+                n_inside += int(row[k] & 1)  # int: as in lattice._flag_layer
                 level_here |= row[k] > 3
     else:
         n_inside, level_here = flag_layer(vol, i, top, lo, hi, level, inside)
