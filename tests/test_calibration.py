@@ -29,8 +29,9 @@ TOLERANCE = 1e-12
 def cache(tmp_path, monkeypatch):
     """An empty private cache folder and an empty memory cache."""
     monkeypatch.setenv("MTISO_CACHE_DIR", str(tmp_path / "cache"))
-    monkeypatch.setattr(calibration, "_memory", {})
-    return tmp_path / "cache"
+    calibration.forget_tables()
+    yield tmp_path / "cache"
+    calibration.forget_tables()  # tables of this private folder stay out of the other tests
 
 
 @pytest.fixture
@@ -85,7 +86,7 @@ def test_unshipped_tables_are_cached_in_memory_and_on_disk(unshipped):
     first = calibration.calibration_table("5o", "linear")
     assert first["cached"] == "computed"
     assert calibration.calibration_table("5o", "linear")["cached"] == "memory"
-    calibration._memory.clear()
+    calibration.forget_tables()
     from_disk = calibration.calibration_table("5o", "linear")
     assert from_disk["cached"] == "disk"
     assert from_disk["volume_rms"] == first["volume_rms"]

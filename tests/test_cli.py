@@ -768,7 +768,7 @@ def test_a_bar_over_inputs_on_a_terminal_with_the_summaries_above_it(tmp_path, m
                                                                      jobs):
     from mtiso.cli import extract as extract_command
 
-    monkeypatch.setattr(extract_command, "_on_terminal", lambda: True)
+    monkeypatch.setattr(extract_command, "on_terminal", lambda: True)
     inputs = _batch(tmp_path)
     result = run("extract", *inputs, "-l", "0", "--out-dir", tmp_path / "out", "--keep-going",
                  "-j", jobs)

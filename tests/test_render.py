@@ -179,7 +179,7 @@ def test_empty_meshes_are_refused():
 
 
 def test_missing_opengl_gives_exit_code_6_and_one_line(tmp_path, mesh_file, monkeypatch):
-    monkeypatch.setattr(render_module, "_opengl_problem",
+    monkeypatch.setattr(render_module, "opengl_problem",
                         lambda window: "no OpenGL available for offscreen rendering")
     out = tmp_path / "out.png"
     result = CliRunner().invoke(cli, ["render", mesh_file, "-o", str(out), "-q"])

@@ -40,7 +40,13 @@ _FORMAT = 1  # bump when the table's content or meaning changes
 MEASURES = ("volume_bias", "volume_rms", "area_bias", "area_rms")
 SHIPPED = Path(__file__).with_name("calibration.json")
 
-_memory: dict = {}
+_memory: dict = {}  # (scheme, aux) -> table, for this process
+
+
+def forget_tables():
+    """Forget the tables held in memory, so that the next :func:`calibration_table` of each
+    reads the shipped or cached file again (or computes it)."""
+    _memory.clear()
 
 
 def cache_dir() -> Path:

@@ -243,14 +243,15 @@ def extract(inputs, input_list, processes, keep_going, output, out_dir, ascii, l
 
 def _input_bar(count, quiet):
     """A progress bar over several inputs on a terminal (tqdm), else None."""
-    if count < 2 or quiet or not _on_terminal():
+    if count < 2 or quiet or not on_terminal():
         return None
     from tqdm import tqdm
 
     return tqdm(total=count, unit="input", file=sys.stderr, dynamic_ncols=True)
 
 
-def _on_terminal() -> bool:
+def on_terminal() -> bool:
+    """Whether stderr is a terminal (where a bar over several inputs is shown)."""
     return sys.stderr.isatty()
 
 

@@ -225,7 +225,7 @@ def _prefer_headless_window() -> None:
         os.environ.setdefault("VTK_DEFAULT_OPENGL_WINDOW", "vtkEGLRenderWindow")
 
 
-def _opengl_problem(window) -> str | None:
+def opengl_problem(window) -> str | None:
     """Why ``window`` cannot render, or None. Checked before the first Render().
 
     VTK falls back to OSMesa when EGL fails, and that fallback reports OpenGL support
@@ -369,7 +369,7 @@ def _render_grid(window, arrays, captions, frame, pixels, cols, *, flat, edges, 
     """Render every panel into its cell of ``pixels`` (height, width, 3)."""
     vtkRenderingCore = vtk[3]
     cell_height, panel_width = window.GetSize()[1], window.GetSize()[0]
-    problem = _opengl_problem(window)
+    problem = opengl_problem(window)
     if problem:
         raise UnavailableError(source, problem)
     camera = vtkRenderingCore.vtkCamera()
