@@ -315,6 +315,83 @@ def test_command_refuses(label_file, tmp_path, args, code, pattern):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["seg.npy"]
 
 
+def test_command_names_files_from_a_lookup_table_and_reports_each_label(label_file, tmp_path):
+    import json
+
+    labels = sorted(set(np.load(label_file).ravel().tolist()) - {0})
+    lut = tmp_path / "lut.csv"  # the first label unnamed: its number stands in
+    lut.write_text("label,name,r,g,b\n" + "".join(f"{label},tissue/{label},{label},2,3\n"
+                                                  for label in labels[1:]))
+    out = tmp_path / "meshes"
+    result = _run("extract", label_file, "--labels", "all", "--lut", lut, "--out-dir", out,
+                  "-o", "{name}.ply", "--report", tmp_path / "labels.json", "--json")
+    assert result.exit_code == 0, result.output
+    assert sorted(os.listdir(out)) == sorted([f"{labels[0]}.ply"] + [
+        f"tissue_{label}.ply" for label in labels[1:]])
+    report = json.loads((tmp_path / "labels.json").read_text())
+    assert json.loads(result.stdout) == report
+    expected = mtiso.extract_labels(mtiso.load(str(label_file)), close=True)
+    data = np.load(label_file)
+    assert [entry["label"] for entry in report["labels"]] == labels
+    for entry in report["labels"]:
+        label = entry["label"]
+        named = label != labels[0]
+        assert entry["name"] == (f"tissue/{label}" if named else str(label))
+        assert entry["color"] == ([label, 2, 3] if named else None)
+        assert entry["path"] == str(out / (f"tissue_{label}.ply" if named else f"{label}.ply"))
+        assert entry["voxels"] == entry["voxel_volume"] == np.count_nonzero(data == label)
+        assert entry["volume"] == pytest.approx(expected[label].volume, rel=1e-12)
+        assert entry["area"] == pytest.approx(expected[label].area, rel=1e-12)
+        assert entry["mesh"]["watertight"] and entry["mesh"]["faces"] == len(
+            expected[label].faces)
+    assert f"label {labels[1]} (tissue/{labels[1]})," in result.stderr
+
+
+def test_min_voxels_drops_islands_and_fills_their_cavities(tmp_path):
+    import json
+
+    seg = np.zeros((16, 12, 12), np.uint8)
+    seg[1:9, 1:11, 1:11] = 1
+    seg[4, 5, 5] = 2      # an island of label 2 in a cavity of label 1
+    seg[12:14, 5, 5] = 1  # an island of label 1, two voxels
+    path = tmp_path / "seg.npy"
+    np.save(path, seg)
+    runs = {}
+    for name, extra in (("all", ()), ("kept", ("--min-voxels", "3"))):
+        result = _run("extract", path, "--labels", "all", "-o", tmp_path / f"{name}_{{label}}.ply",
+                      "--json", *extra)
+        assert result.exit_code == 0, result.output
+        runs[name] = {e["label"]: e for e in json.loads(result.stdout)["labels"]}
+    assert runs["all"][1]["mesh"]["components"] == 3  # outside, cavity, island
+    assert runs["kept"][1]["mesh"]["components"] == 1
+    assert runs["kept"][2]["mesh"] is None and not (tmp_path / "kept_2.ply").exists()
+    assert "labels with an empty surface (not written): 2" in result.stderr
+    solid = seg.copy()
+    solid[4, 5, 5], solid[12:14, 5, 5] = 1, 0  # the islands given to their surroundings
+    assert runs["kept"][1]["volume"] == pytest.approx(
+        mtiso.extract_labels(solid, [1], close=True)[1].volume, rel=1e-12)
+
+
+@pytest.mark.parametrize("args, message", [
+    (("-l", "1", "--lut", "x.txt"), "Option '--lut' applies only with --labels."),
+    (("-l", "1", "--min-voxels", "3"), "Option '--min-voxels' applies only with --labels."),
+])
+def test_label_options_without_labels(label_file, tmp_path, args, message):
+    result = _run("extract", label_file, *args, "-o", tmp_path / "x.ply")
+    assert result.exit_code == 2
+    assert result.stderr.splitlines()[-1] == f"Error: {message}"
+
+
+def test_a_bad_lookup_table_is_one_line_and_writes_nothing(label_file, tmp_path):
+    lut = tmp_path / "lut.txt"
+    lut.write_text("1 grey 0 0 0 0\n1 white 1 1 1 0\n")
+    result = _run("extract", label_file, "--labels", "all", "--lut", lut, "-o",
+                  tmp_path / "{label}.ply")
+    assert result.exit_code == 3
+    assert result.stderr == f"Error: {lut}: line 2: label 1 is given twice\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["lut.txt", "seg.npy"]
+
+
 def test_command_refuses_a_map_that_is_not_labels(tmp_path):
     path = tmp_path / "intensity.npy"
     np.save(path, np.linspace(0, 1, 64).reshape(4, 4, 4))

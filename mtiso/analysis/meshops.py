@@ -93,10 +93,43 @@ def largest_component(surface):
     """
     if surface.is_empty:
         return surface
+    face_labels, count = _components(surface)
+    return _keep(surface, face_labels == np.argmax(np.bincount(face_labels, minlength=count)))
+
+
+def drop_small_components(surface, min_volume):
+    """The surface without the connected components (as :func:`largest_component` joins
+    faces) that enclose less than ``min_volume`` (mm^3), cavities included: a cavity's
+    surface encloses a negative volume, and dropping it fills the cavity.
+
+    Parameters
+    ----------
+    surface : Surface
+        Closed and wound outward (a label's surface, an extraction with ``close``).
+    min_volume : float
+
+    Returns
+    -------
+    Surface
+        The kept components' triangles, vertices renumbered in their old order.
+    """
+    if surface.is_empty:
+        return surface
+    face_labels, count = _components(surface)
+    p, q, r = (surface.vertices[surface.faces[:, k]] for k in range(3))
+    six_volumes = np.bincount(face_labels, weights=np.einsum("ij,ij->i", p, np.cross(q, r)),
+                              minlength=count)
+    return _keep(surface, np.abs(six_volumes[face_labels]) >= 6.0 * min_volume)
+
+
+def _components(surface):
     merged, positions = merge_positions(surface.vertices)
-    face_labels, count = face_components(merged[surface.faces], positions)
-    largest = np.argmax(np.bincount(face_labels, minlength=count))
-    keep_faces = surface.faces[face_labels == largest]
+    return face_components(merged[surface.faces], positions)
+
+
+def _keep(surface, keep):
+    """The surface with the faces where ``keep`` is true, and their vertices."""
+    keep_faces = surface.faces[keep]
     used = np.unique(keep_faces)
     renumber = np.full(len(surface.vertices), -1, dtype=np.int64)
     renumber[used] = np.arange(len(used))

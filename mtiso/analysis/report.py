@@ -263,3 +263,35 @@ def format_report(report) -> str:
         if comps["rest"]:
             out.append(f"  ... and {comps['rest']} smaller components")
     return "\n".join(out)
+
+
+def build_label_report(volume, surfaces, *, scheme, lut=None, paths=None) -> dict:
+    """The report of a label run (:func:`mtiso.extract_labels`): per label, in the order
+    of ``surfaces``, its name and colour (from ``lut``, label -> ``LabelInfo``; else the
+    number and None), the file it went to (``paths``), its voxels and their volume,
+    the volume and area of its mesh, and the mesh's topology after merging vertices at
+    equal positions (``mesh``, as in :func:`build_report`; None for an empty surface).
+    """
+    from mtiso.analysis.meshops import topology
+
+    values, counts = np.unique(volume.data, return_counts=True)
+    voxels = dict(zip(values.tolist(), counts.tolist()))
+    voxel_volume = abs(float(np.linalg.det(volume.affine[:3, :3])))
+    entries = []
+    for label, surface in surfaces.items():
+        info = (lut or {}).get(label)
+        mesh_volume, area = surface.measures()
+        entries.append({
+            "label": int(label),
+            "name": info.name if info else str(label),
+            "color": list(info.color) if info and info.color else None,
+            "path": (paths or {}).get(label),
+            "voxels": int(voxels.get(label, 0)),
+            "voxel_volume": voxels.get(label, 0) * voxel_volume,
+            "volume": mesh_volume,
+            "area": area,
+            "mesh": None if surface.is_empty else mesh_summary(
+                topology(surface), len(surface.vertices), len(surface.faces)),
+        })
+    return {"mtiso_version": __version__, "source": volume.source, "scheme": scheme,
+            "space": volume.space, "labels": entries}

@@ -166,13 +166,20 @@ def read_input_list(source) -> list:
 @click.option("--labels", default=None, metavar="all|N,M|N-M", callback=parse_labels,
               help="INPUT is a label map: write one mesh per label (all: every label but 0; "
                    "or a comma list of labels and ranges), all in one pass; -o is a template "
-                   "with {label} (default {label}.ply in --out-dir). Not with --level, --aux, "
-                   "--inside, --largest, --smooth, --decimate, --report, --json, -j, "
+                   "with {label} or {name} (default {label}.ply in --out-dir). Not with "
+                   "--level, --aux, --inside, --largest, --smooth, --decimate, -j, "
                    "--keep-going.")
+@click.option("--lut", type=click.Path(dir_okay=False), default=None, metavar="FILE",
+              help="With --labels: label names and colours, for {name} and the report "
+                   "(FreeSurferColorLUT.txt or a Slicer colour table, ITK-SNAP label "
+                   "descriptions, or CSV/TSV label,name[,r,g,b]).")
+@click.option("--min-voxels", type=click.IntRange(min=1), default=None, metavar="N",
+              help="With --labels: drop each label's connected pieces (and cavities) that "
+                   "enclose fewer than N voxels.")
 @extraction_options
 @handle_errors
 def extract(inputs, input_list, processes, keep_going, output, out_dir, ascii, largest, smooth,
-            decimate, normals, report_path, json_out, force, labels, opts):
+            decimate, normals, report_path, json_out, force, labels, lut, min_voxels, opts):
     """Extract the isosurface of each INPUT and write it as a mesh.
 
     INPUT is a NIfTI (.nii, .nii.gz), MGH (.mgz), Analyze, MINC, PAR/REC, AFNI, NRRD,
@@ -191,8 +198,12 @@ def extract(inputs, input_list, processes, keep_going, output, out_dir, ascii, l
         template = check_label_options(click.get_current_context(), inputs, labels, output,
                                        out_dir)
         extract_label_meshes(inputs[0], opts, labels, template, ascii=ascii, force=force,
-                             stem=input_stem(inputs[0]))
+                             stem=input_stem(inputs[0]), lut=lut, min_voxels=min_voxels,
+                             report_path=report_path, json_out=json_out)
         return
+    for name, value in (("--lut", lut), ("--min-voxels", min_voxels)):
+        if value is not None:
+            raise click.UsageError(f"Option '{name}' applies only with --labels.")
     plan = _plan_outputs(inputs, output=output, out_dir=out_dir, report=report_path,
                          json_out=json_out, ascii=ascii, scheme=opts.scheme)
     check_available(smooth=bool(smooth), decimate=bool(decimate))

@@ -10,10 +10,10 @@ import click
 
 from mtiso.cli.options import Progress, check_distinct, check_suffix
 
-LABEL_TEMPLATE_FIELDS = ("stem", "scheme", "label")
+LABEL_TEMPLATE_FIELDS = ("stem", "scheme", "label", "name")
 # options of the isosurface mode that mean nothing for a label map
-NOT_WITH_LABELS = ("level", "aux", "largest", "smooth", "decimate", "report_path", "json_out",
-                   "processes", "keep_going", "inside")
+NOT_WITH_LABELS = ("level", "aux", "largest", "smooth", "decimate", "processes", "keep_going",
+                   "inside")
 _ITEM = re.compile(r"^(\d+)(?:-(\d+))?$")
 
 
@@ -53,8 +53,9 @@ def check_label_options(ctx, inputs, labels, output, out_dir):
     if out_dir is not None:
         template = os.path.join(out_dir.replace("{", "{{").replace("}", "}}"), template)
     single = labels != "all" and len(labels) == 1 and labels[0][0] == labels[0][1]
-    if "{label}" not in template and not single:
-        raise click.BadParameter(f"{template!r}: several labels need {{label}} in the name",
+    if "{label}" not in template and "{name}" not in template and not single:
+        raise click.BadParameter(f"{template!r}: several labels need {{label}} or {{name}} in "
+                                 "the name",
                                  param_hint=["-o", "--output"])
     from mtiso.io.export import FORMATS
 
@@ -78,17 +79,26 @@ def _check_fields(template):
                 param_hint=["-o", "--output"])
 
 
-def extract_label_meshes(input, opts, labels, template, *, ascii, force, stem):
+def extract_label_meshes(input, opts, labels, template, *, ascii, force, stem, lut=None,
+                         min_voxels=None, report_path=None, json_out=False):
     """Load ``input``, extract the ``labels`` (``"all"`` or ranges) and write a mesh per
     label present (labels that are not present, or whose surface is empty, are named
-    on stderr and skipped)."""
+    on stderr and skipped); names and colours from the lookup table file ``lut``, each
+    label's pieces under ``min_voxels`` voxels dropped, the per-label report written to
+    ``report_path`` and/or printed as one JSON line."""
+    import json
+
     import numpy as np
 
     from mtiso import pipeline
+    from mtiso.analysis.meshops import drop_small_components
+    from mtiso.analysis.report import build_label_report
     from mtiso.errors import EmptySurfaceError, InputError
     from mtiso.io import export
+    from mtiso.io.lut import read_lut, safe_name
     from mtiso.labels import extract_labels
 
+    table = read_lut(lut) if lut is not None else {}
     progress = Progress(3, quiet=opts.quiet, verbose=opts.verbose)
     volume = pipeline.load_volume(input, opts.pipeline(), progress)
     try:
@@ -111,6 +121,10 @@ def extract_label_meshes(input, opts, labels, template, *, ascii, force, stem):
                     raise EmptySurfaceError(input, "none of the labels asked for is in the "
                                                    "volume: nothing written")
             surfaces = extract_labels(volume, wanted, scheme=opts.scheme, close=opts.close)
+            if min_voxels is not None:
+                voxel = abs(float(np.linalg.det(volume.affine[:3, :3])))
+                surfaces = {label: drop_small_components(surface, min_voxels * voxel)
+                            for label, surface in surfaces.items()}
     except ValueError as err:  # a map that is not labels (floats, NaN, ...)
         if isinstance(err, InputError):
             raise
@@ -119,13 +133,20 @@ def extract_label_meshes(input, opts, labels, template, *, ascii, force, stem):
     if empty:
         progress.note(f"labels with an empty surface (not written): "
                       f"{', '.join(str(label) for label in empty)}")
-    paths = {label: template.format(stem=stem, scheme=opts.scheme, label=label)
+    names = {label: table[label].name if label in table else str(label) for label in surfaces}
+    paths = {label: template.format(stem=stem, scheme=opts.scheme, label=label,
+                                    name=safe_name(names[label]))
              for label, surface in surfaces.items() if not surface.is_empty}
     if not paths:
         raise EmptySurfaceError(input, "no label has a surface: nothing written")
-    check_distinct([("-o", path) for path in paths.values()], [input])
-    for path in paths.values():
+    outputs = [("-o", path) for path in paths.values()]
+    check_distinct(outputs + ([("--report", report_path)] if report_path else []), [input])
+    for path in list(paths.values()) + ([report_path] if report_path else []):
         export.check_output(path, force=force)
+    report = None
+    if report_path is not None or json_out:
+        report = build_label_report(volume, surfaces, scheme=opts.scheme, lut=table,
+                                    paths=paths)
     staged = []
     try:
         with progress.stage("write", f"write {len(paths)} meshes"):
@@ -133,14 +154,21 @@ def extract_label_meshes(input, opts, labels, template, *, ascii, force, stem):
                 export.make_folder(path)
                 staged.append(export.stage_mesh(surfaces[label], path, ascii=ascii, force=force,
                                                 space=volume.space))
+            if report_path is not None:
+                export.make_folder(report_path)
+                text = json.dumps(report, indent=2, default=pipeline.json_default) + "\n"
+                staged.append(export.stage(report_path, text.encode(), force=force))
         for pending in staged:
             pending.commit()
     finally:
         for pending in staged:  # a step failed: no temporary file is left
             pending.discard()
+    if json_out:
+        click.echo(json.dumps(report, default=pipeline.json_default))
     for label, path in paths.items():
         surface = surfaces[label]
         volume_mm3, area = surface.measures()
-        progress.note(f"{path}: label {label}, {len(surface.vertices)} vertices, "
+        named = f" ({names[label]})" if label in table else ""
+        progress.note(f"{path}: label {label}{named}, {len(surface.vertices)} vertices, "
                       f"{len(surface.faces)} triangles, volume {volume_mm3:.6g} mm^3, "
                       f"area {area:.6g} mm^2")
