@@ -372,6 +372,51 @@ def test_min_voxels_drops_islands_and_fills_their_cavities(tmp_path):
         mtiso.extract_labels(solid, [1], close=True)[1].volume, rel=1e-12)
 
 
+def _face_keys(surface):
+    """Each face as the set of its corners' positions (bytes), by face index."""
+    corners = surface.vertices[surface.faces]
+    return [frozenset(c.tobytes() for c in face) for face in corners]
+
+
+def test_joint_smoothing_keeps_shared_interfaces_shared():
+    pytest.importorskip("scipy")
+    from mtiso.analysis.meshops import smooth_jointly, smooth_taubin, topology
+
+    seg = np.zeros((14, 14, 14), np.uint8)
+    seg[2:12, 2:12, 2:7], seg[2:12, 2:12, 7:12], seg[5:9, 5:9, 5:9] = 1, 2, 3
+    surfaces = mtiso.extract_labels(seg, close=True)
+    smoothed = smooth_jointly(surfaces, iterations=10)
+    for a, b in itertools.combinations(surfaces, 2):
+        before_b = {key: f for f, key in enumerate(_face_keys(surfaces[b]))}
+        shared = [(f, before_b[key]) for f, key in enumerate(_face_keys(surfaces[a]))
+                  if key in before_b]
+        assert shared, f"labels {a} and {b} share no face"
+        after_a, after_b = _face_keys(smoothed[a]), _face_keys(smoothed[b])
+        assert all(after_a[fa] == after_b[fb] for fa, fb in shared)
+    for label, surface in smoothed.items():
+        assert np.array_equal(surface.faces, surfaces[label].faces)
+        assert not np.array_equal(surface.vertices, surfaces[label].vertices)
+        assert topology(surface)["boundary_edges"] == 0
+        assert surface.volume == pytest.approx(surfaces[label].volume, rel=0.01)
+    # alone, a label is smoothed as --smooth smooths a surface
+    alone = smooth_jointly({1: surfaces[1]}, iterations=10)[1]
+    assert np.array_equal(alone.vertices, smooth_taubin(surfaces[1], iterations=10).vertices)
+
+
+def test_command_smooths_labels_jointly(label_file, tmp_path):
+    import json
+
+    pytest.importorskip("scipy")
+    runs = {}
+    for name, extra in (("plain", ()), ("smooth", ("--smooth", "5"))):
+        result = _run("extract", label_file, "--labels", "all", "-o",
+                      tmp_path / f"{name}_{{label}}.ply", "--json", *extra)
+        assert result.exit_code == 0, result.output
+        runs[name] = json.loads(result.stdout)["labels"]
+    for plain, smooth in zip(runs["plain"], runs["smooth"]):
+        assert smooth["mesh"]["watertight"] and smooth["volume"] != plain["volume"]
+
+
 @pytest.mark.parametrize("args, message", [
     (("-l", "1", "--lut", "x.txt"), "Option '--lut' applies only with --labels."),
     (("-l", "1", "--min-voxels", "3"), "Option '--min-voxels' applies only with --labels."),

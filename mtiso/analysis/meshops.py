@@ -171,10 +171,17 @@ def smooth_taubin(surface, *, iterations):
     mesh = surface.to_trimesh()
     if surface.is_empty:
         return _with_mesh(surface, mesh.vertices, mesh.faces)
+    return _taubin(surface, mesh, trimesh.smoothing.laplacian_calculation(mesh), iterations)
+
+
+def _taubin(surface, mesh, laplacian, iterations):
+    """Taubin passes over ``mesh`` (of ``surface``) with the averaging operator
+    ``laplacian``, stopped where they diverge."""
+    import trimesh.smoothing
+
     low, high = surface.vertices.min(axis=0), surface.vertices.max(axis=0)
     margin = SMOOTH_GROWTH * float(np.linalg.norm(high - low))
     low, high = low - margin, high + margin
-    laplacian = trimesh.smoothing.laplacian_calculation(mesh)
     done = 0
     while done < int(iterations):
         passes = min(SMOOTH_CHECK, int(iterations) - done)
@@ -187,6 +194,57 @@ def smooth_taubin(surface, *, iterations):
                              f"the mesh has grown beyond its bounds (by more than "
                              f"{SMOOTH_GROWTH:.0%} of their diagonal); use fewer passes")
     return _with_mesh(surface, mesh.vertices, mesh.faces)
+
+
+def smooth_jointly(surfaces, *, iterations):
+    """:func:`smooth_taubin` of several surfaces that share vertices (the labels of
+    :func:`mtiso.extract_labels`) as one mesh: a vertex at a position that several
+    surfaces have moves once, for all of them, so that shared interfaces stay shared
+    (3D Slicer's "joint smoothing").
+
+    Parameters
+    ----------
+    surfaces : dict of Surface
+    iterations : int, keyword-only
+
+    Returns
+    -------
+    dict of Surface
+        The same keys and faces; the vertices smoothed.
+
+    Raises
+    ------
+    ValueError, UnavailableError
+        As :func:`smooth_taubin`.
+    """
+    full = [surface for surface in surfaces.values() if not surface.is_empty]
+    if not full:
+        return dict(surfaces)
+    merged, count = merge_positions(np.concatenate([s.vertices for s in full]))
+    positions = np.empty((count, 3))
+    positions[merged] = np.concatenate([s.vertices for s in full])
+    ids, start = {}, 0
+    for key, surface in surfaces.items():
+        if not surface.is_empty:
+            ids[key] = merged[start:start + len(surface.vertices)]
+            start += len(surface.vertices)
+    if int(iterations) < 1:
+        raise ValueError(f"iterations must be at least 1, got {iterations}")
+    check_available(smooth=True)
+    from scipy.sparse import coo_matrix
+
+    union = _with_mesh(full[0], positions,
+                       np.concatenate([ids[key][surfaces[key].faces] for key in ids]))
+    # each neighbour once, however many labels share the edge between them: for one
+    # closed surface this is trimesh's operator (each edge once each way)
+    edges = np.unique(np.sort(union.faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1),
+                      axis=0)
+    both = np.concatenate([edges, edges[:, ::-1]])
+    adjacency = coo_matrix((np.ones(len(both)), both.T), shape=(count, count)).tocsr()
+    laplacian = adjacency.multiply(1.0 / adjacency.sum(axis=1)).tocsr()
+    smoothed = _taubin(union, union.to_trimesh(), laplacian, iterations).vertices
+    return {key: _with_mesh(surface, smoothed[ids[key]], surface.faces) if key in ids
+            else surface for key, surface in surfaces.items()}
 
 
 DECIMATE_AGGRESSIVENESS = 7.0  # fast-simplification's default

@@ -148,7 +148,8 @@ def read_input_list(source) -> list:
 @click.option("--ascii", is_flag=True, help="Text PLY/STL instead of binary (.ply, .stl).")
 @click.option("--largest", is_flag=True, help="Keep only the largest connected component.")
 @click.option("--smooth", type=click.IntRange(min=1), default=None, metavar="N",
-              help="N passes of Taubin smoothing (keeps the volume).")
+              help="N passes of Taubin smoothing (keeps the volume); with --labels joint, "
+                   "so that neighbouring labels still share their interface.")
 @click.option("--decimate", type=FiniteFloatRange(0, 1, min_open=True, max_open=True),
               default=None, metavar="FRACTION",
               help="Remove this fraction of the triangles by quadric decimation (0.9 keeps 10%), "
@@ -167,7 +168,7 @@ def read_input_list(source) -> list:
               help="INPUT is a label map: write one mesh per label (all: every label but 0; "
                    "or a comma list of labels and ranges), all in one pass; -o is a template "
                    "with {label} or {name} (default {label}.ply in --out-dir). Not with "
-                   "--level, --aux, --inside, --largest, --smooth, --decimate, -j, "
+                   "--level, --aux, --inside, --largest, --decimate, -j, "
                    "--keep-going.")
 @click.option("--lut", type=click.Path(dir_okay=False), default=None, metavar="FILE",
               help="With --labels: label names and colours, for {name} and the report "
@@ -199,6 +200,7 @@ def extract(inputs, input_list, processes, keep_going, output, out_dir, ascii, l
                                        out_dir)
         extract_label_meshes(inputs[0], opts, labels, template, ascii=ascii, force=force,
                              stem=input_stem(inputs[0]), lut=lut, min_voxels=min_voxels,
+                             smooth=smooth,
                              report_path=report_path, json_out=json_out)
         return
     for name, value in (("--lut", lut), ("--min-voxels", min_voxels)):

@@ -12,8 +12,7 @@ from mtiso.cli.options import Progress, check_distinct, check_suffix
 
 LABEL_TEMPLATE_FIELDS = ("stem", "scheme", "label", "name")
 # options of the isosurface mode that mean nothing for a label map
-NOT_WITH_LABELS = ("level", "aux", "largest", "smooth", "decimate", "processes", "keep_going",
-                   "inside")
+NOT_WITH_LABELS = ("level", "aux", "largest", "decimate", "processes", "keep_going", "inside")
 _ITEM = re.compile(r"^(\d+)(?:-(\d+))?$")
 
 
@@ -80,18 +79,19 @@ def _check_fields(template):
 
 
 def extract_label_meshes(input, opts, labels, template, *, ascii, force, stem, lut=None,
-                         min_voxels=None, report_path=None, json_out=False):
+                         min_voxels=None, smooth=None, report_path=None, json_out=False):
     """Load ``input``, extract the ``labels`` (``"all"`` or ranges) and write a mesh per
     label present (labels that are not present, or whose surface is empty, are named
     on stderr and skipped); names and colours from the lookup table file ``lut``, each
-    label's pieces under ``min_voxels`` voxels dropped, the per-label report written to
+    label's pieces under ``min_voxels`` voxels dropped, ``smooth`` passes of joint
+    smoothing (shared interfaces stay shared), the per-label report written to
     ``report_path`` and/or printed as one JSON line."""
     import json
 
     import numpy as np
 
     from mtiso import pipeline
-    from mtiso.analysis.meshops import drop_small_components
+    from mtiso.analysis.meshops import drop_small_components, smooth_jointly
     from mtiso.analysis.report import build_label_report
     from mtiso.errors import EmptySurfaceError, InputError
     from mtiso.io import export
@@ -99,7 +99,7 @@ def extract_label_meshes(input, opts, labels, template, *, ascii, force, stem, l
     from mtiso.labels import extract_labels
 
     table = read_lut(lut) if lut is not None else {}
-    progress = Progress(3, quiet=opts.quiet, verbose=opts.verbose)
+    progress = Progress(3 + (smooth is not None), quiet=opts.quiet, verbose=opts.verbose)
     volume = pipeline.load_volume(input, opts.pipeline(), progress)
     try:
         with progress.stage("extract", f"extract labels, scheme {opts.scheme}, "
@@ -125,6 +125,9 @@ def extract_label_meshes(input, opts, labels, template, *, ascii, force, stem, l
                 voxel = abs(float(np.linalg.det(volume.affine[:3, :3])))
                 surfaces = {label: drop_small_components(surface, min_voxels * voxel)
                             for label, surface in surfaces.items()}
+        if smooth is not None:
+            with progress.stage("smooth", f"smooth jointly, {smooth} passes"):
+                surfaces = smooth_jointly(surfaces, iterations=smooth)
     except ValueError as err:  # a map that is not labels (floats, NaN, ...)
         if isinstance(err, InputError):
             raise
