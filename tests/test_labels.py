@@ -417,6 +417,28 @@ def test_command_smooths_labels_jointly(label_file, tmp_path):
         assert smooth["mesh"]["watertight"] and smooth["volume"] != plain["volume"]
 
 
+def test_a_slicer_segmentation_names_its_segments(tmp_path):
+    import json
+
+    nrrd = pytest.importorskip("nrrd")
+    seg = np.zeros((8, 8, 8), np.uint8)
+    seg[1:4, 1:7, 1:7], seg[4:7, 1:7, 1:7] = 1, 2
+    path = tmp_path / "liver.seg.nrrd"
+    nrrd.write(str(path), seg, {
+        "space": "right-anterior-superior", "space directions": np.eye(3),
+        "space origin": np.zeros(3),
+        "Segment0_ID": "Segment_1", "Segment0_Name": "liver", "Segment0_LabelValue": "1",
+        "Segment0_Color": "0.8 0.4 0.2",
+        "Segment1_ID": "Segment_2", "Segment1_Name": "tumour", "Segment1_LabelValue": "2",
+        "Segment1_Color": "not a colour"})
+    result = _run("extract", path, "--labels", "all", "-o", tmp_path / "{name}.stl", "--json")
+    assert result.exit_code == 0, result.output
+    assert sorted(p.name for p in tmp_path.glob("*.stl")) == ["liver.stl", "tumour.stl"]
+    entries = json.loads(result.stdout)["labels"]
+    assert [(e["name"], e["color"]) for e in entries] == [("liver", [204, 102, 51]),
+                                                          ("tumour", None)]
+
+
 @pytest.mark.parametrize("args, message", [
     (("-l", "1", "--lut", "x.txt"), "Option '--lut' applies only with --labels."),
     (("-l", "1", "--min-voxels", "3"), "Option '--min-voxels' applies only with --labels."),

@@ -82,10 +82,10 @@ def extract_label_meshes(input, opts, labels, template, *, ascii, force, stem, l
                          min_voxels=None, smooth=None, report_path=None, json_out=False):
     """Load ``input``, extract the ``labels`` (``"all"`` or ranges) and write a mesh per
     label present (labels that are not present, or whose surface is empty, are named
-    on stderr and skipped); names and colours from the lookup table file ``lut``, each
-    label's pieces under ``min_voxels`` voxels dropped, ``smooth`` passes of joint
-    smoothing (shared interfaces stay shared), the per-label report written to
-    ``report_path`` and/or printed as one JSON line."""
+    on stderr and skipped); names and colours from the lookup table file ``lut`` (or a
+    Slicer segmentation's header), each label's pieces under ``min_voxels`` voxels
+    dropped, ``smooth`` passes of joint smoothing (shared interfaces stay shared), the
+    per-label report written to ``report_path`` and/or printed as one JSON line."""
     import json
 
     import numpy as np
@@ -95,12 +95,14 @@ def extract_label_meshes(input, opts, labels, template, *, ascii, force, stem, l
     from mtiso.analysis.report import build_label_report
     from mtiso.errors import EmptySurfaceError, InputError
     from mtiso.io import export
-    from mtiso.io.lut import read_lut, safe_name
+    from mtiso.io.lut import read_lut, safe_name, segment_table
     from mtiso.labels import extract_labels
 
-    table = read_lut(lut) if lut is not None else {}
+    table = read_lut(lut) if lut is not None else None
     progress = Progress(3 + (smooth is not None), quiet=opts.quiet, verbose=opts.verbose)
     volume = pipeline.load_volume(input, opts.pipeline(), progress)
+    if table is None:  # a Slicer segmentation names its segments itself
+        table = segment_table(volume.meta.get("nrrd", {}))
     try:
         with progress.stage("extract", f"extract labels, scheme {opts.scheme}, "
                                        f"space {volume.space}"):

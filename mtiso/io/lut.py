@@ -8,7 +8,8 @@ Three formats, told apart by their lines (the suffix does not matter):
   name in double quotes, ``#`` comments;
 - CSV or TSV: ``label,name[,r,g,b]`` (commas or tabs), an optional header line.
 
-Colours are 0..255; a table without colours gives None for them.
+Colours are 0..255; a table without colours gives None for them. A 3D Slicer
+segmentation (``.seg.nrrd``) carries its own table in its header (:func:`segment_table`).
 """
 
 from __future__ import annotations
@@ -62,6 +63,28 @@ def read_lut(path) -> dict:
     if '"' in first:
         return _table(path, _itksnap_rows(path, lines))
     return _table(path, _freesurfer_rows(path, lines))
+
+
+def segment_table(header) -> dict:
+    """The label -> :class:`LabelInfo` table that a 3D Slicer segmentation (``.seg.nrrd``)
+    holds in its header, from the string fields ``SegmentN_LabelValue``, ``SegmentN_Name``
+    and ``SegmentN_Color`` (three numbers 0..1); empty for any other header. A segment
+    whose fields do not parse is left out (its label is then named by its number)."""
+    table = {}
+    for key, value in header.items():
+        match = re.fullmatch(r"Segment(\d+)_LabelValue", key)
+        if not match or not _is_integer(value.strip()):
+            continue
+        prefix = f"Segment{match.group(1)}_"
+        name = header.get(prefix + "Name", "").strip()
+        try:
+            color = tuple(round(255 * float(c)) for c in header.get(prefix + "Color", "").split())
+        except ValueError:
+            color = ()
+        if name:
+            table[int(value)] = LabelInfo(name, color if len(color) == 3
+                                          and all(0 <= c <= 255 for c in color) else None)
+    return table
 
 
 def safe_name(name: str) -> str:
