@@ -448,3 +448,65 @@ def test_dicomdir_reads_the_series_it_references():
                                     f"--series: ")
     volume = mtiso.load(dicomdir, series="1.3.6.1.4.1.5962.1.1.0.0.0.1194734704.16302.0.6")
     assert volume.shape == (5, 16, 16) and volume.meta["files"] == 5
+
+
+# --- Siemens MOSAIC (nibabel's test data: a two-volume diffusion series) ---------------
+
+@pytest.fixture
+def mosaic_series(tmp_path):
+    """The two MOSAIC files of nibabel's test data (b = 0 and b = 1000, one series)."""
+    import gzip
+
+    import nibabel
+
+    data = os.path.join(os.path.dirname(nibabel.__file__), "nicom", "tests", "data")
+    folder = tmp_path / "dwi"
+    folder.mkdir()
+    for b in (0, 1000):
+        with gzip.open(os.path.join(data, f"siemens_dwi_{b}.dcm.gz")) as packed:
+            (folder / f"b{b}.dcm").write_bytes(packed.read())
+    return folder
+
+
+def test_a_mosaic_file_is_a_volume_with_its_slices_in_place(mosaic_series):
+    path = mosaic_series / "b1000.dcm"
+    volume = mtiso.load(str(path))
+    assert volume.data.shape == (48, 128, 128) and volume.space == "LPS"
+    assert volume.meta["volumes"] == 1  # named alone: its own volume, not its series
+    ds = pydicom.dcmread(path, stop_before_pixels=True)
+    orientation = np.array(ds.ImageOrientationPatient, dtype=float)
+    row_step, column_step = map(float, ds.PixelSpacing)
+    # down a column (next row), along a row (next column), then across slices
+    assert np.allclose(volume.affine[:3, 1], orientation[3:] * row_step)
+    assert np.allclose(volume.affine[:3, 2], orientation[:3] * column_step)
+    normal = np.cross(orientation[:3], orientation[3:])
+    assert np.allclose(volume.affine[:3, 0], normal * 3.0, atol=1e-4)  # 3 mm slices
+    # the first slice is not at the mosaic's corner (ImagePositionPatient) but inside it
+    corner = np.array(ds.ImagePositionPatient, dtype=float)
+    assert np.linalg.norm(volume.affine[:3, 3] - corner) > 100
+
+
+def test_a_series_of_mosaics_is_4d(mosaic_series):
+    from click.testing import CliRunner
+
+    from mtiso.cli.main import cli
+
+    result = CliRunner().invoke(cli, ["extract", str(mosaic_series), "-l", "1", "-o",
+                                      str(mosaic_series / "x.ply")])
+    assert result.exit_code == 3
+    assert result.stderr == (f"Error: {mosaic_series}: 4D image with 2 volumes: choose one "
+                             f"with --volume-index 0..1\n")
+    second = mtiso.load(str(mosaic_series), volume_index=1)
+    assert second.meta["volume_index"] == 1 and second.meta["volumes"] == 2
+    assert np.array_equal(second.data, mtiso.load(str(mosaic_series / "b1000.dcm")).data)
+    with pytest.raises(InputError, match=r"volume index 2 out of range 0\.\.1"):
+        mtiso.load(str(mosaic_series), volume_index=2)
+    info = CliRunner().invoke(cli, ["info", str(mosaic_series)])
+    assert info.exit_code == 0 and "volume 1 of 2:" in info.stdout
+
+
+def test_volume_index_applies_only_to_mosaic_series():
+    path = get_testdata_file("CT_small.dcm")
+    with pytest.raises(InputError, match="--volume-index 0 applies only to a series of "
+                                         "Siemens MOSAIC volumes"):
+        mtiso.load(path, volume_index=0)

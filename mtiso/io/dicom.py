@@ -15,7 +15,7 @@ from collections import defaultdict
 
 import numpy as np
 
-from mtiso.errors import InputError, UnavailableError
+from mtiso.errors import InputError, SeveralVolumesError, UnavailableError
 from mtiso.io.registry import Loader
 from mtiso.volume import Volume
 
@@ -479,7 +479,7 @@ def _series_of_file(path, groups):
     named file's own SOPInstanceUID are copies of it, not slices)."""
     (uid, members), = groups.items()
     name, ds = members[0]
-    if _frame_count(name, ds) > 1:
+    if _frame_count(name, ds) > 1 or _is_mosaic(ds):  # a volume of its own
         return groups
     seen = {str(ds.get("SOPInstanceUID", ""))}
     series = [(name, ds)]
@@ -496,7 +496,57 @@ def _series_of_file(path, groups):
     return {uid: series}
 
 
-def read_dicom(path, *, series=None):
+def _is_mosaic(ds) -> bool:
+    """A Siemens MOSAIC image: the slices of a volume tiled in one frame (fMRI, DWI)."""
+    return "MOSAIC" in [str(value).upper() for value in ds.get("ImageType", [])]
+
+
+def _mosaic_volume(name):
+    """The volume of one MOSAIC file, ``(data[slice, row, column], LPS affine)``, unpacked
+    by nibabel's reader of Siemens' private (CSA) header, which holds the number of
+    slices and the slice normal (the file's own position is the mosaic's corner)."""
+    try:
+        ds = _read(name)
+    except Exception as err:
+        raise InputError(name, f"cannot read DICOM file: {err}") from None
+    _decode(name, ds)  # a missing decoder named as for other files
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # nibabel calls its DICOM readers experimental
+        from nibabel.nicom import dicomwrappers
+
+        try:
+            wrapper = dicomwrappers.wrapper_from_data(ds)
+            if not isinstance(wrapper, dicomwrappers.MosaicWrapper):
+                raise InputError(name, "MOSAIC image without Siemens' CSA header: the number "
+                                       "of its slices is unknown")
+            values = wrapper.get_unscaled_data()  # [row, column, slice]
+            affine = np.asarray(wrapper.affine, dtype=np.float64)
+        except InputError:
+            raise
+        except Exception as err:
+            raise InputError(name, f"MOSAIC image that cannot be unpacked: "
+                                   f"{str(err).splitlines()[0]}") from None
+    values = _rescale(values, _number(name, ds, "RescaleSlope", 1.0),
+                      _number(name, ds, "RescaleIntercept", 0.0))
+    return values.transpose(2, 0, 1), affine[:, [2, 0, 1, 3]]
+
+
+def _mosaic_series(source, members, volume_index):
+    """The chosen volume of a series of MOSAIC files (one volume each, in the order of
+    their InstanceNumber)."""
+    members = sorted(members, key=lambda m: (_number(*m, "InstanceNumber", 0), m[0]))
+    if volume_index is None:
+        if len(members) > 1:
+            raise SeveralVolumesError(source, len(members))
+        volume_index = 0
+    elif not 0 <= volume_index < len(members):
+        raise InputError(source, f"volume index {volume_index} out of range "
+                                 f"0..{len(members) - 1}")
+    data, affine = _mosaic_volume(members[volume_index][0])
+    return data, affine, {"volume_index": int(volume_index), "volumes": len(members)}
+
+
+def read_dicom(path, *, series=None, volume_index=None):
     """Read a DICOM series (folder, file list or one multi-frame file).
 
     Parameters
@@ -506,6 +556,10 @@ def read_dicom(path, *, series=None):
         files of the same series in its folder are read with it).
     series : str, optional
         SeriesInstanceUID to use when several series are present.
+    volume_index : int, optional
+        Which volume of a series of Siemens MOSAIC files (one volume each, a time
+        series or diffusion directions, by InstanceNumber); a MOSAIC file named alone
+        is its own volume.
 
     Returns
     -------
@@ -520,7 +574,10 @@ def read_dicom(path, *, series=None):
     InputError
         No images; several series and no ``series``; missing geometry; mixed sizes,
         orientations or pixel spacings; duplicate or missing slices; non-uniform
-        spacing; gantry tilt; undecodable or truncated pixel data.
+        spacing; gantry tilt; undecodable or truncated pixel data; ``volume_index``
+        for a series that is not of MOSAIC files, or out of range.
+    SeveralVolumesError
+        A series of several MOSAIC volumes and no ``volume_index``.
     UnavailableError
         Compressed pixel data with no decoder installed (names the package).
     """
@@ -543,8 +600,18 @@ def read_dicom(path, *, series=None):
     for name, ds in members:
         if "Rows" not in ds or "Columns" not in ds:
             _broken(name, ds)
+    mosaics = [m for m in members if _is_mosaic(m[1])]
+    extra = {}
+    if volume_index is not None and not mosaics:
+        raise InputError(source, f"--volume-index {volume_index} applies only to a series of "
+                                 f"Siemens MOSAIC volumes")
     multi = [m for m in members if _frame_count(*m) > 1]
-    if multi:
+    if mosaics:
+        if len(mosaics) < len(members):
+            raise InputError(source, f"series {series} mixes {len(mosaics)} MOSAIC file(s) "
+                                     f"with {len(members) - len(mosaics)} other(s)")
+        data, affine, extra = _mosaic_series(source, mosaics, volume_index)
+    elif multi:
         if len(members) > 1:
             raise InputError(source, f"series {series} mixes {len(multi)} multi-frame file(s) "
                                      f"with {len(members) - len(multi)} other(s)")
@@ -556,9 +623,9 @@ def read_dicom(path, *, series=None):
     first = members[0][1]
     meta = {"series_uid": series, "series": found, "files": len(members),
             "modality": str(first.get("Modality", "")),
-            "description": str(first.get("SeriesDescription", ""))}
+            "description": str(first.get("SeriesDescription", "")), **extra}
     return Volume(data=np.ascontiguousarray(data), affine=affine, space="LPS", source=source,
                   format="dicom", meta=meta)
 
 
-LOADERS = [Loader("dicom", SUFFIXES, sniff_dicom, read_dicom, ("series",))]
+LOADERS = [Loader("dicom", SUFFIXES, sniff_dicom, read_dicom, ("series", "volume_index"))]
