@@ -442,10 +442,10 @@ def test_malformed_number_of_frames(tmp_path):
 
 def test_dicomdir_reads_the_series_it_references():
     dicomdir = get_testdata_file("DICOMDIR")
-    result = _info(dicomdir)
-    assert result.exit_code == 3
-    assert result.stderr.startswith(f"Error: {dicomdir}: 13 series found, choose one with "
-                                    f"--series: ")
+    with pytest.raises(InputError) as several:
+        mtiso.load(dicomdir)
+    assert str(several.value).startswith(f"{dicomdir}: 13 series found, choose one with "
+                                         f"--series: ")
     volume = mtiso.load(dicomdir, series="1.3.6.1.4.1.5962.1.1.0.0.0.1194734704.16302.0.6")
     assert volume.shape == (5, 16, 16) and volume.meta["files"] == 5
 
@@ -510,3 +510,22 @@ def test_volume_index_applies_only_to_mosaic_series():
     with pytest.raises(InputError, match="--volume-index 0 applies only to a series of "
                                          "Siemens MOSAIC volumes"):
         mtiso.load(path, volume_index=0)
+
+
+def test_info_lists_the_series_of_a_dicomdir():
+    import json
+
+    from click.testing import CliRunner
+
+    from mtiso.cli.main import cli
+
+    path = get_testdata_file("DICOMDIR")
+    result = CliRunner().invoke(cli, ["info", path, "--json"])
+    assert result.exit_code == 0, result.output
+    listing = json.loads(result.stdout)
+    assert listing["source"] == path and len(listing["series"]) == 13
+    brain = next(s for s in listing["series"] if s["description"] == "Routine Brain")
+    assert (brain["modality"], brain["files"]) == ("CT", 4)
+    text = CliRunner().invoke(cli, ["info", path])
+    assert text.stdout.splitlines()[0] == f"{path}: 13 DICOM series (pick one with --series UID):"
+    assert len(text.stdout.splitlines()) == 14

@@ -108,12 +108,15 @@ def _print(facts):
 
 
 def _series_listing(input, opts):
-    """The DICOM series of a folder when it holds several and none was chosen, else None."""
+    """The DICOM series of a folder or DICOMDIR when it holds several and none was chosen,
+    else None."""
     import os
 
-    if opts.series is not None or not (isinstance(input, str) and os.path.isdir(input)):
+    from mtiso.io.dicom import is_dicomdir, list_series
+
+    if opts.series is not None or not isinstance(input, str) or not (
+            os.path.isdir(input) or is_dicomdir(input)):
         return None
-    from mtiso.io.dicom import list_series
 
     found = list_series(input)
     return found if len(found) > 1 else None

@@ -45,6 +45,17 @@ def sniff_dicom(path) -> bool:
 
 
 DICOMDIR_CLASS = "1.2.840.10008.1.3.10"  # Media Storage Directory Storage
+
+
+def is_dicomdir(path) -> bool:
+    """True when ``path`` is a DICOMDIR (a media directory: it lists image files), by its
+    SOP class, whatever its name."""
+    try:
+        return (os.path.isfile(path) and sniff_dicom(path)
+                and _sop_class(_read(path, stop_before_pixels=True,
+                                     specific_tags=["SOPClassUID"])) == DICOMDIR_CLASS)
+    except Exception:  # unreadable: the loader says why
+        return False
 SUFFIXES = (".dcm", ".dicom", ".ima")
 
 
