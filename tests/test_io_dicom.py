@@ -225,7 +225,69 @@ def test_gantry_tilt(tmp_path):
     tilted = simple_affine()
     tilted[:3, 0] = (0, 0.3, 2.0)  # each slice shifted along the columns
     write_series(tmp_path, stack(), tilted)
-    _expect(tmp_path, "tilted by 8.53 degrees")
+    _expect(tmp_path, "tilted by 8.53 degrees from the slice normal .*: --resample places "
+                      "them under a sheared affine")
+
+
+def test_a_tilted_stack_resampled_keeps_its_slices_under_a_sheared_affine(tmp_path):
+    tilted = simple_affine()
+    tilted[:3, 0] = (0, 0.3, 2.0)
+    stored = stack()
+    write_series(tmp_path, stored, tilted)
+    volume = mtiso.load(str(tmp_path), resample=True)
+    np.testing.assert_array_equal(volume.data, stored)  # no sample interpolated
+    np.testing.assert_allclose(volume.affine, tilted, atol=1e-9)
+    assert volume.meta["resampled"] == "tilted by 8.53 degrees: kept, under a sheared affine"
+    regular = tmp_path / "regular"
+    write_series(regular, stored, simple_affine())
+    assert mtiso.load(str(regular), resample=True).meta["resampled"] is None  # not needed
+    assert "resampled" not in mtiso.load(str(regular)).meta
+
+
+def test_uneven_steps_resampled_linearly_at_the_mean_step(tmp_path):
+    positions = np.array([0.0, 2.0, 4.0, 7.0, 9.0, 11.0])  # one step of 3 mm among 2 mm
+    values = np.repeat(positions[:, None, None], 4, axis=1).repeat(5, axis=2)  # value = z
+    affine = simple_affine()
+    paths = write_series(tmp_path, (values * 10).astype(np.int16), affine)
+    for path in paths:  # move slice k from 2 k to positions[k]
+        ds = pydicom.dcmread(path)
+        z = float(ds.ImagePositionPatient[2]) - affine[2, 3]
+        ds.ImagePositionPatient = _ds(affine[:3, 3] + [0, 0, positions[int(round(z / 2))]])
+        ds.save_as(path)
+    _expect(tmp_path, r"non-uniform slice spacing: steps from 2 to 3 mm \(--resample "
+                      r"resamples them\)")
+    volume = mtiso.load(str(tmp_path), resample=True)
+    assert volume.data.dtype == np.float32 and volume.data.shape == (6, 4, 5)
+    np.testing.assert_allclose(volume.affine[:3, 0], (0, 0, 2.2))  # 11 mm in 5 steps
+    # a linear field stays exactly linear: the value at new slice k is 10 z
+    np.testing.assert_allclose(volume.data[:, 0, 0], 10 * 2.2 * np.arange(6), rtol=1e-6)
+    assert volume.meta["resampled"] == ("slice steps from 2 to 3 mm: resampled (linear) to "
+                                        "6 slices 2.2 mm apart")
+
+
+def test_the_report_says_what_was_resampled(tmp_path):
+    import json
+
+    from click.testing import CliRunner
+
+    from mtiso.cli.main import cli
+
+    tilted = simple_affine()
+    tilted[:3, 0] = (0, 0.3, 2.0)
+    write_series(tmp_path / "dicom", stack(), tilted)
+    result = CliRunner().invoke(cli, ["extract", str(tmp_path / "dicom"), "--resample", "-l",
+                                      "40", "-o", str(tmp_path / "m.ply"), "--report",
+                                      str(tmp_path / "r.json")])
+    assert result.exit_code == 0, result.output
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert report["input"]["resampled"] == "tilted by 8.53 degrees: kept, under a sheared affine"
+    assert "resampled   tilted by 8.53 degrees" in result.stderr
+
+
+def test_resample_applies_to_dicom_only(tmp_path):
+    np.save(tmp_path / "v.npy", np.zeros((3, 3, 3)))
+    _expect(tmp_path / "v.npy", "option 'resample' does not apply to npy input",
+            resample=True)
 
 
 def test_mixed_sizes(tmp_path):

@@ -86,7 +86,9 @@ def build_report(volume, surface, *, level, level_method, timing=None, argv=None
     report = {
         "input": {"source": str(volume.source), "format": volume.format,
                   "shape": list(volume.shape), "dtype": str(volume.data.dtype),
-                  "spacing": [float(s) for s in spacing], "space": volume.space},
+                  "spacing": [float(s) for s in spacing], "space": volume.space,
+                  **({"resampled": volume.meta["resampled"]}
+                     if volume.meta.get("resampled") else {})},
         "level": float(level),
         "level_method": level_method,
         "scheme": surface.scheme,
@@ -209,6 +211,7 @@ def format_report(report) -> str:
     lines = [
         ("input", f"{inp['source']} ({inp['format']}, {shape}, {inp['dtype']}, "
                   f"spacing {spacing}, {inp['space']})"),
+        *([("resampled", inp["resampled"])] if inp.get("resampled") else []),
         ("extraction", f"level {report['level']:g} ({report['level_method']}), scheme "
                        f"{report['scheme']}, aux {report['aux']}"),
         ("mesh", f"{mesh['vertices']} vertices ({mesh['duplicate_vertices']} at the position "

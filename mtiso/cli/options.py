@@ -214,6 +214,7 @@ class ExtractionOptions:
     inside: str = "above"
     volume_index: int | None = _loader_option()
     series: str | None = _loader_option()
+    resample: bool | None = _loader_option()
     shape: tuple | None = _loader_option()
     dtype: str | None = _loader_option()
     spacing: tuple | None = _loader_option()
@@ -270,6 +271,10 @@ _OPTIONS = {
     "series": click.option(
         "--series", default=None, metavar="UID",
         help="Which DICOM series, when the folder holds several."),
+    "resample": click.option(
+        "--resample", is_flag=True, default=None,
+        help="DICOM: read a gantry-tilted stack under its sheared affine and resample "
+             "uneven slice steps (linear) instead of refusing them."),
     "shape": click.option(
         "--shape", type=TripleType(int, positive=True), default=None, metavar="AxBxC",
         help="Raw input: shape, e.g. 256x256x128."),

@@ -320,11 +320,16 @@ class _Plane:
         self.size = (int(rows), int(columns))
 
 
-def _stack_affine(source, plane, positions, labels):
-    """Order of the slices and the LPS affine of ``data[slice, row, column]``.
+def _stack_affine(source, plane, positions, labels, resample=False):
+    """Order of the slices, the LPS affine of ``data[slice, row, column]``, and None or,
+    with ``resample``, what to resample.
 
     ``positions`` (n, 3) are the ImagePositionPatient of the slices; ``labels`` name
-    them (file names or frame numbers) in messages.
+    them (file names or frame numbers) in messages. With ``resample`` a tilted stack
+    (gantry tilt) keeps its slices under a sheared affine, which places them exactly,
+    and a stack of uneven steps (or missing slices) is to be resampled at its mean
+    step: the third value is then ``(positions along the normal, the slices' new
+    positions, what was done)``.
     """
     n = len(positions)
     if n < 2:
@@ -341,12 +346,21 @@ def _stack_affine(source, plane, positions, labels):
     offsets = np.diff(positions, axis=0)
     in_plane = offsets - np.outer(steps, plane.normal)
     tilt = np.arctan2(np.linalg.norm(in_plane, axis=1), steps).max()
+    done = []
     if tilt > TILT_TOLERANCE:
-        raise InputError(source, f"slices are tilted by {np.degrees(tilt):.3g} degrees "
-                                 f"from the slice normal (gantry tilt or sheared stack): "
-                                 f"resample the series first")
+        if not resample:
+            raise InputError(source, f"slices are tilted by {np.degrees(tilt):.3g} degrees "
+                                     f"from the slice normal (gantry tilt or sheared stack): "
+                                     f"--resample places them under a sheared affine")
+        done.append(f"tilted by {np.degrees(tilt):.3g} degrees: kept, under a sheared affine")
     step = float(np.min(steps))
-    if np.ptp(steps) > SPACING_TOLERANCE * step:
+    targets = None
+    if np.ptp(steps) > SPACING_TOLERANCE * step and resample:
+        count = int(round((along[-1] - along[0]) / float(np.mean(steps)))) + 1
+        targets = np.linspace(along[0], along[-1], count)
+        done.append(f"slice steps from {steps.min():g} to {steps.max():g} mm: resampled "
+                    f"(linear) to {count} slices {targets[1] - targets[0]:g} mm apart")
+    elif np.ptp(steps) > SPACING_TOLERANCE * step:
         gaps = steps / step
         missing = np.abs(gaps - np.round(gaps)) < 0.05
         if np.all(missing):
@@ -355,16 +369,28 @@ def _stack_affine(source, plane, positions, labels):
             raise InputError(source, f"missing slices: {lost} slice(s) of {step:g} mm absent "
                                      f"(first gap between {along[k]:g} and {along[k + 1]:g} mm)")
         raise InputError(source, f"non-uniform slice spacing: steps from {steps.min():g} to "
-                                 f"{steps.max():g} mm")
+                                 f"{steps.max():g} mm (--resample resamples them)")
     affine = np.eye(4)
-    affine[:3, 0] = (positions[-1] - positions[0]) / (n - 1)
+    affine[:3, 0] = (positions[-1] - positions[0]) / (n - 1 if targets is None
+                                                      else len(targets) - 1)
     affine[:3, 1] = plane.col_dir * plane.pixel_spacing[0]
     affine[:3, 2] = plane.row_dir * plane.pixel_spacing[1]
     affine[:3, 3] = positions[0]
-    return order, affine
+    return order, affine, (along, targets, "; ".join(done)) if done else None
 
 
-def _single_frame_volume(source, members):
+def _resampled(data, along, targets):
+    """The slices ``data`` at positions ``along`` (increasing) linearly interpolated at
+    ``targets`` (within them), as float32."""
+    upper = np.clip(np.searchsorted(along, targets, side="right"), 1, len(along) - 1)
+    weight = ((targets - along[upper - 1]) / (along[upper] - along[upper - 1]))
+    out = np.empty((len(targets),) + data.shape[1:], dtype=np.float32)
+    for k, (u, w) in enumerate(zip(upper, weight.astype(np.float32))):
+        out[k] = (1 - w) * data[u - 1].astype(np.float32) + w * data[u].astype(np.float32)
+    return out
+
+
+def _single_frame_volume(source, members, resample=False):
     first_name, first = members[0]
     orientation = _vector(first_name, first, "ImageOrientationPatient", 6)
     pixel_spacing = _vector(first_name, first, "PixelSpacing", 2)
@@ -382,7 +408,7 @@ def _single_frame_volume(source, members):
     plane = _Plane(first_name, orientation, pixel_spacing, first.Rows, first.Columns)
     positions = np.array([_vector(n, ds, "ImagePositionPatient", 3) for n, ds in members])
     labels = [os.path.basename(n) for n, _ in members]
-    order, affine = _stack_affine(source, plane, positions, labels)
+    order, affine, resampling = _stack_affine(source, plane, positions, labels, resample)
     slices = []
     rescaled = False
     for index in order:
@@ -405,7 +431,12 @@ def _single_frame_volume(source, members):
             data[k] = _rescale(values, slope, intercept)
     else:
         data = np.stack([values for values, _, _ in slices])
-    return data, affine
+    if resampling is None:
+        return data, affine, None
+    along, targets, done = resampling
+    if targets is not None:
+        data = _resampled(data, along, targets)
+    return data, affine, done
 
 
 def _item(ds, *path):
@@ -426,7 +457,7 @@ def _frame_attr(per_frame, shared, seq, key):
     return None
 
 
-def _multi_frame_volume(name, _header):
+def _multi_frame_volume(name, _header, resample=False):
     try:
         ds = _read(name)
     except Exception as err:
@@ -475,13 +506,17 @@ def _multi_frame_volume(name, _header):
                      * _number(name, ds, "DoseGridScaling", 1.0))
         intercepts[:] = _number(name, ds, "RescaleIntercept", 0.0)
     plane = _Plane(name, orientation, pixel_spacing, ds.Rows, ds.Columns)
-    order, affine = _stack_affine(name, plane, positions, [f"frame {k + 1}" for k in range(frames)])
+    order, affine, resampling = _stack_affine(name, plane, positions,
+                                              [f"frame {k + 1}" for k in range(frames)], resample)
     values = values[order]
     slopes, intercepts = slopes[order], intercepts[order]
     if np.any(slopes != 1) or np.any(intercepts != 0):
         values = (values.astype(np.float32) * slopes[:, None, None].astype(np.float32)
                   + intercepts[:, None, None].astype(np.float32))
-    return np.ascontiguousarray(values), affine
+    if resampling is None:
+        return np.ascontiguousarray(values), affine, None
+    along, targets, done = resampling
+    return (values if targets is None else _resampled(values, along, targets)), affine, done
 
 
 def _series_of_file(path, groups):
@@ -557,7 +592,7 @@ def _mosaic_series(source, members, volume_index):
     return data, affine, {"volume_index": int(volume_index), "volumes": len(members)}
 
 
-def read_dicom(path, *, series=None, volume_index=None):
+def read_dicom(path, *, series=None, volume_index=None, resample=None):
     """Read a DICOM series (folder, file list or one multi-frame file).
 
     Parameters
@@ -571,6 +606,14 @@ def read_dicom(path, *, series=None, volume_index=None):
         Which volume of a series of Siemens MOSAIC files (one volume each, a time
         series or diffusion directions, by InstanceNumber); a MOSAIC file named alone
         is its own volume.
+    resample : bool, optional
+        Read a gantry-tilted (sheared) stack under its sheared affine, which places
+        every slice exactly, and resample a stack of uneven steps or missing slices
+        at its mean step (linear, float32), instead of refusing them; ``meta
+        ["resampled"]`` says what was done (None: nothing was needed). A stack counts
+        as tilted beyond ``TILT_TOLERANCE`` (1e-3 rad, 0.06 degrees: 0.3 mm over a
+        30 cm stack) and uneven when its steps differ by more than
+        ``SPACING_TOLERANCE`` (0.1 %) of the smallest.
 
     Returns
     -------
@@ -626,9 +669,11 @@ def read_dicom(path, *, series=None, volume_index=None):
         if len(members) > 1:
             raise InputError(source, f"series {series} mixes {len(multi)} multi-frame file(s) "
                                      f"with {len(members) - len(multi)} other(s)")
-        data, affine = _multi_frame_volume(*multi[0])
+        data, affine, done = _multi_frame_volume(*multi[0], resample=resample)
     else:
-        data, affine = _single_frame_volume(source, members)
+        data, affine, done = _single_frame_volume(source, members, resample)
+    if not mosaics:
+        extra = {"resampled": done} if resample else {}
     if data.dtype.kind not in "biuf":
         raise InputError(source, f"pixel type {data.dtype} is not a grey value")
     first = members[0][1]
@@ -639,4 +684,5 @@ def read_dicom(path, *, series=None, volume_index=None):
                   format="dicom", meta=meta)
 
 
-LOADERS = [Loader("dicom", SUFFIXES, sniff_dicom, read_dicom, ("series", "volume_index"))]
+LOADERS = [Loader("dicom", SUFFIXES, sniff_dicom, read_dicom,
+                  ("series", "volume_index", "resample"))]

@@ -17,7 +17,7 @@ import numpy as np
 
 from mtiso.errors import InputError
 
-LOAD_OPTIONS = ("volume_index", "series", "shape", "dtype", "spacing", "origin",
+LOAD_OPTIONS = ("volume_index", "series", "resample", "shape", "dtype", "spacing", "origin",
                 "byte_order", "header_bytes", "order")
 
 
@@ -108,9 +108,12 @@ def load(path, **options):
         ``.npy`` file, a DICOM file or folder (or a list of DICOM files), or
         ``phantom:NAME[:key=value,...]`` (see :mod:`mtiso.io.phantom`).
     volume_index : int, optional
-        Which volume of a 4D NIfTI (required for 4D input).
+        Which volume of a 4D input (NIfTI, NRRD, a series of Siemens MOSAIC files).
     series : str, optional
         SeriesInstanceUID to pick when a DICOM folder holds several series.
+    resample : bool, optional
+        DICOM: accept a gantry-tilted stack (under its sheared affine) and resample
+        uneven slice steps (see :func:`mtiso.io.dicom.read_dicom`).
     shape, dtype, spacing, origin, byte_order, header_bytes, order : optional
         Raw input: ``shape`` (3 ints) and ``dtype`` are required; ``spacing`` (mm,
         default 1), ``origin`` (mm, default 0), ``byte_order`` ``"little"`` (default) or
