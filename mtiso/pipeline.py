@@ -20,7 +20,7 @@ import os
 import time
 import warnings
 from concurrent import futures
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -55,7 +55,8 @@ class Options:
     scheme, aux, close, inside
         As :func:`mtiso.extract`.
     space : {"ras", "lps", "voxel", None}
-        World space of the vertices (None: the input's own).
+        World space of the vertices (None: the input's own; RAS for a GIfTI output,
+        the space its readers take, see :func:`mtiso.io.export.encode_gifti`).
     load : dict
         Options of :func:`mtiso.load` (``volume_index``, ``shape``, ...).
     largest, smooth, decimate
@@ -182,6 +183,23 @@ def _check_normals(options):
     if options.output is not None and mesh_format(options.output) not in NORMAL_FORMATS:
         raise OptionError(f"--normals: {options.output!r} is a format without vertex normals; "
                           f"they are written to {', '.join(NORMAL_FORMATS)}")
+
+
+def _gifti_space(options):
+    """``options`` with the space of a GIfTI output: RAS when none is given (an LPS
+    input's report and summary then say the space the file is in); a usage error for
+    voxel, which GIfTI's millimetres cannot hold (LPS is turned into RAS on writing, as
+    GLB is turned into glTF's frame)."""
+    from mtiso.io.export import mesh_format
+
+    if options.output is None or mesh_format(options.output) != "gii":
+        return options
+    if options.space is None:
+        return replace(options, space="ras")
+    if str(options.space).lower() == "voxel":
+        raise OptionError(f"voxel: {options.output!r} is a GIfTI surface, in RAS "
+                          f"millimetres; use ras or lps", "space")
+    return options
 
 
 def _warn_of_a_label_map(volume, level, inside, stages):
@@ -390,12 +408,14 @@ def run(input, options: Options, on_stage=None) -> Result:
         Input, empty surface, output or missing component problems; nothing is written.
     OptionError
         See :func:`postprocess` and :func:`check_distinct` (a ``{level}`` template that
-        makes the mesh and the report one file).
+        makes the mesh and the report one file); normals for a format without them, or
+        voxel space for a GIfTI output.
     """
     started = time.perf_counter()
     stages = Stages(on_stage)
     output, report_path, force = options.output, options.report, options.force
     _check_normals(options)
+    options = _gifti_space(options)
     for path in (output, report_path):
         if path is not None and "{level}" not in path:
             export.check_output(path, force=force)

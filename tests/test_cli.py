@@ -445,12 +445,13 @@ def test_smooth_means_mesh_smoothing_and_render_says_shading():
 @pytest.mark.parametrize("args, message", [
     (["extract", SPHERE, "-o", "x.vtk"], "Invalid value for '-o' / '--output': 'x.vtk': "
                                          "unknown mesh format '.vtk'; use .ply, .obj, .stl, "
-                                         ".off, .glb"),
+                                         ".off, .glb, .gii"),
     (["extract", SPHERE, "-o", "x"], "Invalid value for '-o' / '--output': 'x': unknown mesh "
-                                     "format '(no suffix)'; use .ply, .obj, .stl, .off, .glb"),
+                                     "format '(no suffix)'; use .ply, .obj, .stl, .off, .glb, "
+                                     ".gii"),
     (["extract", SPHERE, "--out-dir", "meshes", "-o", "{stem}.vtk"],
      "Invalid value for '-o' / '--output': 'meshes/sphere.vtk': unknown mesh format '.vtk'; "
-     "use .ply, .obj, .stl, .off, .glb"),
+     "use .ply, .obj, .stl, .off, .glb, .gii"),
     (["render", SPHERE, "-o", "x.jpg"], "Invalid value for '-o' / '--output': 'x.jpg': "
                                         "unknown image format '.jpg'; use .png"),
     (["compare", SPHERE, "--render", "x.jpg"], "Invalid value for '--render': 'x.jpg': "
@@ -659,7 +660,7 @@ def test_a_broken_template_and_braces_in_a_folder_name(tmp_path, monkeypatch):
 @pytest.mark.parametrize("args, message", [
     (["extract", SPHERE, "-o", "x.vtk"], "Error: Invalid value for '-o' / '--output': 'x.vtk': "
                                          "unknown mesh format '.vtk'; use .ply, .obj, .stl, "
-                                         ".off, .glb"),
+                                         ".off, .glb, .gii"),
     (["extract", SPHERE, "-l", "30", "-l", "80", "-o", "x.ply"],
      "Error: Option '-l' / '--level' is given more than once (it takes one value)."),
     (["extract", SPHERE, "-o", "x.ply", "--report", "x.ply", "--force"],

@@ -139,7 +139,8 @@ def read_input_list(source) -> list:
               help="Go on after an input fails; exit with the highest code met and say how "
                    "many failed.")
 @click.option("-o", "--output", default=None, metavar="PATH",
-              help="Mesh file; the suffix picks the format: .ply (binary) .obj .stl .off .glb. "
+              help="Mesh file; the suffix picks the format: .ply (binary) .obj .stl .off .glb "
+                   ".gii (GIfTI, e.g. brain.surf.gii). "
                    "With several inputs a template with {stem}, {scheme}, {level}. "
                    "Missing folders are created.")
 @click.option("--out-dir", type=click.Path(file_okay=False), default=None, metavar="DIR",

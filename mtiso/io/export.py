@@ -1,4 +1,5 @@
-"""Writing surfaces: PLY (binary by default; numpy), OBJ, STL, OFF and GLB (trimesh).
+"""Writing surfaces: PLY (binary by default; numpy), OBJ, STL, OFF and GLB (trimesh),
+GIfTI (nibabel).
 
 Writes are atomic: a temporary file in the target folder, synced, then linked to
 a new name (which fails if another process made it meanwhile) or, with ``force``,
@@ -9,6 +10,12 @@ written in place; folders, block devices, sockets and dangling symbolic links ar
 refused. PLY, OBJ, STL and OFF files state the world space in their header
 (``SPACE=RAS`` or ``SPACE=LPS``) as 3D Slicer writes and reads it; GLB is in glTF's
 metres with +Y up, the source space and transform in ``asset.extras.mtiso``.
+
+GIfTI (``.gii``, conventionally ``NAME.surf.gii``) is in RAS millimetres, as FreeSurfer,
+Connectome Workbench and nilearn read it: LPS vertices are turned into RAS, physical
+ones (raw/npy) are taken as RAS (as ``--space ras`` takes them), voxel indices are
+refused; its metadata names mtiso, ``SPACE=RAS`` and the source space. It holds no
+vertex normals (no common reader takes any), like STL and OFF.
 """
 
 from __future__ import annotations
@@ -24,7 +31,7 @@ import numpy as np
 
 from mtiso.errors import EmptySurfaceError, Interrupted, OutputError
 
-FORMATS = (".ply", ".obj", ".stl", ".off", ".glb")
+FORMATS = (".ply", ".obj", ".stl", ".off", ".glb", ".gii")
 
 
 def mesh_format(path) -> str:
@@ -206,6 +213,8 @@ def _encode(surface, kind, ascii, space):
         return encode_stl(surface.vertices, surface.faces, ascii=ascii, header=marker)
     if kind == "glb":
         return encode_glb(surface.vertices, surface.faces, space=space, normals=surface.normals)
+    if kind == "gii":
+        return encode_gifti(surface.vertices, surface.faces, space=space)
     import trimesh.exchange.obj
     import trimesh.exchange.off
 
@@ -308,6 +317,62 @@ def encode_glb(vertices, faces, *, space=None, normals=None) -> bytes:
 
     return trimesh.exchange.gltf.export_glb(trimesh.Scene(mesh), tree_postprocessor=record,
                                             include_normals=normals is not None)
+
+
+# the spaces whose millimetres a GIfTI surface can hold (after turning LPS into RAS):
+# physical coordinates and those of no known space are taken as RAS, as to_space does
+GIFTI_SPACES = ("RAS", "LPS", "physical", None)
+
+
+def encode_gifti(vertices, faces, *, space="RAS") -> bytes:
+    """A GIfTI surface file: a ``NIFTI_INTENT_POINTSET`` array of float32 vertices in RAS
+    millimetres (data and transformed space ``NIFTI_XFORM_SCANNER_ANAT``, identity
+    transform) and a ``NIFTI_INTENT_TRIANGLE`` array of int32 faces, both base64 gzip
+    (``GIFTI_ENCODING_B64GZ``).
+
+    GIfTI readers (FreeSurfer, Connectome Workbench, nilearn) take the points as RAS mm,
+    so LPS vertices are turned into RAS: x and y negated, a half turn about z that
+    keeps the faces wound outward.
+
+    Parameters
+    ----------
+    vertices : ndarray, shape (n, 3)
+    faces : ndarray of int, shape (m, 3)
+    space : {"RAS", "LPS", "physical", None}, keyword-only
+        The vertices' world space (see :data:`GIFTI_SPACES`).
+
+    Returns
+    -------
+    bytes
+        The file (XML), with metadata ``Description`` (mtiso and its version),
+        ``mtiso.space`` (``SPACE=RAS``) and ``mtiso.source_space`` (``space``, or
+        ``unknown``).
+
+    Raises
+    ------
+    ValueError
+        ``space`` is not one of :data:`GIFTI_SPACES` (voxel indices are not millimetres).
+    """
+    from nibabel import gifti
+    from nibabel.nifti1 import xform_codes
+
+    from mtiso import __version__
+
+    if space not in GIFTI_SPACES:
+        raise ValueError(f"a GIfTI surface is in RAS millimetres, not {space!r} coordinates")
+    points = np.asarray(vertices, dtype=np.float64)
+    if space == "LPS":
+        points = points * np.array([-1.0, -1.0, 1.0])
+    scanner = xform_codes.code["scanner"]  # NIFTI_XFORM_SCANNER_ANAT
+    pointset = gifti.GiftiDataArray(
+        points.astype(np.float32), intent="NIFTI_INTENT_POINTSET",
+        coordsys=gifti.GiftiCoordSystem(scanner, scanner, np.eye(4)))
+    triangles = gifti.GiftiDataArray(np.asarray(faces, dtype=np.int32),
+                                     intent="NIFTI_INTENT_TRIANGLE")
+    meta = gifti.GiftiMetaData({"Description": f"isosurface written by mtiso {__version__}",
+                                "mtiso.space": space_marker("RAS"),
+                                "mtiso.source_space": space or "unknown"})
+    return gifti.GiftiImage(meta=meta, darrays=[pointset, triangles]).to_bytes()
 
 
 class StagedWrite:
@@ -574,21 +639,26 @@ def save(surface, path, *, ascii=False, force=False, space=None):
         Vertices (n, 3) in world mm, faces (m, 3) wound outward; written as they are.
     path : str or path-like
         ``.ply`` (binary, or text with ``ascii``), ``.obj``, ``.stl`` (binary, or text
-        with ``ascii``), ``.off`` or ``.glb``. A device or FIFO is written in place.
+        with ``ascii``), ``.off``, ``.glb`` or ``.gii`` (GIfTI, e.g. ``brain.surf.gii``).
+        A device or FIFO is written in place.
     ascii : bool, keyword-only
-        Text PLY/STL instead of binary (OBJ and OFF are always text, GLB binary).
+        Text PLY/STL instead of binary (OBJ and OFF are always text, GLB binary, GIfTI
+        XML with base64 gzip arrays).
     force : bool, keyword-only
         Replace an existing regular file.
     space : {"RAS", "LPS", "physical", "voxel", None}, keyword-only
         The surface's world space: stated as ``SPACE=...`` in the PLY, OBJ, STL and OFF
-        header; GLB is converted to glTF's frame from it (see ``encode_glb``).
+        header; GLB is converted to glTF's frame from it (see ``encode_glb``), GIfTI to
+        RAS (see ``encode_gifti``; None there takes ``surface.space``, so that an LPS
+        surface is not written mirrored).
 
     Raises
     ------
     OutputError
         Unknown suffix, existing file without ``force``, a target that must not be
         replaced (see :func:`check_target`), coordinates that are not finite or do not
-        fit the format's 32-bit floats, or a write failure (nothing is left behind).
+        fit the format's 32-bit floats, voxel coordinates for GIfTI, or a write failure
+        (nothing is left behind).
     EmptySurfaceError
         The surface has no triangles.
     """
@@ -605,6 +675,12 @@ def stage_mesh(surface, path, *, ascii=False, force=False, space=None) -> Staged
     if surface.is_empty:
         raise EmptySurfaceError(path, "the surface is empty: nothing written")
     _check_coordinates(surface.vertices, kind, path)
+    if kind == "gii":
+        space = surface.space if space is None else space
+        if space not in GIFTI_SPACES:
+            raise OutputError(path, f"a GIfTI surface is in RAS millimetres: {space} "
+                                    f"coordinates are not written to .gii (use space RAS or "
+                                    f"LPS, --space ras|lps): nothing written")
     return stage(path, _encode(surface, kind, ascii, space), force=force)
 
 
@@ -612,8 +688,8 @@ _FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 
 def _check_coordinates(vertices, kind, path):
-    """Refuse coordinates that would be written as inf or NaN (PLY, STL and GLB store
-    32-bit floats; OBJ and OFF text holds any float64)."""
+    """Refuse coordinates that would be written as inf or NaN (PLY, STL, GLB and GIfTI
+    store 32-bit floats; OBJ and OFF text holds any float64)."""
     low, high = (float(vertices.min(initial=0.0)), float(vertices.max(initial=0.0)))
     if not (np.isfinite(low) and np.isfinite(high)):  # min and max carry NaN and inf along
         bad = int(np.count_nonzero(~np.isfinite(vertices).all(axis=1)))
@@ -621,7 +697,7 @@ def _check_coordinates(vertices, kind, path):
                                 f"are not finite (an affine or spacing too large?): "
                                 f"nothing written")
     largest = max(-low, high)  # no temporaries of the mesh's size on the way
-    if kind in ("ply", "stl", "glb") and largest > _FLOAT32_MAX:
+    if kind in ("ply", "stl", "glb", "gii") and largest > _FLOAT32_MAX:
         raise OutputError(path, f"coordinates up to {largest:.3g} mm do not fit the 32-bit "
                                 f"floats of .{kind} (at most {_FLOAT32_MAX:.3g}): "
                                 f"nothing written")
