@@ -439,9 +439,58 @@ def test_a_slicer_segmentation_names_its_segments(tmp_path):
                                                           ("tumour", None)]
 
 
+def test_a_glb_scene_holds_every_label_named_and_coloured(label_file, tmp_path):
+    import trimesh
+
+    labels = sorted(set(np.load(label_file).ravel().tolist()) - {0})
+    lut = tmp_path / "lut.txt"  # two labels share a name: their nodes get the label too
+    lut.write_text(f"{labels[0]} same 10 20 30 0\n{labels[1]} same 40 50 60 0\n"
+                   f"{labels[2]} third 70 80 90 0\n")
+    result = _run("extract", label_file, "--labels", "all", "--lut", lut, "--scene",
+                  tmp_path / "atlas.glb")
+    assert result.exit_code == 0, result.output
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["atlas.glb", "lut.txt", "seg.npy"]
+    scene = trimesh.load_scene(str(tmp_path / "atlas.glb"))
+    expected = mtiso.extract_labels(mtiso.load(str(label_file)), close=True)
+    names = {labels[0]: f"same_{labels[0]}", labels[1]: f"same_{labels[1]}",
+             labels[2]: "third"} | {label: str(label) for label in labels[3:]}
+    assert sorted(scene.geometry) == sorted(names.values())
+    for label, name in names.items():  # a .npy has no anatomical space: only mm -> metres
+        mesh = scene.geometry[name]
+        np.testing.assert_allclose(mesh.vertices * 1000, expected[label].vertices, atol=1e-6)
+        assert np.array_equal(mesh.faces, expected[label].faces)
+    colour = scene.geometry["third"].visual.material.baseColorFactor
+    assert list(colour) == [70, 80, 90, 255]
+
+
+def test_an_obj_scene_has_an_object_per_label(label_file, tmp_path):
+    result = _run("extract", label_file, "--labels", "all", "--scene", tmp_path / "a.obj",
+                  "-o", tmp_path / "{label}.ply")
+    assert result.exit_code == 0, result.output
+    expected = mtiso.extract_labels(mtiso.load(str(label_file)), close=True)
+    objects, faces = [], {}
+    for line in (tmp_path / "a.obj").read_text().splitlines():
+        if line.startswith("o "):
+            objects.append(line[2:])
+            faces[objects[-1]] = 0
+        elif line.startswith("f "):
+            faces[objects[-1]] += 1
+    assert objects == [str(label) for label in expected]
+    assert faces == {str(label): len(s.faces) for label, s in expected.items()}
+    assert len(list(tmp_path.glob("*.ply"))) == len(expected)  # and a file per label
+
+
+def test_a_scene_of_another_format_is_a_usage_error(label_file, tmp_path):
+    result = _run("extract", label_file, "--labels", "all", "--scene", tmp_path / "a.stl")
+    assert result.exit_code == 2
+    assert f"'{tmp_path / 'a.stl'}': unknown scene format '.stl'; use .glb, .obj" in \
+        result.stderr
+
+
 @pytest.mark.parametrize("args, message", [
     (("-l", "1", "--lut", "x.txt"), "Option '--lut' applies only with --labels."),
     (("-l", "1", "--min-voxels", "3"), "Option '--min-voxels' applies only with --labels."),
+    (("-l", "1", "--scene", "a.glb"), "Option '--scene' applies only with --labels."),
 ])
 def test_label_options_without_labels(label_file, tmp_path, args, message):
     result = _run("extract", label_file, *args, "-o", tmp_path / "x.ply")

@@ -175,13 +175,17 @@ def read_input_list(source) -> list:
               help="With --labels: label names and colours, for {name} and the report "
                    "(FreeSurferColorLUT.txt or a Slicer colour table, ITK-SNAP label "
                    "descriptions, or CSV/TSV label,name[,r,g,b]).")
+@click.option("--scene", default=None, metavar="FILE.glb|FILE.obj",
+              help="With --labels: also (or, without -o/--out-dir, only) one file holding "
+                   "every label, named (and coloured, in GLB) from --lut.")
 @click.option("--min-voxels", type=click.IntRange(min=1), default=None, metavar="N",
               help="With --labels: drop each label's connected pieces (and cavities) that "
                    "enclose fewer than N voxels.")
 @extraction_options
 @handle_errors
 def extract(inputs, input_list, processes, keep_going, output, out_dir, ascii, largest, smooth,
-            decimate, normals, report_path, json_out, force, labels, lut, min_voxels, opts):
+            decimate, normals, report_path, json_out, force, labels, lut, scene, min_voxels,
+            opts):
     """Extract the isosurface of each INPUT and write it as a mesh.
 
     INPUT is a NIfTI (.nii, .nii.gz), MGH (.mgz), Analyze, MINC, PAR/REC, AFNI, NRRD,
@@ -198,13 +202,13 @@ def extract(inputs, input_list, processes, keep_going, output, out_dir, ascii, l
         raise click.UsageError("Missing argument 'INPUT...' (or --from-list FILE).")
     if labels is not None:
         template = check_label_options(click.get_current_context(), inputs, labels, output,
-                                       out_dir)
+                                       out_dir, scene)
         extract_label_meshes(inputs[0], opts, labels, template, ascii=ascii, force=force,
                              stem=input_stem(inputs[0]), lut=lut, min_voxels=min_voxels,
-                             smooth=smooth,
+                             smooth=smooth, scene=scene,
                              report_path=report_path, json_out=json_out)
         return
-    for name, value in (("--lut", lut), ("--min-voxels", min_voxels)):
+    for name, value in (("--lut", lut), ("--scene", scene), ("--min-voxels", min_voxels)):
         if value is not None:
             raise click.UsageError(f"Option '{name}' applies only with --labels.")
     plan = _plan_outputs(inputs, output=output, out_dir=out_dir, report=report_path,

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import os
 import re
+from collections import Counter
 
 import click
 
@@ -35,18 +36,24 @@ def parse_labels(ctx, param, value):
     return tuple(ranges)
 
 
-def check_label_options(ctx, inputs, labels, output, out_dir):
-    """The output template of a label run (``{label}`` filled in later); usage errors for
-    what label mode does not take."""
+def check_label_options(ctx, inputs, labels, output, out_dir, scene=None):
+    """The output template of a label run (``{label}`` filled in later; None when only a
+    ``scene`` file is written); usage errors for what label mode does not take."""
     for name in NOT_WITH_LABELS:
         if ctx.get_parameter_source(name) not in (None, click.core.ParameterSource.DEFAULT):
             option = next(p for p in ctx.command.params if p.name == name).opts[-1]
             raise click.UsageError(f"Option '{option}' does not apply with --labels.")
     if len(inputs) != 1:
         raise click.UsageError("--labels takes one INPUT.")
+    if scene is not None:
+        from mtiso.io.export import SCENE_FORMATS
+
+        check_suffix(scene, SCENE_FORMATS, ["--scene"], "scene")
+        if output is None and out_dir is None:
+            return None
     if output is None and out_dir is None:
         raise click.UsageError("--labels writes one mesh per label: give -o TEMPLATE "
-                               "(e.g. '{label}.ply') or --out-dir")
+                               "(e.g. '{label}.ply'), --out-dir or --scene FILE")
     template = output or "{label}.ply"
     _check_fields(template)
     if out_dir is not None:
@@ -79,13 +86,15 @@ def _check_fields(template):
 
 
 def extract_label_meshes(input, opts, labels, template, *, ascii, force, stem, lut=None,
-                         min_voxels=None, smooth=None, report_path=None, json_out=False):
+                         min_voxels=None, smooth=None, scene=None, report_path=None,
+                         json_out=False):
     """Load ``input``, extract the ``labels`` (``"all"`` or ranges) and write a mesh per
     label present (labels that are not present, or whose surface is empty, are named
     on stderr and skipped); names and colours from the lookup table file ``lut`` (or a
     Slicer segmentation's header), each label's pieces under ``min_voxels`` voxels
     dropped, ``smooth`` passes of joint smoothing (shared interfaces stay shared), the
-    per-label report written to ``report_path`` and/or printed as one JSON line."""
+    per-label report written to ``report_path`` and/or printed as one JSON line, and all
+    labels in one ``scene`` file (``template`` None: only there)."""
     import json
 
     import numpy as np
@@ -139,14 +148,17 @@ def extract_label_meshes(input, opts, labels, template, *, ascii, force, stem, l
         progress.note(f"labels with an empty surface (not written): "
                       f"{', '.join(str(label) for label in empty)}")
     names = {label: table[label].name if label in table else str(label) for label in surfaces}
-    paths = {label: template.format(stem=stem, scheme=opts.scheme, label=label,
-                                    name=safe_name(names[label]))
-             for label, surface in surfaces.items() if not surface.is_empty}
-    if not paths:
+    full = [label for label, surface in surfaces.items() if not surface.is_empty]
+    if not full:
         raise EmptySurfaceError(input, "no label has a surface: nothing written")
-    outputs = [("-o", path) for path in paths.values()]
-    check_distinct(outputs + ([("--report", report_path)] if report_path else []), [input])
-    for path in list(paths.values()) + ([report_path] if report_path else []):
+    paths = {} if template is None else {
+        label: template.format(stem=stem, scheme=opts.scheme, label=label,
+                               name=safe_name(names[label])) for label in full}
+    outputs = ([("-o", path) for path in paths.values()]
+               + [(option, path) for option, path in (("--scene", scene),
+                                                      ("--report", report_path)) if path])
+    check_distinct(outputs, [input])
+    for _, path in outputs:
         export.check_output(path, force=force)
     report = None
     if report_path is not None or json_out:
@@ -154,11 +166,16 @@ def extract_label_meshes(input, opts, labels, template, *, ascii, force, stem, l
                                     paths=paths)
     staged = []
     try:
-        with progress.stage("write", f"write {len(paths)} meshes"):
+        with progress.stage("write", f"write {len(outputs)} files"):
             for label, path in paths.items():
                 export.make_folder(path)
                 staged.append(export.stage_mesh(surfaces[label], path, ascii=ascii, force=force,
                                                 space=volume.space))
+            if scene is not None:
+                export.make_folder(scene)
+                staged.append(export.stage(scene, export.encode_scene(
+                    _scene_parts(surfaces, full, names, table), scene, space=volume.space),
+                    force=force))
             if report_path is not None:
                 export.make_folder(report_path)
                 text = json.dumps(report, indent=2, default=pipeline.json_default) + "\n"
@@ -170,10 +187,19 @@ def extract_label_meshes(input, opts, labels, template, *, ascii, force, stem, l
             pending.discard()
     if json_out:
         click.echo(json.dumps(report, default=pipeline.json_default))
-    for label, path in paths.items():
+    for label in full:
         surface = surfaces[label]
         volume_mm3, area = surface.measures()
         named = f" ({names[label]})" if label in table else ""
-        progress.note(f"{path}: label {label}{named}, {len(surface.vertices)} vertices, "
-                      f"{len(surface.faces)} triangles, volume {volume_mm3:.6g} mm^3, "
-                      f"area {area:.6g} mm^2")
+        progress.note(f"{paths.get(label, scene)}: label {label}{named}, "
+                      f"{len(surface.vertices)} vertices, {len(surface.faces)} triangles, "
+                      f"volume {volume_mm3:.6g} mm^3, area {area:.6g} mm^2")
+
+
+def _scene_parts(surfaces, labels, names, table):
+    """(name, surface, colour) of each label for a scene file; a name that several
+    labels share gets its label appended, so that every node's name is its own."""
+    counts = Counter(names[label] for label in labels)
+    return [(names[label] if counts[names[label]] == 1 else f"{names[label]}_{label}",
+             surfaces[label], table[label].color if label in table else None)
+            for label in labels]

@@ -319,6 +319,64 @@ def encode_glb(vertices, faces, *, space=None, normals=None) -> bytes:
                                             include_normals=normals is not None)
 
 
+SCENE_FORMATS = (".glb", ".obj")
+
+
+def encode_scene(parts, path, *, space=None) -> bytes:
+    """One file holding several named surfaces (the labels of a label map): GLB, a node
+    and mesh per part named after it, with its colour as the material's base colour (in
+    glTF's frame, as :func:`encode_glb`); or OBJ, an object and group per part (``o`` and
+    ``g`` lines, names only: OBJ keeps colours in a separate material file).
+
+    Parameters
+    ----------
+    parts : list of (str, Surface, tuple or None)
+        Name, surface and colour (r, g, b in 0..255) of each part; names are unique.
+    path : str
+        The scene file; its suffix (``.glb`` or ``.obj``) picks the format.
+    space : {"RAS", "LPS", "physical", "voxel", None}, keyword-only
+        The surfaces' world space, stated as for single surfaces.
+
+    Raises
+    ------
+    OutputError
+        A suffix that is not a scene format.
+    """
+    suffix = os.path.splitext(os.fspath(path))[1].lower()
+    if suffix not in SCENE_FORMATS:
+        raise OutputError(path, f"unknown scene format {suffix or '(no suffix)'!r} "
+                                f"(use {', '.join(SCENE_FORMATS)})")
+    if suffix == ".obj":
+        lines = [f"# {space_marker(space)}"]
+        first = 1
+        for name, surface, _ in parts:
+            lines += [f"o {name}", f"g {name}"]
+            lines += [f"v {x:.9g} {y:.9g} {z:.9g}" for x, y, z in surface.vertices]
+            lines += [f"f {a} {b} {c}" for a, b, c in surface.faces + first]
+            first += len(surface.vertices)
+        return ("\n".join(lines) + "\n").encode()
+    import trimesh
+    import trimesh.exchange.gltf
+    from trimesh.visual.material import PBRMaterial
+    from trimesh.visual.texture import TextureVisuals
+
+    matrix = _gltf_matrix(space)
+    scene = trimesh.Scene()
+    for name, surface, color in parts:
+        mesh = trimesh.Trimesh(surface.vertices @ matrix[:3, :3].T, surface.faces, process=False)
+        if color is not None:
+            mesh.visual = TextureVisuals(material=PBRMaterial(
+                name=name, baseColorFactor=[*color, 255]))
+        scene.add_geometry(mesh, node_name=name, geom_name=name)
+    extras = {"space": space, "units": "voxel" if space == "voxel" else "mm",
+              "to_source": np.linalg.inv(matrix).tolist()}
+
+    def record(tree):
+        tree["asset"].setdefault("extras", {})["mtiso"] = extras
+
+    return trimesh.exchange.gltf.export_glb(scene, tree_postprocessor=record)
+
+
 # the spaces whose millimetres a GIfTI surface can hold (after turning LPS into RAS):
 # physical coordinates and those of no known space are taken as RAS, as to_space does
 GIFTI_SPACES = ("RAS", "LPS", "physical", None)
