@@ -414,12 +414,19 @@ def test_import_builds_no_scheme_tables():
     import subprocess
     import sys
 
-    code = ("import mtiso, mtiso.schemes as s; print(s._tables.cache_info().currsize); "
-            "t = s.scheme_tables('24b'); print(s._tables.cache_info().currsize, "
-            "t is mtiso.SCHEMES['24'].tables)")
+    code = ("import sys\n"
+            "built = []\n"
+            "def count(frame, event, arg):\n"
+            "    if event == 'call' and frame.f_code.co_name == 'build_tables':\n"
+            "        built.append(frame.f_code.co_filename)\n"
+            "sys.setprofile(count)\n"
+            "import mtiso, mtiso.schemes as s\n"
+            "print(len(built))\n"
+            "t = s.scheme_tables('24b')\n"
+            "print(len(built), t is mtiso.SCHEMES['24'].tables, len(built))\n")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.split()
-    assert out == ["0", "1", "True"]
+    assert out == ["0", "1", "True", "1"]
 
 
 def test_the_kernel_tables_are_one_typed_object():
