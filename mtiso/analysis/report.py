@@ -11,7 +11,7 @@ import numpy as np
 
 from mtiso import __version__
 from mtiso.analysis import calibration
-from mtiso.analysis.mesh import (count_at_least, face_centroids, mesh_summary,
+from mtiso.analysis.mesh import (count_at_least, face_centroids, mesh_summary, mesh_topology,
                                  surface_statistics)
 
 LISTED_COMPONENTS = 20
@@ -275,8 +275,6 @@ def build_label_report(volume, surfaces, *, scheme, lut=None, paths=None) -> dic
     the volume and area of its mesh, and the mesh's topology after merging vertices at
     equal positions (``mesh``, as in :func:`build_report`; None for an empty surface).
     """
-    from mtiso.analysis.meshops import topology
-
     values, counts = np.unique(volume.data, return_counts=True)
     voxels = dict(zip(values.tolist(), counts.tolist()))
     voxel_volume = abs(float(np.linalg.det(volume.affine[:3, :3])))
@@ -293,8 +291,10 @@ def build_label_report(volume, surfaces, *, scheme, lut=None, paths=None) -> dic
             "voxel_volume": voxels.get(label, 0) * voxel_volume,
             "volume": mesh_volume,
             "area": area,
-            "mesh": None if surface.is_empty else mesh_summary(
-                topology(surface), len(surface.vertices), len(surface.faces)),
+            "mesh": None if surface.is_empty else mesh_summary(mesh_topology(
+                surface.vertices, surface.faces, degenerate_area=DEGENERATE_AREA
+                * float(np.prod(surface.spacing)) ** (2.0 / 3.0)),
+                len(surface.vertices), len(surface.faces)),
         })
     return {"mtiso_version": __version__, "source": volume.source, "scheme": scheme,
             "space": volume.space, "labels": entries}
