@@ -785,3 +785,14 @@ def test_a_bar_over_inputs_on_a_terminal_with_the_summaries_above_it(tmp_path, m
     assert quiet.stderr.strip().splitlines() == [  # no bar
         f"Error: {inputs[1]}: not a nifti file (its first bytes do not match)",
         "Error: 1 of 3 inputs failed"]
+
+
+def test_the_output_help_names_every_mesh_format():
+    """`mtiso --help` imports no writer, so -o's help spells the formats out: all of them."""
+    import re
+
+    from mtiso.io.export import FORMATS
+
+    help_text = " ".join(run("extract", "--help").output.split())
+    listed = re.search(r"the suffix picks the format: (.*?)\. ", help_text).group(1)
+    assert re.findall(r"(?<![\w.])\.[a-z]+", listed) == list(FORMATS)  # not e.g. x.surf.gii
