@@ -186,7 +186,7 @@ def test_charts_draw_one_curve_per_scheme_with_the_csv_values(tmp_path):
         axes = [ax for ax in fig.axes if ax.get_lines()]
         assert len(axes) == 4  # real/int x linear/cubic
         for ax in axes:
-            assert ax.get_yscale() == "symlog"
+            assert ax.get_xscale() == ax.get_yscale() == "log"
             value_type, aux = ax.get_title().replace(" values, aux", "").split()
             curves = {line.get_label(): line for line in ax.get_lines() if line.get_label()[0] != "_"}
             assert sorted(curves) == ["24", "48", "6"]
@@ -194,11 +194,49 @@ def test_charts_draw_one_curve_per_scheme_with_the_csv_values(tmp_path):
             for scheme, line in curves.items():
                 expected = sorted((r["radius"], 100 * r[column]) for r in rows
                                   if (r["scheme"], r["values"], r["aux"]) == (scheme, value_type, aux))
-                np.testing.assert_allclose(line.get_xdata(), [e[0] for e in expected])
-                np.testing.assert_allclose(line.get_ydata(), [e[1] for e in expected])
+                radius, error = np.array(expected).T
+                if value_type == "int":  # the RMS of the errors within 1 voxel of radius
+                    error = [np.sqrt(np.mean(error[abs(radius - r) <= 1.0] ** 2)) for r in radius]
+                np.testing.assert_allclose(line.get_xdata(), radius)
+                np.testing.assert_allclose(line.get_ydata(), np.maximum(np.abs(error), 1e-4))
     import matplotlib.pyplot as plt
 
     plt.close("all")
+
+
+def test_charts_in_several_formats_and_curves_that_coincide_said_so(tmp_path):
+    result = CliRunner().invoke(cli, ["study", "sphere", "--out-dir", str(tmp_path / "out"),
+                                      "--radii", "2:3:1", "--schemes", "6,24", "--values",
+                                      "real", "--aux", "linear", "--format", "svg,pdf,png",
+                                      "-q", "--jobs", "1"])
+    assert result.exit_code == 0, result.output
+    out = tmp_path / "out"
+    assert sorted(os.listdir(out)) == sorted(
+        ["sphere_study.csv"] + [f"{q}_error.{k}" for q in ("volume", "area")
+                                for k in ("svg", "pdf", "png")])
+    assert (out / "volume_error.svg").read_text().lstrip().startswith("<?xml")
+    assert (out / "area_error.pdf").read_bytes().startswith(b"%PDF")
+    fig = study_figure(read_csv(out / "sphere_study.csv"), "volume")
+    texts = [t.get_text() for ax in fig.axes for t in ax.texts]
+    assert texts == ["all schemes within 5% of each other"]  # aux linear: the same surface
+    import matplotlib.pyplot as plt
+
+    plt.close("all")
+    bad = CliRunner().invoke(cli, ["study", "sphere", "--out-dir", str(tmp_path / "x"),
+                                   "--format", "png,jpg"])
+    assert bad.exit_code == 2 and "'jpg' is not a chart format; use png, svg, pdf" in bad.output
+
+
+def test_a_study_without_matplotlib_leaves_no_folder(tmp_path, monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "matplotlib", None)  # import matplotlib fails
+    out = tmp_path / "new" / "study"
+    result = CliRunner().invoke(cli, ["study", "sphere", "--out-dir", str(out), "--radii",
+                                      "2:2:1", "-q"])
+    assert result.exit_code == 6
+    assert "matplotlib is not installed" in result.output
+    assert not (tmp_path / "new").exists()
 
 
 def test_chart_series_shows_mean_and_spread_over_random_centres():

@@ -12,15 +12,32 @@ import click
 from mtiso.cli.options import Command, FiniteFloatRange, handle_errors, scheme_list_option
 from mtiso.errors import UnavailableError
 from mtiso.schemes import AUX, SCHEMES
-from mtiso.study.charts import chart_images, pyplot
+from mtiso.study.charts import FORMATS, QUANTITIES, chart_images, pyplot
 from mtiso.study.sphere import (CENTERS, VALUE_TYPES, csv_text, parse_radii, run_sphere_study,
                                 scene_count)
 
-OUTPUT_NAMES = ("sphere_study.csv", "volume_error.png", "area_error.png")
+CSV_NAME = "sphere_study.csv"
+
+
+def output_names(formats):
+    """The files a study writes: the CSV, then each chart in each format."""
+    return (CSV_NAME,) + tuple(f"{quantity}_error.{kind}" for quantity in QUANTITIES
+                               for kind in formats)
 
 
 def _split(ctx, param, value):
     return tuple(v.strip() for v in value.split(",") if v.strip())
+
+
+def _formats(ctx, param, value):
+    formats = _split(ctx, param, value.lower())
+    for kind in formats:
+        if kind not in FORMATS:
+            raise click.BadParameter(f"{kind!r} is not a chart format; use "
+                                     f"{', '.join(FORMATS)}")
+    if not formats:
+        raise click.BadParameter(f"give at least one of {', '.join(FORMATS)}")
+    return tuple(dict.fromkeys(formats))
 
 
 def _radii(ctx, param, value):
@@ -59,16 +76,19 @@ def study():
               help="Auxiliary-point rules, comma-separated.")
 @click.option("--with-mc", is_flag=True,
               help="Add scikit-image marching cubes as a reference (needs scikit-image).")
+@click.option("--format", "formats", callback=_formats, default="png", show_default=True,
+              help=f"Chart formats, comma-separated: {', '.join(FORMATS)} (e.g. png,svg).")
 @click.option("-j", "--jobs", type=click.IntRange(min=1), default=os.cpu_count() or 1,
               show_default="the number of CPUs", help="Worker processes.")
 @click.option("-f", "--force", is_flag=True, help="Overwrite existing outputs in DIR.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress or summary on stderr.")
 @handle_errors
 def sphere(out_dir, radii, values, int_scale, center, samples, seed, schemes, aux, with_mc,
-           jobs, force, quiet):
+           formats, jobs, force, quiet):
     """Relative volume and area error of spheres, r = 0.1 .. 20 voxels.
 
-    Writes DIR/sphere_study.csv, DIR/volume_error.png and DIR/area_error.png.
+    Writes DIR/sphere_study.csv, DIR/volume_error.png and DIR/area_error.png (and
+    the charts in each --format). DIR is made only when they are written.
 
     \b
     Example:
@@ -83,8 +103,9 @@ def sphere(out_dir, radii, values, int_scale, center, samples, seed, schemes, au
             raise click.BadParameter(f"{rule!r} is not {' or '.join(AUX)}", param_hint="--aux")
     if with_mc:
         _require_skimage()
-    _check_outputs(out_dir, force)
     _require_matplotlib()
+    names = output_names(formats)
+    _check_outputs(out_dir, names, force)
 
     start = time.perf_counter()
     total = scene_count(radii, values, center, samples)
@@ -94,7 +115,7 @@ def sphere(out_dir, radii, values, int_scale, center, samples, seed, schemes, au
                                 samples=samples, seed=seed, schemes=schemes, aux=aux,
                                 with_mc=with_mc, jobs=jobs, on_scene=bar.update)
     elapsed = time.perf_counter() - start
-    paths = _write_outputs(rows, out_dir, force)
+    paths = _write_outputs(rows, out_dir, names, formats, force)
     if not quiet:
         click.echo(f"{len(rows)} extractions of {total} scenes in {elapsed:.2f} s", err=True)
         for path in paths:
@@ -113,27 +134,28 @@ def _require_skimage():
                                             "pip install 'mtiso[bench]'") from None
 
 
-def _check_outputs(out_dir, force):
+def _check_outputs(out_dir, names, force):
     # imported here: `mtiso --help` imports every command module
-    from mtiso.io.export import check_output, make_folder
+    from mtiso.io.export import check_output
 
-    for name in OUTPUT_NAMES:
+    for name in names:
         check_output(out_dir / name, force=force)
-    make_folder(out_dir / OUTPUT_NAMES[0])
 
 
-def _write_outputs(rows, out_dir, force):
-    """Stage the CSV and the charts beside their targets, then put them all in place."""
-    from mtiso.io.export import stage
+def _write_outputs(rows, out_dir, names, formats, force):
+    """Stage the CSV and the charts beside their targets (the folder made now, so that a
+    study that fails leaves none), then put them all in place."""
+    from mtiso.io.export import make_folder, stage
 
-    contents = {OUTPUT_NAMES[0]: csv_text(rows).encode(), **chart_images(rows)}
+    contents = {CSV_NAME: csv_text(rows).encode(), **chart_images(rows, formats)}
+    make_folder(out_dir / CSV_NAME)
     staged = []
     try:
-        for name in OUTPUT_NAMES:
+        for name in names:
             staged.append(stage(out_dir / name, contents[name], force=force))
         for write in staged:
             write.commit()
     finally:
         for write in staged:
             write.discard()
-    return [out_dir / n for n in OUTPUT_NAMES]
+    return [out_dir / n for n in names]

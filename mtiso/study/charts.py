@@ -1,7 +1,11 @@
 """Charts of the sphere study: relative error vs radius, one curve per scheme.
 
-One panel per (value type, aux); a symmetric-log y axis in percent keeps the -100 % of
-the smallest spheres from flattening the fractions of a percent of the large ones.
+One panel per (value type, aux), on log-log axes of the error's magnitude in percent:
+errors of smooth surfaces fall as a power of the radius, a straight line there, and
+curves of different schemes part where their errors differ. Real values show the mean
+over the centre samples of a radius (band: their range); integer values oscillate
+with the radius by orders of magnitude, so they show the root mean square over a
+window of radii instead, the envelope that says how large the error typically is.
 """
 
 from __future__ import annotations
@@ -14,7 +18,10 @@ import numpy as np
 from mtiso.errors import UnavailableError
 
 QUANTITIES = {"volume": "volume_rel_error", "area": "area_rel_error"}
-LINEAR_THRESHOLD_PERCENT = 1.0  # symlog: linear within +-1 %, logarithmic beyond
+FORMATS = ("png", "svg", "pdf")
+RMS_WINDOW = 2.0  # voxels of radius over which integer values' errors are averaged
+FLOOR_PERCENT = 1e-4  # errors of exactly 0 are drawn here (a log axis has no 0)
+COINCIDE = 0.05  # curves within this fraction of each other everywhere "coincide"
 PANEL_SIZE = (6.5, 4.5)  # inches per panel, margins included
 # fixed margins (inches) instead of a tight layout, which measured every text twice and
 # cost more than drawing the figure: the outer ones hold the tick labels, axis labels
@@ -25,7 +32,7 @@ DPI = 110
 
 
 def chart_series(rows, quantity):
-    """The curves of one chart, as the plot draws them.
+    """The study's errors by panel and scheme.
 
     Parameters
     ----------
@@ -56,6 +63,31 @@ def chart_series(rows, quantity):
     return series
 
 
+def plotted_curve(value_type, radius, mean, low, high):
+    """A curve as the chart draws it: ``(radius, y, band_low, band_high)`` of the error's
+    magnitude in percent (at least :data:`FLOOR_PERCENT`); for real values the mean's
+    magnitude, with the range of the samples' magnitudes as the band; for integer
+    values the root mean square of the means within +-RMS_WINDOW / 2 of each radius,
+    without a band."""
+    if value_type == "int":
+        near = np.abs(radius[:, None] - radius[None, :]) <= RMS_WINDOW / 2
+        y = np.sqrt((near * mean[None, :] ** 2).sum(axis=1) / near.sum(axis=1))
+        return radius, np.maximum(y, FLOOR_PERCENT), None, None
+    magnitudes = np.abs(np.stack([low, high]))
+    crosses = (low < 0) & (high > 0)  # the band reaches 0 where the samples change sign
+    band_low = np.where(crosses, FLOOR_PERCENT, magnitudes.min(axis=0))
+    band_high = magnitudes.max(axis=0)
+    return (radius, np.maximum(np.abs(mean), FLOOR_PERCENT),
+            np.maximum(band_low, FLOOR_PERCENT), np.maximum(band_high, FLOOR_PERCENT))
+
+
+def coincide(curves) -> bool:
+    """True when every curve (``scheme -> (radius, y, ...)`` of :func:`plotted_curve`,
+    same radii) is within :data:`COINCIDE` of every other at every radius."""
+    ys = np.array([curve[1] for curve in curves.values()])
+    return len(ys) > 1 and bool(np.all(ys.max(axis=0) <= (1 + COINCIDE) * ys.min(axis=0)))
+
+
 def pyplot():
     """matplotlib.pyplot on the Agg backend (no display), or UnavailableError naming
     the extra that installs it."""
@@ -68,11 +100,6 @@ def pyplot():
     import matplotlib.pyplot as plt
 
     return plt
-
-
-def _percent_ticks(value, _position):
-    """A y tick label: the percentage as a plain number (no mathtext to lay out)."""
-    return f"{value:g}".replace("-", "\N{MINUS SIGN}")
 
 
 def _adjust(fig, n_rows, n_cols, extra_top=0.0):
@@ -95,7 +122,8 @@ def study_figure(rows, quantity):
     Returns
     -------
     matplotlib.figure.Figure
-        One axes per (value type, aux) panel, one line per scheme labelled with its name.
+        One axes per (value type, aux) panel, log-log, one line per scheme labelled with
+        its name (see :func:`plotted_curve`); a panel whose curves :func:`coincide` says so.
     """
     plt = pyplot()
     series = chart_series(rows, quantity)
@@ -110,35 +138,40 @@ def study_figure(rows, quantity):
     for (value_type, aux), curves in series.items():
         row, col = values_types.index(value_type), aux_rules.index(aux)
         ax = axes[row][col]
-        for scheme, (radius, mean, low, high) in curves.items():
-            line, = ax.plot(radius, mean, label=scheme, linewidth=1.2)
-            if np.any(high > low):
-                ax.fill_between(radius, low, high, color=line.get_color(), alpha=0.15,
-                                linewidth=0)
-        ax.axhline(0.0, color="black", linewidth=0.6)
-        ax.set_yscale("symlog", linthresh=LINEAR_THRESHOLD_PERCENT)
-        ax.yaxis.set_major_formatter(_percent_ticks)  # plain 100, 10, 1, 0, -1, ...
+        drawn = {scheme: plotted_curve(value_type, *curve) for scheme, curve in curves.items()}
+        for scheme, (radius, y, band_low, band_high) in drawn.items():
+            line, = ax.plot(radius, y, label=scheme, linewidth=1.2)
+            if band_low is not None and np.any(band_high > band_low):
+                ax.fill_between(radius, band_low, band_high, color=line.get_color(),
+                                alpha=0.15, linewidth=0)
+        if coincide(drawn):
+            ax.text(0.03, 0.04, f"all schemes within {COINCIDE:.0%} of each other",
+                    transform=ax.transAxes, fontsize=9)
+        ax.set_xscale("log")
+        ax.set_yscale("log")
         ax.set_title(f"{value_type} values, aux {aux}")
         if row == n_rows - 1:
             ax.set_xlabel("sphere radius (voxels)")
         if col == 0:
-            ax.set_ylabel(f"relative {quantity} error (%)")
+            ax.set_ylabel(f"|relative {quantity} error| (%)")
         ax.grid(True, which="both", alpha=0.3)
         ax.legend(title="scheme", fontsize=8, ncol=2)
     fig.suptitle(f"Relative {quantity} error of sphere approximations"
                  + ("\n" if narrow else " ")
-                 + f"(symmetric log scale, linear within ±{LINEAR_THRESHOLD_PERCENT:g} %)")
+                 + f"(integer values: root mean square over {RMS_WINDOW:g} voxels of radius)")
     return fig
 
 
-def chart_images(rows) -> dict:
-    """``{"volume_error.png": png_bytes, "area_error.png": png_bytes}``: the charts."""
+def chart_images(rows, formats=("png",)) -> dict:
+    """``{"volume_error.png": bytes, "area_error.png": bytes, ...}``: the charts, in each
+    of ``formats`` (:data:`FORMATS`)."""
     plt = pyplot()
     images = {}
     for quantity in QUANTITIES:
         fig = study_figure(rows, quantity)
-        png = io.BytesIO()
-        fig.savefig(png, format="png", dpi=DPI)
+        for kind in formats:
+            data = io.BytesIO()
+            fig.savefig(data, format=kind, dpi=DPI)
+            images[f"{quantity}_error.{kind}"] = data.getvalue()
         plt.close(fig)
-        images[f"{quantity}_error.png"] = png.getvalue()
     return images
