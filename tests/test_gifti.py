@@ -11,7 +11,7 @@ from click.testing import CliRunner
 import mtiso
 from mtiso.cli import exitcodes
 from mtiso.cli.main import cli
-from mtiso.errors import OutputError
+from mtiso.errors import InputError, OutputError
 from mtiso.io import export
 
 nib = pytest.importorskip("nibabel")
@@ -163,3 +163,33 @@ def test_labels_write_one_gifti_per_label(tmp_path):
         np.testing.assert_array_equal(points, vertices)
         np.testing.assert_array_equal(triangles, faces)
         assert_scanner_identity(coordsys)
+
+
+def test_render_reads_gifti_back_in_ras(tmp_path):
+    from mtiso.io.meshread import is_mesh_file, load_mesh
+
+    surface = mtiso.extract(mtiso.load("phantom:sphere:radius=4"), 0.0)
+    lps = dataclasses.replace(surface, space="LPS")
+    path = tmp_path / "s.surf.gii"
+    export.save(lps, path)
+    assert is_mesh_file(str(path))
+    mesh, space = load_mesh(str(path))
+    assert space == "RAS"
+    np.testing.assert_allclose(mesh.vertices, surface.vertices * [-1, -1, 1], atol=1e-5)
+    assert np.array_equal(mesh.faces, surface.faces)
+    (tmp_path / "points.gii").write_bytes(nib.gifti.GiftiImage(darrays=[
+        nib.gifti.GiftiDataArray(np.zeros((3, 3), np.float32),
+                                     intent="NIFTI_INTENT_POINTSET")]).to_bytes())
+    with pytest.raises(InputError, match="without a pointset and triangles"):
+        load_mesh(str(tmp_path / "points.gii"))
+
+
+def test_label_mode_refuses_voxel_space_for_gifti_before_any_work(tmp_path):
+    seg = tmp_path / "seg.npy"
+    np.save(seg, np.pad(np.ones((3, 3, 3), np.uint8), 2))
+    result = CliRunner().invoke(cli, ["extract", str(seg), "--labels", "all", "--space",
+                                      "voxel", "-o", str(tmp_path / "{label}.surf.gii")])
+    assert result.exit_code == 2
+    assert "voxel: '" in result.stderr and "is a GIfTI surface, in RAS millimetres" in \
+        result.stderr
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["seg.npy"]

@@ -202,7 +202,7 @@ def extract(inputs, input_list, processes, keep_going, output, out_dir, ascii, l
         raise click.UsageError("Missing argument 'INPUT...' (or --from-list FILE).")
     if labels is not None:
         template = check_label_options(click.get_current_context(), inputs, labels, output,
-                                       out_dir, scene)
+                                       out_dir, scene, space=opts.space)
         extract_label_meshes(inputs[0], opts, labels, template, ascii=ascii, force=force,
                              stem=input_stem(inputs[0]), lut=lut, min_voxels=min_voxels,
                              smooth=smooth, scene=scene,

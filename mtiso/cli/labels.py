@@ -36,7 +36,7 @@ def parse_labels(ctx, param, value):
     return tuple(ranges)
 
 
-def check_label_options(ctx, inputs, labels, output, out_dir, scene=None):
+def check_label_options(ctx, inputs, labels, output, out_dir, scene=None, *, space=None):
     """The output template of a label run (``{label}`` filled in later; None when only a
     ``scene`` file is written); usage errors for what label mode does not take."""
     for name in NOT_WITH_LABELS:
@@ -66,6 +66,9 @@ def check_label_options(ctx, inputs, labels, output, out_dir, scene=None):
     from mtiso.io.export import FORMATS
 
     check_suffix(template, FORMATS, ["-o", "--output"], "mesh")
+    if str(space).lower() == "voxel" and template.lower().endswith(".gii"):
+        raise click.BadParameter(f"voxel: {template!r} is a GIfTI surface, in RAS "
+                                 f"millimetres; use ras or lps", param_hint=["--space"])
     return template
 
 

@@ -1,5 +1,5 @@
-"""Reading mesh files (PLY, OBJ, STL, OFF, GLB) through trimesh, for ``mtiso render``,
-with the world space they state."""
+"""Reading mesh files (PLY, OBJ, STL, OFF, GLB through trimesh; GIfTI through nibabel), for
+``mtiso render``, with the world space they state."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import numpy as np
 
 from mtiso.errors import InputError
 
-MESH_SUFFIXES = (".ply", ".obj", ".stl", ".off", ".glb")
+MESH_SUFFIXES = (".ply", ".obj", ".stl", ".off", ".glb", ".gii")
 _HEADER_BYTES = 65536  # where a text header's comments may be: more than any writer puts
 
 
@@ -28,8 +28,11 @@ def load_mesh(path: str):
     if not os.path.exists(path):
         raise InputError(path, "no such file or directory")
     try:
-        mesh = trimesh.load(path, force="mesh")  # merges STL's per-face vertices
-        space, to_source = stated_space(path)
+        if path.lower().endswith(".gii"):
+            mesh, space, to_source = _gifti_mesh(path), "RAS", None
+        else:
+            mesh = trimesh.load(path, force="mesh")  # merges STL's per-face vertices
+            space, to_source = stated_space(path)
     except Exception as err:  # trimesh raises many kinds for a corrupt file
         raise InputError(path, f"cannot read mesh: {err}") from None
     if len(getattr(mesh, "faces", ())) == 0:
@@ -37,6 +40,19 @@ def load_mesh(path: str):
     if to_source is not None:
         mesh.apply_transform(to_source)
     return mesh, space
+
+
+def _gifti_mesh(path):
+    """A GIfTI surface's pointset and triangles as a trimesh.Trimesh (GIfTI is RAS mm)."""
+    import nibabel
+    import trimesh
+
+    image = nibabel.load(path)
+    points = image.get_arrays_from_intent("NIFTI_INTENT_POINTSET")
+    triangles = image.get_arrays_from_intent("NIFTI_INTENT_TRIANGLE")
+    if not points or not triangles:
+        raise ValueError("a GIfTI file without a pointset and triangles: not a surface")
+    return trimesh.Trimesh(points[0].data, triangles[0].data, process=False)
 
 
 def stated_space(path: str):
