@@ -73,6 +73,8 @@ def test_bad_tables_name_the_line(tmp_path, text, message):
 
 
 def test_what_is_not_a_table(tmp_path):
+    with pytest.raises(InputError, match="no such lookup table"):
+        read_lut(str(tmp_path / "missing.txt"))
     with pytest.raises(InputError, match="the lookup table is not a regular file"):
         read_lut(str(tmp_path))
     binary = tmp_path / "lut.bin"

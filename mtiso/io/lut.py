@@ -42,6 +42,8 @@ def read_lut(path) -> dict:
         the line), or a label is given twice.
     """
     try:
+        if not os.path.lexists(path):
+            raise InputError(path, "no such lookup table")
         if not os.path.isfile(path):
             raise InputError(path, "the lookup table is not a regular file")
         if os.path.getsize(path) > _MAX_BYTES:
