@@ -182,11 +182,10 @@ def _positions(keys, key_strides, affine):
 
 def _compacted(positions, faces):
     """The vertices ``faces`` use (in their order in ``positions``) and the faces
-    renumbered to them."""
-    used = np.zeros(len(positions), dtype=bool)
-    used[faces] = True
-    renumber = np.cumsum(used) - 1
-    return positions[used], renumber[faces]
+    renumbered to them, in time of the faces alone: a pass over all positions per
+    label made maps of many labels slow (500 labels: see benchmarks/bench_labels.py)."""
+    used, renumbered = np.unique(faces, return_inverse=True)
+    return positions[used], renumbered.reshape(faces.shape)
 
 
 @functools.lru_cache(maxsize=32)
