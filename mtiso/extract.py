@@ -20,7 +20,7 @@ _AUX_CODE = {"linear": 0, "cubic": 1}
 
 
 def extract(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0), affine=None,
-            close=False, inside="above", normals=False) -> Surface:
+            close=False, inside="above", normals=False, refine=False) -> Surface:
     """Extract the isosurface ``volume == level`` by marching tetrahedra.
 
     Parameters
@@ -60,6 +60,11 @@ def extract(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
         for ``inside`` "above": central differences at the lattice points, trilinearly
         interpolated at the vertex and mapped to the world, as VTK and scikit-image
         compute them; the padding included with ``close``): ``Surface.normals``.
+    refine : bool, optional
+        Move each vertex along its tet edge to where the tricubic (Catmull-Rom)
+        reconstruction of the samples crosses the level (:mod:`mtiso.refine`): the same
+        triangles, closer to the true surface (about half the volume error on spheres,
+        at every scheme). ``Surface.refined`` says so.
 
     Returns
     -------
@@ -81,9 +86,14 @@ def extract(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
     volume, level, name, affine = _prepare(volume, level, scheme, aux, spacing, affine, close,
                                            inside)
     shape = np.array(volume.shape, dtype=np.int64)
-    vertices, faces, _, n_inside = _extract_block(volume, level, name, aux,
-                                                  np.zeros(3, np.int64), shape - 1, affine,
-                                                  with_edge_ids=False)
+    vertices, faces, edge_ids, n_inside = _extract_block(volume, level, name, aux,
+                                                         np.zeros(3, np.int64), shape - 1,
+                                                         affine, with_edge_ids=refine)
+    if refine and len(faces):
+        from mtiso.refine import refined_positions
+
+        rows, moved = refined_positions(volume, level, edge_ids, name)
+        vertices[rows] = moved @ affine[:3, :3].T + affine[:3, 3]
     if len(faces) == 0:
         warnings.warn(_empty_message(volume, level), UserWarning, stacklevel=2)
     vertex_normals = None
@@ -94,7 +104,7 @@ def extract(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
     level = -level if inside == "below" else level  # the caller's
     return Surface(vertices=vertices, faces=faces, level=level, scheme=name, aux=aux,
                    affine=affine, closed=bool(close), space=space, inside_points=n_inside,
-                   inside=inside, normals=vertex_normals)
+                   inside=inside, normals=vertex_normals, refined=bool(refine))
 
 
 def extract_block(volume, level, lo, hi, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),

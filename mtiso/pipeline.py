@@ -61,6 +61,8 @@ class Options:
         Options of :func:`mtiso.load` (``volume_index``, ``shape``, ...).
     largest, smooth, decimate
         Post-processing: keep the largest component, Taubin passes, fraction removed.
+    refine : bool
+        Vertices at the tricubic reconstruction's crossings (:func:`mtiso.extract`).
     normals : bool
         Vertex normals from the data gradient (:func:`mtiso.extract`), written to PLY,
         OBJ and GLB; not with post-processing (it moves or drops the vertices).
@@ -87,6 +89,7 @@ class Options:
     smooth: int | None = None
     decimate: float | None = None
     normals: bool = False
+    refine: bool = False
     output: str | None = None
     report: str | None = None
     build_report: bool = False
@@ -213,7 +216,7 @@ def _warn_of_a_label_map(volume, level, inside, stages):
 
 
 def extract_surface(volume, level: float, *, scheme="6", aux="linear", close=True,
-                    inside="above", normals=False):
+                    inside="above", normals=False, refine=False):
     """:func:`mtiso.extract` of ``volume``, refusing an empty surface.
 
     Raises
@@ -229,7 +232,7 @@ def extract_surface(volume, level: float, *, scheme="6", aux="linear", close=Tru
         warnings.filterwarnings("ignore", message=".*empty surface.*", category=UserWarning)
         try:
             surface = extract(volume, level, scheme=scheme, aux=aux, close=close, inside=inside,
-                              normals=normals)
+                              normals=normals, refine=refine)
         except ValueError as err:
             raise InputError(volume.source, str(err)) from None
     if surface.is_empty and not surface.inside_points:
@@ -427,10 +430,11 @@ def run(input, options: Options, on_stage=None) -> Result:
         _warn_of_a_label_map(volume, level, options.inside, stages)
     stages.timing["level"] = time.perf_counter() - start
     with stages.stage("extract", f"extract level {level:g} ({method}), scheme {options.scheme}, "
-                                 f"aux {options.aux}, space {volume.space}"):
+                                 f"aux {options.aux}, space {volume.space}"
+                                 + (", refined" if options.refine else "")):
         surface = extract_surface(volume, level, scheme=options.scheme, aux=options.aux,
                                   close=options.close, inside=options.inside,
-                                  normals=options.normals)
+                                  normals=options.normals, refine=options.refine)
     stages.detail(f"      {len(surface.vertices)} vertices, {len(surface.faces)} triangles")
     result = Result(volume, surface, level, method, dict(stages.timing))
     if options.postprocess:

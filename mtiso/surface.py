@@ -44,6 +44,9 @@ class Surface:
         Outward unit normal at each vertex from the data gradient (``extract(...,
         normals=True)``); zero where the gradient vanishes. Mesh operations that move or
         drop vertices drop them.
+    refined : bool
+        Whether the vertices were moved to the tricubic reconstruction's crossings
+        (``extract(..., refine=True)``, :mod:`mtiso.refine`).
     """
 
     vertices: np.ndarray
@@ -58,6 +61,7 @@ class Surface:
     inside_points: int | None = None
     inside: str = "above"
     normals: np.ndarray | None = None
+    refined: bool = False
 
     def __len__(self) -> int:
         return len(self.faces)

@@ -273,3 +273,27 @@ def label_triangles(labels, scheme):
                     out.setdefault(tet_labels[side], []).append(
                         _positive(triangle, corner(side)))
     return out
+
+
+def catmull_rom(volume, points):
+    """The tricubic reconstruction of mtiso.refine at index-space points (P, 3), by its
+    definition: per axis the Catmull-Rom cubic of the 4 nearest samples (a = -1/2), or
+    the line through 2 in the first and last cell; tensor product, all 64 taps."""
+    volume = np.asarray(volume, dtype=np.float64)
+    out = np.empty(len(points))
+    for p, point in enumerate(points):
+        weights = []
+        for x, n in zip(point, volume.shape):
+            base = min(max(int(np.floor(x)), 0), n - 2)
+            t = x - base
+            if 1 <= base <= n - 3:
+                taps = [base - 1, base, base + 1, base + 2]
+                w = [(-t ** 3 + 2 * t ** 2 - t) / 2, (3 * t ** 3 - 5 * t ** 2 + 2) / 2,
+                     (-3 * t ** 3 + 4 * t ** 2 + t) / 2, (t ** 3 - t ** 2) / 2]
+            else:
+                taps, w = [base, base + 1], [1 - t, t]
+            weights.append((taps, w))
+        (ti, wi), (tj, wj), (tk, wk) = weights
+        out[p] = sum(wi[a] * wj[b] * wk[c] * volume[ti[a], tj[b], tk[c]]
+                     for a in range(len(ti)) for b in range(len(tj)) for c in range(len(tk)))
+    return out

@@ -94,6 +94,7 @@ def build_report(volume, surface, *, level, level_method, timing=None, argv=None
         "scheme": surface.scheme,
         "aux": surface.aux,
         "closed": bool(surface.closed),
+        "refined": bool(surface.refined),
         "inside": surface.inside,
         "postprocess": steps,
         "mesh": mesh_summary(stats, len(vertices), len(faces)),
@@ -213,7 +214,8 @@ def format_report(report) -> str:
                   f"spacing {spacing}, {inp['space']})"),
         *([("resampled", inp["resampled"])] if inp.get("resampled") else []),
         ("extraction", f"level {report['level']:g} ({report['level_method']}), scheme "
-                       f"{report['scheme']}, aux {report['aux']}"),
+                       f"{report['scheme']}, aux {report['aux']}"
+                       + (", refined" if report.get("refined") else "")),
         ("mesh", f"{mesh['vertices']} vertices ({mesh['duplicate_vertices']} at the position "
                  f"of another), {mesh['faces']} faces, {mesh['components']} components, "
                  f"euler {mesh['euler_characteristic']}"),

@@ -78,14 +78,14 @@ def _plan_outputs(inputs, *, output, out_dir, report, json_out, ascii, scheme):
 
 
 def _extract_one(input, opts, *, output, report_path, ascii, largest, smooth, decimate,
-                 normals, json_out, force, argv, bar=None, stage_lines=True):
+                 normals, refine, json_out, force, argv, bar=None, stage_lines=True):
     """Run the pipeline on ``input``: (its report or None, the summary to show or None).
     Stage lines go above ``bar`` (a progress bar over inputs), or nowhere without
     ``stage_lines``."""
     from mtiso import pipeline  # here: `mtiso --help` imports every command
 
     options = opts.pipeline(largest=largest, smooth=smooth, decimate=decimate, normals=normals,
-                            output=output, report=report_path, build_report=json_out,
+                            refine=refine, output=output, report=report_path, build_report=json_out,
                             summary=not opts.quiet, ascii=ascii, force=force, argv=argv)
     progress = Progress(options.stage_count(), quiet=opts.quiet, verbose=opts.verbose, bar=bar)
     progress.live = progress.live and stage_lines
@@ -155,6 +155,9 @@ def read_input_list(source) -> list:
               default=None, metavar="FRACTION",
               help="Remove this fraction of the triangles by quadric decimation (0.9 keeps 10%), "
                    "keeping the mesh closed and manifold.")
+@click.option("--refine", is_flag=True,
+              help="Move each vertex along its edge to the tricubic reconstruction's crossing "
+                   "of the level: the same triangles, about half the volume error.")
 @click.option("--normals", is_flag=True,
               help="Write vertex normals from the data gradient (as VTK computes them) to a "
                    ".ply, .obj or .glb mesh, for smooth shading. Not with --largest, --smooth, "
@@ -184,8 +187,8 @@ def read_input_list(source) -> list:
 @extraction_options
 @handle_errors
 def extract(inputs, input_list, processes, keep_going, output, out_dir, ascii, largest, smooth,
-            decimate, normals, report_path, json_out, force, labels, lut, scene, min_voxels,
-            opts):
+            decimate, refine, normals, report_path, json_out, force, labels, lut, scene,
+            min_voxels, opts):
     """Extract the isosurface of each INPUT and write it as a mesh.
 
     INPUT is a NIfTI (.nii, .nii.gz), MGH (.mgz), Analyze, MINC, PAR/REC, AFNI, NRRD,
@@ -217,7 +220,7 @@ def extract(inputs, input_list, processes, keep_going, output, out_dir, ascii, l
     argv = list(sys.argv)
     jobs = [(input, dict(output=target, report_path=report_target, ascii=ascii,
                          largest=largest, smooth=smooth, decimate=decimate, normals=normals,
-                         json_out=json_out, force=force, argv=argv))
+                         refine=refine, json_out=json_out, force=force, argv=argv))
             for input, (target, report_target) in zip(inputs, plan)]
     bar = _input_bar(len(jobs), opts.quiet)
     if processes > 1 and len(jobs) > 1:

@@ -1,0 +1,74 @@
+"""Refined vertices (``extract(..., refine=True)``, mtiso.refine): on their edges, at the
+tricubic reconstruction's crossing, the mesh otherwise unchanged, and closer to the truth."""
+
+import json
+import math
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+import mtiso
+from mtiso.analysis.mesh import mesh_topology
+from mtiso.cli.main import cli
+from mtiso.refine import edge_endpoints, interpolate, refined_positions
+from naive import catmull_rom, doubled_grid
+
+SCHEMES = list(mtiso.SCHEMES)
+
+
+def test_the_reconstruction_is_the_cubic_aux_values_at_auxiliary_points():
+    volume = np.random.default_rng(3).standard_normal((5, 6, 7))
+    grid = doubled_grid(volume, "cubic")
+    points = np.indices(grid.shape).reshape(3, -1).T / 2.0
+    np.testing.assert_allclose(interpolate(volume, points), grid.ravel(), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("dtype, order", [(np.float64, "C"), (np.int16, "F"), (np.uint8, "C")])
+def test_the_reconstruction_between_samples_against_its_definition(dtype, order):
+    rng = np.random.default_rng(4)
+    volume = np.asarray(rng.integers(0, 200, (4, 5, 6)), dtype=dtype, order=order)
+    points = rng.uniform(0, 1, (200, 3)) * (np.array(volume.shape) - 1)
+    np.testing.assert_allclose(interpolate(volume, points), catmull_rom(volume, points),
+                               rtol=1e-12, atol=1e-9)
+
+
+@pytest.mark.parametrize("radius", [3.0, 5.0, 10.0])
+@pytest.mark.parametrize("scheme", SCHEMES)
+def test_refined_spheres_are_closer_and_keep_their_mesh(radius, scheme):
+    sphere = mtiso.load(f"phantom:sphere:radius={radius}")
+    true = 4.0 / 3.0 * math.pi * radius ** 3
+    plain = mtiso.extract(sphere, 0.0, scheme=scheme, aux="cubic")
+    refined = mtiso.extract(sphere, 0.0, scheme=scheme, aux="cubic", refine=True)
+    assert refined.refined and not plain.refined
+    assert np.array_equal(refined.faces, plain.faces)
+    assert abs(refined.volume / true - 1) < abs(plain.volume / true - 1)
+    topology = mesh_topology(refined.vertices, refined.faces)
+    assert topology["boundary_edges"] == topology["nonmanifold_edges"] == 0
+    again = mtiso.extract(sphere, 0.0, scheme=scheme, aux="cubic", refine=True)
+    assert again.vertices.tobytes() == refined.vertices.tobytes()
+
+
+def test_refined_vertices_stay_on_their_edges_at_the_crossing():
+    field = np.random.default_rng(5).standard_normal((7, 8, 9)).cumsum(axis=0)
+    block = mtiso.extract_block(field, 0.3, (0, 0, 0), (6, 7, 8), scheme="24", aux="cubic")
+    rows, moved = refined_positions(field, 0.3, block.edge_ids, "24")
+    assert len(rows) > 0.9 * np.count_nonzero(block.edge_ids >= 0)
+    a, b = edge_endpoints(block.edge_ids[rows], "24", field.shape)
+    t = np.einsum("ij,ij->i", moved - a, b - a) / np.einsum("ij,ij->i", b - a, b - a)
+    assert np.all((t >= 0) & (t <= 1))
+    np.testing.assert_allclose(moved, a + t[:, None] * (b - a), atol=1e-12)  # on the segment
+    assert np.abs(interpolate(field, moved) - 0.3).max() < 1e-6
+
+
+def test_the_command_refines_and_says_so(tmp_path):
+    result = CliRunner().invoke(cli, ["extract", "phantom:sphere:radius=6", "-s", "48",
+                                      "--aux", "cubic", "--refine", "-o", str(tmp_path / "s.ply"),
+                                      "--report", str(tmp_path / "r.json")])
+    assert result.exit_code == 0, result.output
+    report = json.loads((tmp_path / "r.json").read_text())
+    assert report["refined"] is True
+    assert "scheme 48, aux cubic, refined" in result.stderr
+    labels = CliRunner().invoke(cli, ["extract", "phantom:sphere:radius=6", "--labels", "all",
+                                      "--refine", "-o", str(tmp_path / "{label}.ply")])
+    assert labels.exit_code == 2 and "'--refine' does not apply with --labels" in labels.stderr
