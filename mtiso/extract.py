@@ -92,8 +92,10 @@ def extract(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
     if refine and len(faces):
         from mtiso.refine import refined_positions
 
-        rows, moved = refined_positions(volume, level, edge_ids, name)
-        vertices[rows] = moved @ affine[:3, :3].T + affine[:3, 3]
+        linear, shift = affine[:3, :3], affine[:3, 3]
+        rows, moved = refined_positions(volume, level, edge_ids, name,
+                                        (vertices - shift) @ np.linalg.inv(linear).T)
+        vertices[rows] = moved @ linear.T + shift
     if len(faces) == 0:
         warnings.warn(_empty_message(volume, level), UserWarning, stacklevel=2)
     vertex_normals = None

@@ -46,16 +46,31 @@ def edge_endpoints(edge_ids, scheme, shape):
             origin + 0.5 * _COORDS[slot_points[slot, 1]])
 
 
-def refined_positions(volume, level, edge_ids, scheme):
+def refined_positions(volume, level, edge_ids, scheme, index_vertices):
     """The vertices the reconstruction moves (see the module's docstring) and where to:
-    ``(rows, positions)``, rows into ``edge_ids`` (an extraction's, whose vertices lie on
-    those edges) and index-space positions (len(rows), 3) on their edges."""
+    ``(rows, positions)``, rows into ``edge_ids`` and ``index_vertices`` (an extraction's
+    identities and index-space vertices, on those edges) and index-space positions
+    (len(rows), 3) on their edges. Chunks of vertices run on threads."""
+    from concurrent.futures import ThreadPoolExecutor
+
+    from numba import get_num_threads
+
     from mtiso.kernels.refine import edge_roots
 
     on_edge = np.flatnonzero(edge_ids >= 0)
     a, b = edge_endpoints(edge_ids[on_edge], scheme, volume.shape)
-    roots = np.empty_like(a)
-    done = edge_roots(_readable(volume), float(level), a, b, roots)
+    step = b - a
+    start = np.einsum("ij,ij->i", index_vertices[on_edge] - a, step) / np.einsum(
+        "ij,ij->i", step, step)
+    roots, done = np.empty_like(a), np.zeros(len(a), dtype=bool)
+    readable = _readable(volume)
+    threads = get_num_threads()
+    bounds = np.linspace(0, len(a), (4 * threads if len(a) > 10_000 else 1) + 1).astype(int)
+    with ThreadPoolExecutor(max_workers=threads) as pool:  # the kernel releases the GIL
+        for job in [pool.submit(edge_roots, readable, float(level), a[lo:hi], b[lo:hi],
+                                start[lo:hi], roots[lo:hi], done[lo:hi])  # views: written
+                    for lo, hi in zip(bounds[:-1], bounds[1:]) if hi > lo]:
+            job.result()
     return on_edge[done], roots[done]
 
 

@@ -52,7 +52,7 @@ def test_refined_spheres_are_closer_and_keep_their_mesh(radius, scheme):
 def test_refined_vertices_stay_on_their_edges_at_the_crossing():
     field = np.random.default_rng(5).standard_normal((7, 8, 9)).cumsum(axis=0)
     block = mtiso.extract_block(field, 0.3, (0, 0, 0), (6, 7, 8), scheme="24", aux="cubic")
-    rows, moved = refined_positions(field, 0.3, block.edge_ids, "24")
+    rows, moved = refined_positions(field, 0.3, block.edge_ids, "24", block.vertices)
     assert len(rows) > 0.9 * np.count_nonzero(block.edge_ids >= 0)
     a, b = edge_endpoints(block.edge_ids[rows], "24", field.shape)
     t = np.einsum("ij,ij->i", moved - a, b - a) / np.einsum("ij,ij->i", b - a, b - a)

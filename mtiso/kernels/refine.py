@@ -73,19 +73,25 @@ def interpolate_points(volume, points, out):
 
 
 @jit(cache=True, nogil=True)
-def edge_roots(volume, level, a, b, out):
+def edge_roots(volume, level, a, b, start, out, done):
     """For each edge ``a[e] -> b[e]`` (index space) whose ends the reconstruction puts on
-    both sides of ``level``, its crossing in ``out[e]`` (Illinois' regula falsi); returns
-    a mask of the edges so refined."""
+    both sides of ``level``, its crossing in ``out[e]`` and ``done[e]`` set (Illinois'
+    regula falsi, from the bracket that ``start[e]``, the kernels' crossing as a fraction
+    of the edge, splits off)."""
     w = np.empty((3, 4))
-    done = np.zeros(a.shape[0], dtype=np.bool_)
     for e in range(a.shape[0]):
         fa = _value(volume, a[e, 0], a[e, 1], a[e, 2], w) - level
         fb = _value(volume, b[e, 0], b[e, 1], b[e, 2], w) - level
         if not (fa * fb < 0.0):  # no bracket (or NaN): the vertex stays
             continue
         lo, hi, kept = 0.0, 1.0, 0
-        t = 0.5
+        t = min(max(start[e], 0.0), 1.0)
+        ft = _value(volume, a[e, 0] + t * (b[e, 0] - a[e, 0]), a[e, 1] + t * (b[e, 1] - a[e, 1]),
+                    a[e, 2] + t * (b[e, 2] - a[e, 2]), w) - level
+        if (ft < 0.0) == (fa < 0.0):
+            lo, fa = t, ft
+        else:
+            hi, fb = t, ft
         for _ in range(ITERATIONS):
             t = min(max(lo - fa * (hi - lo) / (fb - fa), lo), hi)
             ft = _value(volume, a[e, 0] + t * (b[e, 0] - a[e, 0]),
@@ -104,4 +110,3 @@ def edge_roots(volume, level, a, b, out):
         for axis in range(3):
             out[e, axis] = a[e, axis] + t * (b[e, axis] - a[e, axis])
         done[e] = True
-    return done
