@@ -1,5 +1,9 @@
-"""numba kernels: values at lattice points (``values``) and the count/emit/measure passes
-(``march``).
+"""numba kernels: values at lattice points (``values``), the count/emit/measure passes
+(``march``), the label map's pass (``labels``) and the refined crossings (``refine``).
+
+A first run compiles them (about a minute) and numba caches them on disk; for small
+volumes ``mtiso.extract`` runs them as plain Python instead while they are not compiled
+(:func:`cached_only` says so without compiling, :func:`interpreted` gives that form).
 
 ``MTISO_BOUNDSCHECK=1`` in the environment compiles every kernel with numba's bounds
 checks, so that an index past an array raises IndexError instead of reading or writing
