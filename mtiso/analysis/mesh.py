@@ -21,12 +21,11 @@ from concurrent.futures import ThreadPoolExecutor
 import numba
 import numpy as np
 
+from mtiso.analysis.angles import BIN_WIDTH, N_BINS, asin_ratio
 from mtiso.analysis.normals import cell_at, corner_differences, interpolated_normal
 
 PIECES = 16  # the work partition: at most this many pieces ...
 PIECE_MIN = 4096  # ... of at least this many items (faces, vertices, voxels)
-BIN_WIDTH = 0.01  # degrees: the angle histograms the percentiles are read from
-N_BINS = 18000  # 0 to 180 degrees (plus one bin for 180 itself)
 # up to this many faces (with finite vertices) surface_statistics runs in plain numpy
 # (mtiso.analysis.smallmesh): the same results, in up to ~0.2 s more than the kernels
 # (measured: 0.12 s against 0.02 s at 11k faces), without their ~10 s of compilation
@@ -206,17 +205,6 @@ def face_components(faces, n_vertices):
     faces = np.ascontiguousarray(faces, dtype=np.int64)
     labels, count, _ = _face_components(faces, int(n_vertices))
     return labels, int(count)
-
-
-def asin_ratio(z):
-    """fdlibm's rational approximation R(z) of (asin(sqrt(z)) - sqrt(z)) / sqrt(z)^3: for
-    a number (jitted below, ``_asin_ratio``) or elementwise for an array (smallmesh)."""
-    p = z * (1.66666666666666657415e-01 + z * (-3.25565818622400915405e-01 + z * (
-        2.01212532134862925881e-01 + z * (-4.00555345006794114027e-02 + z * (
-            7.91534994289814532176e-04 + z * 3.47933107596021167570e-05)))))
-    q = 1.0 + z * (-2.40339491173441421878e+00 + z * (2.02094576023350569471e+00 + z * (
-        -6.88283971605453293030e-01 + z * 7.70381505559019352791e-02)))
-    return p / q
 
 
 _asin_ratio = numba.njit(cache=True, inline="always")(asin_ratio)
@@ -676,11 +664,12 @@ def surface_statistics(vertices, faces, *, reference=None, data=None, affine=Non
         normals = smallmesh.face_normals(vertices, faces)
         face_sums = smallmesh.measure_faces(
             vertices, faces, normals, reference, np.asarray(data), inverse, translation,
-            float(degenerate_area), quality_hist, accuracy_hist)
+            float(degenerate_area), quality_hist, accuracy_hist, piece_bounds(m))
         merged, count = smallmesh.merge_positions(vertices)
         components = smallmesh.merged_components(vertices, faces, merged, count)
         smooth_hist = np.zeros((len(piece_bounds(count)), N_BINS + 1))
-        fan_sums = smallmesh.measure_fans(faces, merged, count, normals, smooth_hist)
+        fan_sums = smallmesh.measure_fans(faces, merged, count, normals, smooth_hist,
+                                          piece_bounds(count))
         del merged, normals
     else:
         with _pool(max(m, n_vertices)) as pool:

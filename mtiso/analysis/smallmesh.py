@@ -15,7 +15,7 @@ import math
 
 import numpy as np
 
-from mtiso.analysis.mesh import BIN_WIDTH, N_BINS, asin_ratio, piece_bounds
+from mtiso.analysis.angles import BIN_WIDTH, N_BINS, asin_ratio
 
 
 def _sequential_sum(values):
@@ -154,9 +154,10 @@ def _gradient_reference(vertices, faces, data, inverse, translation):
 
 
 def measure_faces(vertices, faces, normals, reference, data, inverse, translation,
-                  degenerate_area, quality_hist, accuracy_hist):
-    """:func:`mtiso.analysis.mesh._measure_faces` over all the pieces: the list of
-    each piece's sums; the histograms ``(piece, bin)`` are filled."""
+                  degenerate_area, quality_hist, accuracy_hist, pieces):
+    """:func:`mtiso.analysis.mesh._measure_faces` over ``pieces`` (the face ranges
+    ``(lo, hi)`` of mesh.piece_bounds): the list of each piece's sums; the histograms
+    ``(piece, bin)`` are filled."""
     ex, ey, ez, area = normals
     ax, ay, az, bx, by, bz, cx, cy, cz = _corners(vertices, faces)
     ux, uy, uz = bx - ax, by - ay, bz - az
@@ -180,7 +181,7 @@ def measure_faces(vertices, faces, normals, reference, data, inverse, translatio
     accuracy, accuracy_bin = degrees_and_bin(
         np.where(directed, ex * rx + ey * ry + ez * rz, 1.0))
     sums = []
-    for piece, (lo, hi) in enumerate(piece_bounds(len(faces))):
+    for piece, (lo, hi) in enumerate(pieces):
         quality_hist[piece] += np.bincount(quality_bin[lo:hi], minlength=N_BINS + 1)
         keep = lo + np.flatnonzero(directed[lo:hi])
         accuracy_hist[piece] += np.bincount(accuracy_bin[keep], area[keep], N_BINS + 1)
@@ -191,10 +192,10 @@ def measure_faces(vertices, faces, normals, reference, data, inverse, translatio
     return sums
 
 
-def measure_fans(faces, merged, count, normals, hist):
-    """:func:`mtiso.analysis.mesh._measure_fans` over all the pieces of the merged
-    vertices (no defect marks): the list of each piece's counts and sums; ``hist``
-    ``(piece, bin)`` is filled."""
+def measure_fans(faces, merged, count, normals, hist, pieces):
+    """:func:`mtiso.analysis.mesh._measure_fans` over ``pieces`` (ranges of the merged
+    vertices, of mesh.piece_bounds; no defect marks): the list of each piece's counts
+    and sums; ``hist`` ``(piece, bin)`` is filled."""
     m = len(faces)
     corner = merged[faces]
     # half-edge k of a face runs from its corner k (number 3 f + k) to corner k + 1
@@ -232,7 +233,7 @@ def measure_fans(faces, merged, count, normals, hist):
     used = np.bincount(corner.ravel(), minlength=count) > 0
     manifold_vertex = edge_vertex[manifold]
     sums = []
-    for piece, (first_vertex, last_vertex) in enumerate(piece_bounds(count)):
+    for piece, (first_vertex, last_vertex) in enumerate(pieces):
         edges = (first_vertex <= edge_vertex) & (edge_vertex < last_vertex)
         on = faces_on_edge[edges]
         keep = np.flatnonzero((first_vertex <= manifold_vertex)
