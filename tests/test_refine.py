@@ -72,3 +72,16 @@ def test_the_command_refines_and_says_so(tmp_path):
     labels = CliRunner().invoke(cli, ["extract", "phantom:sphere:radius=6", "--labels", "all",
                                       "--refine", "-o", str(tmp_path / "{label}.ply")])
     assert labels.exit_code == 2 and "'--refine' does not apply with --labels" in labels.stderr
+
+
+def test_nan_and_infinities_leave_their_vertices_where_they_were():
+    rng = np.random.default_rng(8)
+    volume = rng.standard_normal((6, 7, 8))
+    volume[2, 3, 4], volume[4, 1, 5] = np.nan, np.inf
+    for scheme in ("6", "48"):
+        plain = mtiso.extract(volume, 0.2, scheme=scheme, aux="cubic", close=True)
+        refined = mtiso.extract(volume, 0.2, scheme=scheme, aux="cubic", close=True, refine=True)
+        assert np.array_equal(refined.faces, plain.faces)
+        assert np.isfinite(refined.vertices).all()
+        assert 0 < np.count_nonzero((refined.vertices != plain.vertices).any(axis=1)) \
+            < len(plain.vertices)  # those near NaN and inf stay, the others move

@@ -82,21 +82,25 @@ def edge_roots(volume, level, a, b, start, out, done):
     for e in range(a.shape[0]):
         fa = _value(volume, a[e, 0], a[e, 1], a[e, 2], w) - level
         fb = _value(volume, b[e, 0], b[e, 1], b[e, 2], w) - level
-        if not (fa * fb < 0.0):  # no bracket (or NaN): the vertex stays
-            continue
+        if not (fa * fb < 0.0 and math.isfinite(fa) and math.isfinite(fb)):
+            continue  # no bracket, or NaN or infinity at an end: the vertex stays
         lo, hi, kept = 0.0, 1.0, 0
         t = min(max(start[e], 0.0), 1.0)
         ft = _value(volume, a[e, 0] + t * (b[e, 0] - a[e, 0]), a[e, 1] + t * (b[e, 1] - a[e, 1]),
                     a[e, 2] + t * (b[e, 2] - a[e, 2]), w) - level
+        finite = math.isfinite(ft)
         if (ft < 0.0) == (fa < 0.0):
             lo, fa = t, ft
         else:
             hi, fb = t, ft
-        for _ in range(ITERATIONS):
+        for _ in range(ITERATIONS if finite else 0):
             t = min(max(lo - fa * (hi - lo) / (fb - fa), lo), hi)
             ft = _value(volume, a[e, 0] + t * (b[e, 0] - a[e, 0]),
                         a[e, 1] + t * (b[e, 1] - a[e, 1]),
                         a[e, 2] + t * (b[e, 2] - a[e, 2]), w) - level
+            if not math.isfinite(ft):  # a tap at NaN or infinity inside the edge
+                finite = False
+                break
             if abs(ft) <= TOLERANCE * (abs(fa) + abs(fb)):
                 break
             if (ft < 0.0) == (fa < 0.0):  # the crossing is in (t, hi]
@@ -107,6 +111,8 @@ def edge_roots(volume, level, a, b, start, out, done):
                 if kept == -1:
                     fa *= 0.5
                 hi, fb, kept = t, ft, -1
+        if not finite:
+            continue
         for axis in range(3):
             out[e, axis] = a[e, axis] + t * (b[e, axis] - a[e, axis])
         done[e] = True
