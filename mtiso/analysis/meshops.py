@@ -14,7 +14,7 @@ import importlib.util
 import numpy as np
 
 from mtiso.analysis.mesh import face_components, merge_positions, mesh_topology
-from mtiso.analysis.report import DEGENERATE_AREA
+from mtiso.analysis.report import degenerate_area
 from mtiso.errors import UnavailableError
 
 
@@ -42,9 +42,8 @@ def check_available(*, smooth=False, decimate=False):
 def topology(surface):
     """:func:`mtiso.analysis.mesh.mesh_topology` of a surface, with the report's
     threshold for degenerate faces."""
-    unit_area = float(np.prod(surface.spacing)) ** (2.0 / 3.0)
     return mesh_topology(surface.vertices, surface.faces,
-                         degenerate_area=DEGENERATE_AREA * unit_area)
+                         degenerate_area=degenerate_area(surface.spacing))
 
 
 def damage(before, after, *, same_shape=True):
@@ -217,6 +216,9 @@ def smooth_jointly(surfaces, *, iterations):
     ValueError, UnavailableError
         As :func:`smooth_taubin`.
     """
+    if int(iterations) < 1:
+        raise ValueError(f"iterations must be at least 1, got {iterations}")
+    check_available(smooth=True)
     full = [surface for surface in surfaces.values() if not surface.is_empty]
     if not full:
         return dict(surfaces)
@@ -228,9 +230,6 @@ def smooth_jointly(surfaces, *, iterations):
         if not surface.is_empty:
             ids[key] = merged[start:start + len(surface.vertices)]
             start += len(surface.vertices)
-    if int(iterations) < 1:
-        raise ValueError(f"iterations must be at least 1, got {iterations}")
-    check_available(smooth=True)
     from scipy.sparse import coo_matrix
 
     union = _with_mesh(full[0], positions,
@@ -325,16 +324,14 @@ def decimate_keeping_topology(surface, *, reduction, rounds=DECIMATE_ROUNDS):
     target = max(1, round((1.0 - float(reduction)) * len(surface.faces)))
     result = decimate(surface, reduction=reduction)
     kept = np.zeros(len(surface.vertices), dtype=bool)
-    merged, positions = merge_positions(surface.vertices)
-    labels, count = face_components(merged[surface.faces], positions)
+    labels, count = _components(surface)
     component_faces = np.bincount(labels, minlength=count)[labels]
     # a closed component needs 4 faces: small ones may be decimated away
     small = 8.0 / (1.0 - float(reduction))
-    unit_area = float(np.prod(surface.spacing)) ** (2.0 / 3.0)
     radius = None
     for done in range(int(rounds) + 1):
         after = mesh_topology(result.vertices, result.faces, defects=True,
-                              degenerate_area=DEGENERATE_AREA * unit_area)
+                              degenerate_area=degenerate_area(surface.spacing))
         problems = damage(before, after)
         spots = result.vertices[after["defect_vertices"]]
         if not problems or done == int(rounds):

@@ -18,6 +18,12 @@ LISTED_COMPONENTS = 20
 DEGENERATE_AREA = 1e-12  # faces below this area (squared voxel units) count as degenerate
 
 
+def degenerate_area(spacing) -> float:
+    """The area (world units) up to which a face of a mesh on a lattice of ``spacing``
+    counts as degenerate: :data:`DEGENERATE_AREA` squared voxels."""
+    return DEGENERATE_AREA * float(np.prod(spacing)) ** (2.0 / 3.0)
+
+
 def _number(x):
     """A JSON-safe float (NaN and infinities become None)."""
     x = float(x)
@@ -69,7 +75,6 @@ def build_report(volume, surface, *, level, level_method, timing=None, argv=None
     start = time.perf_counter()
     vertices, faces = surface.vertices, surface.faces
     spacing = volume.spacing
-    unit_area = float(np.prod(spacing)) ** (2.0 / 3.0)
     normal_fn = volume.truth.normal if volume.truth is not None else None
     if normal_fn is not None:
         reference = np.asarray(normal_fn(face_centroids(vertices, faces)), dtype=np.float64)
@@ -77,7 +82,7 @@ def build_report(volume, surface, *, level, level_method, timing=None, argv=None
         reference = None
     stats = surface_statistics(vertices, faces, reference=reference, data=volume.data,
                                affine=volume.affine,
-                               degenerate_area=DEGENERATE_AREA * unit_area)
+                               degenerate_area=degenerate_area(spacing))
     mesh_volume = float(stats["component_volume"].sum())
     steps = [dict(step) for step in postprocess or []]
     voxel_volume = _number(_inside_points(volume, surface, level) * volume.voxel_volume)
@@ -273,13 +278,11 @@ def format_report(report) -> str:
 def build_label_report(volume, surfaces, *, scheme, lut=None, paths=None) -> dict:
     """The report of a label run (:func:`mtiso.extract_labels`): per label, in the order
     of ``surfaces``, its name and colour (from ``lut``, label -> ``LabelInfo``; else the
-    number and None), the file it went to (``paths``), its voxels and their volume,
-    the volume and area of its mesh, and the mesh's topology after merging vertices at
-    equal positions (``mesh``, as in :func:`build_report`; None for an empty surface).
+    number and None), the file it went to (``paths``), its voxels (the surface's
+    ``inside_points``, as extract_labels counted them) and their volume, the volume and
+    area of its mesh, and the mesh's topology after merging vertices at equal positions
+    (``mesh``, as in :func:`build_report`; None for an empty surface).
     """
-    values, counts = np.unique(volume.data, return_counts=True)
-    voxels = dict(zip(values.tolist(), counts.tolist()))
-    voxel_volume = abs(float(np.linalg.det(volume.affine[:3, :3])))
     entries = []
     for label, surface in surfaces.items():
         info = (lut or {}).get(label)
@@ -289,13 +292,13 @@ def build_label_report(volume, surfaces, *, scheme, lut=None, paths=None) -> dic
             "name": info.name if info else str(label),
             "color": list(info.color) if info and info.color else None,
             "path": (paths or {}).get(label),
-            "voxels": int(voxels.get(label, 0)),
-            "voxel_volume": voxels.get(label, 0) * voxel_volume,
+            "voxels": int(surface.inside_points),
+            "voxel_volume": surface.inside_points * volume.voxel_volume,
             "volume": mesh_volume,
             "area": area,
             "mesh": None if surface.is_empty else mesh_summary(mesh_topology(
-                surface.vertices, surface.faces, degenerate_area=DEGENERATE_AREA
-                * float(np.prod(surface.spacing)) ** (2.0 / 3.0)),
+                surface.vertices, surface.faces,
+                degenerate_area=degenerate_area(surface.spacing)),
                 len(surface.vertices), len(surface.faces)),
         })
     return {"mtiso_version": __version__, "source": volume.source, "scheme": scheme,

@@ -137,8 +137,8 @@ def extract_label_meshes(input, opts, labels, template, *, ascii, force, stem, l
                                                    "volume: nothing written")
             surfaces = extract_labels(volume, wanted, scheme=opts.scheme, close=opts.close)
             if min_voxels is not None:
-                voxel = abs(float(np.linalg.det(volume.affine[:3, :3])))
-                surfaces = {label: drop_small_components(surface, min_voxels * voxel)
+                surfaces = {label: drop_small_components(surface,
+                                                         min_voxels * volume.voxel_volume)
                             for label, surface in surfaces.items()}
         if smooth is not None:
             with progress.stage("smooth", f"smooth jointly, {smooth} passes"):

@@ -309,14 +309,21 @@ def encode_glb(vertices, faces, *, space=None, normals=None) -> bytes:
         lengths = np.linalg.norm(turned, axis=1, keepdims=True)
         mesh.vertex_normals = np.divide(turned, lengths, out=np.zeros_like(turned),
                                         where=lengths > 0)
+    return trimesh.exchange.gltf.export_glb(trimesh.Scene(mesh),
+                                            tree_postprocessor=_recorder(space, matrix),
+                                            include_normals=normals is not None)
+
+
+def _recorder(space, matrix):
+    """A glTF tree post-processor that records the source space and the matrix back to
+    it in ``asset.extras.mtiso`` (``mtiso render`` reads them)."""
     extras = {"space": space, "units": "voxel" if space == "voxel" else "mm",
               "to_source": np.linalg.inv(matrix).tolist()}
 
     def record(tree):
         tree["asset"].setdefault("extras", {})["mtiso"] = extras
 
-    return trimesh.exchange.gltf.export_glb(trimesh.Scene(mesh), tree_postprocessor=record,
-                                            include_normals=normals is not None)
+    return record
 
 
 SCENE_FORMATS = (".glb", ".obj")
@@ -368,13 +375,7 @@ def encode_scene(parts, path, *, space=None) -> bytes:
             mesh.visual = TextureVisuals(material=PBRMaterial(
                 name=name, baseColorFactor=[*color, 255]))
         scene.add_geometry(mesh, node_name=name, geom_name=name)
-    extras = {"space": space, "units": "voxel" if space == "voxel" else "mm",
-              "to_source": np.linalg.inv(matrix).tolist()}
-
-    def record(tree):
-        tree["asset"].setdefault("extras", {})["mtiso"] = extras
-
-    return trimesh.exchange.gltf.export_glb(scene, tree_postprocessor=record)
+    return trimesh.exchange.gltf.export_glb(scene, tree_postprocessor=_recorder(space, matrix))
 
 
 # the spaces whose millimetres a GIfTI surface can hold (after turning LPS into RAS):
