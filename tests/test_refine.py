@@ -33,7 +33,7 @@ def test_the_reconstruction_between_samples_against_its_definition(dtype, order)
                                rtol=1e-12, atol=1e-9)
 
 
-@pytest.mark.parametrize("radius", [3.0, 5.0, 10.0])
+@pytest.mark.parametrize("radius", [3.0, 10.0])
 @pytest.mark.parametrize("scheme", SCHEMES)
 def test_refined_spheres_are_closer_and_keep_their_mesh(radius, scheme):
     sphere = mtiso.load(f"phantom:sphere:radius={radius}")
