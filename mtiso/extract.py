@@ -89,6 +89,12 @@ def extract(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
     vertices, faces, edge_ids, n_inside = _extract_block(volume, level, name, aux,
                                                          np.zeros(3, np.int64), shape - 1,
                                                          affine, with_edge_ids=refine)
+    if len(faces) == 0:
+        warnings.warn(_empty_message(
+            volume.volume if isinstance(volume, _Padded) else volume, level), UserWarning,
+                      stacklevel=2)
+    if refine or normals:  # they read the padding too: a padded copy
+        volume = _dense(volume)
     if refine and len(faces):
         from mtiso.refine import refined_positions
 
@@ -96,8 +102,6 @@ def extract(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
         rows, moved = refined_positions(volume, level, edge_ids, name,
                                         (vertices - shift) @ np.linalg.inv(linear).T)
         vertices[rows] = moved @ linear.T + shift
-    if len(faces) == 0:
-        warnings.warn(_empty_message(volume, level), UserWarning, stacklevel=2)
     vertex_normals = None
     if normals:
         from mtiso.analysis.normals import gradient_normals
@@ -198,7 +202,6 @@ def measure(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
         An empty surface measures ``(0.0, 0.0, 0)``, without a warning.
     """
     from mtiso.kernels import march
-    from mtiso.kernels.lattice import lattice
 
     volume, affine, _ = unpack_volume(volume, affine)
     volume, level, name, affine = _prepare(volume, level, scheme, aux, spacing, affine, close,
@@ -207,12 +210,12 @@ def measure(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
     lo = np.zeros(3, dtype=np.int64)
     hi = np.array(volume.shape, dtype=np.int64) - 1
     linear = np.ascontiguousarray(affine[:3, :3])
-    vol = lattice(volume)
+    lattice_of = _chunk_lattices(volume)
 
     sums = np.zeros((hi[0], 3))
     # always compiled: studies and calibrations measure many volumes
     _run(_chunks(0, int(hi[0]), volume, march), lambda a, b: march.measure_layers(
-        vol, level, _kernel_aux(t, aux), lo, hi, a, b, t, linear,
+        lattice_of(a, b), level, _kernel_aux(t, aux), lo, hi, a, b, t, linear,
         np.ascontiguousarray(linear.T @ linear), sums))
     six_volume, twice_area, faces = sums.sum(axis=0)
     sign = -1.0 if np.linalg.det(linear) < 0 else 1.0
@@ -232,21 +235,19 @@ def _extract_block(volume, level, scheme, aux, lo, hi, affine, *, with_edge_ids=
     blocks join by matching ids on their shared faces. Without ``with_edge_ids`` the
     ids are not made (an empty array), saving 8 bytes a vertex.
     """
-    from mtiso.kernels.lattice import lattice
-
     t = scheme_tables(scheme)
     lo = np.ascontiguousarray(lo, dtype=np.int64)
     hi = np.ascontiguousarray(hi, dtype=np.int64)
-    vol = lattice(volume)
+    lattice_of = _chunk_lattices(volume)
     # a float64 (numba's type for a Python float too): numpy would compare float32 values
     # with a Python float in float32, and the interpreted kernels would see other ties
     level = np.float64(level)
     return _with_kernels(_work(int(np.prod(hi - lo)), t, aux), lambda march: _march_block(
-        march, vol, volume, level, t, _kernel_aux(t, aux), f"scheme {scheme}, aux {aux}", lo, hi,
+        march, lattice_of, volume, level, t, _kernel_aux(t, aux), f"scheme {scheme}, aux {aux}", lo, hi,
         affine, with_edge_ids))
 
 
-def _march_block(march, vol, volume, level, t, code, what, lo, hi, affine, with_edge_ids):
+def _march_block(march, lattice_of, volume, level, t, code, what, lo, hi, affine, with_edge_ids):
     """``_extract_block``'s work with the kernels of ``march`` (compiled or interpreted)."""
     from mtiso.kernels.march import EMIT_PROBLEMS
 
@@ -255,7 +256,7 @@ def _march_block(march, vol, volume, level, t, code, what, lo, hi, affine, with_
     counts = np.zeros((hi[0] - lo[0] + 1, 5), dtype=np.int64)
     owner_chunks = chunks[:-1] + [(chunks[-1][0], chunks[-1][1] + 1)]  # layer hi0 owns edges too
     found = _run(owner_chunks, lambda a, b: march.count_layers(
-        vol, level, code, lo, hi, a, b, t, counts))
+        lattice_of(a, b), level, code, lo, hi, a, b, t, counts))
     cells = np.concatenate([chunk_cells for chunk_cells, _ in found])
     cases = np.concatenate([chunk_cases for _, chunk_cases in found])
     first_cell = np.concatenate(([0], np.cumsum(counts[:, 2])))
@@ -273,7 +274,7 @@ def _march_block(march, vol, volume, level, t, code, what, lo, hi, affine, with_
         flip = int(np.linalg.det(a3) < 0)
         max_active = int(counts[:, 2].max())
         problems = _run(chunks, lambda a, b: march.emit_layers(
-            vol, level, code, lo, hi, a, b, t, cells, cases, first_cell, first_vertex,
+            lattice_of(a, b), level, code, lo, hi, a, b, t, cells, cases, first_cell, first_vertex,
             first_face, max_active, vertices, edge_ids, faces, affine3, metric, flip))
         for problem, layer in problems:
             if problem:
@@ -339,15 +340,16 @@ def _with_kernels(work, run):
 
 
 def _chunks(first, last, volume, march):
-    """Split cell layers ``first..last-1`` for the threads; the output does not depend on it
-    (one chunk for the interpreted kernels, which hold the GIL)."""
+    """Split cell layers ``first..last-1`` for the threads, and so that ``close``'s padded
+    slabs stay small with one thread too; the output does not depend on it (one chunk for
+    the interpreted kernels, which hold the GIL)."""
     from numba import get_num_threads
 
     from mtiso.kernels import march as compiled
 
-    threads = get_num_threads() if march is compiled else 1
     layer_cells = volume.shape[1] * volume.shape[2]
-    n_chunks = 1 if threads == 1 or (last - first) * layer_cells < 100_000 else 4 * threads
+    small = march is not compiled or (last - first) * layer_cells < 100_000
+    n_chunks = 1 if small else 4 * max(get_num_threads(), 2)
     n_chunks = max(1, min(n_chunks, last - first))
     bounds = np.linspace(first, last, n_chunks + 1).round().astype(int)
     return list(zip(bounds[:-1], bounds[1:]))
@@ -366,7 +368,7 @@ def _run(chunks, work):
 
 def _prepare(volume, level, scheme, aux, spacing, affine, close, inside="above"):
     """Validated (volume, level, canonical scheme, affine), negated for ``inside``
-    "below", padded for ``close``."""
+    "below", padded for ``close`` (a ``_Padded``)."""
     volume = check_volume(volume)
     level = check_level(level)
     if inside not in ("above", "below"):
@@ -379,7 +381,7 @@ def _prepare(volume, level, scheme, aux, spacing, affine, close, inside="above")
         raise ValueError(f"unknown aux {aux!r}; choose one of {', '.join(AUX)}")
     affine = check_affine(affine) if affine is not None else spacing_affine(spacing)
     if close:  # the padded volume's index 0 is index -1 of the user's
-        volume = pad_with_background(volume, level)
+        volume = _Padded(volume, level)
         affine = affine @ translation(-1.0)
     return volume, level, name, affine
 
@@ -431,16 +433,63 @@ def pad_with_background(volume, level):
         In the volume's order; its dtype, or a wider one that holds the background.
         Its index ``(1, 1, 1)`` is the volume's ``(0, 0, 0)``.
     """
-    dtype, value = _background_below(volume, level)
+    padded = _Padded(volume, level)
     order = "F" if volume.flags.f_contiguous and not volume.flags.c_contiguous else "C"
-    padded = np.empty(tuple(n + 2 for n in volume.shape), dtype=dtype, order=order)
-    padded[1:-1, 1:-1, 1:-1] = volume
-    for axis in range(3):  # only the six faces: filling it all first would double the cost
-        border = [slice(None)] * 3
-        for side in (0, -1):
-            border[axis] = side
-            padded[tuple(border)] = value
-    return padded
+    return padded.layers(0, padded.shape[0], order)
+
+
+class _Padded:
+    """What ``close=True`` meshes (``pad_with_background``), made for the kernels a slab
+    of layers at a time, as each chunk of layers needs it: a whole padded copy would add
+    the input's size to the command's peak memory."""
+
+    # lattice layers a chunk of cell layers reads beyond its own: the cubic taps and their
+    # curvature reach two layers below its first and three above its last
+    HALO = (2, 3)
+
+    def __init__(self, volume, level):
+        self.volume, self.level = volume, level
+        self.dtype, self.background = _background_below(volume, level)
+        self.shape = tuple(n + 2 for n in volume.shape)
+
+    def layers(self, first, stop, order="C"):
+        """Layers ``first..stop-1`` of the padded volume."""
+        n0, n1, n2 = self.volume.shape
+        out = np.empty((stop - first, n1 + 2, n2 + 2), dtype=self.dtype, order=order)
+        a, b = max(first, 1) - first, min(stop, n0 + 1) - first  # the layers of the volume
+        out[a:b, 1:-1, 1:-1] = self.volume[first + a - 1:first + b - 1]
+        # only the border: filling it all first would double the cost
+        out[:a] = out[b:] = self.background
+        out[a:b, [0, -1]] = self.background
+        out[a:b, 1:-1, [0, -1]] = self.background
+        return out
+
+    def lattice(self, first, stop):
+        """The kernels' Lattice for a chunk of cell layers ``first..stop-1``: the slab of
+        layers it reads."""
+        from mtiso.kernels.lattice import lattice
+
+        a = max(first - self.HALO[0], 0)
+        b = min(stop + self.HALO[1], self.shape[0])
+        return lattice(self.layers(a, b), origin=(a, 0, 0), shape=self.shape)
+
+
+def _dense(volume):
+    """``volume`` as an array (a ``_Padded`` one copied whole)."""
+    if isinstance(volume, _Padded):
+        return pad_with_background(volume.volume, volume.level)
+    return volume
+
+
+def _chunk_lattices(volume):
+    """``(first, stop) -> Lattice`` for the chunks of cell layers of ``volume``: an array
+    (one Lattice for all), or a ``_Padded`` one, made slab by slab."""
+    if isinstance(volume, _Padded):
+        return volume.lattice
+    from mtiso.kernels.lattice import lattice
+
+    whole = lattice(volume)
+    return lambda first, stop: whole
 
 
 def _empty_message(volume, level):

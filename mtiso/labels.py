@@ -164,11 +164,11 @@ def _key_strides(shape):
 
 def _label_triangles(volume, scheme, metric, key_strides):
     from mtiso.kernels import labels as kernel
-    from mtiso.kernels.lattice import lattice
+    from mtiso.kernels.lattice import Lattice, lattice
 
     tables = _tables(scheme, tuple(metric.ravel().tolist()))
     vol = lattice(volume)
-    flat = vol[3 + vol.code]  # the field holding the volume's dtype
+    flat = vol[Lattice._fields.index("u8") + vol.code]  # the field holding the volume's dtype
     return kernel.label_pass(flat, np.array(vol.strides, dtype=np.int64),
                              np.array(vol.shape, dtype=np.int64), *tables, _PART_MEMBERS,
                              _PART_WEIGHT, key_strides)

@@ -487,6 +487,46 @@ def test_everything_inside_with_close_gives_the_box():
     assert surface.volume == pytest.approx(enclosed_volume(padded, 0.5, "6", "linear"), rel=1e-9)
 
 
+@pytest.mark.parametrize("threads", [1, 2])
+def test_close_pads_one_slab_per_chunk_not_the_whole_volume(threads):
+    """``close`` meshes the padded volume without a padded copy of it (which would add the
+    input's size to the peak memory): each chunk of layers gets its slab, with the halo
+    the cubic taps read, with one thread as with several. tracemalloc sees numpy's and
+    the kernels' allocations; the mesh is the same as that of the padded volume given
+    whole, so the peaks differ by the slabs alone."""
+    import tracemalloc
+
+    import numba
+
+    from mtiso.arguments import translation
+
+    grid = np.stack(np.meshgrid(*[np.arange(n, dtype=float) for n in (160, 48, 48)],
+                                indexing="ij"), -1)
+    volume = 30.0 - np.linalg.norm(grid - (60, 10, 20), axis=-1)  # leaves the volume
+    padded = pad_with_background(volume, 0.0)
+    options = dict(scheme="12", aux="cubic")
+    before = numba.get_num_threads()
+    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+    try:
+        mtiso.measure(volume, 0.0, **options, close=True)  # the kernels loaded: not traced
+        results, peaks = [], []
+        for args in ((volume, 0.0), (padded, 0.0)):
+            extra = dict(close=True) if args[0] is volume else dict(affine=translation(-1.0))
+            tracemalloc.start()
+            results.append((mtiso.extract(*args, **options, **extra),
+                            mtiso.measure(*args, **options, **extra)))
+            peaks.append(tracemalloc.get_traced_memory()[1])
+            tracemalloc.stop()
+    finally:
+        numba.set_num_threads(before)
+    (closed, closed_measures), (whole, whole_measures) = results
+    assert closed.faces.tobytes() == whole.faces.tobytes()
+    assert closed.vertices.tobytes() == whole.vertices.tobytes()
+    assert closed_measures == whole_measures
+    # a copy would be 1.04 volumes; each slab is an eighth of them and its halo
+    assert peaks[0] - peaks[1] < 0.6 * volume.nbytes, (peaks, volume.nbytes)
+
+
 @pytest.mark.parametrize("scheme,aux", CASES)
 def test_measure_equals_the_extracted_mesh(scheme, aux):
     volume = smooth_field((9, 8, 10), seed=11)

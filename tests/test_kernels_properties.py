@@ -5,10 +5,14 @@ NaN and infinities, open or closed: no index past an array (numba's bounds check
 MTISO_BOUNDSCHECK=1, raise IndexError), faces index the vertices, ``measure`` agrees with
 the mesh, no face repeats a vertex, and closed surfaces are closed and consistently wound, and
 2-manifold except where parts touch along points at exactly the level (or where NaN
-cuts edges at their midpoints). ``test_kernels_under_bounds_checks`` runs the
+cuts edges at their midpoints); closed surfaces are the same bytes when every cell layer
+is a chunk of its own (``close`` pads a slab per chunk: its halo must hold what the
+kernels read) and when the padded volume is given whole. ``test_kernels_under_bounds_checks`` runs the
 property in a subprocess with that build; ``benchmarks/fuzz_kernels.py`` runs it longer.
 """
 
+import contextlib
+import importlib
 import os
 import subprocess
 import sys
@@ -21,6 +25,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 import mtiso
+from mtiso.arguments import translation
 from mtiso.extract import pad_with_background
 from mtiso.kernels import BOUNDSCHECK, KERNEL_DTYPES
 from naive import at_level, doubled_grid, edge_uses
@@ -55,6 +60,18 @@ def cases(draw):
             draw(st.sampled_from(["linear", "cubic"])), draw(st.booleans()))
 
 
+@contextlib.contextmanager
+def one_layer_chunks():
+    """The kernels' work split into chunks of one cell layer each."""
+    module = importlib.import_module("mtiso.extract")
+    saved = module._chunks
+    module._chunks = lambda first, last, volume, march: [(x, x + 1) for x in range(first, last)]
+    try:
+        yield
+    finally:
+        module._chunks = saved
+
+
 def check_extraction(volume, level, scheme, aux, close):
     """Assert the kernels' properties on one case."""
     options = dict(scheme=scheme, aux=aux, close=close)
@@ -79,6 +96,13 @@ def check_extraction(volume, level, scheme, aux, close):
         # parts may touch along points at the level, or pinch where NaN cuts at midpoints
         touching = edges[counts != 2]
         padded = pad_with_background(volume, level)  # index space of the padded volume
+        whole = mtiso.extract(padded, level, scheme=scheme, aux=aux, affine=translation(-1.0))
+        with one_layer_chunks():
+            sliced = mtiso.extract(volume, level, **options)
+            assert mtiso.measure(volume, level, **options).faces == len(faces)
+        for other in (whole, sliced):
+            assert other.faces.tobytes() == faces.tobytes()
+            assert other.vertices.tobytes() == vertices.tobytes()
         # infinities, and cubic sums of finite extremes that overflow, make NaN aux values
         if np.isfinite(doubled_grid(padded, aux)).all():
             assert at_level(vertices + 1, padded, level, aux)[touching].all(), \

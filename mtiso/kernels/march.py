@@ -190,27 +190,27 @@ def _curvature(vol, x, ja, jb, ka, kb, level, out):
     along that axis."""
     code = vol.code
     if code == F64:
-        _curvature_of(vol.f64, vol.strides, vol.shape, x, ja, jb, ka, kb, level, out)
+        _curvature_of(vol.f64, vol.strides, vol.base, vol.shape, x, ja, jb, ka, kb, level, out)
     elif code == F32:
-        _curvature_of(vol.f32, vol.strides, vol.shape, x, ja, jb, ka, kb, level, out)
+        _curvature_of(vol.f32, vol.strides, vol.base, vol.shape, x, ja, jb, ka, kb, level, out)
     elif code == I16:
-        _curvature_of(vol.i16, vol.strides, vol.shape, x, ja, jb, ka, kb, level, out)
+        _curvature_of(vol.i16, vol.strides, vol.base, vol.shape, x, ja, jb, ka, kb, level, out)
     elif code == U16:
-        _curvature_of(vol.u16, vol.strides, vol.shape, x, ja, jb, ka, kb, level, out)
+        _curvature_of(vol.u16, vol.strides, vol.base, vol.shape, x, ja, jb, ka, kb, level, out)
     elif code == U8:
-        _curvature_of(vol.u8, vol.strides, vol.shape, x, ja, jb, ka, kb, level, out)
+        _curvature_of(vol.u8, vol.strides, vol.base, vol.shape, x, ja, jb, ka, kb, level, out)
     else:
-        _curvature_of(vol.i32, vol.strides, vol.shape, x, ja, jb, ka, kb, level, out)
+        _curvature_of(vol.i32, vol.strides, vol.base, vol.shape, x, ja, jb, ka, kb, level, out)
 
 
 @jit(**_JIT)
-def _curvature_of(values, strides, shape, x, ja, jb, ka, kb, level, out):
+def _curvature_of(values, strides, base, shape, x, ja, jb, ka, kb, level, out):
     """``_curvature`` on the flat values of one dtype."""
     n0, n1, n2 = shape
     s0, s1, s2 = strides
     for j in range(ja, jb + 1):
         for k in range(ka, kb + 1):
-            p = x * s0 + j * s1 + k * s2
+            p = x * s0 + j * s1 + k * s2 - base
             v = read(values, p)
             q = 0.0
             if 0 < x < n0 - 1:
@@ -229,26 +229,26 @@ def _corner_distances(vol, i, top, lo, hi, level, out):
     (top, j, k), over the range ``lo..hi`` of axes 1 and 2."""
     code = vol.code
     if code == F64:
-        _corner_distances_of(vol.f64, vol.strides, i, top, lo, hi, level, out)
+        _corner_distances_of(vol.f64, vol.strides, vol.base, i, top, lo, hi, level, out)
     elif code == F32:
-        _corner_distances_of(vol.f32, vol.strides, i, top, lo, hi, level, out)
+        _corner_distances_of(vol.f32, vol.strides, vol.base, i, top, lo, hi, level, out)
     elif code == I16:
-        _corner_distances_of(vol.i16, vol.strides, i, top, lo, hi, level, out)
+        _corner_distances_of(vol.i16, vol.strides, vol.base, i, top, lo, hi, level, out)
     elif code == U16:
-        _corner_distances_of(vol.u16, vol.strides, i, top, lo, hi, level, out)
+        _corner_distances_of(vol.u16, vol.strides, vol.base, i, top, lo, hi, level, out)
     elif code == U8:
-        _corner_distances_of(vol.u8, vol.strides, i, top, lo, hi, level, out)
+        _corner_distances_of(vol.u8, vol.strides, vol.base, i, top, lo, hi, level, out)
     else:
-        _corner_distances_of(vol.i32, vol.strides, i, top, lo, hi, level, out)
+        _corner_distances_of(vol.i32, vol.strides, vol.base, i, top, lo, hi, level, out)
 
 
 @jit(**_JIT)
-def _corner_distances_of(values, strides, i, top, lo, hi, level, out):
+def _corner_distances_of(values, strides, base, i, top, lo, hi, level, out):
     """``_corner_distances`` on the flat values of one dtype."""
     s0, s1, s2 = strides
     for j in range(lo[1], hi[1] + 1):
         for k in range(lo[2], hi[2] + 1):
-            p = j * s1 + k * s2
+            p = j * s1 + k * s2 - base
             out[j, k] = min(_distance(read(values, i * s0 + p), level),
                             _distance(read(values, top * s0 + p), level))
 
@@ -315,21 +315,21 @@ def _fill_cells(vol, i, lo, hi, cells, aux, used, out, block):
     branch per cell made count and emit 4-37 % slower."""
     code = vol.code
     if code == F64:
-        _fill_cells_of(vol.f64, vol.strides, vol.shape, i, lo, hi, cells, aux, used, out, block)
+        _fill_cells_of(vol.f64, vol.strides, vol.base, vol.shape, i, lo, hi, cells, aux, used, out, block)
     elif code == F32:
-        _fill_cells_of(vol.f32, vol.strides, vol.shape, i, lo, hi, cells, aux, used, out, block)
+        _fill_cells_of(vol.f32, vol.strides, vol.base, vol.shape, i, lo, hi, cells, aux, used, out, block)
     elif code == I16:
-        _fill_cells_of(vol.i16, vol.strides, vol.shape, i, lo, hi, cells, aux, used, out, block)
+        _fill_cells_of(vol.i16, vol.strides, vol.base, vol.shape, i, lo, hi, cells, aux, used, out, block)
     elif code == U16:
-        _fill_cells_of(vol.u16, vol.strides, vol.shape, i, lo, hi, cells, aux, used, out, block)
+        _fill_cells_of(vol.u16, vol.strides, vol.base, vol.shape, i, lo, hi, cells, aux, used, out, block)
     elif code == U8:
-        _fill_cells_of(vol.u8, vol.strides, vol.shape, i, lo, hi, cells, aux, used, out, block)
+        _fill_cells_of(vol.u8, vol.strides, vol.base, vol.shape, i, lo, hi, cells, aux, used, out, block)
     else:
-        _fill_cells_of(vol.i32, vol.strides, vol.shape, i, lo, hi, cells, aux, used, out, block)
+        _fill_cells_of(vol.i32, vol.strides, vol.base, vol.shape, i, lo, hi, cells, aux, used, out, block)
 
 
 @jit(**_JIT)
-def _fill_cells_of(values, strides, shape, i, lo, hi, cells, aux, used, out, block):
+def _fill_cells_of(values, strides, base, shape, i, lo, hi, cells, aux, used, out, block):
     """``_fill_cells`` on the flat values of one dtype."""
     m2 = hi[2] - lo[2] + 1
     e0 = 1 if i < hi[0] else 0
@@ -340,12 +340,12 @@ def _fill_cells_of(values, strides, shape, i, lo, hi, cells, aux, used, out, blo
         e2 = 1 if k < hi[2] else 0
         vals = out[row]
         if aux is None:  # schemes that read only the corners
-            corners(values, strides, i, j, k, e0, e1, e2, vals)
+            corners(values, strides, base, i, j, k, e0, e1, e2, vals)
         elif e0 and e1 and e2 and aux != CUBIC:
-            corners(values, strides, i, j, k, 1, 1, 1, vals)
+            corners(values, strides, base, i, j, k, 1, 1, 1, vals)
             _fill_linear(vals)
         else:  # cubic aux or a virtual cell: from the cell's taps
-            gather(values, strides, shape, i - 1, j - 1, k - 1, block)
+            gather(values, strides, base, shape, i - 1, j - 1, k - 1, block)
             _fill_from_taps(block, shape, i, j, k, e0, e1, e2, aux, used, vals)
 
 
