@@ -350,3 +350,27 @@ def test_writes_never_change_the_process_umask(tmp_path, monkeypatch):
         os.umask(old)
     assert stat.S_IMODE(os.stat(tmp_path / "m.json").st_mode) == 0o640
     assert (tmp_path / "m.json").read_bytes() == b"[]"
+
+
+@pytest.mark.parametrize("name", ["m.ply", "m.stl"])
+def test_binary_meshes_are_encoded_a_chunk_at_a_time(tmp_path, monkeypatch, name):
+    """PLY and STL are encoded as they are written, ``_CHUNK`` rows at a time: the same
+    bytes as in one piece, with temporaries of a chunk's size (the write runs beside the
+    report, whose peak they would add to)."""
+    import tracemalloc
+
+    import mtiso
+
+    grid = np.stack(np.meshgrid(*[np.arange(40.0)] * 3, indexing="ij"), -1)
+    surface = mtiso.extract(17.0 - np.linalg.norm(grid - 19.5, axis=-1), 0.0, scheme="12")
+    surface.normals = surface.vertices / np.linalg.norm(surface.vertices, axis=1)[:, None]
+    whole = tmp_path / ("whole." + name)
+    export.save(surface, whole)
+    monkeypatch.setattr(export, "_CHUNK", 1000)
+    tracemalloc.start()
+    export.save(surface, tmp_path / name)
+    peak = tracemalloc.get_traced_memory()[1]
+    tracemalloc.stop()
+    assert (tmp_path / name).read_bytes() == whole.read_bytes()
+    assert len(surface.faces) > 20 * 1000
+    assert peak < 0.25 * whole.stat().st_size, (peak, whole.stat().st_size)  # whole: > 1

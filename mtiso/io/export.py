@@ -178,26 +178,42 @@ def encode_ply(vertices, faces, *, ascii=False, comment="mtiso", normals=None) -
 
     Returns
     -------
-    list of bytes-like
+    iterable of bytes-like
         The file's contents in order (header, vertices, faces), for
-        :func:`write_atomic`: the binary parts are written without joining them.
+        :func:`write_atomic`; binary ones made as they are written, ``_CHUNK`` rows at a
+        time, so that temporaries stay small beside the mesh.
     """
     names = ("x", "y", "z") + (("nx", "ny", "nz") if normals is not None else ())
     header = ("ply\nformat {} 1.0\ncomment {}\nelement vertex {}\n{}element face {}\n"
               "property list uchar int vertex_indices\nend_header\n").format(
         "ascii" if ascii else "binary_little_endian", comment, len(vertices),
         "".join(f"property float {name}\n" for name in names), len(faces))
-    if normals is not None:
-        vertices = np.hstack([vertices, normals])
     if ascii:
+        if normals is not None:
+            vertices = np.hstack([vertices, normals])
         vertex_lines = "\n".join(" ".join(f"{c:.8g}" for c in v)
                                  for v in np.asarray(vertices, np.float32))
         face_lines = "\n".join("3 %d %d %d" % tuple(f) for f in faces)
         return [(header + vertex_lines + "\n" + face_lines + "\n").encode()]
-    face_records = np.empty((len(faces), 13), np.uint8)  # count, then 3 int32 (unaligned)
-    face_records[:, 0] = 3
-    face_records[:, 1:].view("<i4")[:] = faces
-    return [header.encode(), np.ascontiguousarray(vertices, dtype="<f4"), face_records]
+    return _binary_ply(header, vertices, normals, faces)
+
+
+def _binary_ply(header, vertices, normals, faces):
+    yield header.encode()
+    for start in range(0, len(vertices), _CHUNK):
+        rows = vertices[start:start + _CHUNK]
+        if normals is not None:
+            rows = np.hstack([rows, normals[start:start + _CHUNK]])
+        yield np.ascontiguousarray(rows, dtype="<f4")
+    for start in range(0, len(faces), _CHUNK):
+        part = faces[start:start + _CHUNK]
+        records = np.empty((len(part), 13), np.uint8)  # count, then 3 int32 (unaligned)
+        records[:, 0] = 3
+        records[:, 1:].view("<i4")[:] = part
+        yield records
+
+
+_CHUNK = 1 << 20  # rows of a binary mesh file encoded at a time
 
 
 # the formats that hold vertex normals (Surface.normals), for the writers' callers
@@ -244,39 +260,42 @@ def encode_stl(vertices, faces, *, ascii=False, header="mtiso") -> list:
 
     Returns
     -------
-    list of bytes-like
-        The file's contents in order, for :func:`write_atomic`; binary facets in chunks
-        of ``_STL_CHUNK``, so that temporaries stay small beside the file's 50 bytes a face.
+    iterable of bytes-like
+        The file's contents in order, for :func:`write_atomic`, made as they are
+        written, ``_CHUNK`` facets at a time, so that temporaries stay small beside
+        the file's 50 bytes a face.
     """
     if not ascii and header.startswith("solid"):  # readers would take the file for ASCII
         raise ValueError("a binary STL header must not start with 'solid'")
-    vertices = np.asarray(vertices, dtype=np.float64)
+    return _stl_parts(np.asarray(vertices, dtype=np.float64), faces, ascii, header)
+
+
+def _stl_parts(vertices, faces, ascii, header):
     name = header.replace("\n", " ")
     facet = ("facet normal %.8g %.8g %.8g\nouter loop\n" + "vertex %.8g %.8g %.8g\n" * 3
              + "endloop\nendfacet\n")
-    parts = ([f"solid {name}\n".encode()] if ascii
-             else [header.encode("ascii")[:80].ljust(80, b" "), np.uint32(len(faces)).tobytes()])
-    for start in range(0, len(faces), _STL_CHUNK):
-        corners = vertices[np.asarray(faces[start:start + _STL_CHUNK])]
+    if ascii:
+        yield f"solid {name}\n".encode()
+    else:
+        yield header.encode("ascii")[:80].ljust(80, b" ")
+        yield np.uint32(len(faces)).tobytes()
+    for start in range(0, len(faces), _CHUNK):
+        corners = vertices[np.asarray(faces[start:start + _CHUNK])]
         normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
         lengths = np.linalg.norm(normals, axis=1, keepdims=True)
         normals = np.divide(normals, lengths, out=np.zeros_like(normals), where=lengths > 0)
         if ascii:
             rows = np.hstack([normals, corners.reshape(-1, 9)]).astype(np.float32).tolist()
-            parts.append("".join(facet % tuple(row) for row in rows).encode())
+            yield "".join(facet % tuple(row) for row in rows).encode()
             continue
         records = np.zeros(len(corners), dtype=[("normal", "<f4", 3),
                                                 ("corners", "<f4", (3, 3)),
                                                 ("attributes", "<u2")])
         records["normal"] = normals
         records["corners"] = corners
-        parts.append(records)
+        yield records
     if ascii:
-        parts.append(f"endsolid {name}\n".encode())
-    return parts
-
-
-_STL_CHUNK = 1 << 20  # faces
+        yield f"endsolid {name}\n".encode()
 
 
 def _gltf_matrix(space) -> np.ndarray:
@@ -479,7 +498,7 @@ class StagedWrite:
 
 
 def stage(path, data, *, force=False) -> StagedWrite:
-    """Write ``data`` (bytes, or a list of bytes-like chunks written in turn) to a
+    """Write ``data`` (bytes, or an iterable of bytes-like chunks written in turn) to a
     temporary file beside ``path`` (synced to disk), to be put in place by
     :meth:`StagedWrite.commit`.
 
@@ -496,7 +515,7 @@ def stage(path, data, *, force=False) -> StagedWrite:
     """
     how = check_target(path, force=force)
     path = os.fspath(path)
-    chunks = data if isinstance(data, list) else [data]
+    chunks = [data] if isinstance(data, (bytes, bytearray)) else data
     if how == "stream":
         return StagedWrite(path, how, data=chunks)
     real = os.path.realpath(path) if how == "replace" else os.path.abspath(path)
@@ -528,7 +547,7 @@ def stage(path, data, *, force=False) -> StagedWrite:
 
 
 def write_atomic(path, data, *, force=False):
-    """Write ``data`` (bytes, or a list of bytes-like chunks written in turn) to ``path``
+    """Write ``data`` (bytes, or an iterable of bytes-like chunks written in turn) to ``path``
     through a temporary file in the same folder: :func:`stage`, then commit.
 
     An existing regular file is only replaced with ``force``; a new file is linked in
