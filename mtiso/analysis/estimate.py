@@ -1,0 +1,333 @@
+"""An a-posteriori estimate of a mesh's volume and area errors, from its own samples.
+
+The extracted mesh is compared with the level set of the tricubic Catmull-Rom
+reconstruction of the same samples (:mod:`mtiso.refine`): every vertex is projected onto
+that level set along the reconstruction's world gradient (Newton), and every face's edge
+midpoints too; the projected corners make the triangle P1, the projected midpoints split
+it into four, P2. Both interpolate the reconstructed surface; their chord (sag) errors
+are in the ratio 4 : 1, so Richardson's ``(4 P2 - P1) / 3`` extrapolates the volume and
+area of the reconstructed surface over the face. The estimate of the true volume (area)
+is their sum, and the mesh's relative error ``(mesh - estimate) / estimate``. See
+docs/ESTIMATE.md for the derivation, its limits and the validation.
+"""
+
+from __future__ import annotations
+
+import math
+import numbers
+from concurrent.futures import ThreadPoolExecutor
+
+import numba
+import numpy as np
+
+from mtiso.analysis.mesh import face_components, merge_positions, piece_bounds
+from mtiso.arguments import check_volume, unpack_volume
+from mtiso.surface import Surface
+
+# the defaults of estimate_errors' options
+NEWTON_STEPS = 3
+TOLERANCE = 1e-3  # voxels: a Newton step below this is the last
+FAR = 0.5  # voxels: a point moved further than this ...
+FAR_SHARE = 0.01  # ... at more than this share of the points makes the estimate untrustworthy
+THIN = 3.0  # voxels: an object (or a gap) thinner than this along the normal ...
+THIN_SHARE = 0.05  # ... at more than this share of the sampled faces, too
+SAMPLES = 100_000  # faces sampled (evenly) for the thickness test
+POINTS_PER_FACE = 6  # 3 corners (counted in each of their faces) and 3 edge midpoints
+
+
+def _check_positive(name, value, *, integer=False, maximum=None):
+    kinds = (numbers.Integral,) if integer else (numbers.Real,)
+    what = "an integer" if integer else "a number"
+    if (isinstance(value, (bool, np.bool_)) or not isinstance(value, kinds)
+            or not math.isfinite(value) or not value > 0
+            or (maximum is not None and value > maximum)):
+        bound = f" and at most {maximum:g}" if maximum is not None else ""
+        raise ValueError(f"{name} must be {what} > 0{bound}, got {value!r}")
+    return int(value) if integer else float(value)
+
+
+def estimate_errors(data, surface, *, newton_steps=NEWTON_STEPS, tolerance=TOLERANCE,
+                    far=FAR, far_share=FAR_SHARE, thin=THIN, thin_share=THIN_SHARE,
+                    samples=SAMPLES, components=True) -> dict:
+    """Estimate the signed relative volume and area errors of an extracted surface.
+
+    The truth is taken to be the level set of the tricubic Catmull-Rom reconstruction of
+    the samples the surface was extracted from (:func:`mtiso.refine.interpolate`), of
+    the volume the extraction meshed: negated for ``inside="below"``, padded with the
+    background for ``close=True``. It cannot see what the samples do not: below the
+    sampling (objects or gaps thinner than a few voxels, noise, the quantisation of
+    integer data) the estimate says so with ``trustworthy`` False and its reasons.
+
+    Parameters
+    ----------
+    data : Volume or ndarray, shape (n0, n1, n2)
+        What the surface was extracted from, as given to :func:`mtiso.extract`.
+    surface : Surface
+        The extracted surface (its ``affine``, ``level``, ``inside`` and ``closed`` are
+        used); moved vertices (smoothing, ``refine``) are fine, any mesh in the volume.
+    newton_steps : int, optional
+        At most this many Newton steps per projected point (1 to 20).
+    tolerance : float, optional
+        Voxels: a Newton step shorter than this is the last one.
+    far : float, optional
+        Voxels: a point moved further than this to the reconstructed surface is far: the
+        mesh and the reconstruction disagree by more than a linear model predicts.
+    far_share : float, optional
+        The share of points (far, skipped for NaN/infinity or a zero gradient, or not
+        converged) and of flipped sub-triangles above which the estimate is flagged.
+    thin : float, optional
+        Voxels: an object (or a gap between two parts) thinner than this along the
+        normal is below what the reconstruction resolves.
+    thin_share : float, optional
+        The share of sampled faces on thin objects or gaps above which it is flagged.
+    samples : int, optional
+        How many faces (evenly spread) the thickness test samples.
+    components : bool, optional
+        Also give the sums per connected component (faces joined through vertices at
+        equal positions, numbered as :func:`mtiso.analysis.mesh.surface_statistics`).
+
+    Returns
+    -------
+    dict
+        ``volume``, ``area``: the mesh's (world units; the volume about the vertex
+        centroid: for an open surface it depends on that origin). ``volume_estimate``,
+        ``area_estimate``: the reconstructed surface's; ``volume_correction``,
+        ``area_correction``: estimate minus mesh; ``volume_rel_error``,
+        ``area_rel_error``: ``(mesh - estimate) / estimate`` (negative = the mesh is too
+        small; None for an estimate of 0). ``points`` (6 a face: corners and edge
+        midpoints), ``skipped_nonfinite``, ``skipped_flat``, ``unconverged``, ``far``,
+        ``flipped`` (of 4 sub-triangles a face), ``sampled_faces``, ``thin_share``,
+        ``gap_share``, ``mean_displacement_voxels`` (signed, > 0 outward: the mesh is
+        inside the reconstructed surface), ``rms_displacement_voxels``,
+        ``max_displacement_voxels`` (of the vertices), ``open`` (vertices on the border
+        of an unclosed volume), ``trustworthy`` (bool) and ``reasons`` (list of str,
+        empty when trustworthy). ``components`` (None without ``components``): a dict
+        of arrays, one entry per component: ``faces``, ``volume``, ``area``,
+        ``volume_estimate``, ``area_estimate``, ``volume_rel_error``,
+        ``area_rel_error`` (NaN for an estimate of 0), ``far_share``,
+        ``skipped_share``, ``thin_share``, ``gap_share`` (NaN when no face was sampled)
+        and ``trustworthy``.
+
+    Raises
+    ------
+    ValueError
+        For a surface that is not a :class:`~mtiso.Surface` or has non-finite vertices,
+        data that is not a volume :func:`mtiso.extract` takes, data whose lattice does
+        not hold the surface's vertices, and for each option out of its range.
+    """
+    from mtiso.kernels import estimate as kernels
+
+    if not isinstance(surface, Surface):
+        raise ValueError(f"surface must be a mtiso.Surface, got {type(surface).__name__}")
+    data, _, _ = unpack_volume(data, None)
+    data = check_volume(data)
+    newton_steps = _check_positive("newton_steps", newton_steps, integer=True, maximum=20)
+    tolerance = _check_positive("tolerance", tolerance)
+    far = _check_positive("far", far)
+    far_share = _check_positive("far_share", far_share, maximum=1)
+    thin = _check_positive("thin", thin, maximum=64)
+    thin_share = _check_positive("thin_share", thin_share, maximum=1)
+    samples = _check_positive("samples", samples, integer=True)
+    if not isinstance(components, (bool, np.bool_)):
+        raise ValueError(f"components must be True or False, got {components!r}")
+
+    vertices = np.ascontiguousarray(surface.vertices, dtype=np.float64)
+    faces = np.ascontiguousarray(surface.faces, dtype=np.int64)
+    if not np.isfinite(vertices).all():
+        raise ValueError("surface has non-finite vertices")
+    if surface.is_empty:
+        return _empty(components)
+    volume, sign, level, pad, background = _viewed_volume(data, surface)
+    linear = np.ascontiguousarray(surface.affine[:3, :3], dtype=np.float64)
+    inverse = np.linalg.inv(linear)
+    index_vertices = np.ascontiguousarray((vertices - surface.affine[:3, 3]) @ inverse.T)
+    shape = np.array(volume.shape) + 2 * pad
+    slack = 1e-6 * max(shape)
+    low, high = index_vertices.min(axis=0), index_vertices.max(axis=0)
+    if (low < -slack).any() or (high > shape - 1 + slack).any():
+        raise ValueError(
+            f"data does not match the surface: its vertices span index "
+            f"{np.round(low, 3).tolist()} to {np.round(high, 3).tolist()}, outside the "
+            f"{'padded ' if pad else ''}lattice of shape {tuple(int(n) for n in shape)}")
+    is_open = not surface.closed and bool(
+        (np.abs(index_vertices) <= slack).any()
+        or (np.abs(index_vertices - (shape - 1)) <= slack).any())
+    voxel = abs(float(np.linalg.det(linear))) ** (1.0 / 3.0)
+    inverse_metric = np.ascontiguousarray(inverse @ inverse.T)
+    m, n_vertices = len(faces), len(vertices)
+    options = (volume, sign, pad, background, level, inverse_metric, voxel, newton_steps,
+               tolerance)
+
+    projected = np.empty_like(index_vertices)
+    moved = np.empty(n_vertices)
+    status = np.empty(n_vertices, np.int8)
+    origin = np.ascontiguousarray((index_vertices @ linear.T).mean(axis=0))
+    delta = np.empty((m, 4))
+    counts = np.empty((m, len(kernels.COUNT_NAMES)), np.int8)
+    stride = max(1, -(-m // samples))
+    threads = numba.get_num_threads()
+    with (ThreadPoolExecutor(max_workers=threads) if threads > 1 else _Serial()) as pool:
+        _pieces(pool, n_vertices, lambda lo, hi: kernels.project_vertices(
+            *options, index_vertices, lo, hi, projected, moved, status))
+        _pieces(pool, m, lambda lo, hi: kernels.face_sums(
+            *options, linear, origin, far, thin, stride, index_vertices, projected,
+            moved, status, faces, lo, hi, delta, counts))
+    if components:
+        merged, positions = merge_positions(vertices)
+        labels, n_components = face_components(merged[faces], positions)
+        del merged
+    else:
+        labels, n_components = np.zeros(m, np.int64), 1
+    comp_faces = np.bincount(labels, minlength=n_components)
+    comp_delta = np.zeros((n_components, 4))
+    comp_counts = np.zeros((n_components, counts.shape[1]), np.int64)
+    kernels.component_sums(labels, n_components, delta, counts, comp_delta, comp_counts)
+    total_delta, total_counts = comp_delta.sum(axis=0), comp_counts.sum(axis=0)
+
+    options = {"far": far, "far_share": far_share, "thin": thin, "thin_share": thin_share}
+    result = _summary(total_delta, total_counts, m, options, is_open)
+    displaced = moved[status != kernels.NONFINITE]
+    displaced = displaced[status[status != kernels.NONFINITE] != kernels.FLAT]
+    result.update({
+        "mean_displacement_voxels": float(displaced.mean()) if len(displaced) else 0.0,
+        "rms_displacement_voxels": float(np.sqrt(np.mean(displaced ** 2)))
+        if len(displaced) else 0.0,
+        "max_displacement_voxels": float(np.abs(displaced).max()) if len(displaced) else 0.0,
+    })
+    result["components"] = _per_component(comp_faces, comp_delta, comp_counts, options) \
+        if components else None
+    return result
+
+
+class _Serial:
+    """A stand-in for a pool of one thread: no pool."""
+
+    def __enter__(self):
+        return None
+
+    def __exit__(self, *exc):
+        return False
+
+
+def _pieces(pool, n, work):
+    """``work(lo, hi)`` over the pieces of ``range(n)`` (:func:`piece_bounds`), on the pool."""
+    bounds = piece_bounds(n)
+    if pool is None or len(bounds) == 1:
+        for lo, hi in bounds:
+            work(lo, hi)
+        return
+    for job in [pool.submit(work, lo, hi) for lo, hi in bounds]:
+        job.result()
+
+
+def _viewed_volume(data, surface):
+    """The volume the extraction meshed, as the kernels view it: (readable array, sign,
+    level, pad, background): ``sign * array`` padded by ``pad`` layers of ``background``."""
+    from mtiso.extract import _NEGATED, _background_below
+    from mtiso.refine import _readable
+
+    below = surface.inside == "below"
+    sign, level = (-1.0, -float(surface.level)) if below else (1.0, float(surface.level))
+    pad, background = 0, 0.0
+    if surface.closed:  # the value pad_with_background gives the meshed volume's border
+        meshed = np.negative(data, dtype=_NEGATED.get(data.dtype.type, data.dtype)) \
+            if below else data
+        dtype, value = _background_below(meshed, level)
+        pad, background = 1, float(np.asarray(value).astype(dtype))
+        del meshed
+    return _readable(data), sign, level, pad, background
+
+
+def _rel(mesh, estimate):
+    return float((mesh - estimate) / estimate) if estimate else None
+
+
+def _summary(delta, counts, m, options, is_open):
+    """The whole surface's numbers, and the trust rules applied to them."""
+    names = ("skipped_nonfinite", "skipped_flat", "unconverged", "far", "flipped", "thin",
+             "gap", "sampled")
+    c = dict(zip(names, (int(x) for x in counts)))
+    volume, area, d_volume, d_area = (float(x) for x in delta)
+    points = POINTS_PER_FACE * m
+    thin_share = c["thin"] / c["sampled"] if c["sampled"] else None
+    gap_share = c["gap"] / c["sampled"] if c["sampled"] else None
+    reasons = _reasons(points, 4 * m, c, thin_share, gap_share, options)
+    if is_open:
+        reasons.append("the surface is open (it leaves the volume, which was not closed): "
+                       "its volume is not defined")
+    return {
+        "volume": volume, "area": area,
+        "volume_estimate": volume + d_volume, "area_estimate": area + d_area,
+        "volume_correction": d_volume, "area_correction": d_area,
+        "volume_rel_error": _rel(volume, volume + d_volume),
+        "area_rel_error": _rel(area, area + d_area),
+        "points": points, **{k: c[k] for k in names[:5]},
+        "sampled_faces": c["sampled"], "thin_share": thin_share, "gap_share": gap_share,
+        "open": is_open, "trustworthy": not reasons, "reasons": reasons,
+    }
+
+
+def _reasons(points, triangles, c, thin_share, gap_share, options):
+    """Why the estimate is not to be trusted (the trust rules of docs/ESTIMATE.md)."""
+    limit, reasons = options["far_share"], []
+    skipped = c["skipped_nonfinite"] + c["skipped_flat"]
+    if skipped > limit * points:
+        reasons.append(f"{100 * skipped / points:.2g} % of the points skipped "
+                       f"({c['skipped_nonfinite']} at NaN or infinity, {c['skipped_flat']} "
+                       f"on a zero gradient)")
+    if c["far"] > limit * points:
+        reasons.append(f"{100 * c['far'] / points:.2g} % of the points more than "
+                       f"{options['far']:g} voxel from the reconstructed surface")
+    if c["unconverged"] > limit * points:
+        reasons.append(f"{100 * c['unconverged'] / points:.2g} % of the points found no "
+                       f"crossing of the reconstruction nearby")
+    if c["flipped"] > limit * triangles:
+        reasons.append(f"{100 * c['flipped'] / triangles:.2g} % of the projected triangles "
+                       f"flipped: the reconstruction's surface differs in shape or topology")
+    if thin_share is not None and thin_share > options["thin_share"]:
+        reasons.append(f"{100 * thin_share:.2g} % of the sampled faces on parts thinner than "
+                       f"{options['thin']:g} voxels")
+    if gap_share is not None and gap_share > options["thin_share"]:
+        reasons.append(f"{100 * gap_share:.2g} % of the sampled faces across gaps narrower "
+                       f"than {options['thin']:g} voxels")
+    return reasons
+
+
+def _per_component(comp_faces, delta, counts, options):
+    """The components' arrays, with the trust rules applied to each."""
+    volume, area = delta[:, 0], delta[:, 1]
+    v_est, a_est = volume + delta[:, 2], area + delta[:, 3]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        points = POINTS_PER_FACE * comp_faces.astype(np.float64)
+        skipped = (counts[:, 0] + counts[:, 1]) / points
+        far = counts[:, 3] / points
+        unconverged = counts[:, 2] / points
+        flipped = counts[:, 4] / (4.0 * comp_faces)
+        sampled = counts[:, 7].astype(np.float64)
+        thin = np.where(sampled > 0, counts[:, 5] / sampled, np.nan)
+        gap = np.where(sampled > 0, counts[:, 6] / sampled, np.nan)
+        limit = options["far_share"]
+        trust = ((skipped <= limit) & (far <= limit) & (unconverged <= limit)
+                 & (flipped <= limit) & ~(thin > options["thin_share"])
+                 & ~(gap > options["thin_share"]))
+        return {"faces": comp_faces, "volume": volume, "area": area,
+                "volume_estimate": v_est, "area_estimate": a_est,
+                "volume_rel_error": np.where(v_est != 0, (volume - v_est) / v_est, np.nan),
+                "area_rel_error": np.where(a_est != 0, (area - a_est) / a_est, np.nan),
+                "far_share": far, "skipped_share": skipped, "thin_share": thin,
+                "gap_share": gap, "trustworthy": trust}
+
+
+def _empty(components):
+    """The estimate of an empty surface: nothing, not trustworthy."""
+    return {"volume": 0.0, "area": 0.0, "volume_estimate": 0.0, "area_estimate": 0.0,
+            "volume_correction": 0.0, "area_correction": 0.0, "volume_rel_error": None,
+            "area_rel_error": None, "points": 0, "skipped_nonfinite": 0, "skipped_flat": 0,
+            "unconverged": 0, "far": 0, "flipped": 0, "sampled_faces": 0,
+            "thin_share": None, "gap_share": None, "mean_displacement_voxels": 0.0,
+            "rms_displacement_voxels": 0.0, "max_displacement_voxels": 0.0, "open": False,
+            "trustworthy": False, "reasons": ["the surface is empty"],
+            "components": _per_component(np.zeros(0, np.int64), np.zeros((0, 4)),
+                                         np.zeros((0, 8), np.int64),
+                                         {"far_share": 1, "thin_share": 1})
+            if components else None}
