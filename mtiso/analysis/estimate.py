@@ -272,23 +272,23 @@ def _reasons(points, triangles, c, thin_share, gap_share, options):
     limit, reasons = options["far_share"], []
     skipped = c["skipped_nonfinite"] + c["skipped_flat"]
     if skipped > limit * points:
-        reasons.append(f"{100 * skipped / points:.2g} % of the points skipped "
+        reasons.append(f"{100 * skipped / points:.3g} % of the points skipped "
                        f"({c['skipped_nonfinite']} at NaN or infinity, {c['skipped_flat']} "
                        f"on a zero gradient)")
     if c["far"] > limit * points:
-        reasons.append(f"{100 * c['far'] / points:.2g} % of the points more than "
+        reasons.append(f"{100 * c['far'] / points:.3g} % of the points more than "
                        f"{options['far']:g} voxel from the reconstructed surface")
     if c["unconverged"] > limit * points:
-        reasons.append(f"{100 * c['unconverged'] / points:.2g} % of the points found no "
+        reasons.append(f"{100 * c['unconverged'] / points:.3g} % of the points found no "
                        f"crossing of the reconstruction nearby")
     if c["flipped"] > limit * triangles:
-        reasons.append(f"{100 * c['flipped'] / triangles:.2g} % of the projected triangles "
+        reasons.append(f"{100 * c['flipped'] / triangles:.3g} % of the projected triangles "
                        f"flipped: the reconstruction's surface differs in shape or topology")
     if thin_share is not None and thin_share > options["thin_share"]:
-        reasons.append(f"{100 * thin_share:.2g} % of the sampled faces on parts thinner than "
+        reasons.append(f"{100 * thin_share:.3g} % of the sampled faces on parts thinner than "
                        f"{options['thin']:g} voxels")
     if gap_share is not None and gap_share > options["thin_share"]:
-        reasons.append(f"{100 * gap_share:.2g} % of the sampled faces across gaps narrower "
+        reasons.append(f"{100 * gap_share:.3g} % of the sampled faces across gaps narrower "
                        f"than {options['thin']:g} voxels")
     return reasons
 

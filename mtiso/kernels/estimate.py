@@ -10,8 +10,9 @@ the same order); the gradient is that of the same piecewise cubic (the derivativ
 Catmull-Rom weights; of the linear rule in the first and last cell of an axis).
 
 Status codes of a projected point: :data:`MOVED` (converged), :data:`UNCONVERGED` (the
-last Newton step was still above the tolerance), :data:`NONFINITE` (NaN or infinity in
-its value or gradient: not moved), :data:`FLAT` (zero gradient: not moved).
+last Newton step was still above the tolerance, or Newton went more than :data:`REACH`
+voxels away: then not moved), :data:`NONFINITE` (NaN or infinity in its value or
+gradient: not moved), :data:`FLAT` (zero gradient: not moved).
 """
 
 import math
@@ -21,6 +22,7 @@ import numpy as np
 from mtiso.kernels import jit
 
 MOVED, UNCONVERGED, NONFINITE, FLAT = 0, 1, 2, 3
+REACH = 2.0  # voxels: a point that Newton takes further finds no crossing nearby
 # the per-face counters of face_sums, columns of ``counts``
 COUNT_NAMES = ("skipped_nonfinite", "skipped_flat", "unconverged", "far", "flipped",
                "thin", "gap", "sampled")
@@ -159,6 +161,9 @@ def _project(volume, sign, pad, background, level, inverse_metric, voxel, steps,
         distance = r / math.sqrt(norm2) / voxel  # world distance of this step, in voxels
         moved += distance
         taken += 1
+        if abs(moved) > REACH:  # no crossing near: the point stays
+            out[0], out[1], out[2], out[3] = p0, p1, p2, 0.0
+            return UNCONVERGED
         if abs(distance) <= tolerance:
             status = MOVED
             break
