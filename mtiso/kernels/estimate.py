@@ -81,6 +81,32 @@ def value_gradient(volume, sign, pad, background, x, y, z, w, out):
     first_j = _weights(y, n1, w[1], w[4])
     first_k = _weights(z, n2, w[2], w[5])
     total = gx = gy = gz = 0.0
+    if (min(first_i, first_j, first_k) >= pad and first_i + 3 < volume.shape[0] + pad
+            and first_j + 3 < volume.shape[1] + pad and first_k + 3 < volume.shape[2] + pad
+            and w[0, 0] != 0.0 and w[1, 0] != 0.0 and w[2, 0] != 0.0
+            and w[0, 3] != 0.0 and w[1, 3] != 0.0 and w[2, 3] != 0.0):
+        # every tap in the volume, every weight non-zero: no branch per tap (the same sums)
+        i0, j0, k0 = first_i - pad, first_j - pad, first_k - pad
+        for a in range(4):
+            along_j = d_along_j = along_j_dk = 0.0
+            for b in range(4):
+                along_k = d_along_k = 0.0
+                for c in range(4):
+                    v = sign * float(volume[i0 + a, j0 + b, k0 + c])
+                    along_k += w[2, c] * v
+                    d_along_k += w[5, c] * v
+                along_j += w[1, b] * along_k
+                along_j_dk += w[1, b] * d_along_k
+                d_along_j += w[4, b] * along_k
+            total += w[0, a] * along_j
+            gy += w[0, a] * d_along_j
+            gz += w[0, a] * along_j_dk
+            gx += w[3, a] * along_j
+        out[0] = total
+        out[1] = gx
+        out[2] = gy
+        out[3] = gz
+        return
     for a in range(4):
         if w[0, a] == 0.0 and w[3, a] == 0.0:
             continue
