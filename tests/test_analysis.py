@@ -3,6 +3,7 @@
 import functools
 import json
 import math
+import re
 
 import numba
 import numpy as np
@@ -10,6 +11,8 @@ import pytest
 
 import mtiso
 from mtiso.analysis import mesh
+from mtiso.analysis import report as report_module
+from mtiso.analysis.estimate import estimate_errors
 from mtiso.analysis.report import build_report, format_report
 from mtiso.analysis.mesh import (count_at_least, degrees_and_bin, edge_table, face_components,
                                  surface_statistics)
@@ -238,9 +241,10 @@ def test_tiny_component_is_flagged_unreliable_and_big_one_not():
     x, y, z = np.meshgrid(axis, axis, axis, indexing="ij")
     big = 10.0 - np.sqrt((x - 14.3) ** 2 + (y - 15.6) ** 2 + (z - 16.2) ** 2)
     tiny = 1.3 - np.sqrt((x - 32.4) ** 2 + (y - 31.7) ** 2 + (z - 30.5) ** 2)
-    data = np.maximum(big, tiny).astype(np.float32)
+    data = np.maximum(big, tiny)  # float64: the estimate's one build in the suite
     volume = mtiso.Volume(data=data, affine=np.diag([0.8, 0.8, 0.8, 1.0]), source="two blobs")
     surface = mtiso.extract(data, 0.0, scheme="6", affine=volume.affine)
+    estimate_errors(data, surface)  # compiled, if this run has not yet: reports then use it
     report = build_report(volume, surface, level=0.0, level_method="given")
     comps = report["components"]
     assert comps["count"] == 2 and comps["rest"] == 0 and report["mesh"]["components"] == 2
@@ -255,6 +259,17 @@ def test_tiny_component_is_flagged_unreliable_and_big_one_not():
     assert actual < -0.1 and second["estimated_volume_rel_error"] < -0.1
     assert abs(first["estimated_volume_rel_error"]) < 0.02
     assert "unreliable" in format_report(report)
+    # the big one's figure is the data estimate's, within 25 % of its true error; the tiny
+    # one, below the sampling, takes the calibration's, and the data estimate says so
+    assert (first["estimate_source"], second["estimate_source"]) == ("data", "calibration")
+    assert not second["data_trustworthy"]
+    true_error = first["volume"] / (4 / 3 * math.pi * (10.0 * 0.8) ** 3) - 1
+    assert first["estimated_volume_rel_error"] == first["data_volume_rel_error"]
+    assert abs(first["data_volume_rel_error"] - true_error) <= 0.25 * abs(true_error)
+    assert second["estimated_volume_rel_error"] == second["calibration_volume_rel_error"]
+    assert report["estimate"]["computed"] and report["estimate"]["points"] == 6 * len(
+        surface.faces)
+    assert re.search(r"^estimate +from the data: volume [-+]", format_report(report), re.M)
 
 
 def test_report_on_a_nibabel_file_uses_gradient_normals():
@@ -523,7 +538,9 @@ def test_small_meshes_in_numpy_give_the_kernels_results(case, piece_min, monkeyp
 
 
 def test_the_quick_start_mesh_calls_no_kernel(monkeypatch):
-    """Nothing for numba to compile in the report of the README's quick start."""
+    """Nothing for numba to compile in the mesh statistics of the README's quick start's
+    report (a first run skips the a-posteriori estimate's kernels rather than compile
+    them: test_interpreted's cold quick start)."""
     def kernel(*args):
         raise AssertionError("a kernel was called")
 
@@ -532,6 +549,7 @@ def test_the_quick_start_mesh_calls_no_kernel(monkeypatch):
     for name in ("_merge_positions", "_vertex_fans", "_merged_components", "_measure_faces",
                  "_measure_fans", "_sort_edges", "_match_buckets"):
         monkeypatch.setattr(mesh, name, kernel)
+    monkeypatch.setattr(report_module, "ESTIMATE_FACES", 0)
     report = build_report(volume, surface, level=0.0, level_method="phantom")
     assert report["mesh"]["watertight"] and report["normals"]["reference"] == "analytic"
 

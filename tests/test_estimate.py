@@ -97,7 +97,9 @@ def test_anisotropic_spacing_is_measured_in_world_units():
     radius, centre = 6.0, np.array([9.1, 8.7, 9.4])
     shape = tuple(int(n) for n in np.ceil(2 * centre / spacing) + 1)
     world = np.indices(shape).T * spacing
-    data = (radius - np.linalg.norm(world - centre, axis=-1)).T.astype(np.float32)
+    # float64 in C order, as every other full estimate here: each dtype and order is a
+    # build of its own (about 20 s), and CI has the time for one
+    data = np.ascontiguousarray((radius - np.linalg.norm(world - centre, axis=-1)).T)
     surface = mtiso.extract(data, 0.0, spacing=spacing)
     est = estimate_errors(data, surface)
     for name, truth in zip(("volume", "area"), sphere_truth(radius)):
@@ -159,7 +161,7 @@ def test_close_reads_the_padded_volume_the_extraction_meshed():
 def test_components_are_estimated_each_as_alone():
     a, _ = sphere_volume(3.5, offset=(0.2, 0.6, 0.1))
     b, _ = sphere_volume(5.0, offset=(0.7, 0.3, 0.4))
-    both = np.full((a.shape[0] + b.shape[0], b.shape[1], b.shape[2]), -5.0, np.float32)
+    both = np.full((a.shape[0] + b.shape[0], b.shape[1], b.shape[2]), -5.0)
     both[:a.shape[0], :a.shape[1], :a.shape[2]] = a
     both[a.shape[0]:] = b
     est = estimate_errors(both, mtiso.extract(both, 0.0))

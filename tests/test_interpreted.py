@@ -3,6 +3,7 @@ for small volumes instead of compiling them: the same bytes as the compiled kern
 the property tests' random volumes; and when it is chosen."""
 
 import contextlib
+import json
 import os
 import subprocess
 import sys
@@ -13,6 +14,7 @@ import pytest
 from hypothesis import HealthCheck, example, given, settings
 
 import mtiso
+from mtiso.analysis.estimate import estimate_errors
 from mtiso.analysis.mesh import count_at_least
 from mtiso.kernels import NotCompiled, cached_only, on_first_compile
 from test_kernels_properties import ISSUE_11, OVERFLOW, cases
@@ -74,12 +76,20 @@ def test_cached_only_refuses_a_compile_before_the_compile_notice():
 
 def test_a_cold_quick_start_interprets_and_compiles_nothing(tmp_path):
     """README's quick start in an empty numba cache: no kernel compiled (nothing saved to
-    the cache), and the very bytes of the compiled kernels' mesh."""
+    the cache), the very bytes of the compiled kernels' mesh, and a report that skips the
+    a-posteriori estimate (its kernels would take longer to compile than all the rest)."""
     command = [sys.executable, "-m", "mtiso", "extract", "phantom:sphere:radius=10", "-q"]
     cache = tmp_path / "numba"
     cold = dict(os.environ, NUMBA_CACHE_DIR=str(cache))
     del cold["MTISO_INTERPRET"]
-    subprocess.run(command + ["-o", "cold.ply"], cwd=tmp_path, env=cold, check=True)
-    subprocess.run(command + ["-o", "compiled.ply"], cwd=tmp_path, check=True)
+    subprocess.run(command + ["-o", "cold.ply", "--report", "cold.json"], cwd=tmp_path,
+                   env=cold, check=True)
+    phantom = mtiso.load("phantom:sphere:radius=10")
+    estimate_errors(phantom.data, mtiso.extract(phantom, 0.0, close=True))  # in the cache
+    subprocess.run(command + ["-o", "compiled.ply", "--report", "compiled.json"],
+                   cwd=tmp_path, check=True)
     assert not list(cache.rglob("*.nbi")), "a kernel was compiled"
     assert (tmp_path / "cold.ply").read_bytes() == (tmp_path / "compiled.ply").read_bytes()
+    cold_estimate = json.loads((tmp_path / "cold.json").read_text())["estimate"]
+    assert not cold_estimate["computed"] and "a first run" in cold_estimate["reason"]
+    assert json.loads((tmp_path / "compiled.json").read_text())["estimate"]["computed"]

@@ -38,9 +38,10 @@ def _field(shape=(6, 7, 8)):
 
 
 def in_this_process():
-    """The corner schemes' kernels (scheme 6, the quick start's), ``measure``'s, and the
+    """The corner schemes' kernels (scheme 6, the quick start's), ``measure``'s, the
     report's with its big-mesh path (more than 20,000 faces) for every volume the suite
-    gives it."""
+    gives it, and the a-posteriori estimate's for float64."""
+    from mtiso.analysis.estimate import estimate_errors
     from mtiso.analysis.report import build_report
 
     field = _field()
@@ -52,6 +53,9 @@ def in_this_process():
         volume = dataclasses.replace(sphere, data=data, truth=None)
         surface = mtiso.extract(volume, 0.0)
         build_report(volume, surface, level=0.0, level_method="given")
+    # the a-posteriori estimate's kernels, for float64 in C order (the quick start's and
+    # the suite's one build: reports of other volumes skip it while it is not compiled)
+    estimate_errors(sphere.data, mtiso.extract(sphere, 0.0, close=True))
     mtiso.measure(field, 0.0, scheme="6")
 
 

@@ -16,6 +16,16 @@ from mtiso.analysis.mesh import (count_at_least, face_centroids, mesh_summary, m
 
 LISTED_COMPONENTS = 20
 DEGENERATE_AREA = 1e-12  # faces below this area (squared voxel units) count as degenerate
+# the a-posteriori estimate (mtiso.analysis.estimate) up to this many faces: it takes about
+# 4 us a face per thread and 48 bytes a face, 15x the rest of the report
+ESTIMATE_FACES = 2_000_000
+# up to this many faces a first run (the estimate's kernels neither compiled nor in numba's
+# cache) skips the estimate rather than compiling it (about 20 s, where the README's quick
+# start takes 4 s in all); bigger meshes come from compiled extractions, which took longer
+ESTIMATE_COMPILES_FROM = 200_000
+# components of at least this equivalent radius (voxels: 3 across) take the data estimate;
+# smaller ones the sphere calibration, the prior for what lies below the sampling
+THICK_RADIUS = 1.5
 
 
 def degenerate_area(spacing) -> float:
@@ -65,7 +75,10 @@ def build_report(volume, surface, *, level, level_method, timing=None, argv=None
     dict
         JSON-serialisable: ``input``, ``level``, ``level_method``, ``scheme``, ``aux``,
         ``closed``, ``postprocess``, ``mesh``, ``volume``, ``area``, ``voxel_volume``,
-        ``truth`` (or None), ``components``, ``normals``, ``quality``, ``timing``,
+        ``truth`` (or None), ``estimate`` (the a-posteriori estimate from the data, see
+        :func:`mtiso.analysis.estimate.estimate_errors`, up to :data:`ESTIMATE_FACES`
+        faces), ``components`` (each with the data estimate, the sphere calibration's
+        and the combined figure), ``normals``, ``quality``, ``timing``,
         ``mtiso_version``, ``command_line``; all of the mesh are measured on ``surface``,
         the mesh written. ``voxel_volume`` (values >= level times the voxel volume) is
         None when ``--largest`` dropped components, and then
@@ -113,14 +126,19 @@ def build_report(volume, surface, *, level, level_method, timing=None, argv=None
     }
     if dropped:
         report["voxel_volume_all_components"] = voxel_volume
+    estimate_start = time.perf_counter()
+    report["estimate"], data_components = _data_estimate(volume, surface)
+    estimate_seconds = time.perf_counter() - estimate_start
     calibration_start = time.perf_counter()
     report["components"] = _components(stats["component_faces"], stats["component_volume"],
                                        stats["component_area"], spacing, surface.scheme,
-                                       surface.aux)
+                                       surface.aux, data_components)
     calibration_seconds = time.perf_counter() - calibration_start
     report["normals"] = _normals(stats, "analytic" if reference is not None else "gradient")
     report["quality"] = _quality(stats["quality"])
     report["timing"] = {k: float(v) for k, v in (timing or {}).items()}
+    if report["estimate"]["computed"]:
+        report["timing"]["estimate"] = estimate_seconds
     if report["components"]["calibration"] == "computed":
         report["timing"]["calibration"] = calibration_seconds
     report["timing"]["report"] = time.perf_counter() - start
@@ -148,8 +166,56 @@ def _truth(truth, mesh_volume, mesh_area):
             "area_rel_error": _rel_error(mesh_area, true_area)}
 
 
-def _components(face_count, comp_volume, comp_area, spacing, scheme, aux):
-    """The largest components by volume, each with its calibrated error estimate."""
+def _data_estimate(volume, surface):
+    """The report's summary of the a-posteriori estimate, and its per-component arrays
+    (None where it was not computed, with the reason in the summary)."""
+    from mtiso.analysis.estimate import estimate_errors
+
+    m = len(surface.faces)
+    if m == 0:
+        return {"computed": False, "reason": "the surface is empty"}, None
+    if m > ESTIMATE_FACES:
+        return {"computed": False,
+                "reason": f"{m} faces, more than the {ESTIMATE_FACES} it is computed for "
+                          f"(about 4 us a face)"}, None
+    from mtiso.kernels import NotCompiled, cached_only
+
+    try:
+        try:
+            with cached_only():
+                est = estimate_errors(volume.data, surface)
+        except NotCompiled:
+            if m <= ESTIMATE_COMPILES_FROM:
+                return {"computed": False,
+                        "reason": "its kernels are not compiled yet: a first run, which "
+                                  "skips the estimate rather than compiling them for about "
+                                  "20 s; the next --report has it"}, None
+            est = estimate_errors(volume.data, surface)
+    except ValueError as err:  # a mesh made elsewhere, not on this volume's lattice
+        return {"computed": False, "reason": str(err)}, None
+    summary = {"computed": True, **{key: est[key] for key in (
+        "volume_estimate", "area_estimate", "volume_rel_error", "area_rel_error",
+        "trustworthy", "reasons", "points", "skipped_nonfinite", "skipped_flat",
+        "unconverged", "far", "flipped", "thin_share", "gap_share",
+        "mean_displacement_voxels", "rms_displacement_voxels", "max_displacement_voxels")}}
+    summary["unreliable"] = _unreliable(est["trustworthy"], est["volume_rel_error"],
+                                        est["area_rel_error"])
+    return summary, est["components"]
+
+
+def _unreliable(trustworthy, volume_error, area_error):
+    """An estimate not to act on: untrustworthy, or errors over the calibration's bound."""
+    return bool(not trustworthy or any(
+        error is None or abs(error) > calibration.UNRELIABLE_ABOVE
+        for error in (volume_error, area_error)))
+
+
+def _components(face_count, comp_volume, comp_area, spacing, scheme, aux, data=None):
+    """The largest components by volume, each with its error estimates: from the data
+    (``data``, the estimate's per-component arrays, or None), from the sphere calibration
+    at its equivalent radius, and the combined figure: the data's where it is
+    trustworthy and the component is at least :data:`THICK_RADIUS` voxels across, else
+    the calibration's."""
     count = len(face_count)
     if count == 0:
         return {"count": 0, "listed": [], "rest": 0, "calibration": None}
@@ -160,18 +226,35 @@ def _components(face_count, comp_volume, comp_area, spacing, scheme, aux):
     for index in order:
         radius = (3.0 * abs(comp_volume[index]) / (4.0 * math.pi)) ** (1.0 / 3.0) / voxel_size
         est = calibration.estimate(table, radius)
-        listed.append({
+        entry = {
             "faces": int(face_count[index]),
             "volume": _number(comp_volume[index]),
             "area": _number(comp_area[index]),
             "equivalent_radius_voxels": _number(radius),
-            "estimated_volume_rel_error": est["volume_bias"],
-            "estimated_volume_rel_rms": est["volume_rms"],
-            "estimated_area_rel_error": est["area_bias"],
-            "estimated_area_rel_rms": est["area_rms"],
-            "unreliable": bool(max(est["volume_rms"], est["area_rms"])
-                               > calibration.UNRELIABLE_ABOVE),
-        })
+            "calibration_volume_rel_error": est["volume_bias"],
+            "calibration_volume_rel_rms": est["volume_rms"],
+            "calibration_area_rel_error": est["area_bias"],
+            "calibration_area_rel_rms": est["area_rms"],
+        }
+        trusted = False
+        if data is not None:
+            entry["data_volume_rel_error"] = _number(data["volume_rel_error"][index])
+            entry["data_area_rel_error"] = _number(data["area_rel_error"][index])
+            entry["data_trustworthy"] = bool(data["trustworthy"][index])
+            trusted = entry["data_trustworthy"] and radius >= THICK_RADIUS
+        if trusted:
+            volume_error, area_error = entry["data_volume_rel_error"], entry["data_area_rel_error"]
+            unreliable = _unreliable(True, volume_error, area_error)
+        else:
+            volume_error, area_error = est["volume_bias"], est["area_bias"]
+            unreliable = bool(max(est["volume_rms"], est["area_rms"])
+                              > calibration.UNRELIABLE_ABOVE) or (
+                data is not None and not entry["data_trustworthy"])
+        entry.update({"estimated_volume_rel_error": volume_error,
+                      "estimated_area_rel_error": area_error,
+                      "estimate_source": "data" if trusted else "calibration",
+                      "unreliable": unreliable})
+        listed.append(entry)
     return {"count": int(count), "listed": listed, "rest": int(count - len(listed)),
             "calibration": table["cached"]}
 
@@ -207,6 +290,17 @@ def _step_text(step):
     if not step["applied"]:
         return f"{what} NOT applied (it would have broken the mesh)"
     return f"{what}: {step['faces_before']} -> {step['faces_after']} faces"
+
+
+def _estimate_text(estimate):
+    """The a-posteriori estimate in one line."""
+    if not estimate["computed"]:
+        return f"from the data: not computed ({estimate['reason']})"
+    text = (f"from the data: volume {_pct(estimate['volume_rel_error'], 3)}, area "
+            f"{_pct(estimate['area_rel_error'], 3)}")
+    if not estimate["trustworthy"]:
+        return f"{text}, NOT trustworthy: {'; '.join(estimate['reasons'])}"
+    return text + (", unreliable (over 5 %)" if estimate["unreliable"] else "")
 
 
 def format_report(report) -> str:
@@ -245,6 +339,9 @@ def format_report(report) -> str:
         lines.append(("truth", f"volume {truth['volume']:.6g} (error "
                                f"{_pct(truth['volume_rel_error'], 3)}), area "
                                f"{truth['area']:.6g} (error {_pct(truth['area_rel_error'], 3)})"))
+    estimate = report.get("estimate")
+    if estimate is not None:
+        lines.append(("estimate", _estimate_text(estimate)))
     normals = report["normals"]
     acc, smooth = normals["accuracy"], normals["smoothness"]
     lines.append(("normals", f"accuracy vs {normals['reference']} mean {_deg(acc['mean_deg'])}, "
@@ -261,15 +358,17 @@ def format_report(report) -> str:
     comps = report["components"]
     if comps["listed"]:
         out.append(f"components (largest {len(comps['listed'])} of {comps['count']}; "
-                   f"estimated errors from the sphere calibration):")
+                   f"estimated errors from the data where trustworthy, else from the "
+                   f"sphere calibration):")
         out.append(f"  {'#':>3} {'volume':>12} {'area':>12} {'radius vox':>10} "
-                   f"{'est. vol err':>13} {'est. area err':>13}")
+                   f"{'est. vol err':>13} {'est. area err':>13}  from")
         for n, c in enumerate(comps["listed"], 1):
             flag = "  unreliable" if c["unreliable"] else ""
             out.append(f"  {n:>3} {c['volume']:>12.6g} {c['area']:>12.6g} "
                        f"{c['equivalent_radius_voxels']:>10.2f} "
                        f"{_pct(c['estimated_volume_rel_error']):>13} "
-                       f"{_pct(c['estimated_area_rel_error']):>13}{flag}")
+                       f"{_pct(c['estimated_area_rel_error']):>13}  "
+                       f"{'data' if c['estimate_source'] == 'data' else 'sphere'}{flag}")
         if comps["rest"]:
             out.append(f"  ... and {comps['rest']} smaller components")
     return "\n".join(out)
