@@ -24,7 +24,7 @@ import time
 import numpy as np
 
 from mtiso.study.estimate import (COLUMNS, FAMILIES, HIT, MIN_THICKNESS, SIZES, VALUES,
-                                  run_cases, score)
+                                  run_cases, score, table_text)
 
 
 def _row_text(r):
@@ -34,27 +34,6 @@ def _row_text(r):
             f"{100 * r['cal_volume_error']:+8.4f}  A {100 * r['true_area_error']:+8.4f} "
             f"{100 * r['est_area_error']:+8.4f} {100 * r['cal_area_error']:+8.4f}  "
             f"{'ok' if r['trustworthy'] else 'FLAGGED'}")
-
-
-def _table(rows, min_thickness):
-    out = []
-    header = (f"{'family':10} {'cases':>5}  {'vol within':>10} {'vol sign':>8} "
-              f"{'vol miss':>8}  {'area within':>11} {'area sign':>9} {'area miss':>9}  "
-              f"{'cal vol within':>14} {'cal vol miss':>12} {'cal area miss':>13}")
-    out.append(header)
-    scores = {(q, e): score(rows, quantity=q, estimator=e, min_thickness=min_thickness)
-              for q in ("volume", "area") for e in ("est", "cal")}
-    for key in [(f,) for f in FAMILIES] + [("all",)]:
-        if key not in scores["volume", "est"]:
-            continue
-        v, a = scores["volume", "est"][key], scores["area", "est"][key]
-        cv, ca = scores["volume", "cal"][key], scores["area", "cal"][key]
-        out.append(f"{key[0]:10} {v['cases']:5d}  {100 * v['within']:9.1f}% "
-                   f"{100 * v['sign']:7.1f}% {100 * v['median_miss']:7.1f}%  "
-                   f"{100 * a['within']:10.1f}% {100 * a['sign']:8.1f}% "
-                   f"{100 * a['median_miss']:8.1f}%  {100 * cv['within']:13.1f}% "
-                   f"{100 * cv['median_miss']:11.1f}% {100 * ca['median_miss']:12.1f}%")
-    return "\n".join(out)
 
 
 def _timing(size):
@@ -116,7 +95,7 @@ def main(argv=None):
     for label, thickness in ((f"objects at least {MIN_THICKNESS:g} voxels thick",
                               MIN_THICKNESS), ("all objects", None)):
         print(f"\n{label}:")
-        print(_table(rows, thickness))
+        print(table_text(rows, thickness))
     for kind in values:
         subset = [r for r in rows if r["values"] == kind]
         v = score(subset, quantity="volume", min_thickness=MIN_THICKNESS)[("all",)]

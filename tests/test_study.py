@@ -2,6 +2,7 @@
 
 import math
 import os
+import re
 import socket
 import stat
 
@@ -290,3 +291,42 @@ def test_cli_never_replaces_an_output_that_is_not_a_regular_file(tmp_path):
     assert result.output == f"Error: {tmp_path / 'sphere_study.csv'}: is a socket: not written\n"
     assert stat.S_ISSOCK(os.lstat(tmp_path / "sphere_study.csv").st_mode)
     assert sorted(os.listdir(tmp_path)) == ["sphere_study.csv"]
+
+
+def test_the_estimate_study_scores_the_estimate_against_analytic_truth(tmp_path):
+    """``mtiso study estimate`` on spheres (analytic truth, float32 samples): a CSV row per
+    case and scheme, meshes too small as the truth says, estimates within the study's
+    25 % of their true errors, the table of hit rates on stdout, and the chart."""
+    import csv
+
+    from PIL import Image
+
+    from mtiso.study import estimate as estimate_study
+
+    result = CliRunner().invoke(cli, ["study", "estimate", "--out-dir", str(tmp_path),
+                                      "--families", "sphere", "--sizes", "4,6", "--positions",
+                                      "1", "--values", "real", "-q"])
+    assert result.exit_code == 0, result.output
+    with open(tmp_path / "estimate_validation.csv", newline="") as handle:
+        rows = list(csv.DictReader(handle))
+    assert [(r["size"], r["scheme"], r["aux"]) for r in rows] == [
+        ("4.0", "6", "linear"), ("4.0", "24", "cubic"), ("6.0", "6", "linear"),
+        ("6.0", "24", "cubic")]
+    for row in rows:
+        true, est = float(row["true_volume_error"]), float(row["est_volume_error"])
+        assert true < 0 and abs(est - true) <= estimate_study.HIT * abs(true)
+        assert row["trustworthy"] == "True"
+    table = result.output.split("all objects:")[0]
+    assert re.search(r"^sphere +4 +100\.0% +100\.0%", table, re.M), table
+    with Image.open(tmp_path / "estimate_validation.png") as image:
+        assert image.format == "PNG" and min(image.size) > 400
+
+
+def test_the_estimate_study_refuses_unknown_shapes_and_sizes(tmp_path):
+    for option, value, message in (("--families", "cube", "'cube' is not one of sphere"),
+                                   ("--sizes", "1", "'1' is not a size from 2 to 40 voxels"),
+                                   ("--values", "complex", "'complex' is not one of real")):
+        result = CliRunner().invoke(cli, ["study", "estimate", "--out-dir",
+                                          str(tmp_path / "out"), option, value])
+        assert result.exit_code == 2 and message in result.output, result.output
+        assert not (tmp_path / "out").exists()

@@ -1,4 +1,5 @@
-"""``mtiso study sphere``: the paper's sphere experiments (Charts 1 and 2)."""
+"""``mtiso study sphere``: the paper's sphere experiments (Charts 1 and 2); ``mtiso study
+estimate``: the validation of the a-posteriori error estimate on shapes of known truth."""
 
 from __future__ import annotations
 
@@ -12,6 +13,7 @@ import click
 from mtiso.cli.options import Command, FiniteFloatRange, handle_errors, scheme_list_option
 from mtiso.errors import UnavailableError
 from mtiso.schemes import AUX, SCHEMES
+from mtiso.study import estimate as estimate_study
 from mtiso.study.charts import FORMATS, QUANTITIES, chart_images, pyplot
 from mtiso.study.sphere import (CENTERS, VALUE_TYPES, csv_text, parse_radii, run_sphere_study,
                                 scene_count)
@@ -115,9 +117,88 @@ def sphere(out_dir, radii, values, int_scale, center, samples, seed, schemes, au
                                 samples=samples, seed=seed, schemes=schemes, aux=aux,
                                 with_mc=with_mc, jobs=jobs, on_scene=bar.update)
     elapsed = time.perf_counter() - start
-    paths = _write_outputs(rows, out_dir, names, formats, force)
+    contents = {CSV_NAME: csv_text(rows).encode(), **chart_images(rows, formats)}
+    paths = _write_outputs(contents, out_dir, names, force)
     if not quiet:
         click.echo(f"{len(rows)} extractions of {total} scenes in {elapsed:.2f} s", err=True)
+        for path in paths:
+            click.echo(f"wrote {path}", err=True)
+
+
+@study.command(cls=Command)
+@click.option("--out-dir", type=click.Path(file_okay=False, path_type=Path), metavar="DIR",
+              default=Path("study"), show_default=True,
+              help="Output folder (created if missing).")
+@click.option("--families", callback=_split, default=",".join(estimate_study.FAMILIES),
+              show_default=True, help="Shapes: analytic sphere, ellipsoid, torus; folded "
+                                      "gyroid and blobs (truth from finer samplings).")
+@click.option("--sizes", callback=_split,
+              default=",".join(f"{s:g}" for s in estimate_study.SIZES), show_default=True,
+              help="Object scales in voxels (a sphere's radius), comma-separated.")
+@click.option("--positions", type=click.IntRange(min=1), default=3, show_default=True,
+              help="Random sub-voxel positions (and rotations) per shape and size.")
+@click.option("--values", callback=_split, default=",".join(estimate_study.VALUES),
+              show_default=True, help="Value types: real (float32), int (rounded, int16), "
+                                      "noisy (real with Gaussian noise).")
+@click.option("--seed", type=int, default=0, show_default=True, help="Random seed.")
+@click.option("--format", "formats", callback=_formats, default="png", show_default=True,
+              help=f"Chart formats, comma-separated: {', '.join(FORMATS)}.")
+@click.option("-f", "--force", is_flag=True, help="Overwrite existing outputs in DIR.")
+@click.option("-q", "--quiet", is_flag=True, help="No progress or summary on stderr.")
+@handle_errors
+def estimate(out_dir, families, sizes, positions, values, seed, formats, force, quiet):
+    """How close the report's a-posteriori error estimate is to the truth.
+
+    Meshes shapes of known volume and area at several sizes and sub-voxel positions
+    (schemes 6 linear and 24 cubic), estimates each mesh's errors from its samples
+    alone, and prints the hit rates per shape (estimate within 25 % of the true error,
+    right sign) beside those of the sphere calibration. Writes
+    DIR/estimate_validation.csv and DIR/estimate_validation.png (estimated against true
+    error, one point per case). The defaults (270 cases) take about 2 minutes.
+
+    \b
+    Example:
+      mtiso study estimate --out-dir study --families sphere,gyroid --sizes 6
+    """
+    for family in families:
+        if family not in estimate_study.FAMILIES:
+            raise click.BadParameter(f"{family!r} is not one of "
+                                     f"{', '.join(estimate_study.FAMILIES)}",
+                                     param_hint="--families")
+    for kind in values:
+        if kind not in estimate_study.VALUES:
+            raise click.BadParameter(f"{kind!r} is not one of "
+                                     f"{', '.join(estimate_study.VALUES)}", param_hint="--values")
+    scales = []
+    for size in sizes:
+        try:
+            scales.append(float(size))
+        except ValueError:
+            scales.append(float("nan"))
+        if not 2.0 <= scales[-1] <= 40.0:
+            raise click.BadParameter(f"{size!r} is not a size from 2 to 40 voxels",
+                                     param_hint="--sizes")
+    _require_matplotlib()
+    names = (estimate_study.CSV_NAME,) + tuple(f"{estimate_study.CHART_STEM}.{kind}"
+                                               for kind in formats)
+    _check_outputs(out_dir, names, force)
+    total = len(families) * len(scales) * positions * len(values) * 2
+    start = time.perf_counter()
+    with click.progressbar(length=total, label="estimate study", file=sys.stderr,
+                           hidden=quiet) as bar:
+        rows = estimate_study.run_cases(families=families, sizes=scales, positions=positions,
+                                        values=values, seed=seed,
+                                        progress=lambda row: bar.update(1))
+    elapsed = time.perf_counter() - start
+    contents = {estimate_study.CSV_NAME: estimate_study.csv_text(rows).encode(),
+                **estimate_study.chart_images(rows, formats)}
+    paths = _write_outputs(contents, out_dir, names, force)
+    click.echo("\n\n".join(
+        f"{label}:\n{estimate_study.table_text(rows, thickness)}" for label, thickness in (
+            (f"objects at least {estimate_study.MIN_THICKNESS:g} voxels thick",
+             estimate_study.MIN_THICKNESS), ("all objects", None))))
+    if not quiet:
+        click.echo(f"{len(rows)} cases in {elapsed:.2f} s", err=True)
         for path in paths:
             click.echo(f"wrote {path}", err=True)
 
@@ -142,13 +223,12 @@ def _check_outputs(out_dir, names, force):
         check_output(out_dir / name, force=force)
 
 
-def _write_outputs(rows, out_dir, names, formats, force):
-    """Stage the CSV and the charts beside their targets (the folder made now, so that a
-    study that fails leaves none), then put them all in place."""
+def _write_outputs(contents, out_dir, names, force):
+    """Stage ``contents`` (name -> bytes: the CSV and the charts) beside their targets (the
+    folder made now, so that a study that fails leaves none), then put them all in place."""
     from mtiso.io.export import make_folder, stage
 
-    contents = {CSV_NAME: csv_text(rows).encode(), **chart_images(rows, formats)}
-    make_folder(out_dir / CSV_NAME)
+    make_folder(out_dir / names[0])
     staged = []
     try:
         for name in names:

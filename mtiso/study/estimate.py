@@ -1,6 +1,6 @@
 """The validation of the a-posteriori error estimate (:mod:`mtiso.analysis.estimate`) on
-shapes of known truth: the case generator and the scoring, for
-``benchmarks/validate_estimate.py`` and a future ``mtiso study estimate``.
+shapes of known truth: the case generator, the scoring, the table and the chart of
+``mtiso study estimate`` and ``benchmarks/validate_estimate.py``.
 
 Each case is an analytic field sampled on a lattice of unit voxels with the object at a
 sub-voxel position: a sphere, an ellipsoid and a torus (randomly rotated; analytic
@@ -262,3 +262,104 @@ def score(rows, *, by=("family",), quantity="volume", estimator="est", min_thick
                     "sign": float(np.mean(np.sign(est) == np.sign(true))),
                     "median_miss": float(np.nanmedian(miss / np.abs(true)))}
     return out
+
+
+CSV_NAME = "estimate_validation.csv"
+CHART_STEM = "estimate_validation"
+
+
+def csv_text(rows) -> str:
+    """Validation rows as CSV with the header :data:`COLUMNS` (floats with 17 digits)."""
+    import csv
+    import io
+
+    handle = io.StringIO(newline="")
+    writer = csv.DictWriter(handle, fieldnames=COLUMNS)
+    writer.writeheader()
+    for row in rows:
+        writer.writerow({k: (repr(float(v)) if isinstance(v, float) else v)
+                         for k, v in row.items()})
+    return handle.getvalue()
+
+
+def table_text(rows, min_thickness=MIN_THICKNESS) -> str:
+    """The hit rates per family (and over all) of the estimate and of the sphere
+    calibration, for volume and area, over the objects at least ``min_thickness`` voxels
+    thick (None: all): "within" is the share within :data:`HIT` of the true error,
+    "miss" the median of |estimated / true - 1|."""
+    out = [f"{'family':10} {'cases':>5}  {'vol within':>10} {'vol sign':>8} "
+           f"{'vol miss':>8}  {'area within':>11} {'area sign':>9} {'area miss':>9}  "
+           f"{'cal vol within':>14} {'cal vol miss':>12} {'cal area miss':>13}"]
+    scores = {(q, e): score(rows, quantity=q, estimator=e, min_thickness=min_thickness)
+              for q in ("volume", "area") for e in ("est", "cal")}
+    for key in [(f,) for f in FAMILIES] + [("all",)]:
+        if key not in scores["volume", "est"]:
+            continue
+        v, a = scores["volume", "est"][key], scores["area", "est"][key]
+        cv, ca = scores["volume", "cal"][key], scores["area", "cal"][key]
+        out.append(f"{key[0]:10} {v['cases']:5d}  {100 * v['within']:9.1f}% "
+                   f"{100 * v['sign']:7.1f}% {100 * v['median_miss']:7.1f}%  "
+                   f"{100 * a['within']:10.1f}% {100 * a['sign']:8.1f}% "
+                   f"{100 * a['median_miss']:8.1f}%  {100 * cv['within']:13.1f}% "
+                   f"{100 * cv['median_miss']:11.1f}% {100 * ca['median_miss']:12.1f}%")
+    return "\n".join(out)
+
+
+def validation_figure(rows):
+    """Estimated against true relative error, one point per case (volume and area panels,
+    symmetric log axes in percent), coloured by family, flagged cases as crosses, with
+    the diagonal and the band within :data:`HIT` of it."""
+    from mtiso.study.charts import pyplot
+
+    plt = pyplot()
+    fig, axes = plt.subplots(1, 2, figsize=(11, 5.2))
+    colors = dict(zip(FAMILIES, ("C0", "C1", "C2", "C3", "C4")))
+    for ax, quantity in zip(axes, ("volume", "area")):
+        true = np.array([100 * r[f"true_{quantity}_error"] for r in rows])
+        est = np.array([np.nan if r[f"est_{quantity}_error"] is None
+                        else 100 * r[f"est_{quantity}_error"] for r in rows])
+        finite = np.abs(np.concatenate([true, est[np.isfinite(est)]]))
+        reach = float(finite.max()) * 1.5 if finite.size else 1.0
+        small = max(float(np.percentile(finite[finite > 0], 5)) if (finite > 0).any()
+                    else 1e-3, 1e-6)
+        side = np.geomspace(small / 10, reach, 400)  # even on the symmetric log axes
+        line = np.concatenate([-side[::-1], [0.0], side])
+        ax.plot(line, line, color="black", lw=0.8, label="estimate = truth")
+        ax.fill_between(line, line * (1 - HIT), line * (1 + HIT), color="0.85", lw=0,
+                        label=f"within {100 * HIT:g} %")
+        for family in FAMILIES:
+            for trusted, marker in ((True, "o"), (False, "x")):
+                pick = np.array([r["family"] == family and bool(r["trustworthy"]) == trusted
+                                 for r in rows], dtype=bool)
+                if pick.any():
+                    ax.scatter(true[pick], est[pick], s=14, marker=marker,
+                               color=colors.get(family, "C5"), linewidths=0.8,
+                               label=family + ("" if trusted else " (flagged)"))
+        ax.set_xscale("symlog", linthresh=small)
+        ax.set_yscale("symlog", linthresh=small)
+        ax.set_xlim(-reach, reach)
+        ax.set_ylim(-reach, reach)
+        ax.set_xlabel(f"true relative {quantity} error (%)")
+        ax.set_ylabel(f"estimated relative {quantity} error (%)")
+        ax.set_title(f"{quantity}: {len(rows)} cases")
+        ax.grid(True, lw=0.3)
+    axes[1].legend(loc="upper left", fontsize=7, frameon=False)
+    fig.suptitle("a-posteriori error estimate against the truth (mtiso study estimate)")
+    fig.tight_layout()
+    return fig
+
+
+def chart_images(rows, formats=("png",)) -> dict:
+    """``{"estimate_validation.png": bytes, ...}``: the validation chart in each format."""
+    import io
+
+    from mtiso.study.charts import DPI, pyplot
+
+    fig = validation_figure(rows)
+    images = {}
+    for kind in formats:
+        data = io.BytesIO()
+        fig.savefig(data, format=kind, dpi=DPI)
+        images[f"{CHART_STEM}.{kind}"] = data.getvalue()
+    pyplot().close(fig)
+    return images
