@@ -1,5 +1,6 @@
 """The error report: topology, measures, truth, components, normals, calibration cache."""
 
+import dataclasses
 import functools
 import json
 import math
@@ -272,6 +273,39 @@ def test_tiny_component_is_flagged_unreliable_and_big_one_not():
     assert re.search(r"^estimate +from the data: volume [-+]", format_report(report), re.M)
 
 
+def test_normals_on_data_are_measured_as_on_the_phantom():
+    """On data the normals' reference is the reconstruction the estimate uses: a sphere
+    sampled on a rotated, anisotropic lattice, given as plain data, measures its normals
+    as it does against its analytic normals (a slip in the world transform of the
+    gradient would tilt the reference by degrees)."""
+    from mtiso.analysis.estimate import reconstruction_normals
+    from mtiso.volume import GroundTruth
+
+    q, _ = np.linalg.qr(np.random.default_rng(4).normal(size=(3, 3)))
+    affine = np.eye(4)
+    affine[:3, :3] = q * np.sign(np.linalg.det(q)) @ np.diag([0.6, 1.0, 1.5])
+    affine[:3, 3] = (-20.0, 3.0, 7.0)
+    index = np.indices((40, 40, 40)).reshape(3, -1).T.astype(float)
+    centre = affine[:3, :3] @ np.full(3, 19.3) + affine[:3, 3]
+    world = index @ affine[:3, :3].T + affine[:3, 3]
+    data = (11.0 - np.linalg.norm(world - centre, axis=1)).reshape(40, 40, 40)
+    truth = GroundTruth(level=0.0, normal=lambda p: (p - centre) / np.linalg.norm(
+        p - centre, axis=1, keepdims=True))
+    phantom = mtiso.Volume(data=data, affine=affine, source="tilted sphere", truth=truth)
+    surface = mtiso.extract(phantom, 0.0, scheme="24", aux="cubic")
+    estimate_errors(data, surface)  # compiled, if this run has not yet
+    reconstruction_normals(data, surface, surface.vertices[:1])
+    analytic = build_report(phantom, surface, level=0.0, level_method="given")["normals"]
+    plain = dataclasses.replace(phantom, truth=None)
+    measured = build_report(plain, surface, level=0.0, level_method="given")["normals"]
+    assert (analytic["reference"], measured["reference"]) == ("analytic", "reconstruction")
+    assert measured["accuracy"]["mean_deg"] == pytest.approx(
+        analytic["accuracy"]["mean_deg"], rel=0.03)
+    normals = reconstruction_normals(data, surface, surface.vertices)
+    assert np.degrees(np.arccos(np.clip((normals * truth.normal(surface.vertices)).sum(1),
+                                        -1, 1))).max() < 0.5
+
+
 def test_report_on_a_nibabel_file_uses_gradient_normals():
     from nibabel.testing import data_path
 
@@ -293,7 +327,7 @@ def test_report_on_a_nibabel_file_uses_gradient_normals():
     opened = pipeline.run(path, pipeline.Options(close=False))
     open_report = build_report(opened.volume, opened.surface, level=opened.level,
                                level_method=opened.level_method)
-    assert open_report["normals"]["reference"] == "gradient"
+    assert open_report["normals"]["reference"] in ("gradient", "reconstruction")
     assert open_report["normals"]["accuracy"]["mean_deg"] < 50
     assert open_report["mesh"]["boundary_edges"] > 0 and not open_report["mesh"]["watertight"]
     sizes = [c["volume"] for c in report["components"]["listed"]]

@@ -41,7 +41,7 @@ def in_this_process():
     """The corner schemes' kernels (scheme 6, the quick start's), ``measure``'s, the
     report's with its big-mesh path (more than 20,000 faces) for every volume the suite
     gives it, and the a-posteriori estimate's for float64."""
-    from mtiso.analysis.estimate import estimate_errors
+    from mtiso.analysis.estimate import estimate_errors, reconstruction_normals
     from mtiso.analysis.report import build_report
 
     field = _field()
@@ -55,7 +55,9 @@ def in_this_process():
         build_report(volume, surface, level=0.0, level_method="given")
     # the a-posteriori estimate's kernels, for float64 in C order (the quick start's and
     # the suite's one build: reports of other volumes skip it while it is not compiled)
-    estimate_errors(sphere.data, mtiso.extract(sphere, 0.0, close=True))
+    closed = mtiso.extract(sphere, 0.0, close=True)
+    estimate_errors(sphere.data, closed)
+    reconstruction_normals(sphere.data, closed, closed.vertices[:1])
     mtiso.measure(field, 0.0, scheme="6")
 
 

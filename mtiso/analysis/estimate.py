@@ -199,6 +199,47 @@ def estimate_errors(data, surface, *, newton_steps=NEWTON_STEPS, tolerance=TOLER
     return result
 
 
+def reconstruction_normals(data, surface, points):
+    """Outward unit normals of the reconstruction's level sets at world ``points``: the
+    reference against which the report measures the normals of a surface from data (the
+    same reconstruction as :func:`estimate_errors`, so that the figure means the same on
+    data as on phantoms, where the analytic normal is the reference).
+
+    Parameters
+    ----------
+    data : Volume or ndarray, shape (n0, n1, n2)
+        What ``surface`` was extracted from, as for :func:`estimate_errors`.
+    surface : Surface
+        Its ``affine``, ``level``, ``inside`` and ``closed`` say how the volume was meshed.
+    points : ndarray, shape (p, 3)
+        World points, inside the (padded) lattice.
+
+    Returns
+    -------
+    ndarray of float64, shape (p, 3)
+        Minus the world gradient, normalised (towards lower values of the meshed volume);
+        NaN where the gradient is zero or not finite.
+    """
+    from mtiso.kernels.estimate import sample_points
+
+    if not isinstance(surface, Surface):
+        raise ValueError(f"surface must be a mtiso.Surface, got {type(surface).__name__}")
+    data, _, _ = unpack_volume(data, None)
+    data = check_volume(data)
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"points must be an array of shape (p, 3), got {points.shape}")
+    volume, sign, _, pad, background = _viewed_volume(data, surface)
+    linear = np.asarray(surface.affine[:3, :3], dtype=np.float64)
+    inverse = np.linalg.inv(linear)
+    index_points = np.ascontiguousarray((points - surface.affine[:3, 3]) @ inverse.T)
+    samples = np.empty((len(points), 4))
+    sample_points(volume, sign, pad, background, index_points, samples)
+    world = -samples[:, 1:] @ inverse  # the world gradient is inverse.T @ g, row by row
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return world / np.linalg.norm(world, axis=1, keepdims=True)
+
+
 class _Serial:
     """A stand-in for a pool of one thread: no pool."""
 

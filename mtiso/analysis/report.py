@@ -53,8 +53,9 @@ def build_report(volume, surface, *, level, level_method, timing=None, argv=None
     volume : mtiso.Volume
         The volume the surface was extracted from. Its ``truth`` (phantoms), when it
         has a volume and area, gives the relative errors, and when it has a normal
-        function, the reference normals; without one the reference normal is minus the
-        volume's gradient.
+        function, the reference normals; without one the reference normal is that of
+        the tricubic reconstruction the estimate uses (where it was computed), else
+        minus the volume's (trilinear) gradient.
     surface : mtiso.Surface
         The extracted surface (world coordinates, outward winding).
     level : float
@@ -88,11 +89,16 @@ def build_report(volume, surface, *, level, level_method, timing=None, argv=None
     start = time.perf_counter()
     vertices, faces = surface.vertices, surface.faces
     spacing = volume.spacing
+    estimate_start = time.perf_counter()
+    estimate, data_components = _data_estimate(volume, surface)
     normal_fn = volume.truth.normal if volume.truth is not None else None
+    source = "analytic"
     if normal_fn is not None:
         reference = np.asarray(normal_fn(face_centroids(vertices, faces)), dtype=np.float64)
-    else:
-        reference = None
+    else:  # the estimate's reconstruction where it was made, else the data's gradient
+        reference = _reconstruction_reference(volume, surface) if estimate["computed"] else None
+        source = "gradient" if reference is None else "reconstruction"
+    estimate_seconds = time.perf_counter() - estimate_start
     stats = surface_statistics(vertices, faces, reference=reference, data=volume.data,
                                affine=volume.affine,
                                degenerate_area=degenerate_area(spacing))
@@ -126,15 +132,13 @@ def build_report(volume, surface, *, level, level_method, timing=None, argv=None
     }
     if dropped:
         report["voxel_volume_all_components"] = voxel_volume
-    estimate_start = time.perf_counter()
-    report["estimate"], data_components = _data_estimate(volume, surface)
-    estimate_seconds = time.perf_counter() - estimate_start
+    report["estimate"] = estimate
     calibration_start = time.perf_counter()
     report["components"] = _components(stats["component_faces"], stats["component_volume"],
                                        stats["component_area"], spacing, surface.scheme,
                                        surface.aux, data_components)
     calibration_seconds = time.perf_counter() - calibration_start
-    report["normals"] = _normals(stats, "analytic" if reference is not None else "gradient")
+    report["normals"] = _normals(stats, source)
     report["quality"] = _quality(stats["quality"])
     report["timing"] = {k: float(v) for k, v in (timing or {}).items()}
     if report["estimate"]["computed"]:
@@ -201,6 +205,20 @@ def _data_estimate(volume, surface):
     summary["unreliable"] = _unreliable(est["trustworthy"], est["volume_rel_error"],
                                         est["area_rel_error"])
     return summary, est["components"]
+
+
+def _reconstruction_reference(volume, surface):
+    """The reconstruction's outward normal at each face centroid (the normals' reference
+    on data), or None where its kernel is not compiled yet (a first run)."""
+    from mtiso.analysis.estimate import reconstruction_normals
+    from mtiso.kernels import NotCompiled, cached_only
+
+    try:
+        with cached_only():
+            return reconstruction_normals(volume.data, surface,
+                                          face_centroids(surface.vertices, surface.faces))
+    except NotCompiled:
+        return None
 
 
 def _unreliable(trustworthy, volume_error, area_error):
