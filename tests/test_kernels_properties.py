@@ -31,7 +31,7 @@ from mtiso.kernels import BOUNDSCHECK, KERNEL_DTYPES
 from naive import at_level, doubled_grid, edge_uses
 
 SCHEMES = list(mtiso.SCHEMES)
-EXAMPLES = 300
+EXAMPLES = 200  # closed cases also run chunked and whole-padded: about the work of 300 before
 
 
 def _elements(dtype):

@@ -293,15 +293,20 @@ def test_cli_never_replaces_an_output_that_is_not_a_regular_file(tmp_path):
     assert sorted(os.listdir(tmp_path)) == ["sphere_study.csv"]
 
 
-def test_the_estimate_study_scores_the_estimate_against_analytic_truth(tmp_path):
-    """``mtiso study estimate`` on spheres (analytic truth, float32 samples): a CSV row per
-    case and scheme, meshes too small as the truth says, estimates within the study's
-    25 % of their true errors, the table of hit rates on stdout, and the chart."""
+def test_the_estimate_study_scores_the_estimate_against_analytic_truth(tmp_path, monkeypatch):
+    """``mtiso study estimate`` on spheres (analytic truth): a CSV row per case and scheme,
+    meshes too small as the truth says, estimates within the study's 25 % of their true
+    errors, the table of hit rates on stdout, and the chart. The samples are float64 here,
+    not the study's float32: the estimate's kernels are a build per dtype (20 s), the
+    suite has one, and a build made during the suite would change other tests' reports."""
     import csv
 
     from PIL import Image
 
     from mtiso.study import estimate as estimate_study
+
+    monkeypatch.setattr(estimate_study, "values_of",
+                        lambda data, kind, scale, rng: np.asarray(data, np.float64))
 
     result = CliRunner().invoke(cli, ["study", "estimate", "--out-dir", str(tmp_path),
                                       "--families", "sphere", "--sizes", "4,6", "--positions",
