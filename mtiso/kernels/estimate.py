@@ -20,6 +20,7 @@ import math
 import numpy as np
 
 from mtiso.kernels import jit
+from mtiso.kernels.refine import _weights as _value_weights
 
 MOVED, UNCONVERGED, NONFINITE, FLAT = 0, 1, 2, 3
 REACH = 2.0  # voxels: a point that Newton takes further finds no crossing nearby
@@ -30,31 +31,23 @@ COUNT_NAMES = ("skipped_nonfinite", "skipped_flat", "unconverged", "far", "flipp
 
 @jit(inline="always")
 def _weights(x, n, w, dw):
-    """As ``mtiso.kernels.refine._weights`` (the first of the 4 taps along an axis of ``n``
-    at ``x``, their weights in ``w``), and the weights' derivatives in ``dw``."""
-    base = min(max(int(math.floor(x)), 0), n - 2)
-    t = x - base
-    if base >= 1 and base + 2 <= n - 1:
+    """``mtiso.kernels.refine._weights`` (the first of the 4 taps along an axis of ``n`` at
+    ``x``, their weights in ``w``: the very values), and the weights' derivatives in
+    ``dw``."""
+    first = _value_weights(x, n, w)
+    t = x - (first + 1)
+    if first >= 0 and first + 3 <= n - 1:  # a sample on both sides: the cubic
         t2 = t * t
-        t3 = t2 * t
-        w[0] = -0.5 * t3 + t2 - 0.5 * t
-        w[1] = 1.5 * t3 - 2.5 * t2 + 1.0
-        w[2] = -1.5 * t3 + 2.0 * t2 + 0.5 * t
-        w[3] = 0.5 * t3 - 0.5 * t2
         dw[0] = -1.5 * t2 + 2.0 * t - 0.5
         dw[1] = 4.5 * t2 - 5.0 * t
         dw[2] = -4.5 * t2 + 4.0 * t + 0.5
         dw[3] = 1.5 * t2 - t
     else:
-        w[0] = 0.0
-        w[1] = 1.0 - t
-        w[2] = t
-        w[3] = 0.0
         dw[0] = 0.0
         dw[1] = -1.0
         dw[2] = 1.0
         dw[3] = 0.0
-    return base - 1
+    return first
 
 
 @jit(inline="always")
@@ -239,6 +232,20 @@ def _cone(linear, o, a0, a1, a2, b0, b1, b2, c0, c1, c2, sums):
     return n0, n1, n2
 
 
+@jit(inline="always")
+def _count_point(status, moved, far, counts):
+    """Count a projected point in a face's ``counts``: skipped (NaN or infinity, a flat
+    gradient), unconverged, far (moved more than ``far`` voxels)."""
+    if status == NONFINITE:
+        counts[0] += 1
+    elif status == FLAT:
+        counts[1] += 1
+    elif status == UNCONVERGED:
+        counts[2] += 1
+    if abs(moved) > far:
+        counts[3] += 1
+
+
 @jit(cache=True, nogil=True)
 def face_sums(volume, sign, pad, background, level, inverse_metric, voxel, steps, tolerance,
               linear, origin, far, thin, stride, index_vertices, projected, moved, status,
@@ -277,15 +284,7 @@ def face_sums(volume, sign, pad, background, level, inverse_metric, voxel, steps
               projected[c, 1], projected[c, 2], s1)
         for corner in range(3):
             v = faces[f, corner]
-            st = status[v]
-            if st == NONFINITE:
-                counts[f, 0] += 1
-            elif st == FLAT:
-                counts[f, 1] += 1
-            elif st == UNCONVERGED:
-                counts[f, 2] += 1
-            if abs(moved[v]) > far:
-                counts[f, 3] += 1
+            _count_point(status[v], moved[v], far, counts[f])
         for e in range(3):  # midpoint of the edge opposite corner e+2: ab, bc, ca
             u = faces[f, e]
             v = faces[f, (e + 1) % 3]
@@ -294,14 +293,7 @@ def face_sums(volume, sign, pad, background, level, inverse_metric, voxel, steps
                           tolerance, 0.5 * (projected[u, 0] + projected[v, 0]),
                           0.5 * (projected[u, 1] + projected[v, 1]),
                           0.5 * (projected[u, 2] + projected[v, 2]), w, vg, res)
-            if st == NONFINITE:
-                counts[f, 0] += 1
-            elif st == FLAT:
-                counts[f, 1] += 1
-            elif st == UNCONVERGED:
-                counts[f, 2] += 1
-            if abs(res[3]) > far:
-                counts[f, 3] += 1
+            _count_point(st, res[3], far, counts[f])
             mid[e, 0], mid[e, 1], mid[e, 2] = res[0], res[1], res[2]
         # P2: corner triangles (a, ab, ca), (ab, b, bc), (ca, bc, c) and the middle one
         for t in range(4):

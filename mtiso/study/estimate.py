@@ -270,16 +270,9 @@ CHART_STEM = "estimate_validation"
 
 def csv_text(rows) -> str:
     """Validation rows as CSV with the header :data:`COLUMNS` (floats with 17 digits)."""
-    import csv
-    import io
+    from mtiso.study import csv_text as rows_csv
 
-    handle = io.StringIO(newline="")
-    writer = csv.DictWriter(handle, fieldnames=COLUMNS)
-    writer.writeheader()
-    for row in rows:
-        writer.writerow({k: (repr(float(v)) if isinstance(v, float) else v)
-                         for k, v in row.items()})
-    return handle.getvalue()
+    return rows_csv(rows, COLUMNS)
 
 
 def table_text(rows, min_thickness=MIN_THICKNESS) -> str:

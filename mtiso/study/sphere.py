@@ -7,7 +7,6 @@ scheme and aux rule, so the volume generation is shared by all 14 extractions.
 from __future__ import annotations
 
 import csv
-import io
 import math
 import warnings
 
@@ -257,13 +256,9 @@ def scene_count(radii, values, center, samples):
 
 def csv_text(rows) -> str:
     """Study rows as CSV with the header :data:`COLUMNS` (floats with 17 digits)."""
-    handle = io.StringIO(newline="")
-    writer = csv.DictWriter(handle, fieldnames=COLUMNS)
-    writer.writeheader()
-    for row in rows:
-        writer.writerow({k: (repr(float(v)) if isinstance(v, float) else v)
-                         for k, v in row.items()})
-    return handle.getvalue()
+    from mtiso.study import csv_text as rows_csv
+
+    return rows_csv(rows, COLUMNS)
 
 
 def read_csv(path):
