@@ -90,9 +90,8 @@ def extract(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
                                                          np.zeros(3, np.int64), shape - 1,
                                                          affine, with_edge_ids=refine)
     if len(faces) == 0:
-        warnings.warn(_empty_message(
-            volume.volume if isinstance(volume, _Padded) else volume, level), UserWarning,
-                      stacklevel=2)
+        data = volume.volume if isinstance(volume, _Padded) else volume  # the caller's range
+        warnings.warn(_empty_message(data, level), UserWarning, stacklevel=2)
     if refine or normals:  # they read the padding too: a padded copy
         volume = _dense(volume)
     if refine and len(faces):
@@ -243,8 +242,8 @@ def _extract_block(volume, level, scheme, aux, lo, hi, affine, *, with_edge_ids=
     # with a Python float in float32, and the interpreted kernels would see other ties
     level = np.float64(level)
     return _with_kernels(_work(int(np.prod(hi - lo)), t, aux), lambda march: _march_block(
-        march, lattice_of, volume, level, t, _kernel_aux(t, aux), f"scheme {scheme}, aux {aux}", lo, hi,
-        affine, with_edge_ids))
+        march, lattice_of, volume, level, t, _kernel_aux(t, aux),
+        f"scheme {scheme}, aux {aux}", lo, hi, affine, with_edge_ids))
 
 
 def _march_block(march, lattice_of, volume, level, t, code, what, lo, hi, affine, with_edge_ids):
@@ -274,8 +273,9 @@ def _march_block(march, lattice_of, volume, level, t, code, what, lo, hi, affine
         flip = int(np.linalg.det(a3) < 0)
         max_active = int(counts[:, 2].max())
         problems = _run(chunks, lambda a, b: march.emit_layers(
-            lattice_of(a, b), level, code, lo, hi, a, b, t, cells, cases, first_cell, first_vertex,
-            first_face, max_active, vertices, edge_ids, faces, affine3, metric, flip))
+            lattice_of(a, b), level, code, lo, hi, a, b, t, cells, cases, first_cell,
+            first_vertex, first_face, max_active, vertices, edge_ids, faces, affine3, metric,
+            flip))
         for problem, layer in problems:
             if problem:
                 raise RuntimeError(f"internal error in the kernels ({what}, {volume.dtype}): "

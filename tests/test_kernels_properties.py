@@ -7,8 +7,9 @@ the mesh, no face repeats a vertex, and closed surfaces are closed and consisten
 2-manifold except where parts touch along points at exactly the level (or where NaN
 cuts edges at their midpoints); closed surfaces are the same bytes when every cell layer
 is a chunk of its own (``close`` pads a slab per chunk: its halo must hold what the
-kernels read) and when the padded volume is given whole. ``test_kernels_under_bounds_checks`` runs the
-property in a subprocess with that build; ``benchmarks/fuzz_kernels.py`` runs it longer.
+kernels read) and when the padded volume is given whole.
+``test_kernels_under_bounds_checks`` runs the property in a subprocess with that build;
+``benchmarks/fuzz_kernels.py`` runs it longer.
 """
 
 import contextlib

@@ -315,17 +315,23 @@ def _fill_cells(vol, i, lo, hi, cells, aux, used, out, block):
     branch per cell made count and emit 4-37 % slower."""
     code = vol.code
     if code == F64:
-        _fill_cells_of(vol.f64, vol.strides, vol.base, vol.shape, i, lo, hi, cells, aux, used, out, block)
+        _fill_cells_of(vol.f64, vol.strides, vol.base, vol.shape, i, lo, hi, cells, aux,
+                       used, out, block)
     elif code == F32:
-        _fill_cells_of(vol.f32, vol.strides, vol.base, vol.shape, i, lo, hi, cells, aux, used, out, block)
+        _fill_cells_of(vol.f32, vol.strides, vol.base, vol.shape, i, lo, hi, cells, aux,
+                       used, out, block)
     elif code == I16:
-        _fill_cells_of(vol.i16, vol.strides, vol.base, vol.shape, i, lo, hi, cells, aux, used, out, block)
+        _fill_cells_of(vol.i16, vol.strides, vol.base, vol.shape, i, lo, hi, cells, aux,
+                       used, out, block)
     elif code == U16:
-        _fill_cells_of(vol.u16, vol.strides, vol.base, vol.shape, i, lo, hi, cells, aux, used, out, block)
+        _fill_cells_of(vol.u16, vol.strides, vol.base, vol.shape, i, lo, hi, cells, aux,
+                       used, out, block)
     elif code == U8:
-        _fill_cells_of(vol.u8, vol.strides, vol.base, vol.shape, i, lo, hi, cells, aux, used, out, block)
+        _fill_cells_of(vol.u8, vol.strides, vol.base, vol.shape, i, lo, hi, cells, aux,
+                       used, out, block)
     else:
-        _fill_cells_of(vol.i32, vol.strides, vol.base, vol.shape, i, lo, hi, cells, aux, used, out, block)
+        _fill_cells_of(vol.i32, vol.strides, vol.base, vol.shape, i, lo, hi, cells, aux,
+                       used, out, block)
 
 
 @jit(**_JIT)
