@@ -394,6 +394,22 @@ def _fill_linear(vals):
 
 
 @jit(inline="always")
+def _cell_position(cell, m2, inverse):
+    """``(cell // m2, cell % m2)`` of a cell number (>= 0; ``inverse`` = 1 / m2) by a
+    multiplication: the division costs about 25 cycles, and runs once per active cell
+    in each pass."""
+    q = int(cell * inverse)
+    r = cell - q * m2
+    if r < 0:  # the product rounded up to the next quotient
+        q -= 1
+        r += m2
+    elif r >= m2:  # or down from an exact one
+        q += 1
+        r -= m2
+    return q, r
+
+
+@jit(inline="always")
 def _inside_bits(vals, used, level):
     """Bit u set where point u is inside (``vals[u] >= level``; NaN is outside)."""
     bits = 0
@@ -570,6 +586,7 @@ def count_layers(vol, level, aux, lo, hi, first, last, tables, out):
     tie_rows = np.empty(layer_cells.size, dtype=np.int32)
     taps = np.empty((4, 4, 4))  # _fill_cells' work space
     m2 = hi[2] - lo[2] + 1
+    inverse = 1.0 / m2
     for i in range(first, last):
         n_active, n_inside, level_here = layer_activity(
             vol, level, aux, i, lo, hi, active, owns_level, inside, flags, flags_base, scratch,
@@ -602,9 +619,9 @@ def count_layers(vol, level, aux, lo, hi, first, last, tables, out):
                 batch_ties = _any_equal(vals[:stop - start], level)
             n_ties = 0
             for row in range(start, stop):
-                cell = layer_cells[row]
-                j = lo[1] + cell // m2
-                k = lo[2] + cell % m2
+                jl, kl = _cell_position(layer_cells[row], m2, inverse)
+                j = lo[1] + jl
+                k = lo[2] + kl
                 e1 = 1 if j < hi[1] else 0
                 e2 = 1 if k < hi[2] else 0
                 parity = (i + j + k) & 1
@@ -688,15 +705,14 @@ def _vertex_layer(vol, level, aux, i, lo, hi, tables, cells, cases, cell_map, ce
     ties = 0
     e0 = 1 if i < hi[0] else 0
     _fill_cells(vol, i, lo, hi, cells, aux, used, cell_vals, taps)
+    inverse = 1.0 / m2
     for row in range(cells.size):
-        jl = cells[row] // m2
-        kl = cells[row] % m2
+        jl, kl = _cell_position(cells[row], m2, inverse)
         j = lo[1] + jl
         k = lo[2] + kl
         e1 = 1 if j < hi[1] else 0
         e2 = 1 if k < hi[2] else 0
         cell_map[jl, kl] = row
-        vals = cell_vals[row]
         parity = (i + j + k) & 1
         virtual = (1 - e0) << 2 | (1 - e1) << 1 | (1 - e2)
         if cases[row] == TIE_CASE:
@@ -705,15 +721,16 @@ def _vertex_layer(vol, level, aux, i, lo, hi, tables, cells, cases, cell_map, ce
         if aux is None:
             cut = corner_slots[parity, virtual, cases[row]]
         else:
-            bits = _inside_bits(vals, used, level)
+            bits = _inside_bits(cell_vals[row], used, level)
             cut = 0
             for s in range(n_slots):
                 if slot_valid[parity, s] and (virtual & ~slot_zero[s]) == 0:
                     cut |= (((bits >> slot_points[s, 0]) ^ (bits >> slot_points[s, 1])) & 1) << s
         cell_cut[row] = cut
         cell_points[row] = 0
-        local = _slot_vertices(vol.shape, level, i, j, k, cut, tables, row, vals, cell_ids,
-                               local, first_id, end_id, write, vertices, edge_ids, affine, point)
+        local = _slot_vertices(vol.shape, level, i, j, k, cut, tables, row, cell_vals,
+                               cell_ids, local, first_id, end_id, write, vertices, edge_ids,
+                               affine)
     # cells with points at the level come after the others: their code in the loop above,
     # even never run, made it about 5 % slower
     for row in range(cells.size if ties else 0):
@@ -723,28 +740,40 @@ def _vertex_layer(vol, level, aux, i, lo, hi, tables, cells, cases, cell_map, ce
         k = lo[2] + cells[row] % m2
         virtual = (1 - e0) << 2 | (j == hi[1]) << 1 | (k == hi[2])
         local = _tie_vertices(vol.shape, level, i, j, k, (i + j + k) & 1, virtual, tables, row,
-                              cell_vals[row], cell_cut, cell_points, cell_ids, local, first_id,
+                              cell_vals, cell_cut, cell_points, cell_ids, local, first_id,
                               end_id, write, vertices, edge_ids, affine, point)
     return local
 
 
 @jit(inline="always")
-def _slot_vertices(shape, level, i, j, k, cut, tables, row, vals, cell_ids, local,
-                   first_id, end_id, write, vertices, edge_ids, affine, point):
+def _slot_vertices(shape, level, i, j, k, cut, tables, row, cell_vals, cell_ids, local,
+                   first_id, end_id, write, vertices, edge_ids, affine):
     """``_vertex_layer``'s numbering (and writing) of the crossings on the cut slots of
-    cell (i, j, k), from id ``first_id + local`` on; returns the next ``local``."""
+    cell (i, j, k), values in ``cell_vals[row]``, from id ``first_id + local`` on; returns
+    the next ``local``. ``_edge_point`` and ``_write_vertex``'s arithmetic on scalars:
+    no array views in this loop (numba counts references to each)."""
     slot_points = tables.slot_points
     n_slots = slot_points.shape[0]
     for s in range(n_slots):
         if not (cut >> s) & 1:
             continue
-        u = slot_points[s, 0]
-        v = slot_points[s, 1]
         cell_ids[row, s] = local
         vid = first_id + local
         if write and vid < end_id:
-            _edge_point(u, v, vals[u], vals[v], level, point, 2 * i, 2 * j, 2 * k)
-            _write_vertex(vertices, vid, affine, point)
+            u = slot_points[s, 0]
+            v = slot_points[s, 1]
+            fu = cell_vals[row, u]
+            fv = cell_vals[row, v]
+            if fu >= level:
+                a, b, t = u, v, _crossing(fu, fv, level)
+            else:
+                a, b, t = v, u, _crossing(fv, fu, level)
+            p0 = (2 * i + _COORDS[a, 0]) + t * (_COORDS[b, 0] - _COORDS[a, 0])
+            p1 = (2 * j + _COORDS[a, 1]) + t * (_COORDS[b, 1] - _COORDS[a, 1])
+            p2 = (2 * k + _COORDS[a, 2]) + t * (_COORDS[b, 2] - _COORDS[a, 2])
+            for r in range(3):
+                vertices[vid, r] = (affine[r, 0] * p0 + affine[r, 1] * p1
+                                    + affine[r, 2] * p2) * 0.5 + affine[r, 3]
             if edge_ids.size:
                 edge_ids[vid] = ((i * shape[1] + j) * shape[2] + k) * n_slots + s
         local += 1
@@ -752,20 +781,21 @@ def _slot_vertices(shape, level, i, j, k, cut, tables, row, vals, cell_ids, loca
 
 
 @jit(inline="always")
-def _tie_vertices(shape, level, i, j, k, parity, virtual, tables, row, vals, cell_cut,
+def _tie_vertices(shape, level, i, j, k, parity, virtual, tables, row, cell_vals, cell_cut,
                   cell_points, cell_ids, local, first_id, end_id, write, vertices, edge_ids,
                   affine, point):
-    """``_vertex_layer`` for a cell with points at the level: its cut slots whose crossing
-    is not on such a point, then its own points at the level."""
+    """``_vertex_layer`` for a cell with points at the level (values in ``cell_vals[row]``):
+    its cut slots whose crossing is not on such a point, then its own points at the level."""
     used, owned_points, owned_point_slot = tables.used_points, tables.owned_points, \
         tables.owned_point_slot
+    vals = cell_vals[row]
     at_level = _level_bits(vals, used, level) & _REAL_POINTS[virtual]
     cut, points = _owned_vertices(_inside_bits(vals, used, level), at_level,
                                   _nan_bits(vals, used), parity, virtual, tables)
     cell_cut[row] = cut
     cell_points[row] = points
-    local = _slot_vertices(shape, level, i, j, k, cut, tables, row, vals, cell_ids, local,
-                           first_id, end_id, write, vertices, edge_ids, affine, point)
+    local = _slot_vertices(shape, level, i, j, k, cut, tables, row, cell_vals, cell_ids, local,
+                           first_id, end_id, write, vertices, edge_ids, affine)
     n_slots = tables.slot_points.shape[0]
     for r in range(owned_points.size):
         q = owned_point_slot[r]
@@ -878,20 +908,27 @@ def _drop_degenerate(vals, level, parity, tables, tris, n, targets):
 
 
 @jit(**_JIT)
-def _cell_layer(lo, hi, i, level, tables, cells, cases, cell_vals, map_lo, map_hi, cut_lo,
+def _cell_layer(lo, hi, i, level, aux, tables, cells, cases, cell_vals, map_lo, map_hi, cut_lo,
                 cut_hi, points_lo, points_hi, ids_lo, ids_hi, first_lo, first_hi, first_face,
                 end_face, faces, metric, flip, work):
     """Emit the triangles of cell layer i from its active cells ``cells``, their cases
     (``TIE_CASE`` where points are at the level) and their point values ``cell_vals``
     (owner layers i and i + 1 are numbered), as faces ``first_face``
     up to ``end_face``, never past. Returns how many triangles the cells make, or -1 if
-    one of them has a vertex its owner did not make (an owner not listed active)."""
+    one of them has a vertex its owner did not make (an owner not listed active).
+    ``aux`` None: the scheme reads only the corners (``_corner_cells``)."""
     edge_owner, edge_slot = tables.edge_owner, tables.edge_slot
     positions, known, tris, edge_id, targets = work
     f = first_face
     m2 = map_lo.shape[1]
     ties = 0
-    for row in range(cells.size):
+    if aux is None:
+        f, ties = _corner_cells(lo, hi, i, level, tables, cells, cases, cell_vals, map_lo,
+                                map_hi, cut_lo, cut_hi, ids_lo, ids_hi, first_lo, first_hi, f,
+                                end_face, faces, metric, flip, work)
+        if f < 0:
+            return -1
+    for row in range(cells.size if aux is not None else 0):
         j = lo[1] + cells[row] // m2
         k = lo[2] + cells[row] % m2
         if j == hi[1] or k == hi[2]:  # a virtual owner, not a cell
@@ -944,6 +981,109 @@ def _cell_layer(lo, hi, i, level, tables, cells, cases, cell_vals, map_lo, map_h
         if f < 0:
             return -1
     return f - first_face
+
+
+@jit(inline="always")
+def _corner_cells(lo, hi, i, level, tables, cells, cases, cell_vals, map_lo, map_hi, cut_lo,
+                  cut_hi, ids_lo, ids_hi, first_lo, first_hi, f, end_face, faces, metric, flip,
+                  work):
+    """``_cell_layer``'s loop over the cells without points at the level, for schemes that
+    read only the corners: a cell's pieces and the distinct edges they use come from
+    its corner case (``corner_pieces``, ``corner_edges``), so its vertex ids are looked
+    up once per edge and no tet is tested. The same faces in the same order as the
+    generic loop. Returns (the next face, the cells skipped for having points at the
+    level), or (-1, 0) as ``_cell_layer``."""
+    edge_owner, edge_slot, edge_points = tables.edge_owner, tables.edge_slot, tables.edge_points
+    corner_pieces, corner_edges, corner_sizes = tables.corner_pieces, tables.corner_edges, \
+        tables.corner_sizes
+    positions, known, _, edge_id, _ = work
+    m2 = map_lo.shape[1]
+    inverse = 1.0 / m2
+    ties = 0
+    for row in range(cells.size):
+        jl, kl = _cell_position(cells[row], m2, inverse)
+        j = lo[1] + jl
+        k = lo[2] + kl
+        if j == hi[1] or k == hi[2]:  # a virtual owner, not a cell
+            continue
+        case = cases[row]
+        if case == TIE_CASE:
+            ties += 1
+            continue
+        parity = (i + j + k) & 1
+        # no array views in this loop: numba counts a reference to each (an atomic add and
+        # subtract on its array, shared by the threads), which cost more than the work
+        for e in range(corner_sizes[parity, case, 1]):
+            edge = corner_edges[parity, case, e]
+            owner = edge_owner[parity, edge]
+            jj = j - lo[1] + (owner >> 1 & 1)
+            kk = k - lo[2] + (owner & 1)
+            slot = edge_slot[parity, edge]
+            if owner >> 2:
+                owner_row = map_hi[jj, kk]
+                if owner_row < 0 or not (cut_hi[owner_row] >> slot) & 1:
+                    return -1, 0
+                edge_id[edge] = first_hi + ids_hi[owner_row, slot]
+            else:
+                owner_row = map_lo[jj, kk]
+                if owner_row < 0 or not (cut_lo[owner_row] >> slot) & 1:
+                    return -1, 0
+                edge_id[edge] = first_lo + ids_lo[owner_row, slot]
+            known[edge] = False
+        for piece in range(corner_sizes[parity, case, 0]):
+            r0 = corner_pieces[parity, case, piece, 0]
+            r1 = corner_pieces[parity, case, piece, 1]
+            r2 = corner_pieces[parity, case, piece, 2]
+            r3 = corner_pieces[parity, case, piece, 3]
+            if r3 < 0:
+                if f < end_face:
+                    faces[f, 0] = edge_id[r0]
+                    faces[f, 1 + flip] = edge_id[r1]
+                    faces[f, 2 - flip] = edge_id[r2]
+                f += 1
+                continue
+            for q in range(4):  # a quad: split along its shorter diagonal, as _cell_triangles
+                edge = corner_pieces[parity, case, piece, q]
+                if not known[edge]:
+                    u = edge_points[parity, edge, 0]
+                    v = edge_points[parity, edge, 1]
+                    _crossing_at(u, v, cell_vals[row, u], cell_vals[row, v], level, positions,
+                                 edge)
+                    known[edge] = True
+            if _row_dist2(positions, r0, r2, metric) <= _row_dist2(positions, r1, r3, metric):
+                a, b, c, d, e, g = r0, r1, r2, r0, r2, r3
+            else:
+                a, b, c, d, e, g = r0, r1, r3, r1, r2, r3
+            if f + 1 < end_face:
+                faces[f, 0] = edge_id[a]
+                faces[f, 1 + flip] = edge_id[b]
+                faces[f, 2 - flip] = edge_id[c]
+                faces[f + 1, 0] = edge_id[d]
+                faces[f + 1, 1 + flip] = edge_id[e]
+                faces[f + 1, 2 - flip] = edge_id[g]
+            f += 2
+    return f, ties
+
+
+@jit(inline="always")
+def _crossing_at(u, v, fu, fv, level, positions, row):
+    """``_edge_point`` (base 0) into ``positions[row]``, without making a view of it."""
+    if fu >= level:
+        a, b, t = u, v, _crossing(fu, fv, level)
+    else:
+        a, b, t = v, u, _crossing(fv, fu, level)
+    for r in range(3):
+        positions[row, r] = _COORDS[a, r] + t * (_COORDS[b, r] - _COORDS[a, r])
+
+
+@jit(inline="always")
+def _row_dist2(positions, r, s, metric):
+    """``_dist2`` between rows r and s of ``positions``, without making views of them."""
+    d0 = positions[r, 0] - positions[s, 0]
+    d1 = positions[r, 1] - positions[s, 1]
+    d2 = positions[r, 2] - positions[s, 2]
+    return (metric[0, 0] * d0 * d0 + metric[1, 1] * d1 * d1 + metric[2, 2] * d2 * d2
+            + 2.0 * (metric[0, 1] * d0 * d1 + metric[0, 2] * d0 * d2 + metric[1, 2] * d1 * d2))
 
 
 @jit(inline="always")
@@ -1024,6 +1164,7 @@ def emit_layers(vol, level, aux, lo, hi, start, stop, tables, cells, cases, firs
     """
     m1 = hi[1] - lo[1] + 1
     m2 = hi[2] - lo[2] + 1
+    inverse = 1.0 / m2
     n_slots = tables.slot_points.shape[0]
     rows = max(max_active, 1)
     cell_maps = np.full((2, m1, m2), -1, dtype=np.int32)  # -1: not an active cell
@@ -1048,15 +1189,16 @@ def emit_layers(vol, level, aux, lo, hi, start, stop, tables, cells, cases, firs
             continue
         a = 1 - b  # cell layer i - 1 emits, with owner layers i - 1 and i numbered
         below = slice(first_cell[layer - 1], first_cell[layer])
-        made = _cell_layer(lo, hi, i - 1, level, tables, cells[below], cases[below], cell_vals[a],
-                           cell_maps[a], cell_maps[b], cell_cut[a], cell_cut[b],
+        made = _cell_layer(lo, hi, i - 1, level, aux, tables, cells[below], cases[below],
+                           cell_vals[a], cell_maps[a], cell_maps[b], cell_cut[a], cell_cut[b],
                            cell_points[a], cell_points[b], cell_ids[a], cell_ids[b],
                            first_vertex[layer - 1], first_vertex[layer],
                            first_face[layer - 1], first_face[layer], faces, metric, flip, work)
         if made != first_face[layer] - first_face[layer - 1]:
             return (MISSING_VERTEX if made < 0 else FACE_COUNT), i - 1
         for cell in cells[below]:  # layer i + 1 reuses the map: only its own cells are listed
-            cell_maps[a, cell // m2, cell % m2] = -1
+            jl, kl = _cell_position(cell, m2, inverse)
+            cell_maps[a, jl, kl] = -1
     return 0, 0
 
 

@@ -113,6 +113,11 @@ class SchemeTables(NamedTuple):
     corner_counts : (2, 8, 256, 2) the cut slots the cell owns and the triangles it
         emits (none on a virtual cell)
     corner_slots : (2, 8, 256) bit s set where the cell owns slot s and it is cut
+    corner_pieces : (2, 256, T, 4) the ``ring_edges`` of the cell's cut tets, in tet
+        order (a triangle's fourth edge and the rows past its last cut tet -1)
+    corner_edges : (2, 256, E) the distinct cell edges those use, in order of first use
+        (-1 after the last)
+    corner_sizes : (2, 256, 2) how many pieces and distinct edges those hold
     """
 
     tets: np.ndarray
@@ -129,6 +134,9 @@ class SchemeTables(NamedTuple):
     kind: np.ndarray
     corner_counts: np.ndarray
     corner_slots: np.ndarray
+    corner_pieces: np.ndarray
+    corner_edges: np.ndarray
+    corner_sizes: np.ndarray
     owned_points: np.ndarray
     owned_point_slot: np.ndarray
     tie_triangles: np.ndarray
@@ -196,7 +204,7 @@ def build_tables(by_parity) -> SchemeTables:
     kind, case_edges = marching_table()
     ring_edges = np.where(case_edges >= 0, tet_cell_edge[:, :, np.maximum(case_edges, 0)], -1)
     corner_tables = _corner_tables(tet_points, slot_points, slot_zero_axes, slot_valid, kind,
-                                   corners_only=len(used) == 8)
+                                   ring_edges, corners_only=len(used) == 8)
     owned_slot = [q for q in range(8) if point_index(_slot_point(q)) in used]
     return SchemeTables(tets=tets, tet_points=tet_points, tet_cell_edge=tet_cell_edge,
                         edge_points=edge_points, edge_owner=edge_owner, edge_slot=edge_slot,
@@ -244,11 +252,16 @@ def tie_triangle_table():
     return table
 
 
-def _corner_tables(tet_points, slot_points, slot_zero_axes, slot_valid, kind, *, corners_only):
+def _corner_tables(tet_points, slot_points, slot_zero_axes, slot_valid, kind, ring_edges, *,
+                   corners_only):
     """The ``corner_*`` tables: what a cell holds, from its corner case alone."""
     size = 2 if corners_only else 0
+    n_tets, n_edges = tet_points.shape[1], 1 + int(ring_edges.max())
     counts = np.zeros((size, 8, 256, 2), dtype=np.int64)
     slots = np.zeros((size, 8, 256), dtype=np.int64)
+    pieces = np.full((size, 256, n_tets, 4), -1, dtype=np.int64)
+    edges = np.full((size, 256, n_edges), -1, dtype=np.int64)
+    sizes = np.zeros((size, 256, 2), dtype=np.int64)
     corner_point = [point_index(2 * c) for c in CORNER_OFFSETS]
     corner_bit = [c[0] + 2 * c[1] + 4 * c[2] for c in CORNER_OFFSETS]
     for case in range(256 if corners_only else 0):
@@ -263,7 +276,13 @@ def _corner_tables(tet_points, slot_points, slot_zero_axes, slot_valid, kind, *,
                 slots[parity, virtual, case] = sum(1 << int(s) for s in np.flatnonzero(owned))
             masks = (inside[tet_points[parity]] << np.arange(4)).sum(axis=1)
             counts[parity, 0, case, 1] = kind[masks].sum()
-    return dict(corner_counts=counts, corner_slots=slots)
+            rings = [ring_edges[parity, t, mask] for t, mask in enumerate(masks) if kind[mask]]
+            used = list(dict.fromkeys(int(e) for ring in rings for e in ring if e >= 0))
+            pieces[parity, case, :len(rings)] = np.reshape(rings, (-1, 4))
+            edges[parity, case, :len(used)] = used
+            sizes[parity, case] = len(rings), len(used)
+    return dict(corner_counts=counts, corner_slots=slots, corner_pieces=pieces,
+                corner_edges=edges, corner_sizes=sizes)
 
 
 CORNER_OFFSETS = np.array(list(itertools.product((0, 1), repeat=3)), dtype=np.int64)
