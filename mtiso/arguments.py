@@ -82,3 +82,16 @@ def translation(offset):
     t = np.eye(4)
     t[:3, 3] = offset
     return t
+
+
+def check_mask(mask, shape):
+    """``mask`` (an array-like or a Volume, nonzero inside) as a boolean array of the
+    volume's ``shape``."""
+    if isinstance(mask, Volume):
+        mask = mask.data
+    mask = np.asarray(mask)
+    if mask.dtype.kind not in "biuf":
+        raise ValueError(f"mask must be boolean or numeric, got dtype {mask.dtype}")
+    if mask.shape != tuple(shape):
+        raise ValueError(f"mask must have the volume's shape {tuple(shape)}, got {mask.shape}")
+    return mask if mask.dtype == np.bool_ else mask != 0

@@ -3,6 +3,7 @@ mapping and winding."""
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import time
@@ -11,8 +12,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from mtiso.arguments import (check_affine, check_level, check_volume, spacing_affine, translation,
-                             unpack_volume)
+from mtiso.arguments import (check_affine, check_level, check_mask, check_volume, spacing_affine,
+                             translation, unpack_volume)
 from mtiso.schemes import AUX, canonical_scheme, scheme_tables
 from mtiso.surface import Surface
 
@@ -20,7 +21,7 @@ _AUX_CODE = {"linear": 0, "cubic": 1}
 
 
 def extract(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0), affine=None,
-            close=False, inside="above", normals=False, refine=False) -> Surface:
+            close=False, inside="above", mask=None, normals=False, refine=False) -> Surface:
     """Extract the isosurface ``volume == level`` by marching tetrahedra.
 
     Parameters
@@ -55,6 +56,13 @@ def extract(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
         level`` (negative statistical maps, CT air), the surface then wound outward
         around the low values. "below" extracts the negated volume at ``-level`` (a
         copy of the volume, in a signed type wide enough for integers).
+    mask : ndarray or Volume, shape (n0, n1, n2), optional
+        Mesh only the cells whose 8 corners are all in the mask (nonzero), as
+        scikit-image's ``marching_cubes(mask=...)`` does: where the interface is known
+        to lie, or to leave out a region. The surface ends, open, where the mask cuts
+        it (so its ``volume`` encloses nothing meaningful there); values outside the
+        mask are still read (auxiliary points, normals). With ``close`` the padding
+        counts as in the mask.
     normals : bool, optional
         Also give each vertex the outward unit normal of the data (minus the gradient
         for ``inside`` "above": central differences at the lattice points, trilinearly
@@ -79,19 +87,23 @@ def extract(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
     ------
     ValueError
         For a volume that is not 3D or smaller than 2x2x2, a non-finite level, an
-        unknown scheme, aux or inside, bad spacing, a bad affine, or an affine given
-        with a Volume.
+        unknown scheme, aux or inside, bad spacing, a bad affine, an affine given
+        with a Volume, or a mask of another shape.
     """
     volume, affine, space = unpack_volume(volume, affine)
     volume, level, name, affine = _prepare(volume, level, scheme, aux, spacing, affine, close,
                                            inside)
+    gate = _cell_gate(mask, volume)
     shape = np.array(volume.shape, dtype=np.int64)
     vertices, faces, edge_ids, n_inside = _extract_block(volume, level, name, aux,
                                                          np.zeros(3, np.int64), shape - 1,
-                                                         affine, with_edge_ids=refine)
+                                                         affine, with_edge_ids=refine, gate=gate)
     if len(faces) == 0:
         data = volume.volume if isinstance(volume, _Padded) else volume  # the caller's range
-        warnings.warn(_empty_message(data, level), UserWarning, stacklevel=2)
+        message = _empty_message(data, level)
+        if gate.size and n_inside and not gate.all():
+            message = f"empty surface: no cell inside the mask crosses level {level:g}"
+        warnings.warn(message, UserWarning, stacklevel=2)
     if refine or normals:  # they read the padding too: a padded copy
         volume = _dense(volume)
     if refine and len(faces):
@@ -185,7 +197,7 @@ class Measures(NamedTuple):
 
 
 def measure(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0), affine=None,
-            close=False, inside="above") -> Measures:
+            close=False, inside="above", mask=None) -> Measures:
     """Volume and area of the isosurface :func:`extract` would give, without building it.
 
     Takes the same arguments as :func:`extract` and walks the same triangles, but keeps
@@ -205,6 +217,7 @@ def measure(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
     volume, affine, _ = unpack_volume(volume, affine)
     volume, level, name, affine = _prepare(volume, level, scheme, aux, spacing, affine, close,
                                            inside)
+    gate = _cell_gate(mask, volume)
     t = scheme_tables(name)
     lo = np.zeros(3, dtype=np.int64)
     hi = np.array(volume.shape, dtype=np.int64) - 1
@@ -214,7 +227,7 @@ def measure(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
     sums = np.zeros((hi[0], 3))
     # always compiled: studies and calibrations measure many volumes
     _run(_chunks(0, int(hi[0]), volume, march), lambda a, b: march.measure_layers(
-        lattice_of(a, b), level, _kernel_aux(t, aux), lo, hi, a, b, t, linear,
+        lattice_of(a, b), level, _kernel_aux(t, aux), lo, hi, a, b, t, gate, linear,
         np.ascontiguousarray(linear.T @ linear), sums))
     six_volume, twice_area, faces = sums.sum(axis=0)
     sign = -1.0 if np.linalg.det(linear) < 0 else 1.0
@@ -222,7 +235,8 @@ def measure(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
                     faces=int(faces))
 
 
-def _extract_block(volume, level, scheme, aux, lo, hi, affine, *, with_edge_ids=True):
+def _extract_block(volume, level, scheme, aux, lo, hi, affine, *, with_edge_ids=True,
+                   gate=None):
     """Vertices, faces and global edge ids of the cells ``lo <= cell < hi`` of ``volume``,
     and the number of lattice points ``lo <= point <= hi`` at or above ``level``, for
     validated input (``extract_block`` is the public door).
@@ -232,8 +246,10 @@ def _extract_block(volume, level, scheme, aux, lo, hi, affine, *, with_edge_ids=
     lattice edge ``edge_ids[v]`` (or, if negative, is the point at the level that
     ``emit_layers`` numbers so), an identity that is the same from every block, so
     blocks join by matching ids on their shared faces. Without ``with_edge_ids`` the
-    ids are not made (an empty array), saving 8 bytes a vertex.
+    ids are not made (an empty array), saving 8 bytes a vertex. ``gate``: the cells that
+    make triangles (``_cell_gate``; None: all).
     """
+    gate = _cell_gate(None, volume) if gate is None else gate
     t = scheme_tables(scheme)
     lo = np.ascontiguousarray(lo, dtype=np.int64)
     hi = np.ascontiguousarray(hi, dtype=np.int64)
@@ -243,10 +259,11 @@ def _extract_block(volume, level, scheme, aux, lo, hi, affine, *, with_edge_ids=
     level = np.float64(level)
     return _with_kernels(_work(int(np.prod(hi - lo)), t, aux), lambda march: _march_block(
         march, lattice_of, volume, level, t, _kernel_aux(t, aux),
-        f"scheme {scheme}, aux {aux}", lo, hi, affine, with_edge_ids))
+        f"scheme {scheme}, aux {aux}", lo, hi, affine, with_edge_ids, gate))
 
 
-def _march_block(march, lattice_of, volume, level, t, code, what, lo, hi, affine, with_edge_ids):
+def _march_block(march, lattice_of, volume, level, t, code, what, lo, hi, affine, with_edge_ids,
+                 gate):
     """``_extract_block``'s work with the kernels of ``march`` (compiled or interpreted)."""
     from mtiso.kernels.march import EMIT_PROBLEMS
 
@@ -255,7 +272,7 @@ def _march_block(march, lattice_of, volume, level, t, code, what, lo, hi, affine
     counts = np.zeros((hi[0] - lo[0] + 1, 5), dtype=np.int64)
     owner_chunks = chunks[:-1] + [(chunks[-1][0], chunks[-1][1] + 1)]  # layer hi0 owns edges too
     found = _run(owner_chunks, lambda a, b: march.count_layers(
-        lattice_of(a, b), level, code, lo, hi, a, b, t, counts))
+        lattice_of(a, b), level, code, lo, hi, a, b, t, gate, counts))
     cells = np.concatenate([chunk_cells for chunk_cells, _ in found])
     cases = np.concatenate([chunk_cases for _, chunk_cases in found])
     first_cell = np.concatenate(([0], np.cumsum(counts[:, 2])))
@@ -273,7 +290,7 @@ def _march_block(march, lattice_of, volume, level, t, code, what, lo, hi, affine
         flip = int(np.linalg.det(a3) < 0)
         max_active = int(counts[:, 2].max())
         problems = _run(chunks, lambda a, b: march.emit_layers(
-            lattice_of(a, b), level, code, lo, hi, a, b, t, cells, cases, first_cell,
+            lattice_of(a, b), level, code, lo, hi, a, b, t, gate, cells, cases, first_cell,
             first_vertex, first_face, max_active, vertices, edge_ids, faces, affine3, metric,
             flip))
         for problem, layer in problems:
@@ -281,7 +298,8 @@ def _march_block(march, lattice_of, volume, level, t, code, what, lo, hi, affine
                 raise RuntimeError(f"internal error in the kernels ({what}, {volume.dtype}): "
                                    f"{EMIT_PROBLEMS[problem]} in "
                                    f"layer {layer}; please report it")
-        if counts[:, 4].any():  # points at the level that no triangle ended up using
+        # points at the level that no triangle ended up using; crossings only masked cells use
+        if counts[:, 4].any() or gate.size:
             kept = march.drop_unused_vertices(vertices, faces, edge_ids)
             vertices, edge_ids = vertices[:kept], edge_ids[:kept if with_edge_ids else 0]
     return vertices, faces, edge_ids, int(counts[:, 3].sum())
@@ -472,6 +490,23 @@ class _Padded:
         a = max(first - self.HALO[0], 0)
         b = min(stop + self.HALO[1], self.shape[0])
         return lattice(self.layers(a, b), origin=(a, 0, 0), shape=self.shape)
+
+
+def _cell_gate(mask, volume):
+    """The kernels' ``gate`` (``march._meshed``) for the prepared ``volume``: empty without
+    a mask, else whether each cell's 8 corners are all in ``mask`` (the padding of a
+    ``_Padded`` volume counts as in it)."""
+    if mask is None:
+        return np.zeros((0, 0, 0), dtype=np.bool_)
+    padded = isinstance(volume, _Padded)
+    inside = check_mask(mask, volume.volume.shape if padded else volume.shape)
+    if padded:
+        inside = np.pad(inside, 1, constant_values=True)
+    n0, n1, n2 = inside.shape
+    gate = inside[:-1, :-1, :-1].copy()
+    for x, y, z in itertools.product((0, 1), repeat=3):
+        gate &= inside[x:n0 - 1 + x, y:n1 - 1 + y, z:n2 - 1 + z]
+    return gate
 
 
 def _dense(volume):

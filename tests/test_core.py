@@ -322,7 +322,7 @@ def test_corner_case_counts_equal_the_per_cell_counts(scheme):
         for aux in (None, 0):  # by corner case, and by the per-cell walk of linear aux
             counts = np.zeros((hi[0] - lo[0] + 1, 5), np.int64)
             cells = march.count_layers(lattice(volume), 2.0, aux, lo, hi, int(lo[0]),
-                                       int(hi[0]) + 1, t, counts)
+                                       int(hi[0]) + 1, t, np.zeros((0, 0, 0), bool), counts)
             results.append((counts, cells))
         assert results[0][0][:, 1].sum() > 0
         np.testing.assert_array_equal(results[0][0], results[1][0])

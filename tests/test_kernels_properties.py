@@ -7,7 +7,8 @@ the mesh, no face repeats a vertex, and closed surfaces are closed and consisten
 2-manifold except where parts touch along points at exactly the level (or where NaN
 cuts edges at their midpoints); closed surfaces are the same bytes when every cell layer
 is a chunk of its own (``close`` pads a slab per chunk: its halo must hold what the
-kernels read) and when the padded volume is given whole.
+kernels read) and when the padded volume is given whole. With a random ``mask``: the
+same checks, and its triangles are among the unmasked surface's.
 ``test_kernels_under_bounds_checks`` runs the property in a subprocess with that build;
 ``benchmarks/fuzz_kernels.py`` runs it longer.
 """
@@ -18,6 +19,7 @@ import os
 import subprocess
 import sys
 import warnings
+from collections import Counter
 
 import numpy as np
 import pytest
@@ -32,7 +34,7 @@ from mtiso.kernels import BOUNDSCHECK, KERNEL_DTYPES
 from naive import at_level, doubled_grid, edge_uses
 
 SCHEMES = list(mtiso.SCHEMES)
-EXAMPLES = 200  # closed cases also run chunked and whole-padded: about the work of 300 before
+EXAMPLES = 170  # closed cases also run chunked and whole-padded, masked ones twice more
 
 
 def _elements(dtype):
@@ -48,7 +50,7 @@ def _elements(dtype):
 
 @st.composite
 def cases(draw):
-    """(volume, level, scheme, aux, close)."""
+    """(volume, level, scheme, aux, close, mask)."""
     dtype = np.dtype(draw(st.sampled_from(KERNEL_DTYPES)))
     shape = draw(st.tuples(*[st.integers(2, 5)] * 3))
     volume = draw(arrays(dtype, shape, elements=_elements(dtype)))
@@ -58,7 +60,8 @@ def cases(draw):
     ties = [st.sampled_from(sorted(set(values.tolist())))] if values.size else []
     level = draw(st.one_of(*ties, st.floats(-3, 3)))
     return (volume, level, draw(st.sampled_from(SCHEMES)),
-            draw(st.sampled_from(["linear", "cubic"])), draw(st.booleans()))
+            draw(st.sampled_from(["linear", "cubic"])), draw(st.booleans()),
+            draw(st.one_of(st.none(), arrays(np.bool_, shape))))
 
 
 @contextlib.contextmanager
@@ -73,8 +76,10 @@ def one_layer_chunks():
         module._chunks = saved
 
 
-def check_extraction(volume, level, scheme, aux, close):
+def check_extraction(volume, level, scheme, aux, close, mask=None):
     """Assert the kernels' properties on one case."""
+    if mask is not None:
+        check_masked(volume, level, scheme, aux, close, mask)
     options = dict(scheme=scheme, aux=aux, close=close)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # empty surfaces
@@ -109,6 +114,23 @@ def check_extraction(volume, level, scheme, aux, close):
             assert at_level(vertices + 1, padded, level, aux)[touching].all(), \
                 "a non-manifold edge away from the points at the level"
         assert measures.volume == pytest.approx(surface.volume, rel=1e-9, abs=1e-12)
+
+
+def _corner_triples(surface):
+    return Counter(tuple(map(tuple, face)) for face in surface.vertices[surface.faces].tolist())
+
+
+def check_masked(volume, level, scheme, aux, close, mask):
+    """The masked surface: its faces index its vertices, each used, ``measure`` agrees,
+    and its triangles are among the unmasked surface's."""
+    options = dict(scheme=scheme, aux=aux, close=close)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # empty surfaces
+        masked = mtiso.extract(volume, level, mask=mask, **options)
+        whole = mtiso.extract(volume, level, **options)
+    assert mtiso.measure(volume, level, mask=mask, **options).faces == len(masked.faces)
+    assert np.unique(masked.faces).size == len(masked.vertices), "a vertex is on no face"
+    assert not _corner_triples(masked) - _corner_triples(whole), "a triangle not in the surface"
 
 
 # finite, but the cubic aux values overflow to inf and NaN: NaN cuts pinch the surface

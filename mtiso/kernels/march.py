@@ -394,6 +394,13 @@ def _fill_linear(vals):
 
 
 @jit(inline="always")
+def _meshed(gate, i, j, k):
+    """Whether real cell (i, j, k) makes triangles: every cell without a mask (``gate``
+    empty), else those whose corners are all in it (``gate[i, j, k]``)."""
+    return gate.size == 0 or gate[i, j, k]
+
+
+@jit(inline="always")
 def _cell_position(cell, m2, inverse):
     """``(cell // m2, cell % m2)`` of a cell number (>= 0; ``inverse`` = 1 / m2) by a
     multiplication: the division costs about 25 cycles, and runs once per active cell
@@ -563,7 +570,7 @@ def _tie_counts(vol, level, aux, i, lo, hi, cells, parity, virtual, tables, vals
 
 
 @jit(**_JIT)
-def count_layers(vol, level, aux, lo, hi, first, last, tables, out):
+def count_layers(vol, level, aux, lo, hi, first, last, tables, gate, out):
     """Count owner layers ``first <= i < last``: ``out[i - lo0]`` = (vertices owned:
     ``_owned_vertices``, triangles, active cells, inside points of lattice layer i, the
     vertices among them that are points at the level). Returns the active cells of all
@@ -571,7 +578,8 @@ def count_layers(vol, level, aux, lo, hi, first, last, tables, out):
     their corner cases, ``TIE_CASE`` for those with points at the level, so that
     ``emit_layers`` need not look for them again. For schemes that read only the corners
     ``aux`` is None, and a lookup of the cell's corner case in ``corner_counts`` replaces
-    the per-cell work where no corner is at the level."""
+    the per-cell work where no corner is at the level. Only cells that ``_meshed``
+    says are counted triangles (their owned vertices are counted either way)."""
     slot_points, slot_zero = tables.slot_points, tables.slot_zero_axes
     slot_valid = tables.slot_valid
     tet_points, used, kind = tables.tet_points, tables.used_points, tables.kind
@@ -634,7 +642,8 @@ def count_layers(vol, level, aux, lo, hi, first, last, tables, out):
                         continue
                     counts = corner_counts[parity, virtual, layer_cases[row]]
                     n_vert += counts[0]
-                    n_face += counts[1]
+                    if virtual == 0 and _meshed(gate, i, j, k):
+                        n_face += counts[1]
                     continue
                 if batch_ties:
                     bits, at_level = _inside_and_level_bits(vals[row - start], used, level)
@@ -647,7 +656,7 @@ def count_layers(vol, level, aux, lo, hi, first, last, tables, out):
                 for s in range(slot_points.shape[0]):
                     if slot_valid[parity, s] and (virtual & ~slot_zero[s]) == 0:
                         n_vert += ((bits >> slot_points[s, 0]) ^ (bits >> slot_points[s, 1])) & 1
-                if virtual == 0:
+                if virtual == 0 and _meshed(gate, i, j, k):
                     for t in range(tet_points.shape[1]):
                         n_face += kind[_tet_mask(bits, tet_points[parity, t])]
             for r in range(n_ties):
@@ -662,7 +671,8 @@ def count_layers(vol, level, aux, lo, hi, first, last, tables, out):
                     aux is None, taps)
                 n_vert += n_cut + n_points
                 n_level += n_points
-                n_face += n_tris
+                if virtual == 0 and _meshed(gate, i, j, k):
+                    n_face += n_tris
                 if tie:
                     layer_cases[row] = TIE_CASE
         for r in range(n_active):
@@ -908,30 +918,31 @@ def _drop_degenerate(vals, level, parity, tables, tris, n, targets):
 
 
 @jit(**_JIT)
-def _cell_layer(lo, hi, i, level, aux, tables, cells, cases, cell_vals, map_lo, map_hi, cut_lo,
-                cut_hi, points_lo, points_hi, ids_lo, ids_hi, first_lo, first_hi, first_face,
-                end_face, faces, metric, flip, work):
+def _cell_layer(lo, hi, i, level, aux, tables, gate, cells, cases, cell_vals, map_lo, map_hi,
+                cut_lo, cut_hi, points_lo, points_hi, ids_lo, ids_hi, first_lo, first_hi,
+                first_face, end_face, faces, metric, flip, work):
     """Emit the triangles of cell layer i from its active cells ``cells``, their cases
     (``TIE_CASE`` where points are at the level) and their point values ``cell_vals``
     (owner layers i and i + 1 are numbered), as faces ``first_face``
     up to ``end_face``, never past. Returns how many triangles the cells make, or -1 if
     one of them has a vertex its owner did not make (an owner not listed active).
-    ``aux`` None: the scheme reads only the corners (``_corner_cells``)."""
+    ``aux`` None: the scheme reads only the corners (``_corner_cells``). Cells that
+    ``_meshed`` refuses make none."""
     edge_owner, edge_slot = tables.edge_owner, tables.edge_slot
     positions, known, tris, edge_id, targets = work
     f = first_face
     m2 = map_lo.shape[1]
     ties = 0
     if aux is None:
-        f, ties = _corner_cells(lo, hi, i, level, tables, cells, cases, cell_vals, map_lo,
-                                map_hi, cut_lo, cut_hi, ids_lo, ids_hi, first_lo, first_hi, f,
-                                end_face, faces, metric, flip, work)
+        f, ties = _corner_cells(lo, hi, i, level, tables, gate, cells, cases, cell_vals,
+                                map_lo, map_hi, cut_lo, cut_hi, ids_lo, ids_hi, first_lo,
+                                first_hi, f, end_face, faces, metric, flip, work)
         if f < 0:
             return -1
     for row in range(cells.size if aux is not None else 0):
         j = lo[1] + cells[row] // m2
         k = lo[2] + cells[row] % m2
-        if j == hi[1] or k == hi[2]:  # a virtual owner, not a cell
+        if j == hi[1] or k == hi[2] or not _meshed(gate, i, j, k):  # virtual or masked
             continue
         if cases[row] == TIE_CASE:
             ties += 1
@@ -969,7 +980,7 @@ def _cell_layer(lo, hi, i, level, aux, tables, cells, cases, cell_vals, map_lo, 
     for row in range(cells.size if ties else 0):
         j = lo[1] + cells[row] // m2
         k = lo[2] + cells[row] % m2
-        if cases[row] != TIE_CASE or j == hi[1] or k == hi[2]:
+        if cases[row] != TIE_CASE or j == hi[1] or k == hi[2] or not _meshed(gate, i, j, k):
             continue
         parity = (i + j + k) & 1
         known[:] = False
@@ -984,9 +995,9 @@ def _cell_layer(lo, hi, i, level, aux, tables, cells, cases, cell_vals, map_lo, 
 
 
 @jit(inline="always")
-def _corner_cells(lo, hi, i, level, tables, cells, cases, cell_vals, map_lo, map_hi, cut_lo,
-                  cut_hi, ids_lo, ids_hi, first_lo, first_hi, f, end_face, faces, metric, flip,
-                  work):
+def _corner_cells(lo, hi, i, level, tables, gate, cells, cases, cell_vals, map_lo, map_hi,
+                  cut_lo, cut_hi, ids_lo, ids_hi, first_lo, first_hi, f, end_face, faces, metric,
+                  flip, work):
     """``_cell_layer``'s loop over the cells without points at the level, for schemes that
     read only the corners: a cell's pieces and the distinct edges they use come from
     its corner case (``corner_pieces``, ``corner_edges``), so its vertex ids are looked
@@ -1004,7 +1015,7 @@ def _corner_cells(lo, hi, i, level, tables, cells, cases, cell_vals, map_lo, map
         jl, kl = _cell_position(cells[row], m2, inverse)
         j = lo[1] + jl
         k = lo[2] + kl
-        if j == hi[1] or k == hi[2]:  # a virtual owner, not a cell
+        if j == hi[1] or k == hi[2] or not _meshed(gate, i, j, k):  # virtual or masked
             continue
         case = cases[row]
         if case == TIE_CASE:
@@ -1150,7 +1161,7 @@ def _work_buffers(n_edges, n_tets):
 
 
 @jit(**_JIT)
-def emit_layers(vol, level, aux, lo, hi, start, stop, tables, cells, cases, first_cell,
+def emit_layers(vol, level, aux, lo, hi, start, stop, tables, gate, cells, cases, first_cell,
                 first_vertex, first_face, max_active, vertices, edge_ids, faces, affine, metric,
                 flip):
     """Write the vertices owned by layers ``start..stop-1`` (and ``hi0`` if ``stop == hi0``)
@@ -1158,6 +1169,9 @@ def emit_layers(vol, level, aux, lo, hi, start, stop, tables, cells, cases, firs
     Layer i's active cells and their corner cases are ``cells[first_cell[i - lo0]:
     first_cell[i - lo0 + 1]]`` and the same slice of ``cases``; for schemes that read
     only the corners (``aux`` None) ``corner_slots`` gives each case's cut owned slots.
+
+    ``gate``: see ``_meshed`` (a cell it refuses makes no triangles, but its owner still
+    makes the vertices of its cut edges: the caller drops those that no face uses).
 
     Returns (0, 0), or (problem, layer) where what count promised and emit found
     disagree (a bug: see ``EMIT_PROBLEMS``); nothing is written out of place either way.
@@ -1189,7 +1203,7 @@ def emit_layers(vol, level, aux, lo, hi, start, stop, tables, cells, cases, firs
             continue
         a = 1 - b  # cell layer i - 1 emits, with owner layers i - 1 and i numbered
         below = slice(first_cell[layer - 1], first_cell[layer])
-        made = _cell_layer(lo, hi, i - 1, level, aux, tables, cells[below], cases[below],
+        made = _cell_layer(lo, hi, i - 1, level, aux, tables, gate, cells[below], cases[below],
                            cell_vals[a], cell_maps[a], cell_maps[b], cell_cut[a], cell_cut[b],
                            cell_points[a], cell_points[b], cell_ids[a], cell_ids[b],
                            first_vertex[layer - 1], first_vertex[layer],
@@ -1246,7 +1260,7 @@ def _accumulate(a, b, c, sums):
 
 
 @jit(**_JIT)
-def measure_layers(vol, level, aux, lo, hi, first, last, tables, affine, metric, out):
+def measure_layers(vol, level, aux, lo, hi, first, last, tables, gate, affine, metric, out):
     """Volume and area of the surface of cell layers ``first..last-1`` without building it.
 
     ``out[i - lo0]`` = (6 x signed volume, 2 x area, triangles), in the world units of
@@ -1274,7 +1288,7 @@ def measure_layers(vol, level, aux, lo, hi, first, last, tables, affine, metric,
                             used, cell_vals, taps)
             j = lo[1] + cells[row] // m2
             k = lo[2] + cells[row] % m2
-            if j == hi[1] or k == hi[2]:
+            if j == hi[1] or k == hi[2] or not _meshed(gate, i, j, k):
                 continue
             vals = cell_vals[row % _FILL_ROWS]
             parity = (i + j + k) & 1

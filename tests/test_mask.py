@@ -1,0 +1,112 @@
+"""``mask``: only the cells whose 8 corners are all in the mask make triangles (issue 15)."""
+
+import itertools
+import warnings
+from collections import Counter
+
+import numpy as np
+import pytest
+
+import mtiso
+from mtiso.arguments import translation
+from mtiso.extract import pad_with_background
+
+SCHEME_AUX = [(scheme, aux) for scheme in mtiso.SCHEMES for aux in ("linear", "cubic")]
+
+
+def _triangles(surface):
+    """The surface's triangles as a multiset of vertex-position triples, each rotated to
+    start at its smallest corner (winding kept)."""
+    out = Counter()
+    for face in surface.vertices[surface.faces]:
+        corners = [tuple(p) for p in face.tolist()]
+        first = corners.index(min(corners))
+        out[tuple(corners[first:] + corners[:first])] += 1
+    return out
+
+
+def _gated_cells_triangles(volume, level, scheme, aux, mask, close):
+    """The triangles of the cells whose corners are all in ``mask``, each cell extracted
+    on its own by ``extract_block`` (which knows nothing of masks): with ``close``, in the
+    padded volume, its padding in the mask."""
+    affine = None
+    if close:
+        volume = pad_with_background(volume, level)
+        mask = np.pad(mask, 1, constant_values=True)
+        affine = translation(-1.0)
+    expected = Counter()
+    for cell in itertools.product(*(range(n - 1) for n in volume.shape)):
+        if mask[tuple(slice(c, c + 2) for c in cell)].all():
+            block = mtiso.extract_block(volume, level, cell, np.add(cell, 1), scheme=scheme,
+                                        aux=aux, affine=affine)
+            expected += _triangles(block)
+    return expected
+
+
+@pytest.mark.parametrize("scheme, aux", SCHEME_AUX)
+def test_masked_surface_is_that_of_the_cells_in_the_mask(scheme, aux):
+    rng = np.random.default_rng(7)
+    # small integers: levels tie with lattice and auxiliary values (the tie cells' path)
+    volume = rng.integers(0, 4, size=(5, 6, 5)).astype(np.float64)
+    mask = rng.random(volume.shape) < 0.8
+    for level, close in ((1.5, False), (2.0, False), (2.0, True)):
+        surface = mtiso.extract(volume, level, scheme=scheme, aux=aux, close=close, mask=mask)
+        assert len(surface.faces) > 0
+        assert _triangles(surface) == _gated_cells_triangles(volume, level, scheme, aux, mask,
+                                                             close)
+        assert np.unique(surface.faces).size == len(surface.vertices), "a vertex is on no face"
+        measures = mtiso.measure(volume, level, scheme=scheme, aux=aux, close=close, mask=mask)
+        assert measures.faces == len(surface.faces)
+        assert measures.area == pytest.approx(surface.area, rel=1e-12)
+
+
+@pytest.mark.parametrize("scheme", ["6", "48"])
+def test_a_mask_of_every_point_changes_nothing(scheme):
+    volume = np.random.default_rng(2).integers(0, 5, size=(7, 6, 8)).astype(np.int16)
+    for close in (False, True):
+        plain = mtiso.extract(volume, 2, scheme=scheme, close=close)
+        masked = mtiso.extract(volume, 2, scheme=scheme, close=close,
+                               mask=np.ones(volume.shape, np.uint8))
+        assert masked.faces.tobytes() == plain.faces.tobytes()
+        assert masked.vertices.tobytes() == plain.vertices.tobytes()
+
+
+def test_a_mask_cuts_a_sphere_along_its_border():
+    """The upper half of a sphere: open exactly along the mask's border plane z = 12, the
+    rest closed, half the sphere's area."""
+    import trimesh
+
+    x = np.arange(25) - 12.0
+    volume = 9.5 - np.sqrt(x[:, None, None] ** 2 + x[None, :, None] ** 2 + x[None, None, :] ** 2)
+    mask = np.zeros(volume.shape, bool)
+    mask[:, :, 12:] = True
+    whole = mtiso.extract(volume, 0.0)
+    half = mtiso.extract(volume, 0.0, mask=mask)
+    assert half.vertices[:, 2].min() == 12.0
+    mesh = trimesh.Trimesh(half.vertices, half.faces, process=True)
+    border = mesh.edges_sorted[trimesh.grouping.group_rows(mesh.edges_sorted, require_count=1)]
+    assert len(border) > 0
+    assert (mesh.vertices[border.ravel(), 2] == 12.0).all(), "open away from the mask's border"
+    assert half.area == pytest.approx(whole.area / 2, rel=1e-3)  # symmetric about z = 12
+
+
+def test_mask_errors():
+    volume = np.zeros((4, 4, 4))
+    with pytest.raises(ValueError, match=r"^mask must have the volume's shape \(4, 4, 4\), "
+                                         r"got \(4, 4, 3\)$"):
+        mtiso.extract(volume, 0.5, mask=np.ones((4, 4, 3), bool))
+    with pytest.raises(ValueError, match=r"^mask must be boolean or numeric, got dtype <U1$"):
+        mtiso.measure(volume, 0.5, mask=np.full((4, 4, 4), "a"))
+
+
+def test_an_empty_masked_surface_says_why():
+    volume = np.zeros((6, 6, 6))
+    volume[1:3, 1:3, 1:3] = 1.0
+    mask = np.zeros(volume.shape, bool)
+    mask[3:] = True
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        surface = mtiso.extract(volume, 0.5, mask=mask)
+    assert surface.is_empty
+    assert [str(w.message) for w in caught] == [
+        "empty surface: no cell inside the mask crosses level 0.5"]
