@@ -66,6 +66,9 @@ class Options:
     normals : bool
         Vertex normals from the data gradient (:func:`mtiso.extract`), written to PLY,
         OBJ and GLB; not with post-processing (it moves or drops the vertices).
+    mask : str, optional
+        A volume on the input's grid (loaded with ``load``): only the cells whose
+        corners are all nonzero in it are meshed (:func:`mtiso.extract`).
     output, report : str, optional
         Mesh and report (JSON) paths; ``{level}`` is filled in once the level is known.
     build_report : bool
@@ -90,6 +93,7 @@ class Options:
     decimate: float | None = None
     normals: bool = False
     refine: bool = False
+    mask: str | None = None
     output: str | None = None
     report: str | None = None
     build_report: bool = False
@@ -124,6 +128,7 @@ class Result:
     report_path: str | None = None
     report: dict | None = None
     measures: tuple | None = None  # (volume, area) for the summary
+    mask: dict | None = None  # the mask's file and how many cells it holds, for the report
     postprocess_steps: list = field(default_factory=list)  # as postprocess() records them
 
 
@@ -141,6 +146,24 @@ def load_volume(input, options: Options, stages: Stages | None = None):
     stages.detail(lambda: f"      shape {volume.shape}, dtype {volume.data.dtype}, spacing "
                           f"{tuple(round(s, 6) for s in volume.spacing)}, space {volume.space}")
     return volume
+
+
+def load_mask(path, volume, options: Options):
+    """The mask volume at ``path`` as a boolean array on ``volume``'s grid (nonzero: in).
+
+    Raises
+    ------
+    InputError
+        The file is not a volume mtiso reads, or not on the volume's grid (another
+        shape, or an affine that differs by more than 1e-4 mm).
+    """
+    mask = to_space(load(path, **options.load), options.space)
+    if mask.shape != volume.shape:
+        raise InputError(path, f"mask has shape {mask.shape}, the volume {volume.shape}")
+    if not np.allclose(mask.affine, volume.affine, rtol=0.0, atol=1e-4):
+        raise InputError(path, "mask is not on the volume's grid: its affine differs "
+                               "from the volume's")
+    return mask.data != 0
 
 
 def choose_level(volume, level) -> tuple[float, str]:
@@ -216,7 +239,7 @@ def _warn_of_a_label_map(volume, level, inside, stages):
 
 
 def extract_surface(volume, level: float, *, scheme="6", aux="linear", close=True,
-                    inside="above", normals=False, refine=False):
+                    inside="above", mask=None, normals=False, refine=False):
     """:func:`mtiso.extract` of ``volume``, refusing an empty surface.
 
     Raises
@@ -232,7 +255,7 @@ def extract_surface(volume, level: float, *, scheme="6", aux="linear", close=Tru
         warnings.filterwarnings("ignore", message=".*empty surface.*", category=UserWarning)
         try:
             surface = extract(volume, level, scheme=scheme, aux=aux, close=close, inside=inside,
-                              normals=normals, refine=refine)
+                              mask=mask, normals=normals, refine=refine)
         except ValueError as err:
             raise InputError(volume.source, str(err)) from None
     if surface.is_empty and not surface.inside_points:
@@ -424,6 +447,7 @@ def run(input, options: Options, on_stage=None) -> Result:
             export.check_output(path, force=force)
     volume = load_volume(input, options, stages)
     check_measurable(volume)
+    mask = None if options.mask is None else load_mask(options.mask, volume, options)
     start = time.perf_counter()
     level, method = choose_level(volume, options.level)
     if method == "given":
@@ -433,10 +457,13 @@ def run(input, options: Options, on_stage=None) -> Result:
                                  f"aux {options.aux}, space {volume.space}"
                                  + (", refined" if options.refine else "")):
         surface = extract_surface(volume, level, scheme=options.scheme, aux=options.aux,
-                                  close=options.close, inside=options.inside,
+                                  close=options.close, inside=options.inside, mask=mask,
                                   normals=options.normals, refine=options.refine)
     stages.detail(f"      {len(surface.vertices)} vertices, {len(surface.faces)} triangles")
     result = Result(volume, surface, level, method, dict(stages.timing))
+    if mask is not None:
+        result.mask = {"file": options.mask, "points": int(mask.size),
+                       "points_in_mask": int(np.count_nonzero(mask))}
     if options.postprocess:
         surface, result.postprocess_steps = postprocess(surface, options, stages)
         result.surface = surface
@@ -512,6 +539,8 @@ def _report(result, timing, argv):
                           level_method=result.level_method, timing=timing, argv=argv,
                           postprocess=result.postprocess_steps)
     report.setdefault("space", result.volume.space)
+    if result.mask is not None:
+        report["mask"] = result.mask
     return report
 
 

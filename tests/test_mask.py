@@ -110,3 +110,82 @@ def test_an_empty_masked_surface_says_why():
     assert surface.is_empty
     assert [str(w.message) for w in caught] == [
         "empty surface: no cell inside the mask crosses level 0.5"]
+
+
+def _ball(tmp_path):
+    x = np.arange(16) - 7.5
+    volume = (6.0 - np.sqrt(x[:, None, None] ** 2 + x[None, :, None] ** 2
+                            + x[None, None, :] ** 2)).astype(np.float32)
+    mask = np.zeros(volume.shape, np.uint8)
+    mask[:, :, 8:] = 1
+    np.save(tmp_path / "ball.npy", volume)
+    np.save(tmp_path / "mask.npy", mask)
+    return volume, mask != 0
+
+
+def test_extract_mask_option(tmp_path):
+    import json
+
+    import trimesh
+    from click.testing import CliRunner
+
+    from mtiso.cli.main import cli
+
+    volume, mask = _ball(tmp_path)
+    out, report = tmp_path / "half.ply", tmp_path / "half.json"
+    result = CliRunner().invoke(cli, ["extract", str(tmp_path / "ball.npy"), "-l", "0", "-q",
+                                      "--mask", str(tmp_path / "mask.npy"), "-o", str(out),
+                                      "--report", str(report)])
+    assert result.exit_code == 0, result.output
+    expected = mtiso.extract(volume, 0.0, close=True, mask=mask)  # the command closes
+    written = trimesh.load(out, process=False)
+    np.testing.assert_allclose(written.vertices, expected.vertices, atol=1e-5)  # float32 file
+    np.testing.assert_array_equal(written.faces, expected.faces)
+    assert json.loads(report.read_text())["mask"] == {
+        "file": str(tmp_path / "mask.npy"), "points": volume.size,
+        "points_in_mask": int(mask.sum())}
+
+
+@pytest.mark.parametrize("mask_shape, message", [
+    ((16, 16, 15), "mask has shape (16, 16, 15), the volume (16, 16, 16)"),
+    (None, "no such file or directory")])
+def test_extract_mask_errors(tmp_path, mask_shape, message):
+    from click.testing import CliRunner
+
+    from mtiso.cli import exitcodes
+    from mtiso.cli.main import cli
+
+    _ball(tmp_path)
+    path = tmp_path / "other.npy"
+    if mask_shape is not None:
+        np.save(path, np.ones(mask_shape, np.uint8))
+    out = tmp_path / "half.ply"
+    result = CliRunner().invoke(cli, ["extract", str(tmp_path / "ball.npy"), "-l", "0",
+                                      "--mask", str(path), "-o", str(out)])
+    assert result.exit_code == exitcodes.INPUT
+    assert result.output.splitlines()[-1] == f"Error: {path}: {message}"
+    assert not out.exists()
+    labels = CliRunner().invoke(cli, ["extract", str(tmp_path / "ball.npy"), "--labels", "all",
+                                      "--mask", str(path), "-o", str(tmp_path / "{label}.ply")])
+    assert labels.exit_code == exitcodes.USAGE
+    assert labels.output.splitlines()[-1] == "Error: Option '--mask' does not apply with --labels."
+
+
+def test_extract_mask_on_another_grid(tmp_path):
+    import nibabel
+    from click.testing import CliRunner
+
+    from mtiso.cli import exitcodes
+    from mtiso.cli.main import cli
+
+    volume, mask = _ball(tmp_path)
+    nibabel.save(nibabel.Nifti1Image(volume, np.eye(4)), tmp_path / "ball.nii")
+    nibabel.save(nibabel.Nifti1Image(mask.astype(np.uint8), np.diag([1.0, 1.0, 2.0, 1.0])),
+                 tmp_path / "mask.nii")
+    result = CliRunner().invoke(cli, ["extract", str(tmp_path / "ball.nii"), "-l", "0",
+                                      "--mask", str(tmp_path / "mask.nii"),
+                                      "-o", str(tmp_path / "half.ply")])
+    assert result.exit_code == exitcodes.INPUT
+    assert result.output.splitlines()[-1] == (
+        f"Error: {tmp_path / 'mask.nii'}: mask is not on the volume's grid: its affine "
+        f"differs from the volume's")

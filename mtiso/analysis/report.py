@@ -352,6 +352,12 @@ def format_report(report) -> str:
     if report.get("postprocess"):
         lines.insert(3, ("postprocess", "; ".join(_step_text(step)
                                                   for step in report["postprocess"])))
+    mask = report.get("mask")
+    if mask:  # the pipeline adds it (extract --mask)
+        lines.insert(3, ("mask", f"{mask['file']}: {mask['points_in_mask']} of {mask['points']} "
+                                 f"points; only cells with all 8 corners in it are meshed, so "
+                                 f"the surface is open at its border and its volume encloses "
+                                 f"nothing there"))
     truth = report["truth"]
     if truth:
         lines.append(("truth", f"volume {truth['volume']:.6g} (error "

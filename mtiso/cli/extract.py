@@ -78,15 +78,16 @@ def _plan_outputs(inputs, *, output, out_dir, report, json_out, ascii, scheme):
 
 
 def _extract_one(input, opts, *, output, report_path, ascii, largest, smooth, decimate,
-                 normals, refine, json_out, force, argv, bar=None, stage_lines=True):
+                 normals, refine, mask, json_out, force, argv, bar=None, stage_lines=True):
     """Run the pipeline on ``input``: (its report or None, the summary to show or None).
     Stage lines go above ``bar`` (a progress bar over inputs), or nowhere without
     ``stage_lines``."""
     from mtiso import pipeline  # here: `mtiso --help` imports every command
 
     options = opts.pipeline(largest=largest, smooth=smooth, decimate=decimate, normals=normals,
-                            refine=refine, output=output, report=report_path, build_report=json_out,
-                            summary=not opts.quiet, ascii=ascii, force=force, argv=argv)
+                            refine=refine, mask=mask, output=output, report=report_path,
+                            build_report=json_out, summary=not opts.quiet, ascii=ascii,
+                            force=force, argv=argv)
     progress = Progress(options.stage_count(), quiet=opts.quiet, verbose=opts.verbose, bar=bar)
     progress.live = progress.live and stage_lines
     try:
@@ -162,6 +163,10 @@ def read_input_list(source) -> list:
               help="Write vertex normals from the data gradient (as VTK computes them) to a "
                    ".ply, .obj or .glb mesh, for smooth shading. Not with --largest, --smooth, "
                    "--decimate.")
+@click.option("--mask", default=None, metavar="FILE",
+              help="Mesh only the cells whose 8 corners are nonzero in FILE, a volume on "
+                   "the input's grid (any format INPUT may be): the surface ends, open, at "
+                   "the mask's border.")
 @click.option("--report", "report_path", default=None, metavar="PATH.json",
               help="Write the accuracy report (JSON); a template like -o.")
 @click.option("--json", "json_out", is_flag=True,
@@ -187,7 +192,7 @@ def read_input_list(source) -> list:
 @extraction_options
 @handle_errors
 def extract(inputs, input_list, processes, keep_going, output, out_dir, ascii, largest, smooth,
-            decimate, refine, normals, report_path, json_out, force, labels, lut, scene,
+            decimate, refine, normals, mask, report_path, json_out, force, labels, lut, scene,
             min_voxels, opts):
     """Extract the isosurface of each INPUT and write it as a mesh.
 
@@ -220,7 +225,7 @@ def extract(inputs, input_list, processes, keep_going, output, out_dir, ascii, l
     argv = list(sys.argv)
     jobs = [(input, dict(output=target, report_path=report_target, ascii=ascii,
                          largest=largest, smooth=smooth, decimate=decimate, normals=normals,
-                         refine=refine, json_out=json_out, force=force, argv=argv))
+                         refine=refine, mask=mask, json_out=json_out, force=force, argv=argv))
             for input, (target, report_target) in zip(inputs, plan)]
     bar = _input_bar(len(jobs), opts.quiet)
     if processes > 1 and len(jobs) > 1:
