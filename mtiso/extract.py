@@ -21,7 +21,8 @@ _AUX_CODE = {"linear": 0, "cubic": 1}
 
 
 def extract(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0), affine=None,
-            close=False, inside="above", mask=None, normals=False, refine=False) -> Surface:
+            close=False, inside="above", mask=None, step_size=1, normals=False,
+            refine=False) -> Surface:
     """Extract the isosurface ``volume == level`` by marching tetrahedra.
 
     Parameters
@@ -63,6 +64,11 @@ def extract(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
         it (so its ``volume`` encloses nothing meaningful there); values outside the
         mask are still read (auxiliary points, normals). With ``close`` the padding
         counts as in the mask.
+    step_size : int, optional
+        Use every ``step_size``-th lattice point along each axis (from the first), as
+        scikit-image's ``marching_cubes(step_size=...)``: a coarser, quicker surface for
+        previews of big volumes, about ``step_size**2`` times fewer triangles. Points
+        past the last step are left out.
     normals : bool, optional
         Also give each vertex the outward unit normal of the data (minus the gradient
         for ``inside`` "above": central differences at the lattice points, trilinearly
@@ -88,12 +94,14 @@ def extract(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
     ValueError
         For a volume that is not 3D or smaller than 2x2x2, a non-finite level, an
         unknown scheme, aux or inside, bad spacing, a bad affine, an affine given
-        with a Volume, or a mask of another shape.
+        with a Volume, a mask of another shape, or a step_size that is not a positive
+        integer or leaves fewer than 2 points along an axis.
     """
     volume, affine, space = unpack_volume(volume, affine)
+    shape = np.shape(volume)
     volume, level, name, affine = _prepare(volume, level, scheme, aux, spacing, affine, close,
-                                           inside)
-    gate = _cell_gate(mask, volume)
+                                           inside, step_size)
+    gate = _cell_gate(_stepped_mask(mask, shape, step_size), volume)
     shape = np.array(volume.shape, dtype=np.int64)
     vertices, faces, edge_ids, n_inside = _extract_block(volume, level, name, aux,
                                                          np.zeros(3, np.int64), shape - 1,
@@ -197,7 +205,7 @@ class Measures(NamedTuple):
 
 
 def measure(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0), affine=None,
-            close=False, inside="above", mask=None) -> Measures:
+            close=False, inside="above", mask=None, step_size=1) -> Measures:
     """Volume and area of the isosurface :func:`extract` would give, without building it.
 
     Takes the same arguments as :func:`extract` and walks the same triangles, but keeps
@@ -215,9 +223,10 @@ def measure(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
     from mtiso.kernels import march
 
     volume, affine, _ = unpack_volume(volume, affine)
+    shape = np.shape(volume)
     volume, level, name, affine = _prepare(volume, level, scheme, aux, spacing, affine, close,
-                                           inside)
-    gate = _cell_gate(mask, volume)
+                                           inside, step_size)
+    gate = _cell_gate(_stepped_mask(mask, shape, step_size), volume)
     t = scheme_tables(name)
     lo = np.zeros(3, dtype=np.int64)
     hi = np.array(volume.shape, dtype=np.int64) - 1
@@ -384,11 +393,20 @@ def _run(chunks, work):
         return [future.result() for future in [pool.submit(work, a, b) for a, b in chunks]]
 
 
-def _prepare(volume, level, scheme, aux, spacing, affine, close, inside="above"):
-    """Validated (volume, level, canonical scheme, affine), negated for ``inside``
-    "below", padded for ``close`` (a ``_Padded``)."""
+def _prepare(volume, level, scheme, aux, spacing, affine, close, inside="above", step_size=1):
+    """Validated (volume, level, canonical scheme, affine), every ``step_size``-th point
+    kept along each axis, negated for ``inside`` "below", padded for ``close`` (a
+    ``_Padded``)."""
     volume = check_volume(volume)
     level = check_level(level)
+    if isinstance(step_size, (bool, np.bool_)) or not isinstance(step_size, (int, np.integer)) \
+            or step_size < 1:
+        raise ValueError(f"step_size must be a positive integer, got {step_size!r}")
+    if step_size > 1:
+        if min(volume.shape) <= step_size:
+            raise ValueError(f"step_size {step_size} leaves fewer than 2 points along an "
+                             f"axis of the volume's shape {volume.shape}")
+        volume = np.ascontiguousarray(volume[::step_size, ::step_size, ::step_size])
     if inside not in ("above", "below"):
         raise ValueError(f"inside must be 'above' or 'below', got {inside!r}")
     if inside == "below":
@@ -398,6 +416,8 @@ def _prepare(volume, level, scheme, aux, spacing, affine, close, inside="above")
     if aux not in AUX:
         raise ValueError(f"unknown aux {aux!r}; choose one of {', '.join(AUX)}")
     affine = check_affine(affine) if affine is not None else spacing_affine(spacing)
+    if step_size > 1:
+        affine = affine @ np.diag([step_size] * 3 + [1.0])
     if close:  # the padded volume's index 0 is index -1 of the user's
         volume = _Padded(volume, level)
         affine = affine @ translation(-1.0)
@@ -490,6 +510,14 @@ class _Padded:
         a = max(first - self.HALO[0], 0)
         b = min(stop + self.HALO[1], self.shape[0])
         return lattice(self.layers(a, b), origin=(a, 0, 0), shape=self.shape)
+
+
+def _stepped_mask(mask, shape, step_size):
+    """``mask`` (None, or checked against the volume's ``shape``) at the points ``_prepare``
+    keeps for ``step_size``."""
+    if mask is None or step_size == 1:
+        return mask
+    return check_mask(mask, shape)[::step_size, ::step_size, ::step_size]
 
 
 def _cell_gate(mask, volume):

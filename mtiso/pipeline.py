@@ -69,6 +69,8 @@ class Options:
     mask : str, optional
         A volume on the input's grid (loaded with ``load``): only the cells whose
         corners are all nonzero in it are meshed (:func:`mtiso.extract`).
+    step_size : int
+        Every ``step_size``-th voxel along each axis (:func:`mtiso.extract`).
     output, report : str, optional
         Mesh and report (JSON) paths; ``{level}`` is filled in once the level is known.
     build_report : bool
@@ -94,6 +96,7 @@ class Options:
     normals: bool = False
     refine: bool = False
     mask: str | None = None
+    step_size: int = 1
     output: str | None = None
     report: str | None = None
     build_report: bool = False
@@ -129,6 +132,7 @@ class Result:
     report: dict | None = None
     measures: tuple | None = None  # (volume, area) for the summary
     mask: dict | None = None  # the mask's file and how many cells it holds, for the report
+    step_size: int = 1
     postprocess_steps: list = field(default_factory=list)  # as postprocess() records them
 
 
@@ -239,7 +243,7 @@ def _warn_of_a_label_map(volume, level, inside, stages):
 
 
 def extract_surface(volume, level: float, *, scheme="6", aux="linear", close=True,
-                    inside="above", mask=None, normals=False, refine=False):
+                    inside="above", mask=None, step_size=1, normals=False, refine=False):
     """:func:`mtiso.extract` of ``volume``, refusing an empty surface.
 
     Raises
@@ -255,7 +259,8 @@ def extract_surface(volume, level: float, *, scheme="6", aux="linear", close=Tru
         warnings.filterwarnings("ignore", message=".*empty surface.*", category=UserWarning)
         try:
             surface = extract(volume, level, scheme=scheme, aux=aux, close=close, inside=inside,
-                              mask=mask, normals=normals, refine=refine)
+                              mask=mask, step_size=step_size, normals=normals,
+                              refine=refine)
         except ValueError as err:
             raise InputError(volume.source, str(err)) from None
     if surface.is_empty and not surface.inside_points:
@@ -455,12 +460,16 @@ def run(input, options: Options, on_stage=None) -> Result:
     stages.timing["level"] = time.perf_counter() - start
     with stages.stage("extract", f"extract level {level:g} ({method}), scheme {options.scheme}, "
                                  f"aux {options.aux}, space {volume.space}"
-                                 + (", refined" if options.refine else "")):
+                                 + (", refined" if options.refine else "")
+                                 + (f", step size {options.step_size}"
+                                    if options.step_size > 1 else "")):
         surface = extract_surface(volume, level, scheme=options.scheme, aux=options.aux,
                                   close=options.close, inside=options.inside, mask=mask,
-                                  normals=options.normals, refine=options.refine)
+                                  step_size=options.step_size, normals=options.normals,
+                                  refine=options.refine)
     stages.detail(f"      {len(surface.vertices)} vertices, {len(surface.faces)} triangles")
-    result = Result(volume, surface, level, method, dict(stages.timing))
+    result = Result(volume, surface, level, method, dict(stages.timing),
+                    step_size=options.step_size)
     if mask is not None:
         result.mask = {"file": options.mask, "points": int(mask.size),
                        "points_in_mask": int(np.count_nonzero(mask))}
@@ -541,6 +550,7 @@ def _report(result, timing, argv):
     report.setdefault("space", result.volume.space)
     if result.mask is not None:
         report["mask"] = result.mask
+    report["step_size"] = result.step_size
     return report
 
 

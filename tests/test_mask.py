@@ -189,3 +189,50 @@ def test_extract_mask_on_another_grid(tmp_path):
     assert result.output.splitlines()[-1] == (
         f"Error: {tmp_path / 'mask.nii'}: mask is not on the volume's grid: its affine "
         f"differs from the volume's")
+
+
+def test_step_size_takes_every_nth_point():
+    """As scikit-image's step_size: the surface of the subsampled lattice, in place."""
+    x = np.arange(23) - 11.3
+    volume = 8.0 - np.sqrt(x[:, None, None] ** 2 + x[None, :, None] ** 2
+                           + x[None, None, :] ** 2)
+    for step in (2, 3):
+        coarse = mtiso.extract(volume, 0.0, step_size=step, spacing=(0.5, 1.0, 2.0))
+        spacing = (0.5 * step, 1.0 * step, 2.0 * step)
+        subsampled = mtiso.extract(volume[::step, ::step, ::step], 0.0, spacing=spacing)
+        assert coarse.vertices.tobytes() == subsampled.vertices.tobytes()
+        assert coarse.faces.tobytes() == subsampled.faces.tobytes()
+        assert mtiso.measure(volume, 0.0, step_size=step).faces == len(coarse.faces)
+        # where scikit-image puts it: the extreme crossings lie on the same lattice edges
+        from skimage.measure import marching_cubes
+
+        anchor, _, _, _ = marching_cubes(volume, 0.0, step_size=step, spacing=(0.5, 1.0, 2.0))
+        np.testing.assert_allclose(coarse.vertices.min(axis=0), anchor.min(axis=0), atol=1e-5)
+        np.testing.assert_allclose(coarse.vertices.max(axis=0), anchor.max(axis=0), atol=1e-5)
+    mask = np.ones(volume.shape, bool)
+    mask[:, :, 12:] = False
+    assert mtiso.extract(volume, 0.0, step_size=2, mask=mask).faces.tobytes() == mtiso.extract(
+        volume[::2, ::2, ::2], 0.0, mask=mask[::2, ::2, ::2]).faces.tobytes()
+    with pytest.raises(ValueError, match=r"^step_size must be a positive integer, got 1\.5$"):
+        mtiso.extract(volume, 0.0, step_size=1.5)
+    with pytest.raises(ValueError, match=r"^step_size 23 leaves fewer than 2 points along an "
+                                         r"axis of the volume's shape \(23, 23, 23\)$"):
+        mtiso.measure(volume, 0.0, step_size=23)
+
+
+def test_extract_step_size_option(tmp_path):
+    import json
+
+    import trimesh
+    from click.testing import CliRunner
+
+    from mtiso.cli.main import cli
+
+    volume, _ = _ball(tmp_path)
+    out, report = tmp_path / "coarse.ply", tmp_path / "coarse.json"
+    result = CliRunner().invoke(cli, ["extract", str(tmp_path / "ball.npy"), "-l", "0", "-q",
+                                      "--step-size", "2", "-o", str(out), "--report", str(report)])
+    assert result.exit_code == 0, result.output
+    expected = mtiso.extract(volume, 0.0, close=True, step_size=2)
+    np.testing.assert_array_equal(trimesh.load(out, process=False).faces, expected.faces)
+    assert json.loads(report.read_text())["step_size"] == 2

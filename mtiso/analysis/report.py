@@ -332,7 +332,9 @@ def format_report(report) -> str:
         *([("resampled", inp["resampled"])] if inp.get("resampled") else []),
         ("extraction", f"level {report['level']:g} ({report['level_method']}), scheme "
                        f"{report['scheme']}, aux {report['aux']}"
-                       + (", refined" if report.get("refined") else "")),
+                       + (", refined" if report.get("refined") else "")
+                       + (f", step size {report['step_size']}"
+                          if report.get("step_size", 1) > 1 else "")),
         ("mesh", f"{mesh['vertices']} vertices ({mesh['duplicate_vertices']} at the position "
                  f"of another), {mesh['faces']} faces, {mesh['components']} components, "
                  f"euler {mesh['euler_characteristic']}"),

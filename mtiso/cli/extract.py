@@ -78,14 +78,16 @@ def _plan_outputs(inputs, *, output, out_dir, report, json_out, ascii, scheme):
 
 
 def _extract_one(input, opts, *, output, report_path, ascii, largest, smooth, decimate,
-                 normals, refine, mask, json_out, force, argv, bar=None, stage_lines=True):
+                 normals, refine, mask, step_size, json_out, force, argv, bar=None,
+                 stage_lines=True):
     """Run the pipeline on ``input``: (its report or None, the summary to show or None).
     Stage lines go above ``bar`` (a progress bar over inputs), or nowhere without
     ``stage_lines``."""
     from mtiso import pipeline  # here: `mtiso --help` imports every command
 
     options = opts.pipeline(largest=largest, smooth=smooth, decimate=decimate, normals=normals,
-                            refine=refine, mask=mask, output=output, report=report_path,
+                            refine=refine, mask=mask, step_size=step_size, output=output,
+                            report=report_path,
                             build_report=json_out, summary=not opts.quiet, ascii=ascii,
                             force=force, argv=argv)
     progress = Progress(options.stage_count(), quiet=opts.quiet, verbose=opts.verbose, bar=bar)
@@ -167,6 +169,9 @@ def read_input_list(source) -> list:
               help="Mesh only the cells whose 8 corners are nonzero in FILE, a volume on "
                    "the input's grid (any format INPUT may be): the surface ends, open, at "
                    "the mask's border.")
+@click.option("--step-size", type=click.IntRange(min=1), default=1, metavar="N",
+              help="Use every N-th voxel along each axis (as scikit-image's step_size): a "
+                   "coarser, quicker preview with about N^2 times fewer triangles.")
 @click.option("--report", "report_path", default=None, metavar="PATH.json",
               help="Write the accuracy report (JSON); a template like -o.")
 @click.option("--json", "json_out", is_flag=True,
@@ -192,8 +197,8 @@ def read_input_list(source) -> list:
 @extraction_options
 @handle_errors
 def extract(inputs, input_list, processes, keep_going, output, out_dir, ascii, largest, smooth,
-            decimate, refine, normals, mask, report_path, json_out, force, labels, lut, scene,
-            min_voxels, opts):
+            decimate, refine, normals, mask, step_size, report_path, json_out, force, labels,
+            lut, scene, min_voxels, opts):
     """Extract the isosurface of each INPUT and write it as a mesh.
 
     INPUT is a NIfTI (.nii, .nii.gz), MGH (.mgz), Analyze, MINC, PAR/REC, AFNI, NRRD,
@@ -225,7 +230,8 @@ def extract(inputs, input_list, processes, keep_going, output, out_dir, ascii, l
     argv = list(sys.argv)
     jobs = [(input, dict(output=target, report_path=report_target, ascii=ascii,
                          largest=largest, smooth=smooth, decimate=decimate, normals=normals,
-                         refine=refine, mask=mask, json_out=json_out, force=force, argv=argv))
+                         refine=refine, mask=mask, step_size=step_size, json_out=json_out,
+                         force=force, argv=argv))
             for input, (target, report_target) in zip(inputs, plan)]
     bar = _input_bar(len(jobs), opts.quiet)
     if processes > 1 and len(jobs) > 1:

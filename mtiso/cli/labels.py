@@ -14,7 +14,7 @@ from mtiso.cli.options import Progress, check_distinct, check_suffix
 LABEL_TEMPLATE_FIELDS = ("stem", "scheme", "label", "name")
 # options of the isosurface mode that mean nothing for a label map
 NOT_WITH_LABELS = ("level", "aux", "largest", "decimate", "refine", "processes", "keep_going",
-                   "inside", "mask")
+                   "inside", "mask", "step_size")
 _ITEM = re.compile(r"^(\d+)(?:-(\d+))?$")
 
 
