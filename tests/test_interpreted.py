@@ -1,6 +1,6 @@
 """The kernels' plain-Python form (``mtiso.kernels.interpreted``), which a first run uses
 for small volumes instead of compiling them: the same bytes as the compiled kernels, on
-the property tests' random volumes; and when it is chosen."""
+the property tests' random volumes (and masks); and when it is chosen."""
 
 import contextlib
 import json
@@ -39,10 +39,10 @@ def kernels(choice):
             os.environ["MTISO_INTERPRET"] = saved
 
 
-def extracted(choice, volume, level, scheme, aux, close):
+def extracted(choice, volume, level, scheme, aux, close, mask=None):
     with kernels(choice), warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # empty surfaces
-        surface = mtiso.extract(volume, level, scheme=scheme, aux=aux, close=close)
+        surface = mtiso.extract(volume, level, scheme=scheme, aux=aux, close=close, mask=mask)
     return surface.vertices.tobytes(), surface.faces.tobytes(), surface.inside_points
 
 
