@@ -760,8 +760,8 @@ def _slot_vertices(shape, level, i, j, k, cut, tables, row, cell_vals, cell_ids,
                    first_id, end_id, write, vertices, edge_ids, affine):
     """``_vertex_layer``'s numbering (and writing) of the crossings on the cut slots of
     cell (i, j, k), values in ``cell_vals[row]``, from id ``first_id + local`` on; returns
-    the next ``local``. ``_edge_point`` and ``_write_vertex``'s arithmetic on scalars:
-    no array views in this loop (numba counts references to each)."""
+    the next ``local``. ``_edge_point`` and ``_write_vertex``'s arithmetic, on scalars
+    rather than through a point array and row views (measured quicker)."""
     slot_points = tables.slot_points
     n_slots = slot_points.shape[0]
     for s in range(n_slots):
@@ -1022,8 +1022,8 @@ def _corner_cells(lo, hi, i, level, tables, gate, cells, cases, cell_vals, map_l
             ties += 1
             continue
         parity = (i + j + k) & 1
-        # no array views in this loop: numba counts a reference to each (an atomic add and
-        # subtract on its array, shared by the threads), which cost more than the work
+        # the generic loop's owner lookup, repeated: shared through an inlined helper it made
+        # emit 1.9x slower; and the tables indexed whole, not through row views (quicker)
         for e in range(corner_sizes[parity, case, 1]):
             edge = corner_edges[parity, case, e]
             owner = edge_owner[parity, edge]
@@ -1062,16 +1062,16 @@ def _corner_cells(lo, hi, i, level, tables, gate, cells, cases, cell_vals, map_l
                                  edge)
                     known[edge] = True
             if _row_dist2(positions, r0, r2, metric) <= _row_dist2(positions, r1, r3, metric):
-                a, b, c, d, e, g = r0, r1, r2, r0, r2, r3
+                a0, a1, a2, b0, b1, b2 = r0, r1, r2, r0, r2, r3
             else:
-                a, b, c, d, e, g = r0, r1, r3, r1, r2, r3
+                a0, a1, a2, b0, b1, b2 = r0, r1, r3, r1, r2, r3
             if f + 1 < end_face:
-                faces[f, 0] = edge_id[a]
-                faces[f, 1 + flip] = edge_id[b]
-                faces[f, 2 - flip] = edge_id[c]
-                faces[f + 1, 0] = edge_id[d]
-                faces[f + 1, 1 + flip] = edge_id[e]
-                faces[f + 1, 2 - flip] = edge_id[g]
+                faces[f, 0] = edge_id[a0]
+                faces[f, 1 + flip] = edge_id[a1]
+                faces[f, 2 - flip] = edge_id[a2]
+                faces[f + 1, 0] = edge_id[b0]
+                faces[f + 1, 1 + flip] = edge_id[b1]
+                faces[f + 1, 2 - flip] = edge_id[b2]
             f += 2
     return f, ties
 
