@@ -7,12 +7,13 @@ import functools
 import itertools
 import numbers
 import warnings
+from typing import NamedTuple
 
 import numpy as np
 
 from mtiso.arguments import check_affine, check_volume, spacing_affine, translation, unpack_volume
 from mtiso.schemes import canonical_scheme, scheme_tables
-from mtiso.schemes.tables import TET_EDGES, marching_table
+from mtiso.schemes.tables import TET_EDGES, marching_table, point_index
 from mtiso.surface import Surface
 
 CENTROID = 10  # tet parts: 0-5 the midpoints of TET_EDGES, 6 + o the centroid of the face
@@ -21,8 +22,11 @@ _PART_MEMBERS = np.array([list(e) + [-1, -1] for e in TET_EDGES]
                          + [[v for v in range(4) if v != o] + [-1] for o in range(4)]
                          + [[0, 1, 2, 3]], dtype=np.int64)
 _PART_WEIGHT = np.array([6] * 6 + [4] * 4 + [3], dtype=np.int64)  # 12 / number of members
-_KEY_SCALE = 24  # vertex keys are 24 times index coordinates (12 times doubled ones)
+_KEY_SCALE = 24  # 24 times index coordinates are integers at every vertex
 _MAX_TRIANGLES = 12  # a tet with 4 labels
+# labels spanning more values than this are renumbered first (the kernels count per label
+# index, a row of this many per chunk of layers)
+_MAX_SPAN = 2 ** 16
 
 
 def extract_labels(volume, labels=None, *, scheme="6", spacing=(1.0, 1.0, 1.0), affine=None,
@@ -74,45 +78,119 @@ def extract_labels(volume, labels=None, *, scheme="6", spacing=(1.0, 1.0, 1.0), 
     volume = _check_label_map(volume)
     name = canonical_scheme(scheme)
     affine = check_affine(affine) if affine is not None else spacing_affine(spacing)
-    present, voxels = _label_counts(volume)
-    wanted = _check_labels(labels, present)
+    pad = 1 if close else 0
     if close:  # the padded map's index 0 is index -1 of the user's
-        volume = np.pad(volume, 1)
         affine = affine @ translation(-1.0)
-    key_strides = _key_strides(volume.shape)
-
+    volume, label_values = _label_indices(volume, close)
     a3 = np.ascontiguousarray(affine[:3, :3])
-    sides, keys = _label_triangles(volume, name, a3.T @ a3, key_strides)
-    if np.linalg.det(a3) < 0:
-        keys = keys[:, [0, 2, 1]]
+    tables = _tables(name, tuple((a3.T @ a3).ravel().tolist()))
+    counts, cells, layer_active = _count(volume, pad, int(label_values[0]), tables,
+                                         len(label_values))
+    voxels = {int(label): int(n) for label, n in zip(label_values, counts[:, 2].sum(axis=0))
+              if n}
+    wanted = _check_labels(labels, np.array(sorted(voxels), dtype=np.int64))
     absent = [label for label in wanted if label not in voxels and not (close and label == 0)]
     if absent:
         warnings.warn(f"labels not in the volume (empty surfaces): "
                       f"{', '.join(str(label) for label in absent)}", UserWarning, stacklevel=2)
-
-    # one vertex per position, numbered in order of position, for all labels at once
-    unique, inverse = np.unique(keys.ravel(), return_inverse=True)
-    positions = _positions(unique, key_strides, affine)
-    corners = inverse.reshape(-1, 3).astype(np.int64)
-    # each triangle is label u's as it is and label w's reversed
-    side_labels = np.concatenate([sides[:, 0], sides[:, 1]]).astype(np.int64)
-    side_corners = np.concatenate([corners, corners[:, [0, 2, 1]]])
-    # sorted by label as 16-bit offsets where the labels span fewer than 2^16 values (any
-    # real map): numpy's stable sort of 16-bit integers is a radix sort, 9x quicker
-    low = int(side_labels.min()) if side_labels.size else 0
-    span = int(side_labels.max()) - low if side_labels.size else 0
-    order = np.argsort((side_labels - low).astype(np.uint16) if span < 2 ** 16 else side_labels,
-                       kind="stable")
-    sorted_labels = side_labels[order]
+    index = {int(label): n for n, label in enumerate(label_values)}
+    chosen = np.zeros(len(label_values), dtype=np.bool_)
+    chosen[[index[label] for label in wanted if label in index]] = True
+    vertices, faces, vertex_base, face_base = _emit(
+        volume, pad, int(label_values[0]), tables, counts, cells, layer_active, chosen, affine,
+        int(np.linalg.det(a3) < 0))
     surfaces = {}
     for label in wanted:
-        rows = order[np.searchsorted(sorted_labels, label):
-                     np.searchsorted(sorted_labels, label, side="right")]
-        vertices, faces = _compacted(positions, side_corners[rows])
-        surfaces[label] = Surface(vertices=vertices, faces=faces, level=0.5, scheme=name,
-                                  aux="labels", affine=affine, closed=bool(close), space=space,
+        n = index.get(label)
+        rows = slice(0, 0) if n is None else slice(vertex_base[n], vertex_base[n + 1])
+        triangles = slice(0, 0) if n is None else slice(face_base[n], face_base[n + 1])
+        surfaces[label] = Surface(vertices=vertices[rows], faces=faces[triangles], level=0.5,
+                                  scheme=name, aux="labels", affine=affine,
+                                  closed=bool(close), space=space,
                                   inside_points=voxels.get(label, 0))
     return surfaces
+
+
+def _label_indices(volume, close):
+    """(the map the kernels read, the label of each index): the kernels take index
+    ``value - low`` over the labels' range (with 0 for ``close``); a map whose labels
+    span more than ``_MAX_SPAN`` values is renumbered first (a copy, int32)."""
+    low, high = int(volume.min()), int(volume.max())
+    if close:
+        low, high = min(low, 0), max(high, 0)
+    if high - low < _MAX_SPAN:
+        return volume, np.arange(low, high + 1, dtype=np.int64)
+    values = np.unique(volume)
+    if close:
+        values = np.union1d(values, [0])
+    order = "F" if volume.flags.f_contiguous and not volume.flags.c_contiguous else "C"
+    renumbered = np.searchsorted(values, volume).astype(np.int32, order=order)
+    return renumbered, values.astype(np.int64)
+
+
+def _chunks(n_layers, layer_cells):
+    """Owner layers split for the threads (the output does not depend on it)."""
+    from numba import get_num_threads
+
+    n_chunks = 1 if n_layers * layer_cells < 100_000 else 4 * max(get_num_threads(), 2)
+    bounds = np.linspace(0, n_layers, min(n_chunks, n_layers) + 1).round().astype(int)
+    return list(zip(bounds[:-1], bounds[1:]))
+
+
+def _count(volume, pad, low, tables, n_labels):
+    """``count_labels`` over all owner layers on threads: (per chunk the counts (chunks,
+    3, labels), the active cells of all layers, per layer their number)."""
+    from mtiso.extract import _run
+    from mtiso.kernels import labels as kernel
+    from mtiso.kernels.lattice import lattice
+
+    vol = lattice(volume)
+    n_layers = volume.shape[0] + 2 * pad  # the last one virtual: it owns vertices only
+    chunks = _chunks(n_layers, (volume.shape[1] + 2 * pad) * (volume.shape[2] + 2 * pad))
+    counts = np.zeros((len(chunks), 3, n_labels), dtype=np.int64)
+    layer_active = np.zeros(n_layers, dtype=np.int64)
+    found = _run(chunks, lambda a, b: kernel.count_labels(
+        vol, pad, low, a, b, tables, counts[chunks.index((a, b))], layer_active))
+    return counts, np.concatenate(found), layer_active
+
+
+def _emit(volume, pad, low, tables, counts, cells, layer_active, chosen, affine, flip):
+    """``emit_labels`` over the chunks of ``_count`` on threads: (vertices, faces, and
+    each chosen label's first vertex and face in them, by label index, one past the
+    end last)."""
+    from mtiso.extract import _run
+    from mtiso.kernels import labels as kernel
+    from mtiso.kernels.lattice import lattice
+
+    vol = lattice(volume)
+    n_layers = len(layer_active)
+    chunks = _chunks(n_layers, (volume.shape[1] + 2 * pad) * (volume.shape[2] + 2 * pad))
+    per_chunk = counts[:, :2] * chosen  # (chunks, 2, labels): vertices, faces
+    totals = per_chunk.sum(axis=0)
+    vertex_base = np.concatenate(([0], np.cumsum(totals[0])))
+    face_base = np.concatenate(([0], np.cumsum(totals[1])))
+    # each chunk's first vertex and face of each label
+    vertex_start = vertex_base[:-1] + np.cumsum(per_chunk[:, 0], axis=0) - per_chunk[:, 0]
+    face_start = face_base[:-1] + np.cumsum(per_chunk[:, 1], axis=0) - per_chunk[:, 1]
+    vertices = np.empty((vertex_base[-1], 3))
+    faces = np.empty((face_base[-1], 3), dtype=np.int64)
+    if len(faces):
+        first_cell = np.concatenate(([0], np.cumsum(layer_active)))
+        affine3 = np.ascontiguousarray(affine[:3])
+        ends = np.vstack([vertex_start[1:], vertex_base[1:]])  # the next chunk's starts
+
+        def emit(a, b):
+            c = chunks.index((a, b))
+            return kernel.emit_labels(vol, pad, low, a, b, tables, cells, first_cell,
+                                      int(layer_active.max()), vertex_start[c].copy(),
+                                      ends[c].copy(), vertex_base[:-1], face_start[c].copy(),
+                                      chosen, affine3, flip, vertices, faces)
+
+        for problem in _run(chunks, emit):
+            if problem:
+                raise RuntimeError(f"internal error in the label kernels: "
+                                   f"{kernel.EMIT_PROBLEMS[problem]}; please report it")
+    return vertices, faces, vertex_base, face_base
 
 
 def _check_label_map(volume):
@@ -130,13 +208,6 @@ def _check_label_map(volume):
     return volume
 
 
-def _label_counts(volume):
-    """The labels present (sorted int64) and their voxel counts as a dict."""
-    values, counts = np.unique(volume, return_counts=True)
-    present = values.astype(np.int64)
-    return present, dict(zip(present.tolist(), counts.tolist()))
-
-
 def _check_labels(labels, present):
     if labels is None:
         return [int(label) for label in present if label != 0]
@@ -152,45 +223,84 @@ def _check_labels(labels, present):
     return wanted
 
 
-def _key_strides(shape):
-    """Strides that number the vertex positions (24 times index coordinates) of a map
-    of ``shape`` as single int64 keys."""
-    size = [_KEY_SCALE * (n - 1) + 1 for n in shape]
-    if size[0] * size[1] * size[2] >= 2 ** 62:
-        raise ValueError(f"volume of shape {tuple(shape)} is too big to number its label "
-                         "surfaces' vertices")
-    return np.array([size[1] * size[2], size[2]], dtype=np.int64)
+class LabelTables(NamedTuple):
+    """The label kernels' tables for one scheme (all int64, C-contiguous), indexed by
+    cell parity first where it matters. A vertex is a "part" of a tet (0-5 the midpoints
+    of TET_EDGES, 6 + o the centroid of the face opposite corner o, 10 the centroid); it
+    is made by the cell that owns its position, the one whose closed cube holds it with
+    no coordinate at the cube's upper end, as the cell's "slot" s.
+
+    used_points : (P,) local points (0..26) the scheme reads
+    point_corners, point_corner_count : (27, 8), (27,) the corners (``4x + 2y + z``)
+        whose vote labels local point p
+    tet_points : (2, T, 4) local point of each tet corner
+    triangle_count, triangles : (2, T, 64), (2, T, 64, 12, 5) a tet's triangles when bit
+        e of the mask says the ends of tet edge e share a label: (3 parts, u, w), wound
+        with the normal from corner u's part towards w's
+    slot_count : (2,) slots of a cell of each parity
+    slot_members : (2, S, 4) local points the slot's vertex is the centroid of (-1 ends)
+    slot_position : (2, S, 3) 24 times its index coordinates from the cell's corner
+    slot_zero_axes : (2, S) 3-bit mask (axis 0 first) of the axes where that is 0 (a
+        virtual cell, past the lattice's end along some axes, owns only slots at 0 there)
+    part_owner : (2, T, 11, 2) per tet part: its owner's offset as a 3-bit number
+        (dx << 2 | dy << 1 | dz) and the slot there
+    """
+
+    used_points: np.ndarray
+    point_corners: np.ndarray
+    point_corner_count: np.ndarray
+    tet_points: np.ndarray
+    triangle_count: np.ndarray
+    triangles: np.ndarray
+    slot_count: np.ndarray
+    slot_members: np.ndarray
+    slot_position: np.ndarray
+    slot_zero_axes: np.ndarray
+    part_owner: np.ndarray
 
 
-def _label_triangles(volume, scheme, metric, key_strides):
-    from mtiso.kernels import labels as kernel
-    from mtiso.kernels.lattice import Lattice, lattice
+def _slot_tables(tets):
+    """(slot_count, slot_members, slot_position, slot_zero_axes, part_owner) of
+    :class:`LabelTables` from a scheme's tets (2, T, 4, 3), doubled local coordinates."""
+    def part(parity, t, q):  # (position in 24ths, members) of part q of tet t
+        members = [tuple(int(c) for c in tets[parity, t, v]) for v in _PART_MEMBERS[q] if v >= 0]
+        weight = _PART_WEIGHT[q]
+        return tuple(weight * sum(p[a] for p in members) for a in range(3)), members
 
-    tables = _tables(scheme, tuple(metric.ravel().tolist()))
-    vol = lattice(volume)
-    flat = vol[Lattice._fields.index("u8") + vol.code]  # the field holding the volume's dtype
-    return kernel.label_pass(flat, np.array(vol.strides, dtype=np.int64),
-                             np.array(vol.shape, dtype=np.int64), *tables, _PART_MEMBERS,
-                             _PART_WEIGHT, key_strides)
-
-
-def _positions(keys, key_strides, affine):
-    """World positions of vertex keys (24 times index coordinates as one number)."""
-    doubled = np.stack([keys // key_strides[0], keys % key_strides[0] // key_strides[1],
-                        keys % key_strides[1]], axis=1) / (_KEY_SCALE / 2)
-    vertices = np.empty((len(keys), 3))
-    for r in range(3):  # as the kernels map vertices, so that equal points are equal bits
-        vertices[:, r] = (affine[r, 0] * doubled[:, 0] + affine[r, 1] * doubled[:, 1]
-                          + affine[r, 2] * doubled[:, 2]) * 0.5 + affine[r, 3]
-    return vertices
-
-
-def _compacted(positions, faces):
-    """The vertices ``faces`` use (in their order in ``positions``) and the faces
-    renumbered to them, in time of the faces alone: a pass over all positions per
-    label made maps of many labels slow (500 labels: see benchmarks/bench_labels.py)."""
-    used, renumbered = np.unique(faces, return_inverse=True)
-    return positions[used], renumbered.reshape(faces.shape)
+    n_tets = tets.shape[1]
+    slots = []  # per parity: position -> members, of the parts a cell owns itself
+    for parity in range(2):
+        owned = {}
+        for t, q in itertools.product(range(n_tets), range(len(_PART_MEMBERS))):
+            position, members = part(parity, t, q)
+            if max(position) < _KEY_SCALE:
+                if owned.setdefault(position, sorted(members)) != sorted(members):
+                    raise ValueError(f"two vertices of a cell at one position {position}")
+        slots.append(sorted(owned.items()))
+    n_slots = max(len(s) for s in slots)
+    slot_members = np.full((2, n_slots, 4), -1, dtype=np.int64)
+    slot_position = np.zeros((2, n_slots, 3), dtype=np.int64)
+    slot_zero_axes = np.zeros((2, n_slots), dtype=np.int64)
+    number = []
+    for parity in range(2):
+        number.append({})
+        for s, (position, members) in enumerate(slots[parity]):
+            slot_members[parity, s, :len(members)] = [point_index(p) for p in members]
+            slot_position[parity, s] = position
+            slot_zero_axes[parity, s] = sum(1 << (2 - a) for a in range(3) if position[a] == 0)
+            number[parity][position] = (s, members)
+    part_owner = np.zeros((2, n_tets, len(_PART_MEMBERS), 2), dtype=np.int64)
+    for parity, t, q in itertools.product(range(2), range(n_tets), range(len(_PART_MEMBERS))):
+        position, members = part(parity, t, q)
+        offset = [int(c == _KEY_SCALE) for c in position]
+        local = tuple(c - _KEY_SCALE * d for c, d in zip(position, offset))
+        shifted = sorted(tuple(p[a] - 2 * offset[a] for a in range(3)) for p in members)
+        s, owner_members = number[(parity + sum(offset)) % 2].get(local, (-1, None))
+        if owner_members != shifted:  # a scheme that is not conforming
+            raise ValueError(f"vertex at {position} is not one its owner cell makes")
+        part_owner[parity, t, q] = offset[0] << 2 | offset[1] << 1 | offset[2], s
+    return (np.array([len(s) for s in slots], dtype=np.int64), slot_members, slot_position,
+            slot_zero_axes, part_owner)
 
 
 @functools.lru_cache(maxsize=32)
@@ -214,8 +324,8 @@ def _tables(scheme, metric):
         count[parity, tet, mask] = len(rows)
         if rows:
             triangles[parity, tet, mask, :len(rows)] = rows
-    return (t.used_points, point_corners, point_corner_count, t.tet_points,
-            np.ascontiguousarray(t.tets), count, triangles)
+    return LabelTables(t.used_points, point_corners, point_corner_count, t.tet_points, count,
+                       triangles, *_slot_tables(t.tets))
 
 
 def _classes(mask):
