@@ -7,6 +7,7 @@ import functools
 import itertools
 import numbers
 import warnings
+from collections import Counter
 from typing import NamedTuple
 
 import numpy as np
@@ -84,7 +85,7 @@ def extract_labels(volume, labels=None, *, scheme="6", spacing=(1.0, 1.0, 1.0), 
     volume, label_values = _label_indices(volume, close)
     a3 = np.ascontiguousarray(affine[:3, :3])
     tables = _tables(name, tuple((a3.T @ a3).ravel().tolist()))
-    counts, cells, layer_active = _count(volume, pad, int(label_values[0]), tables,
+    counts, cells, layer_counts = _count(volume, pad, int(label_values[0]), tables,
                                          len(label_values))
     voxels = {int(label): int(n) for label, n in zip(label_values, counts[:, 2].sum(axis=0))
               if n}
@@ -97,7 +98,7 @@ def extract_labels(volume, labels=None, *, scheme="6", spacing=(1.0, 1.0, 1.0), 
     chosen = np.zeros(len(label_values), dtype=np.bool_)
     chosen[[index[label] for label in wanted if label in index]] = True
     vertices, faces, vertex_base, face_base = _emit(
-        volume, pad, int(label_values[0]), tables, counts, cells, layer_active, chosen, affine,
+        volume, pad, int(label_values[0]), tables, counts, cells, layer_counts, chosen, affine,
         int(np.linalg.det(a3) < 0))
     surfaces = {}
     for label in wanted:
@@ -139,7 +140,8 @@ def _chunks(n_layers, layer_cells):
 
 def _count(volume, pad, low, tables, n_labels):
     """``count_labels`` over all owner layers on threads: (per chunk the counts (chunks,
-    3, labels), the active cells of all layers, per layer their number)."""
+    3, labels), the active cells of all layers, per layer their number and the vertices
+    they own on all surfaces)."""
     from mtiso.extract import _run
     from mtiso.kernels import labels as kernel
     from mtiso.kernels.lattice import lattice
@@ -148,13 +150,13 @@ def _count(volume, pad, low, tables, n_labels):
     n_layers = volume.shape[0] + 2 * pad  # the last one virtual: it owns vertices only
     chunks = _chunks(n_layers, (volume.shape[1] + 2 * pad) * (volume.shape[2] + 2 * pad))
     counts = np.zeros((len(chunks), 3, n_labels), dtype=np.int64)
-    layer_active = np.zeros(n_layers, dtype=np.int64)
+    layer_counts = np.zeros((n_layers, 2), dtype=np.int64)
     found = _run(chunks, lambda a, b: kernel.count_labels(
-        vol, pad, low, a, b, tables, counts[chunks.index((a, b))], layer_active))
-    return counts, np.concatenate(found), layer_active
+        vol, pad, low, a, b, tables, counts[chunks.index((a, b))], layer_counts))
+    return counts, np.concatenate(found), layer_counts
 
 
-def _emit(volume, pad, low, tables, counts, cells, layer_active, chosen, affine, flip):
+def _emit(volume, pad, low, tables, counts, cells, layer_counts, chosen, affine, flip):
     """``emit_labels`` over the chunks of ``_count`` on threads: (vertices, faces, and
     each chosen label's first vertex and face in them, by label index, one past the
     end last)."""
@@ -163,7 +165,7 @@ def _emit(volume, pad, low, tables, counts, cells, layer_active, chosen, affine,
     from mtiso.kernels.lattice import lattice
 
     vol = lattice(volume)
-    n_layers = len(layer_active)
+    n_layers = len(layer_counts)
     chunks = _chunks(n_layers, (volume.shape[1] + 2 * pad) * (volume.shape[2] + 2 * pad))
     per_chunk = counts[:, :2] * chosen  # (chunks, 2, labels): vertices, faces
     totals = per_chunk.sum(axis=0)
@@ -175,16 +177,17 @@ def _emit(volume, pad, low, tables, counts, cells, layer_active, chosen, affine,
     vertices = np.empty((vertex_base[-1], 3))
     faces = np.empty((face_base[-1], 3), dtype=np.int64)
     if len(faces):
-        first_cell = np.concatenate(([0], np.cumsum(layer_active)))
+        first_cell = np.concatenate(([0], np.cumsum(layer_counts[:, 0])))
         affine3 = np.ascontiguousarray(affine[:3])
         ends = np.vstack([vertex_start[1:], vertex_base[1:]])  # the next chunk's starts
 
         def emit(a, b):
             c = chunks.index((a, b))
             return kernel.emit_labels(vol, pad, low, a, b, tables, cells, first_cell,
-                                      int(layer_active.max()), vertex_start[c].copy(),
-                                      ends[c].copy(), vertex_base[:-1], face_start[c].copy(),
-                                      chosen, affine3, flip, vertices, faces)
+                                      *(int(n) for n in layer_counts.max(axis=0)),
+                                      np.vstack([vertex_start[c], ends[c]]),
+                                      vertex_base[:-1], face_start[c].copy(), chosen, affine3,
+                                      flip, vertices, faces)
 
         for problem in _run(chunks, emit):
             if problem:
@@ -242,8 +245,21 @@ class LabelTables(NamedTuple):
     slot_position : (2, S, 3) 24 times its index coordinates from the cell's corner
     slot_zero_axes : (2, S) 3-bit mask (axis 0 first) of the axes where that is 0 (a
         virtual cell, past the lattice's end along some axes, owns only slots at 0 there)
-    part_owner : (2, T, 11, 2) per tet part: its owner's offset as a 3-bit number
-        (dx << 2 | dy << 1 | dz) and the slot there
+    part_owner : (2, T, 11, 3) per tet part: its owner's offset as a 3-bit number
+        (dx << 2 | dy << 1 | dz), the slot there and the local point (in the tet's
+        cell) of the slot's first member
+
+    A cell whose corners carry two labels A (corner 0's) and B (most active cells) is
+    looked up by its case, bit c set where corner c is A, bit 8 where A < B (for the
+    votes' ties): it has no face or tet centroids and puts everything on both surfaces.
+
+    two_counts : (2, 8, 512, 2) per parity, virtual axes (bit 2 axis 0) and case: the
+        slots the cell owns, the triangles it makes (none in a virtual cell)
+    two_slots : (2, 512, S2, 2) those slots (for a real cell; -1 ends), and 1 where
+        their first member is A
+    two_triangles : (2, 512, T2, 10) its triangles: (owner offset, slot, 0 if the
+        slot's first member is A else 1) of each corner, then 1 where they are wound
+        outward for A as they are (else for B)
     """
 
     used_points: np.ndarray
@@ -257,6 +273,9 @@ class LabelTables(NamedTuple):
     slot_position: np.ndarray
     slot_zero_axes: np.ndarray
     part_owner: np.ndarray
+    two_counts: np.ndarray
+    two_slots: np.ndarray
+    two_triangles: np.ndarray
 
 
 def _slot_tables(tets):
@@ -289,7 +308,7 @@ def _slot_tables(tets):
             slot_position[parity, s] = position
             slot_zero_axes[parity, s] = sum(1 << (2 - a) for a in range(3) if position[a] == 0)
             number[parity][position] = (s, members)
-    part_owner = np.zeros((2, n_tets, len(_PART_MEMBERS), 2), dtype=np.int64)
+    part_owner = np.zeros((2, n_tets, len(_PART_MEMBERS), 3), dtype=np.int64)
     for parity, t, q in itertools.product(range(2), range(n_tets), range(len(_PART_MEMBERS))):
         position, members = part(parity, t, q)
         offset = [int(c == _KEY_SCALE) for c in position]
@@ -298,7 +317,8 @@ def _slot_tables(tets):
         s, owner_members = number[(parity + sum(offset)) % 2].get(local, (-1, None))
         if owner_members != shifted:  # a scheme that is not conforming
             raise ValueError(f"vertex at {position} is not one its owner cell makes")
-        part_owner[parity, t, q] = offset[0] << 2 | offset[1] << 1 | offset[2], s
+        first = point_index([c + 2 * d for c, d in zip(owner_members[0], offset)])
+        part_owner[parity, t, q] = offset[0] << 2 | offset[1] << 1 | offset[2], s, first
     return (np.array([len(s) for s in slots], dtype=np.int64), slot_members, slot_position,
             slot_zero_axes, part_owner)
 
@@ -324,8 +344,60 @@ def _tables(scheme, metric):
         count[parity, tet, mask] = len(rows)
         if rows:
             triangles[parity, tet, mask, :len(rows)] = rows
+    slots = _slot_tables(t.tets)
     return LabelTables(t.used_points, point_corners, point_corner_count, t.tet_points, count,
-                       triangles, *_slot_tables(t.tets))
+                       triangles, *slots,
+                       *_two_label_tables(t, point_corners, point_corner_count, count,
+                                          triangles, slots))
+
+
+def _two_label_tables(t, point_corners, point_corner_count, count, triangles, slots):
+    """(two_counts, two_slots, two_triangles) of :class:`LabelTables`: what a cell whose
+    corners carry two labels makes, by its case."""
+    slot_count, slot_members, _, slot_zero_axes, part_owner = slots
+    n_tets = t.tets.shape[1]
+    two_counts = np.zeros((2, 8, 512, 2), dtype=np.int64)
+    cases = []
+    for parity, case in itertools.product(range(2), range(512)):
+        first, other = (0, 1) if case >> 8 else (1, 0)  # the labels' order
+        corner = [first if case >> c & 1 else other for c in range(8)]
+        label = np.zeros(27, dtype=np.int64)
+        for u in range(27):
+            votes = Counter(corner[c] for c in point_corners[u, :point_corner_count[u]])
+            label[u] = min(votes, key=lambda value: (-votes[value], value))
+        ends = label[slot_members[parity, :slot_count[parity], :2]]
+        cut = [(s, int(ends[s, 0] == first)) for s in range(slot_count[parity])
+               if ends[s, 0] != ends[s, 1] and slot_members[parity, s, 2] < 0]
+        rows = []
+        for tet in range(n_tets):
+            tet_label = label[t.tet_points[parity, tet]]
+            mask = sum(1 << e for e, (u, w) in enumerate(TET_EDGES)
+                       if tet_label[u] == tet_label[w])
+            for row in triangles[parity, tet, mask, :count[parity, tet, mask]]:
+                owners = part_owner[parity, tet, row[:3]]  # offset, slot, first member
+                sides = (label[owners[:, 2]] != first).astype(np.int64)
+                rows.append(np.column_stack([owners[:, :2], sides]).ravel().tolist()
+                            + [int(tet_label[row[3]] == first)])
+        for virtual in range(8):
+            two_counts[parity, virtual, case] = (
+                sum(1 for s, _ in cut if not virtual & ~slot_zero_axes[parity, s]),
+                0 if virtual else len(rows))
+        cases.append((cut, rows))
+    width = max(len(cut) for cut, _ in cases) + 1
+    height = max(len(rows) for _, rows in cases) + 1
+    two_slots = np.full((2, 512, width, 2), -1, dtype=np.int64)
+    two_triangles = np.zeros((2, 512, height, 10), dtype=np.int64)
+    for n, (cut, rows) in enumerate(cases):
+        if cut:
+            two_slots[n // 512, n % 512, :len(cut)] = cut
+        if rows:
+            two_triangles[n // 512, n % 512, :len(rows)] = rows
+    return two_counts, two_slots, two_triangles
+
+
+@functools.lru_cache(maxsize=1)
+def _marching_table():
+    return marching_table()
 
 
 def _classes(mask):
@@ -363,7 +435,7 @@ def tet_triangles(corners, mask, metric):
     rows = []
     if len(set(classes)) == 2:
         inside = sum(1 << v for v in range(4) if classes[v] == classes[0])
-        kind, ring_edges = marching_table()
+        kind, ring_edges = _marching_table()
         ring = list(ring_edges[inside, :3 if kind[inside] == 1 else 4])
         if len(ring) == 3:
             tris = [ring]

@@ -106,50 +106,73 @@ def _active_cells(below, above, cells):
 
 
 @jit(inline="always")
-def _vote(corner, members, count):
-    """The most frequent of ``corner[members[:count]]``, ties to the smaller."""
-    best = corner[members[0]]
+def _vote(corner, members, u, count):
+    """The most frequent of ``corner[members[u, :count]]``, ties to the smaller."""
+    best = corner[members[u, 0]]
     best_count = 0
     for a in range(count):
-        value = corner[members[a]]
+        value = corner[members[u, a]]
         n = 0
         for b in range(count):
-            n += corner[members[b]] == value
+            n += corner[members[u, b]] == value
         if n > best_count or (n == best_count and value < best):
             best, best_count = value, n
     return best
 
 
 @jit(inline="always")
-def _cell_labels(ring, sa, sb, j, k, e1, e2, tables, corner, label):
-    """``label[u]`` = the label index of each used local point u of the owner cell
-    (j, k) between ring slots ``sa`` and ``sb`` (virtual axes repeat the lower face)."""
+def _corner_case(ring, sa, sb, j, k, e1, e2, corner):
+    """Read the labels of the 8 corners of the owner cell (j, k) between ring slots
+    ``sa`` and ``sb`` (virtual axes repeat the lower face) into ``corner``; return the
+    cell's two-label case (negative for more labels) and its label other than corner
+    0's. Called with the kernels' own work arrays only: an inlined function given an
+    argument of the kernel takes a reference to it (atomic) at every call."""
+    first = ring[sa, j, k]
+    second = -1
+    case = 0
     for c in range(8):
-        corner[c] = ring[sb if c >> 2 else sa, j + (c >> 1 & 1) * e1, k + (c & 1) * e2]
-    for u in tables.used_points:
-        count = tables.point_corner_count[u]
-        if count == 1:
-            label[u] = corner[tables.point_corners[u, 0]]
-        else:
-            label[u] = _vote(corner, tables.point_corners[u], count)
+        value = ring[sb if c >> 2 else sa, j + (c >> 1 & 1) * e1, k + (c & 1) * e2]
+        corner[c] = value
+        if value == first:
+            case |= 1 << c
+        elif second < 0:
+            second = value
+        elif value != second:
+            case = -1
+    if case >= 0:
+        case |= (first < second) << 8
+    return case, second
 
 
 @jit(inline="always")
-def _slot_users(label, members, users):
-    """The labels whose surfaces pass through a slot's vertex, into ``users``: its
-    number (0 if none)."""
-    a = label[members[0]]
-    b = label[members[1]]
-    if members[2] < 0:  # an edge midpoint
+def _cell_labels(corner, used_points, point_corners, point_corner_count, label):
+    """``label[u]`` = the label index of each used local point u of a cell whose corners
+    carry ``corner`` (tables as in mtiso.labels.LabelTables)."""
+    for n in range(used_points.size):  # no views in per-cell code: each costs an atomic
+        u = used_points[n]             # reference count
+        count = point_corner_count[u]
+        if count == 1:
+            label[u] = corner[point_corners[u, 0]]
+        else:
+            label[u] = _vote(corner, point_corners, u, count)
+
+
+@jit(inline="always")
+def _slot_users(label, members, parity, s, users):
+    """The labels whose surfaces pass through the vertex of slot s (``members[parity,
+    s]``: its points), into ``users``: their number (0 if none)."""
+    a = label[members[parity, s, 0]]
+    b = label[members[parity, s, 1]]
+    if members[parity, s, 2] < 0:  # an edge midpoint
         if a == b:
             return 0
         users[0], users[1] = a, b
         return 2
-    c = label[members[2]]
+    c = label[members[parity, s, 2]]
     if a == b or a == c or b == c:
-        if members[3] < 0:  # a face centroid: 3 labels, or none
+        if members[parity, s, 3] < 0:  # a face centroid: 3 labels, or none
             return 0
-        d = label[members[3]]  # a tet centroid: 3 or 4 labels
+        d = label[members[parity, s, 3]]  # a tet centroid: 3 or 4 labels
         n = 0
         for value in (a, b, c, d):
             new = True
@@ -160,9 +183,9 @@ def _slot_users(label, members, users):
                 n += 1
         return n if n >= 3 else 0
     users[0], users[1], users[2] = a, b, c
-    if members[3] < 0:
+    if members[parity, s, 3] < 0:
         return 3
-    d = label[members[3]]
+    d = label[members[parity, s, 3]]
     if d != a and d != b and d != c:
         users[3] = d
         return 4
@@ -178,20 +201,73 @@ def _tet_mask(tet_label):
 
 
 @jit(**_JIT)
-def count_labels(vol, pad, low, first, last, tables, counts, layer_active):
+def _general_cell(corner, parity, virtual, tables, label, slot_list, triangle_list):
+    """A cell whose corners carry 3 or more labels (rare): its points' labels into
+    ``label``, the slots it owns that some surface passes through into ``slot_list``
+    (slot, number of labels, the labels: for an edge midpoint, its first member's
+    first) and, for a real cell, its triangles into ``triangle_list`` (per corner its
+    owner offset, slot and 0 or 1: the side of label u among an edge midpoint's two, -1
+    for a centroid; then labels u and w: wound outward for u). Returns the numbers of
+    slots and triangles."""
+    _cell_labels(corner, tables.used_points, tables.point_corners, tables.point_corner_count,
+                 label)
+    users = np.empty(4, dtype=np.int32)
+    n_slots = 0
+    for s in range(tables.slot_count[parity]):
+        if virtual & ~tables.slot_zero_axes[parity, s]:
+            continue
+        n = _slot_users(label, tables.slot_members, parity, s, users)
+        if n:
+            slot_list[n_slots, 0] = s
+            slot_list[n_slots, 1] = n
+            for q in range(n):
+                slot_list[n_slots, 2 + q] = users[q]
+            n_slots += 1
+    n_triangles = 0
+    if virtual:
+        return n_slots, n_triangles
+    for t in range(tables.tet_points.shape[1]):
+        a = label[tables.tet_points[parity, t, 0]]
+        b = label[tables.tet_points[parity, t, 1]]
+        c = label[tables.tet_points[parity, t, 2]]
+        d = label[tables.tet_points[parity, t, 3]]
+        mask = ((a == b) | (a == c) << 1 | (a == d) << 2 | (b == c) << 3 | (b == d) << 4
+                | (c == d) << 5)
+        for q in range(tables.triangle_count[parity, t, mask]):
+            u = label[tables.tet_points[parity, t, tables.triangles[parity, t, mask, q, 3]]]
+            w = label[tables.tet_points[parity, t, tables.triangles[parity, t, mask, q, 4]]]
+            for v in range(3):
+                part = tables.triangles[parity, t, mask, q, v]
+                triangle_list[n_triangles, 3 * v] = tables.part_owner[parity, t, part, 0]
+                triangle_list[n_triangles, 3 * v + 1] = tables.part_owner[parity, t, part, 1]
+                side = -1
+                if part < 6:  # an edge midpoint: on the surfaces of its ends' labels
+                    side = 0 if label[tables.part_owner[parity, t, part, 2]] == u else 1
+                triangle_list[n_triangles, 3 * v + 2] = side
+            triangle_list[n_triangles, 9] = u
+            triangle_list[n_triangles, 10] = w
+            n_triangles += 1
+    return n_slots, n_triangles
+
+
+@jit(**_JIT)
+def count_labels(vol, pad, low, first, last, tables, counts, layer_counts):
     """Count owner layers ``first <= i < last`` of the map (the Lattice ``vol`` padded by
-    ``pad``; label index = value - ``low``): ``counts[0, L]`` the
-    vertices of label L's surface these layers own, ``counts[1, L]`` its triangles in
-    them, ``counts[2, L]`` its voxels in lattice layers first..last-1 of the map;
-    ``layer_active[i]`` the active cells of layer i. Returns those cells (``j * m2 +
-    k``, m2 the padded lattice's axis-2 length) of all the layers, in order."""
+    ``pad``; label index = value - ``low``): ``counts[0, L]`` the vertices of label L's
+    surface these layers own, ``counts[1, L]`` its triangles in them, ``counts[2, L]``
+    its voxels in lattice layers first..last-1 of the map; ``layer_counts[i]`` the
+    active cells of layer i and the vertices at centroids they own on all surfaces
+    (with a label each). Returns those
+    cells (``j * m2 + k``, m2 the padded lattice's axis-2 length) of all the layers, in
+    order."""
+    two_counts = tables.two_counts  # a local: see _corner_case
     n0, m1, m2 = vol.shape[0] + 2 * pad, vol.shape[1] + 2 * pad, vol.shape[2] + 2 * pad
     ring = np.empty((3, m1, m2), dtype=np.int32)
     held = np.full(3, -1, dtype=np.int64)
     corner = np.empty(8, dtype=np.int32)
     label = np.empty(27, dtype=np.int32)
-    tet_label = np.empty(4, dtype=np.int32)
-    users = np.empty(4, dtype=np.int32)
+    slot_list = np.empty((tables.slot_members.shape[1], 6), dtype=np.int64)
+    triangle_list = np.empty((tables.tet_points.shape[1] * 12, 11), dtype=np.int64)
     layer_cells = np.empty(m1 * m2, dtype=np.int32)
     found = np.empty(1024, dtype=np.int32)
     n_found = 0
@@ -204,13 +280,13 @@ def count_labels(vol, pad, low, first, last, tables, counts, layer_active):
                 for value in ring[sa, j + pad, pad:pad + vol.shape[2]]:
                     counts[2, value] += 1
         n = _active_cells(ring[sa], ring[sb], layer_cells)
-        layer_active[i] = n
         if n_found + n > found.size:
             grown = np.empty(max(2 * found.size, n_found + n), dtype=np.int32)
             for r in range(n_found):
                 grown[r] = found[r]
             found = grown
         e0 = 1 if i < n0 - 1 else 0
+        n_entries = 0
         for r in range(n):
             cell = layer_cells[r]
             found[n_found + r] = cell
@@ -220,85 +296,83 @@ def count_labels(vol, pad, low, first, last, tables, counts, layer_active):
             e2 = 1 if k < m2 - 1 else 0
             virtual = (1 - e0) << 2 | (1 - e1) << 1 | (1 - e2)
             parity = (i + j + k) & 1
-            _cell_labels(ring, sa, sb, j, k, e1, e2, tables, corner, label)
-            for s in range(tables.slot_count[parity]):
-                if virtual & ~tables.slot_zero_axes[parity, s]:
-                    continue
-                for q in range(_slot_users(label, tables.slot_members[parity, s], users)):
-                    counts[0, users[q]] += 1
-            if virtual:
+            case, second = _corner_case(ring, sa, sb, j, k, e1, e2, corner)
+            if case >= 0:  # two labels: a lookup
+                n_vertices = two_counts[parity, virtual, case, 0]
+                n_faces = two_counts[parity, virtual, case, 1]
+                counts[0, corner[0]] += n_vertices
+                counts[0, second] += n_vertices
+                counts[1, corner[0]] += n_faces
+                counts[1, second] += n_faces
                 continue
-            for t in range(tables.tet_points.shape[1]):
-                for v in range(4):
-                    tet_label[v] = label[tables.tet_points[parity, t, v]]
-                mask = _tet_mask(tet_label)
-                for q in range(tables.triangle_count[parity, t, mask]):
-                    row = tables.triangles[parity, t, mask, q]
-                    counts[1, tet_label[row[3]]] += 1
-                    counts[1, tet_label[row[4]]] += 1
+            n_slots, n_triangles = _general_cell(corner, parity, virtual, tables, label,
+                                                 slot_list, triangle_list)
+            for q in range(n_slots):
+                for u in range(slot_list[q, 1]):
+                    counts[0, slot_list[q, 2 + u]] += 1
+                if slot_list[q, 1] > 2:
+                    n_entries += slot_list[q, 1]
+            for q in range(n_triangles):
+                counts[1, triangle_list[q, 9]] += 1
+                counts[1, triangle_list[q, 10]] += 1
+        layer_counts[i, 0] = n
+        layer_counts[i, 1] = n_entries
         n_found += n
     return found[:n_found].copy()
 
 
 @jit(**_JIT)
-def _grown(entry_label, entry_id):
-    """The entry arrays with twice the room, both layers' entries kept."""
-    size = entry_label.shape[1]
-    labels = np.empty((2, 2 * size), dtype=np.int32)
-    ids = np.empty((2, 2 * size), dtype=np.int64)
-    for h in range(2):
-        for e in range(size):
-            labels[h, e] = entry_label[h, e]
-            ids[h, e] = entry_id[h, e]
-    return labels, ids
-
-
-@jit(**_JIT)
 def emit_labels(vol, pad, low, first, last, tables, cells, first_cell, max_active,
-                vertex_next, next_vertex, vertex_base, face_next, wanted, affine3, flip,
+                max_entries, next_ids, vertex_base, face_next, wanted, affine3, flip,
                 vertices, faces):
     """Write the surfaces of the ``wanted`` labels in owner layers ``first <= i < last``
     (arguments as ``count_labels``; ``cells`` all layers' active cells, layer i's from
-    ``first_cell[i]``, at most ``max_active`` in a layer).
+    ``first_cell[i]``, at most ``max_active`` cells and ``max_entries`` centroid
+    vertices on all surfaces in a layer).
 
-    Label L's next vertex of these layers goes to row ``vertex_next[L]`` of
-    ``vertices`` (mapped by ``affine3``, (3, 4)), numbered from ``vertex_base[L]`` in its
-    faces; ``next_vertex`` is the next chunk's ``vertex_next`` (for the vertices of
+    Label L's next vertex of these layers goes to row ``next_ids[0, L]`` of
+    ``vertices`` (mapped by ``affine3``, (3, 4)), numbered from ``vertex_base[L]`` in
+    its faces; ``next_ids[1]`` is the next chunk's ``next_ids[0]`` (for the vertices of
     layer ``last``, which this chunk numbers but does not write); its next triangle goes
     to row ``face_next[L]`` of ``faces``, counter-clockwise seen from outside (reversed
     with ``flip``). These arrays are advanced. Returns 0, or a problem of EMIT_PROBLEMS.
     """
+    two_slots, two_triangles = tables.two_slots, tables.two_triangles  # locals: see
+    two_counts, slot_position = tables.two_counts, tables.slot_position  # _corner_case
     n0, m1, m2 = vol.shape[0] + 2 * pad, vol.shape[1] + 2 * pad, vol.shape[2] + 2 * pad
     n_slots = tables.slot_members.shape[1]
     ring = np.empty((3, m1, m2), dtype=np.int32)
     held = np.full(3, -1, dtype=np.int64)
     corner = np.empty(8, dtype=np.int32)
-    users = np.empty(4, dtype=np.int32)
-    tet_label = np.empty(4, dtype=np.int32)
+    label = np.empty(27, dtype=np.int32)
+    slot_list = np.empty((n_slots, 6), dtype=np.int64)
+    triangle_list = np.empty((tables.tet_points.shape[1] * 12, 11), dtype=np.int64)
     own = np.empty(3, dtype=np.int64)
     other = np.empty(3, dtype=np.int64)
-    # per owner layer (i & 1): each active cell's row, its point labels, and per slot the
-    # first of its entries (label, vertex number) times 8 plus their count
+    # per owner layer (x & 1): each active cell's row, its two-label case (negative: more
+    # labels), its points' labels (with two labels: the two) and per slot its vertex
+    # numbers: for an edge midpoint on the surfaces of its first and second member's
+    # labels (-1 where not wanted), for a centroid the first of its entries (label,
+    # number) and their count
+    rows = max(max_active, 1)
     cell_row = np.empty((2, m1, m2), dtype=np.int32)
-    cell_label = np.empty((2, max(max_active, 1), 27), dtype=np.int32)
-    slot_entry = np.zeros((2, max(max_active, 1), n_slots), dtype=np.int64)
-    entry_label = np.empty((2, 4096), dtype=np.int32)
-    entry_id = np.empty((2, 4096), dtype=np.int64)
+    cell_case = np.empty((2, rows), dtype=np.int32)
+    cell_label = np.empty((2, rows, 27), dtype=np.int32)
+    slot_ids = np.empty((2, rows, n_slots, 2), dtype=np.int32)
+    entry_label = np.empty((2, max(max_entries, 1)), dtype=np.int32)
+    entry_id = np.empty((2, max(max_entries, 1)), dtype=np.int32)
     for x in range(first, min(last + 1, n0)):
         # number owner layer x (layer ``last`` with the next chunk's numbers, unwritten)
         h = x & 1
         write = x < last
-        next_id = vertex_next if write else next_vertex
+        ids = 0 if write else 1
         top = x + 1 if x < n0 - 1 else x
         sa = _ring_layer(vol, x, pad, low, ring, held)
         sb = _ring_layer(vol, top, pad, low, ring, held)
         e0 = 1 if x < n0 - 1 else 0
         start = first_cell[x]
-        n = first_cell[x + 1] - start
         n_entries = 0
-        for r in range(n):
-            if n_entries + 4 * n_slots > entry_label.shape[1]:
-                entry_label, entry_id = _grown(entry_label, entry_id)
+        for r in range(first_cell[x + 1] - start):
             cell = cells[start + r]
             j = cell // m2
             k = cell % m2
@@ -307,31 +381,56 @@ def emit_labels(vol, pad, low, first, last, tables, cells, first_cell, max_activ
             e2 = 1 if k < m2 - 1 else 0
             virtual = (1 - e0) << 2 | (1 - e1) << 1 | (1 - e2)
             parity = (x + j + k) & 1
-            label = cell_label[h, r]
-            _cell_labels(ring, sa, sb, j, k, e1, e2, tables, corner, label)
-            for s in range(tables.slot_count[parity]):
-                slot_entry[h, r, s] = 0
-                if virtual & ~tables.slot_zero_axes[parity, s]:
-                    continue
-                n_users = _slot_users(label, tables.slot_members[parity, s], users)
-                slot_entry[h, r, s] = n_entries << 3 | n_users
-                position = tables.slot_position[parity, s]
-                for q in range(n_users):
-                    user = users[q]
-                    entry_label[h, n_entries] = user
+            case, second = _corner_case(ring, sa, sb, j, k, e1, e2, corner)
+            cell_case[h, r] = case
+            if case >= 0:  # two labels: the cut edges of its case
+                cell_label[h, r, 0] = corner[0]
+                cell_label[h, r, 1] = second
+                n_list = 0
+                for q in range(two_slots.shape[2]):
+                    s = two_slots[parity, case, q, 0]
+                    if s < 0:
+                        break
+                    if virtual & ~tables.slot_zero_axes[parity, s]:
+                        continue
+                    slot_list[n_list, 0] = s
+                    slot_list[n_list, 1] = 2
+                    first_is_a = two_slots[parity, case, q, 1]
+                    slot_list[n_list, 2] = corner[0] if first_is_a else second
+                    slot_list[n_list, 3] = second if first_is_a else corner[0]
+                    n_list += 1
+            else:
+                n_list, _ = _general_cell(corner, parity, virtual, tables, label, slot_list,
+                                          triangle_list)
+                for u in range(27):
+                    cell_label[h, r, u] = label[u]
+            for q in range(n_list):
+                s = slot_list[q, 0]
+                n_users = slot_list[q, 1]
+                if n_users > 2:
+                    slot_ids[h, r, s, 0] = n_entries
+                    slot_ids[h, r, s, 1] = n_users
+                for u in range(n_users):
+                    user = slot_list[q, 2 + u]
+                    number = -1
                     if wanted[user]:
-                        row = next_id[user]
-                        next_id[user] = row + 1
-                        entry_id[h, n_entries] = row - vertex_base[user]
+                        row = next_ids[ids, user]
+                        next_ids[ids, user] = row + 1
+                        number = row - vertex_base[user]
                         if write:  # doubled coordinates, mapped as the kernels map them
-                            d0 = (24 * x + position[0]) / 12.0
-                            d1 = (24 * j + position[1]) / 12.0
-                            d2 = (24 * k + position[2]) / 12.0
+                            d0 = (24 * x + slot_position[parity, s, 0]) / 12.0
+                            d1 = (24 * j + slot_position[parity, s, 1]) / 12.0
+                            d2 = (24 * k + slot_position[parity, s, 2]) / 12.0
                             for a in range(3):
                                 vertices[row, a] = ((affine3[a, 0] * d0 + affine3[a, 1] * d1
                                                      + affine3[a, 2] * d2) * 0.5
                                                     + affine3[a, 3])
-                    n_entries += 1
+                    if n_users > 2:
+                        entry_label[h, n_entries] = user
+                        entry_id[h, n_entries] = number
+                        n_entries += 1
+                    else:
+                        slot_ids[h, r, s, u] = number
         if x == first:
             continue
         # the triangles of cell layer i = x - 1, whose vertices owner layers i and x made
@@ -345,42 +444,65 @@ def emit_labels(vol, pad, low, first, last, tables, cells, first_cell, max_activ
             if j == m1 - 1 or k == m2 - 1:
                 continue
             parity = (i + j + k) & 1
-            label = cell_label[h, r]
-            for t in range(tables.tet_points.shape[1]):
-                for v in range(4):
-                    tet_label[v] = label[tables.tet_points[parity, t, v]]
-                mask = _tet_mask(tet_label)
-                for q in range(tables.triangle_count[parity, t, mask]):
-                    row = tables.triangles[parity, t, mask, q]
-                    u, w = tet_label[row[3]], tet_label[row[4]]
+            case = cell_case[h, r]
+            if case >= 0:  # two labels: a lookup, every corner an edge midpoint
+                first_label, second_label = cell_label[h, r, 0], cell_label[h, r, 1]
+                n_triangles = two_counts[parity, 0, case, 1]
+            else:
+                for u in range(27):
+                    label[u] = cell_label[h, r, u]
+                for c in range(8):  # the corners' labels (virtual cells make no triangles)
+                    corner[c] = label[18 * (c >> 2) + 6 * (c >> 1 & 1) + 2 * (c & 1)]
+                _, n_triangles = _general_cell(corner, parity, 0, tables, label, slot_list,
+                                               triangle_list)
+            # no calls with array arguments from here on: each would take references
+            # (atomic) to them, which took most of the time
+            for q in range(n_triangles):
+                if case >= 0:
+                    outward = two_triangles[parity, case, q, 9]
+                    u = first_label if outward else second_label
+                    w = second_label if outward else first_label
+                else:
+                    u, w = triangle_list[q, 9], triangle_list[q, 10]
                     if not (wanted[u] or wanted[w]):
                         continue
-                    for c in range(3):
-                        offset = tables.part_owner[parity, t, row[c], 0]
-                        g = h ^ (offset >> 2)
-                        entry = slot_entry[g, cell_row[g, j + (offset >> 1 & 1),
-                                                       k + (offset & 1)],
-                                           tables.part_owner[parity, t, row[c], 1]]
-                        own[c] = -1
-                        other[c] = -1
-                        for e in range(entry >> 3, (entry >> 3) + (entry & 7)):
-                            if entry_label[g, e] == u:
-                                own[c] = entry_id[g, e]
-                            elif entry_label[g, e] == w:
-                                other[c] = entry_id[g, e]
-                        if (wanted[u] and own[c] < 0) or (wanted[w] and other[c] < 0):
-                            return MISSING_VERTEX
-                    second, third = (2, 1) if flip else (1, 2)
-                    if wanted[u]:
-                        f = face_next[u]
-                        face_next[u] = f + 1
-                        faces[f, 0] = own[0]
-                        faces[f, 1] = own[second]
-                        faces[f, 2] = own[third]
-                    if wanted[w]:
-                        f = face_next[w]
-                        face_next[w] = f + 1
-                        faces[f, 0] = other[0]
-                        faces[f, 1] = other[third]
-                        faces[f, 2] = other[second]
+                for c in range(3):  # the corner's vertex numbers on both surfaces
+                    if case >= 0:
+                        offset = two_triangles[parity, case, q, 3 * c]
+                        s = two_triangles[parity, case, q, 3 * c + 1]
+                        side = two_triangles[parity, case, q, 3 * c + 2] ^ (1 - outward)
+                    else:
+                        offset = triangle_list[q, 3 * c]
+                        s = triangle_list[q, 3 * c + 1]
+                        side = triangle_list[q, 3 * c + 2]
+                    g = h ^ (offset >> 2)
+                    owner = cell_row[g, j + (offset >> 1 & 1), k + (offset & 1)]
+                    if side >= 0:  # an edge midpoint
+                        own[c] = slot_ids[g, owner, s, side]
+                        other[c] = slot_ids[g, owner, s, 1 - side]
+                        continue
+                    own[c] = other[c] = -1
+                    begin = slot_ids[g, owner, s, 0]
+                    for e in range(begin, begin + slot_ids[g, owner, s, 1]):
+                        if entry_label[g, e] == u:
+                            own[c] = entry_id[g, e]
+                        elif entry_label[g, e] == w:
+                            other[c] = entry_id[g, e]
+                second, third = (2, 1) if flip else (1, 2)
+                if wanted[u]:
+                    if min(own[0], min(own[1], own[2])) < 0:
+                        return MISSING_VERTEX
+                    f = face_next[u]
+                    face_next[u] = f + 1
+                    faces[f, 0] = own[0]
+                    faces[f, 1] = own[second]
+                    faces[f, 2] = own[third]
+                if wanted[w]:
+                    if min(other[0], min(other[1], other[2])) < 0:
+                        return MISSING_VERTEX
+                    f = face_next[w]
+                    face_next[w] = f + 1
+                    faces[f, 0] = other[0]
+                    faces[f, 1] = other[third]
+                    faces[f, 2] = other[second]
     return 0
