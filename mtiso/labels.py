@@ -140,8 +140,8 @@ def _chunks(n_layers, layer_cells):
 
 def _count(volume, pad, low, tables, n_labels):
     """``count_labels`` over all owner layers on threads: (per chunk the counts (chunks,
-    3, labels), the active cells of all layers, per layer their number and the vertices
-    they own on all surfaces)."""
+    3, labels), the active cells of all layers, per layer ``count_labels``'s three
+    counts)."""
     from mtiso.extract import _run
     from mtiso.kernels import labels as kernel
     from mtiso.kernels.lattice import lattice
@@ -150,7 +150,7 @@ def _count(volume, pad, low, tables, n_labels):
     n_layers = volume.shape[0] + 2 * pad  # the last one virtual: it owns vertices only
     chunks = _chunks(n_layers, (volume.shape[1] + 2 * pad) * (volume.shape[2] + 2 * pad))
     counts = np.zeros((len(chunks), 3, n_labels), dtype=np.int64)
-    layer_counts = np.zeros((n_layers, 2), dtype=np.int64)
+    layer_counts = np.zeros((n_layers, 3), dtype=np.int64)
     found = _run(chunks, lambda a, b: kernel.count_labels(
         vol, pad, low, a, b, tables, counts[chunks.index((a, b))], layer_counts))
     return counts, np.concatenate(found), layer_counts
@@ -295,7 +295,8 @@ def _slot_tables(tets):
             if max(position) < _KEY_SCALE:
                 if owned.setdefault(position, sorted(members)) != sorted(members):
                     raise ValueError(f"two vertices of a cell at one position {position}")
-        slots.append(sorted(owned.items()))
+        # edge midpoints first: the kernels keep their vertex numbers apart (most lookups)
+        slots.append(sorted(owned.items(), key=lambda item: (len(item[1]), item[0])))
     n_slots = max(len(s) for s in slots)
     slot_members = np.full((2, n_slots, 4), -1, dtype=np.int64)
     slot_position = np.zeros((2, n_slots, 3), dtype=np.int64)

@@ -106,21 +106,6 @@ def _active_cells(below, above, cells):
 
 
 @jit(inline="always")
-def _vote(corner, members, u, count):
-    """The most frequent of ``corner[members[u, :count]]``, ties to the smaller."""
-    best = corner[members[u, 0]]
-    best_count = 0
-    for a in range(count):
-        value = corner[members[u, a]]
-        n = 0
-        for b in range(count):
-            n += corner[members[u, b]] == value
-        if n > best_count or (n == best_count and value < best):
-            best, best_count = value, n
-    return best
-
-
-@jit(inline="always")
 def _corner_case(ring, sa, sb, j, k, e1, e2, corner):
     """Read the labels of the 8 corners of the owner cell (j, k) between ring slots
     ``sa`` and ``sb`` (virtual axes repeat the lower face) into ``corner``; return the
@@ -145,54 +130,6 @@ def _corner_case(ring, sa, sb, j, k, e1, e2, corner):
 
 
 @jit(inline="always")
-def _cell_labels(corner, used_points, point_corners, point_corner_count, label):
-    """``label[u]`` = the label index of each used local point u of a cell whose corners
-    carry ``corner`` (tables as in mtiso.labels.LabelTables)."""
-    for n in range(used_points.size):  # no views in per-cell code: each costs an atomic
-        u = used_points[n]             # reference count
-        count = point_corner_count[u]
-        if count == 1:
-            label[u] = corner[point_corners[u, 0]]
-        else:
-            label[u] = _vote(corner, point_corners, u, count)
-
-
-@jit(inline="always")
-def _slot_users(label, members, parity, s, users):
-    """The labels whose surfaces pass through the vertex of slot s (``members[parity,
-    s]``: its points), into ``users``: their number (0 if none)."""
-    a = label[members[parity, s, 0]]
-    b = label[members[parity, s, 1]]
-    if members[parity, s, 2] < 0:  # an edge midpoint
-        if a == b:
-            return 0
-        users[0], users[1] = a, b
-        return 2
-    c = label[members[parity, s, 2]]
-    if a == b or a == c or b == c:
-        if members[parity, s, 3] < 0:  # a face centroid: 3 labels, or none
-            return 0
-        d = label[members[parity, s, 3]]  # a tet centroid: 3 or 4 labels
-        n = 0
-        for value in (a, b, c, d):
-            new = True
-            for r in range(n):
-                new &= users[r] != value
-            if new:
-                users[n] = value
-                n += 1
-        return n if n >= 3 else 0
-    users[0], users[1], users[2] = a, b, c
-    if members[parity, s, 3] < 0:
-        return 3
-    d = label[members[parity, s, 3]]
-    if d != a and d != b and d != c:
-        users[3] = d
-        return 4
-    return 3
-
-
-@jit(inline="always")
 def _tet_mask(tet_label):
     """Bit e set where the ends of tet edge e (mtiso.schemes.tables.TET_EDGES) agree."""
     return ((tet_label[0] == tet_label[1]) | (tet_label[0] == tet_label[2]) << 1
@@ -201,27 +138,51 @@ def _tet_mask(tet_label):
 
 
 @jit(**_JIT)
-def _general_cell(corner, parity, virtual, tables, label, slot_list, triangle_list):
+def _general_cell(corner, parity, virtual, tables, label, slot_list, triangles, h, base):
     """A cell whose corners carry 3 or more labels (rare): its points' labels into
     ``label``, the slots it owns that some surface passes through into ``slot_list``
     (slot, number of labels, the labels: for an edge midpoint, its first member's
-    first) and, for a real cell, its triangles into ``triangle_list`` (per corner its
-    owner offset, slot and 0 or 1: the side of label u among an edge midpoint's two, -1
-    for a centroid; then labels u and w: wound outward for u). Returns the numbers of
-    slots and triangles."""
-    _cell_labels(corner, tables.used_points, tables.point_corners, tables.point_corner_count,
-                 label)
-    users = np.empty(4, dtype=np.int32)
+    first) and, for a real cell, its triangles into ``triangles[h, base:]`` (per corner
+    its owner offset, slot and 0 or 1: the side of label u among an edge midpoint's
+    two, -1 for a centroid; then labels u and w: wound outward for u). Returns the
+    numbers of slots and triangles. Inlined helpers are written out: each call of one
+    with array arguments takes references to them (atomic), most of the time here."""
+    members = tables.slot_members
+    for n in range(tables.used_points.size):  # the points' labels: votes of corners
+        u = tables.used_points[n]
+        count = tables.point_corner_count[u]
+        best = corner[tables.point_corners[u, 0]]
+        best_count = 0
+        for a in range(count if count > 1 else 0):  # the most frequent, ties to the smaller
+            value = corner[tables.point_corners[u, a]]
+            votes = 0
+            for b in range(count):
+                votes += corner[tables.point_corners[u, b]] == value
+            if votes > best_count or (votes == best_count and value < best):
+                best, best_count = value, votes
+        label[u] = best
     n_slots = 0
     for s in range(tables.slot_count[parity]):
         if virtual & ~tables.slot_zero_axes[parity, s]:
             continue
-        n = _slot_users(label, tables.slot_members, parity, s, users)
-        if n:
+        # the labels whose surfaces pass through the slot's vertex: an edge midpoint's
+        # ends' when they differ, a face centroid's 3 corners' when they do, a tet
+        # centroid's corners' when there are 3 or 4
+        n = 0
+        for q in range(4):
+            if members[parity, s, q] < 0:
+                break
+            value = label[members[parity, s, q]]
+            new = True
+            for r in range(n):
+                new &= slot_list[n_slots, 2 + r] != value
+            if new:
+                slot_list[n_slots, 2 + n] = value
+                n += 1
+        size = 2 if members[parity, s, 2] < 0 else 3 if members[parity, s, 3] < 0 else 4
+        if n == size or (size == 4 and n == 3):
             slot_list[n_slots, 0] = s
             slot_list[n_slots, 1] = n
-            for q in range(n):
-                slot_list[n_slots, 2 + q] = users[q]
             n_slots += 1
     n_triangles = 0
     if virtual:
@@ -234,18 +195,19 @@ def _general_cell(corner, parity, virtual, tables, label, slot_list, triangle_li
         mask = ((a == b) | (a == c) << 1 | (a == d) << 2 | (b == c) << 3 | (b == d) << 4
                 | (c == d) << 5)
         for q in range(tables.triangle_count[parity, t, mask]):
+            row = base + n_triangles
             u = label[tables.tet_points[parity, t, tables.triangles[parity, t, mask, q, 3]]]
             w = label[tables.tet_points[parity, t, tables.triangles[parity, t, mask, q, 4]]]
             for v in range(3):
                 part = tables.triangles[parity, t, mask, q, v]
-                triangle_list[n_triangles, 3 * v] = tables.part_owner[parity, t, part, 0]
-                triangle_list[n_triangles, 3 * v + 1] = tables.part_owner[parity, t, part, 1]
+                triangles[h, row, 3 * v] = tables.part_owner[parity, t, part, 0]
+                triangles[h, row, 3 * v + 1] = tables.part_owner[parity, t, part, 1]
                 side = -1
                 if part < 6:  # an edge midpoint: on the surfaces of its ends' labels
                     side = 0 if label[tables.part_owner[parity, t, part, 2]] == u else 1
-                triangle_list[n_triangles, 3 * v + 2] = side
-            triangle_list[n_triangles, 9] = u
-            triangle_list[n_triangles, 10] = w
+                triangles[h, row, 3 * v + 2] = side
+            triangles[h, row, 9] = u
+            triangles[h, row, 10] = w
             n_triangles += 1
     return n_slots, n_triangles
 
@@ -256,8 +218,8 @@ def count_labels(vol, pad, low, first, last, tables, counts, layer_counts):
     ``pad``; label index = value - ``low``): ``counts[0, L]`` the vertices of label L's
     surface these layers own, ``counts[1, L]`` its triangles in them, ``counts[2, L]``
     its voxels in lattice layers first..last-1 of the map; ``layer_counts[i]`` the
-    active cells of layer i and the vertices at centroids they own on all surfaces
-    (with a label each). Returns those
+    active cells of layer i, the vertices at centroids they own on all surfaces (with a
+    label each) and the triangles of those with 3 or more labels. Returns those
     cells (``j * m2 + k``, m2 the padded lattice's axis-2 length) of all the layers, in
     order."""
     two_counts = tables.two_counts  # a local: see _corner_case
@@ -267,7 +229,7 @@ def count_labels(vol, pad, low, first, last, tables, counts, layer_counts):
     corner = np.empty(8, dtype=np.int32)
     label = np.empty(27, dtype=np.int32)
     slot_list = np.empty((tables.slot_members.shape[1], 6), dtype=np.int64)
-    triangle_list = np.empty((tables.tet_points.shape[1] * 12, 11), dtype=np.int64)
+    triangle_list = np.empty((1, tables.tet_points.shape[1] * 12, 11), dtype=np.int64)
     layer_cells = np.empty(m1 * m2, dtype=np.int32)
     found = np.empty(1024, dtype=np.int32)
     n_found = 0
@@ -287,6 +249,7 @@ def count_labels(vol, pad, low, first, last, tables, counts, layer_counts):
             found = grown
         e0 = 1 if i < n0 - 1 else 0
         n_entries = 0
+        n_general = 0
         for r in range(n):
             cell = layer_cells[r]
             found[n_found + r] = cell
@@ -306,29 +269,32 @@ def count_labels(vol, pad, low, first, last, tables, counts, layer_counts):
                 counts[1, second] += n_faces
                 continue
             n_slots, n_triangles = _general_cell(corner, parity, virtual, tables, label,
-                                                 slot_list, triangle_list)
+                                                 slot_list, triangle_list, 0, 0)
+            n_general += n_triangles
             for q in range(n_slots):
                 for u in range(slot_list[q, 1]):
                     counts[0, slot_list[q, 2 + u]] += 1
                 if slot_list[q, 1] > 2:
                     n_entries += slot_list[q, 1]
             for q in range(n_triangles):
-                counts[1, triangle_list[q, 9]] += 1
-                counts[1, triangle_list[q, 10]] += 1
+                counts[1, triangle_list[0, q, 9]] += 1
+                counts[1, triangle_list[0, q, 10]] += 1
         layer_counts[i, 0] = n
         layer_counts[i, 1] = n_entries
+        layer_counts[i, 2] = n_general
         n_found += n
     return found[:n_found].copy()
 
 
 @jit(**_JIT)
 def emit_labels(vol, pad, low, first, last, tables, cells, first_cell, max_active,
-                max_entries, next_ids, vertex_base, face_next, wanted, affine3, flip,
-                vertices, faces):
+                max_entries, max_general, next_ids, vertex_base, face_next, wanted, affine3,
+                flip, vertices, faces):
     """Write the surfaces of the ``wanted`` labels in owner layers ``first <= i < last``
     (arguments as ``count_labels``; ``cells`` all layers' active cells, layer i's from
-    ``first_cell[i]``, at most ``max_active`` cells and ``max_entries`` centroid
-    vertices on all surfaces in a layer).
+    ``first_cell[i]``, at most ``max_active`` cells, ``max_entries`` centroid vertices
+    on all surfaces and ``max_general`` triangles of cells with more labels in a
+    layer).
 
     Label L's next vertex of these layers goes to row ``next_ids[0, L]`` of
     ``vertices`` (mapped by ``affine3``, (3, 4)), numbered from ``vertex_base[L]`` in
@@ -346,19 +312,25 @@ def emit_labels(vol, pad, low, first, last, tables, cells, first_cell, max_activ
     corner = np.empty(8, dtype=np.int32)
     label = np.empty(27, dtype=np.int32)
     slot_list = np.empty((n_slots, 6), dtype=np.int64)
-    triangle_list = np.empty((tables.tet_points.shape[1] * 12, 11), dtype=np.int64)
+    # the triangles of the cells with more labels, by layer, as _general_cell makes them
+    general = np.empty((2, max(max_general, 1), 11), dtype=np.int64)
     own = np.empty(3, dtype=np.int64)
     other = np.empty(3, dtype=np.int64)
+    owners = np.empty(8, dtype=np.int64)
     # per owner layer (x & 1): each active cell's row, its two-label case (negative: more
-    # labels), its points' labels (with two labels: the two) and per slot its vertex
-    # numbers: for an edge midpoint on the surfaces of its first and second member's
-    # labels (-1 where not wanted), for a centroid the first of its entries (label,
-    # number) and their count
+    # labels), its two labels (with two) and per slot its vertex numbers: for an edge
+    # midpoint on the surfaces of its first and second member's labels (-1 where not
+    # wanted), for a centroid the first of its entries (label, number) and their count
     rows = max(max_active, 1)
     cell_row = np.empty((2, m1, m2), dtype=np.int32)
     cell_case = np.empty((2, rows), dtype=np.int32)
-    cell_label = np.empty((2, rows, 27), dtype=np.int32)
-    slot_ids = np.empty((2, rows, n_slots, 2), dtype=np.int32)
+    cell_general = np.empty((2, rows, 2), dtype=np.int64)  # first and number in general
+    cell_label = np.empty((2, rows, 2), dtype=np.int32)
+    n_edges = 0  # the first slots are edge midpoints: their numbers apart, in one line
+    for s in range(tables.slot_count[0]):  # of cache a cell
+        n_edges += tables.slot_members[0, s, 2] < 0
+    edge_ids = np.empty((2, rows, n_edges, 2), dtype=np.int32)
+    centroid_entries = np.empty((2, rows, n_slots - n_edges, 2), dtype=np.int32)
     entry_label = np.empty((2, max(max_entries, 1)), dtype=np.int32)
     entry_id = np.empty((2, max(max_entries, 1)), dtype=np.int32)
     for x in range(first, min(last + 1, n0)):
@@ -372,6 +344,7 @@ def emit_labels(vol, pad, low, first, last, tables, cells, first_cell, max_activ
         e0 = 1 if x < n0 - 1 else 0
         start = first_cell[x]
         n_entries = 0
+        n_general = 0
         for r in range(first_cell[x + 1] - start):
             cell = cells[start + r]
             j = cell // m2
@@ -400,16 +373,17 @@ def emit_labels(vol, pad, low, first, last, tables, cells, first_cell, max_activ
                     slot_list[n_list, 3] = second if first_is_a else corner[0]
                     n_list += 1
             else:
-                n_list, _ = _general_cell(corner, parity, virtual, tables, label, slot_list,
-                                          triangle_list)
-                for u in range(27):
-                    cell_label[h, r, u] = label[u]
+                n_list, n_triangles = _general_cell(corner, parity, virtual, tables, label,
+                                                    slot_list, general, h, n_general)
+                cell_general[h, r, 0] = n_general
+                cell_general[h, r, 1] = n_triangles
+                n_general += n_triangles
             for q in range(n_list):
                 s = slot_list[q, 0]
                 n_users = slot_list[q, 1]
                 if n_users > 2:
-                    slot_ids[h, r, s, 0] = n_entries
-                    slot_ids[h, r, s, 1] = n_users
+                    centroid_entries[h, r, s - n_edges, 0] = n_entries
+                    centroid_entries[h, r, s - n_edges, 1] = n_users
                 for u in range(n_users):
                     user = slot_list[q, 2 + u]
                     number = -1
@@ -430,7 +404,7 @@ def emit_labels(vol, pad, low, first, last, tables, cells, first_cell, max_activ
                         entry_id[h, n_entries] = number
                         n_entries += 1
                     else:
-                        slot_ids[h, r, s, u] = number
+                        edge_ids[h, r, s, u] = number
         if x == first:
             continue
         # the triangles of cell layer i = x - 1, whose vertices owner layers i and x made
@@ -445,16 +419,14 @@ def emit_labels(vol, pad, low, first, last, tables, cells, first_cell, max_activ
                 continue
             parity = (i + j + k) & 1
             case = cell_case[h, r]
+            for offset in range(8):  # the rows of the cells that own its vertices
+                owners[offset] = cell_row[h ^ (offset >> 2), j + (offset >> 1 & 1),
+                                          k + (offset & 1)]
             if case >= 0:  # two labels: a lookup, every corner an edge midpoint
                 first_label, second_label = cell_label[h, r, 0], cell_label[h, r, 1]
                 n_triangles = two_counts[parity, 0, case, 1]
             else:
-                for u in range(27):
-                    label[u] = cell_label[h, r, u]
-                for c in range(8):  # the corners' labels (virtual cells make no triangles)
-                    corner[c] = label[18 * (c >> 2) + 6 * (c >> 1 & 1) + 2 * (c & 1)]
-                _, n_triangles = _general_cell(corner, parity, 0, tables, label, slot_list,
-                                               triangle_list)
+                n_triangles = cell_general[h, r, 1]
             # no calls with array arguments from here on: each would take references
             # (atomic) to them, which took most of the time
             for q in range(n_triangles):
@@ -463,7 +435,8 @@ def emit_labels(vol, pad, low, first, last, tables, cells, first_cell, max_activ
                     u = first_label if outward else second_label
                     w = second_label if outward else first_label
                 else:
-                    u, w = triangle_list[q, 9], triangle_list[q, 10]
+                    row = cell_general[h, r, 0] + q
+                    u, w = general[h, row, 9], general[h, row, 10]
                     if not (wanted[u] or wanted[w]):
                         continue
                 for c in range(3):  # the corner's vertex numbers on both surfaces
@@ -472,18 +445,18 @@ def emit_labels(vol, pad, low, first, last, tables, cells, first_cell, max_activ
                         s = two_triangles[parity, case, q, 3 * c + 1]
                         side = two_triangles[parity, case, q, 3 * c + 2] ^ (1 - outward)
                     else:
-                        offset = triangle_list[q, 3 * c]
-                        s = triangle_list[q, 3 * c + 1]
-                        side = triangle_list[q, 3 * c + 2]
+                        offset = general[h, row, 3 * c]
+                        s = general[h, row, 3 * c + 1]
+                        side = general[h, row, 3 * c + 2]
                     g = h ^ (offset >> 2)
-                    owner = cell_row[g, j + (offset >> 1 & 1), k + (offset & 1)]
+                    owner = owners[offset]
                     if side >= 0:  # an edge midpoint
-                        own[c] = slot_ids[g, owner, s, side]
-                        other[c] = slot_ids[g, owner, s, 1 - side]
+                        own[c] = edge_ids[g, owner, s, side]
+                        other[c] = edge_ids[g, owner, s, side ^ 1]
                         continue
                     own[c] = other[c] = -1
-                    begin = slot_ids[g, owner, s, 0]
-                    for e in range(begin, begin + slot_ids[g, owner, s, 1]):
+                    begin = centroid_entries[g, owner, s - n_edges, 0]
+                    for e in range(begin, begin + centroid_entries[g, owner, s - n_edges, 1]):
                         if entry_label[g, e] == u:
                             own[c] = entry_id[g, e]
                         elif entry_label[g, e] == w:
