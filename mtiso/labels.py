@@ -58,7 +58,7 @@ def extract_labels(volume, labels=None, *, scheme="6", spacing=(1.0, 1.0, 1.0), 
         determinant the winding is flipped so that normals still point outward.
     close : bool, optional
         Treat outside the volume as label 0, so that every other label's surface is
-        closed (the map is padded with a copy).
+        closed (the padding is added as the map is read: no copy).
 
     Returns
     -------
@@ -66,14 +66,15 @@ def extract_labels(volume, labels=None, *, scheme="6", spacing=(1.0, 1.0, 1.0), 
         Per label, in increasing order: a welded mesh (one vertex per position),
         counter-clockwise seen from outside its region, with ``level`` 0.5 (the level
         of the label's indicator it is, where a tet holds only 2 labels), ``aux``
-        ``"labels"`` and ``inside_points`` the label's voxel count.
+        ``"labels"`` and ``inside_points`` the label's voxel count. The labels'
+        vertices and faces are consecutive rows of one array each (views).
 
     Raises
     ------
     ValueError
-        For a volume that is not 3D, smaller than 2x2x2, not integer-valued or too big
-        to number its vertices, bad labels, an unknown scheme, bad spacing, a bad
-        affine, or an affine given with a Volume.
+        For a volume that is not 3D, smaller than 2x2x2, not integer-valued or so big
+        that a label's surface would have 2**31 vertices, bad labels, an unknown
+        scheme, bad spacing, a bad affine, or an affine given with a Volume.
     """
     volume, affine, space = unpack_volume(volume, affine)
     volume = _check_label_map(volume)
@@ -169,6 +170,9 @@ def _emit(volume, pad, low, tables, counts, cells, layer_counts, chosen, affine,
     chunks = _chunks(n_layers, (volume.shape[1] + 2 * pad) * (volume.shape[2] + 2 * pad))
     per_chunk = counts[:, :2] * chosen  # (chunks, 2, labels): vertices, faces
     totals = per_chunk.sum(axis=0)
+    if totals.size and totals[0].max() >= 2 ** 31:  # the kernels number them in int32
+        raise ValueError("volume is too big: a label's surface would have 2**31 vertices "
+                         "or more")
     vertex_base = np.concatenate(([0], np.cumsum(totals[0])))
     face_base = np.concatenate(([0], np.cumsum(totals[1])))
     # each chunk's first vertex and face of each label
