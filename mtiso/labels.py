@@ -183,13 +183,12 @@ def _emit(volume, pad, low, tables, counts, cells, layer_counts, chosen, affine,
     if len(faces):
         first_cell = np.concatenate(([0], np.cumsum(layer_counts[:, 0])))
         affine3 = np.ascontiguousarray(affine[:3])
-        ends = np.vstack([vertex_start[1:], vertex_base[1:]])  # the next chunk's starts
 
         def emit(a, b):
             c = chunks.index((a, b))
             return kernel.emit_labels(vol, pad, low, a, b, tables, cells, first_cell,
                                       *(int(n) for n in layer_counts.max(axis=0)),
-                                      np.vstack([vertex_start[c], ends[c]]),
+                                      vertex_start[c].copy(),
                                       vertex_base[:-1], face_start[c].copy(), chosen, affine3,
                                       flip, vertices, faces)
 

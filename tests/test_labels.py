@@ -199,6 +199,24 @@ def test_deterministic_bytes_in_every_layout(scheme):
             assert again[label].faces.tobytes() == first[label].faces.tobytes()
 
 
+def test_same_bytes_however_the_layers_are_split(monkeypatch):
+    """The layers split into chunks for threads (numbered across chunk borders) give the
+    same bytes as one chunk; so do labels far apart (renumbered before the kernels)."""
+    import mtiso.labels as label_module
+
+    labels = voronoi_map(5)
+    whole = mtiso.extract_labels(labels, scheme="12", close=True)
+    far = mtiso.extract_labels(labels.astype(np.int32) * 40_000, scheme="12", close=True)
+    monkeypatch.setattr(label_module, "_chunks", lambda n, cells: [
+        (a, b) for a, b in zip([0, 1, 3, n // 2], [1, 3, n // 2, n])])
+    split = mtiso.extract_labels(labels, scheme="12", close=True)
+    assert list(far) == [40_000 * label for label in whole]
+    for label, surface in whole.items():
+        for other in (split[label], far[40_000 * label]):
+            assert other.vertices.tobytes() == surface.vertices.tobytes()
+            assert other.faces.tobytes() == surface.faces.tobytes()
+
+
 def test_volume_input_uses_its_affine_and_space():
     labels = voronoi_map(3, max_side=7)
     affine = np.diag([2.0, 1.0, 0.5, 1.0])

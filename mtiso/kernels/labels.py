@@ -288,7 +288,7 @@ def count_labels(vol, pad, low, first, last, tables, counts, layer_counts):
 
 @jit(**_JIT)
 def emit_labels(vol, pad, low, first, last, tables, cells, first_cell, max_active,
-                max_entries, max_general, next_ids, vertex_base, face_next, wanted, affine3,
+                max_entries, max_general, vertex_next, vertex_base, face_next, wanted, affine3,
                 flip, vertices, faces):
     """Write the surfaces of the ``wanted`` labels in owner layers ``first <= i < last``
     (arguments as ``count_labels``; ``cells`` all layers' active cells, layer i's from
@@ -296,12 +296,13 @@ def emit_labels(vol, pad, low, first, last, tables, cells, first_cell, max_activ
     on all surfaces and ``max_general`` triangles of cells with more labels in a
     layer).
 
-    Label L's next vertex of these layers goes to row ``next_ids[0, L]`` of
-    ``vertices`` (mapped by ``affine3``, (3, 4)), numbered from ``vertex_base[L]`` in
-    its faces; ``next_ids[1]`` is the next chunk's ``next_ids[0]`` (for the vertices of
-    layer ``last``, which this chunk numbers but does not write); its next triangle goes
-    to row ``face_next[L]`` of ``faces``, counter-clockwise seen from outside (reversed
-    with ``flip``). These arrays are advanced. Returns 0, or a problem of EMIT_PROBLEMS.
+    Label L's next vertex of these layers goes to row ``vertex_next[L]`` of ``vertices``
+    (mapped by ``affine3``, (3, 4)), numbered from ``vertex_base[L]`` in its faces; its
+    next triangle goes to row ``face_next[L]`` of ``faces``, counter-clockwise seen from
+    outside (reversed with ``flip``). These arrays are advanced. The chunk numbers the
+    vertices of layer ``last`` too, for its triangles, without writing them: the numbers
+    go on from its own, where the next chunk's start. Returns 0, or a problem of
+    EMIT_PROBLEMS.
     """
     two_slots, two_triangles = tables.two_slots, tables.two_triangles  # locals: see
     two_counts, slot_position = tables.two_counts, tables.slot_position  # _corner_case
@@ -334,10 +335,9 @@ def emit_labels(vol, pad, low, first, last, tables, cells, first_cell, max_activ
     entry_label = np.empty((2, max(max_entries, 1)), dtype=np.int32)
     entry_id = np.empty((2, max(max_entries, 1)), dtype=np.int32)
     for x in range(first, min(last + 1, n0)):
-        # number owner layer x (layer ``last`` with the next chunk's numbers, unwritten)
+        # number owner layer x (layer ``last``, the next chunk's, unwritten)
         h = x & 1
         write = x < last
-        ids = 0 if write else 1
         top = x + 1 if x < n0 - 1 else x
         sa = _ring_layer(vol, x, pad, low, ring, held)
         sb = _ring_layer(vol, top, pad, low, ring, held)
@@ -388,8 +388,8 @@ def emit_labels(vol, pad, low, first, last, tables, cells, first_cell, max_activ
                     user = slot_list[q, 2 + u]
                     number = -1
                     if wanted[user]:
-                        row = next_ids[ids, user]
-                        next_ids[ids, user] = row + 1
+                        row = vertex_next[user]
+                        vertex_next[user] = row + 1
                         number = row - vertex_base[user]
                         if write:  # doubled coordinates, mapped as the kernels map them
                             d0 = (24 * x + slot_position[parity, s, 0]) / 12.0
