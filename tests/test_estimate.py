@@ -16,11 +16,11 @@ from mtiso.refine import interpolate
 from mtiso.study.estimate import ellipsoid_area
 
 
-def _sample(data, sign=1.0, pad=0, background=0.0, points=None):
+def _sample(data, sign=1.0, pad=0, background=0.0, points=None, noise=0.0):
     from mtiso.kernels.estimate import sample_points
 
     out = np.empty((len(points), 4))
-    sample_points(data, sign, pad, background, np.ascontiguousarray(points), out)
+    sample_points(data, sign, pad, background, noise, np.ascontiguousarray(points), out)
     return out
 
 
@@ -164,16 +164,49 @@ def test_components_are_estimated_each_as_alone():
     both = np.full((a.shape[0] + b.shape[0], b.shape[1], b.shape[2]), -5.0)
     both[:a.shape[0], :a.shape[1], :a.shape[2]] = a
     both[a.shape[0]:] = b
-    est = estimate_errors(both, mtiso.extract(both, 0.0))
+    # noise=False: the samples' noise is one figure for the whole volume (here the
+    # spheres' sixth differences, not noise), and each sphere alone gives a different one
+    est = estimate_errors(both, mtiso.extract(both, 0.0), noise=False)
     comps = est["components"]
     assert len(comps["faces"]) == 2
     for k, alone in enumerate((a, b)):
-        single = estimate_errors(alone, mtiso.extract(alone, 0.0))
+        single = estimate_errors(alone, mtiso.extract(alone, 0.0), noise=False)
         assert comps["volume_estimate"][k] == pytest.approx(single["volume_estimate"],
                                                             rel=1e-9)
         assert comps["area_rel_error"][k] == pytest.approx(single["area_rel_error"], rel=1e-6)
     assert est["volume_estimate"] == pytest.approx(comps["volume_estimate"].sum(), rel=1e-12)
     assert comps["trustworthy"].all()
+
+
+def test_the_synthetic_noise_is_white_of_unit_variance_and_a_function_of_the_point():
+    zeros = np.zeros((40, 40, 40))
+    points = np.indices(zeros.shape).reshape(3, -1).T.astype(np.float64)
+    noise = _sample(zeros, noise=1.0, points=points)[:, 0].reshape(zeros.shape)
+    assert abs(noise.mean()) < 0.01 and abs(noise.var() - 1.0) < 0.02
+    for axis in range(3):  # neighbours uncorrelated
+        assert abs(np.mean(noise * np.roll(noise, 1, axis=axis))) < 0.02
+    again = _sample(zeros, noise=1.0, points=points[::-1])[::-1, 0]
+    assert again.tobytes() == noise.ravel().tobytes()
+
+
+def test_the_area_the_samples_noise_adds_is_removed_from_the_estimate():
+    radius, sigma = 12.0, 0.02  # voxels: the field's gradient is 1
+    clean = sphere_volume(radius, offset=(0.3, 0.6, 0.2))[0].astype(np.float64)
+    noisy = clean + np.random.default_rng(2).normal(0.0, sigma, clean.shape)
+    surface = mtiso.extract(noisy, 0.0)
+    est = estimate_errors(noisy, surface)
+    plain = estimate_errors(noisy, surface, noise=False)
+    smooth = estimate_errors(clean, mtiso.extract(clean, 0.0))
+    assert est["noise_voxels"] == pytest.approx(sigma, rel=0.1)
+    assert smooth["noise_voxels"] < 0.05 * sigma
+    # the reconstruction of noisy samples has the noise's roughness: more area
+    assert plain["area_estimate"] - smooth["area_estimate"] > 3e-4 * smooth["area"]
+    assert est["area_noise_correction"] < 0
+    assert (abs(est["area_estimate"] - smooth["area_estimate"])
+            < 0.2 * (plain["area_estimate"] - smooth["area_estimate"]))
+    true_error = surface.area / sphere_truth(radius)[1] - 1.0
+    assert abs(est["area_rel_error"] - true_error) <= 0.25 * abs(true_error)
+    assert est["volume_estimate"] == plain["volume_estimate"]  # the noise: area only
 
 
 def test_thin_objects_are_flagged():
@@ -203,6 +236,7 @@ def test_an_empty_surface_is_not_trustworthy():
     ({"thin": math.nan}, "thin must be a number > 0 and at most 64, got nan"),
     ({"thin_share": True}, "thin_share must be a number > 0 and at most 1, got True"),
     ({"samples": 1.5}, "samples must be an integer > 0, got 1.5"),
+    ({"noise": 1}, "noise must be True or False, got 1"),
     ({"components": "yes"}, "components must be True or False, got 'yes'"),
 ])
 def test_bad_options_raise_one_value_error_each(kwargs, message):

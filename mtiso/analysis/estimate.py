@@ -48,7 +48,7 @@ def _check_positive(name, value, *, integer=False, maximum=None):
 
 def estimate_errors(data, surface, *, newton_steps=NEWTON_STEPS, tolerance=TOLERANCE,
                     far=FAR, far_share=FAR_SHARE, thin=THIN, thin_share=THIN_SHARE,
-                    samples=SAMPLES, components=True) -> dict:
+                    samples=SAMPLES, noise=True, components=True) -> dict:
     """Estimate the signed relative volume and area errors of an extracted surface.
 
     The truth is taken to be the level set of the tricubic Catmull-Rom reconstruction of
@@ -82,6 +82,10 @@ def estimate_errors(data, surface, *, newton_steps=NEWTON_STEPS, tolerance=TOLER
         The share of sampled faces on thin objects or gaps above which it is flagged.
     samples : int, optional
         How many faces (evenly spread) the thickness test samples.
+    noise : bool, optional
+        Estimate the samples' noise and remove from the area estimate the roughness that
+        noise adds to the reconstructed surface (the truth is taken to be smooth); False:
+        the area of the reconstruction of the samples as they are.
     components : bool, optional
         Also give the sums per connected component (faces joined through vertices at
         equal positions, numbered as :func:`mtiso.analysis.mesh.surface_statistics`).
@@ -100,7 +104,10 @@ def estimate_errors(data, surface, *, newton_steps=NEWTON_STEPS, tolerance=TOLER
         ``gap_share``, ``mean_displacement_voxels`` (signed, > 0 outward: the mesh is
         inside the reconstructed surface), ``rms_displacement_voxels``,
         ``max_displacement_voxels`` (of the vertices), ``open`` (vertices on the border
-        of an unclosed volume), ``trustworthy`` (bool) and ``reasons`` (list of str,
+        of an unclosed volume), ``noise`` (the samples' estimated noise, value units),
+        ``noise_voxels`` (that over the median gradient: voxels of distance),
+        ``area_noise_correction`` (the roughness removed from ``area_estimate``, 0
+        without ``noise``), ``trustworthy`` (bool) and ``reasons`` (list of str,
         empty when trustworthy). ``components`` (None without ``components``): a dict
         of arrays, one entry per component: ``faces``, ``volume``, ``area``,
         ``volume_estimate``, ``area_estimate``, ``volume_rel_error``,
@@ -128,8 +135,9 @@ def estimate_errors(data, surface, *, newton_steps=NEWTON_STEPS, tolerance=TOLER
     thin = _check_positive("thin", thin, maximum=64)
     thin_share = _check_positive("thin_share", thin_share, maximum=1)
     samples = _check_positive("samples", samples, integer=True)
-    if not isinstance(components, (bool, np.bool_)):
-        raise ValueError(f"components must be True or False, got {components!r}")
+    for name, value in (("noise", noise), ("components", components)):
+        if not isinstance(value, (bool, np.bool_)):
+            raise ValueError(f"{name} must be True or False, got {value!r}")
 
     vertices = np.ascontiguousarray(surface.vertices, dtype=np.float64)
     faces = np.ascontiguousarray(surface.faces, dtype=np.int64)
@@ -155,8 +163,8 @@ def estimate_errors(data, surface, *, newton_steps=NEWTON_STEPS, tolerance=TOLER
     voxel = abs(float(np.linalg.det(linear))) ** (1.0 / 3.0)
     inverse_metric = np.ascontiguousarray(inverse @ inverse.T)
     m, n_vertices = len(faces), len(vertices)
-    options = (volume, sign, pad, background, level, inverse_metric, voxel, newton_steps,
-               tolerance)
+    options = (volume, sign, pad, background, 0.0, level, inverse_metric, voxel,
+               newton_steps, tolerance)
 
     projected = np.empty_like(index_vertices)
     moved = np.empty(n_vertices)
@@ -172,6 +180,14 @@ def estimate_errors(data, surface, *, newton_steps=NEWTON_STEPS, tolerance=TOLER
         _pieces(pool, m, lambda lo, hi: kernels.face_sums(
             *options, linear, origin, far, thin, stride, index_vertices, projected,
             moved, status, faces, lo, hi, delta, counts))
+        sigma, sigma_voxels = _noise_level(volume, sign, pad, background, index_vertices,
+                                           samples)
+        if noise and sigma > 0.0:
+            roughness = _noise_roughness(pool, kernels, options, sigma, samples, linear,
+                                         origin, far, thin, index_vertices, faces, delta)
+            delta[:, 3] -= roughness
+        else:
+            roughness = np.zeros(1)
     if components:
         merged, positions = merge_positions(vertices)
         labels, n_components = face_components(merged[faces], positions)
@@ -193,6 +209,8 @@ def estimate_errors(data, surface, *, newton_steps=NEWTON_STEPS, tolerance=TOLER
         "rms_displacement_voxels": float(np.sqrt(np.mean(displaced ** 2)))
         if len(displaced) else 0.0,
         "max_displacement_voxels": float(np.abs(displaced).max()) if len(displaced) else 0.0,
+        "noise": sigma, "noise_voxels": sigma_voxels,
+        "area_noise_correction": -float(roughness.sum()),
     })
     result["components"] = _per_component(comp_faces, comp_delta, comp_counts, options) \
         if components else None
@@ -234,7 +252,7 @@ def reconstruction_normals(data, surface, points):
     inverse = np.linalg.inv(linear)
     index_points = np.ascontiguousarray((points - surface.affine[:3, 3]) @ inverse.T)
     samples = np.empty((len(points), 4))
-    sample_points(volume, sign, pad, background, index_points, samples)
+    sample_points(volume, sign, pad, background, 0.0, index_points, samples)
     world = -samples[:, 1:] @ inverse  # the world gradient is inverse.T @ g, row by row
     with np.errstate(invalid="ignore", divide="ignore"):
         return world / np.linalg.norm(world, axis=1, keepdims=True)
@@ -259,6 +277,90 @@ def _pieces(pool, n, work):
         return
     for job in [pool.submit(work, lo, hi) for lo, hi in bounds]:
         job.result()
+
+
+# the sixth difference: it cancels every quintic, and gives white noise of variance
+# sigma^2 the variance 924 sigma^2 (the sum of the squared coefficients)
+_SIXTH = (1.0, -6.0, 15.0, -20.0, 15.0, -6.0, 1.0)
+_SIXTH_GAIN = 924.0
+_CLIP = 4.0  # sixth differences above this many RMS are not noise (0.006 % of Gaussian's)
+
+
+def _noise_level(volume, sign, pad, background, index_vertices, samples):
+    """The noise of the samples near the surface: (sigma in value units, sigma over the
+    median gradient, in voxels). From the sixth differences along each axis of the viewed
+    volume at the lattice points nearest to (up to ``samples``) vertices: a smooth
+    field's are small, and white noise's have the variance 924 sigma^2. Those of
+    features no noise explains (kinks, steps, the caps of ``close=True``) are dropped by
+    clipping at :data:`_CLIP` times the RMS, until none is left above it."""
+    step = max(1, -(-len(index_vertices) // samples))
+    points = np.unique(np.rint(index_vertices[::step]).astype(np.int64), axis=0)
+    reach = len(_SIXTH) // 2
+    shape = np.array(volume.shape) + 2 * pad
+    points = points[((points >= reach) & (points < shape - reach)).all(axis=1)]
+    if len(points) < 10:
+        return 0.0, 0.0
+    sixth, gradient2 = [], 0.0
+    for axis in range(3):
+        shifted = points.copy()
+        values = []
+        for offset in range(-reach, reach + 1):
+            shifted[:, axis] = points[:, axis] + offset
+            values.append(_viewed_values(volume, sign, pad, background, shifted))
+        sixth.append(sum(c * v for c, v in zip(_SIXTH, values)))
+        gradient2 = gradient2 + (0.5 * (values[reach + 1] - values[reach - 1])) ** 2
+    sixth = np.concatenate(sixth)
+    sixth = sixth[np.isfinite(sixth)]
+    gradient = np.sqrt(gradient2[np.isfinite(gradient2)])
+    if not len(sixth) or not len(gradient):
+        return 0.0, 0.0
+    mean_square = float(np.mean(sixth ** 2))
+    for _ in range(20):
+        kept = sixth[sixth ** 2 <= _CLIP ** 2 * mean_square]
+        if len(kept) == len(sixth) or not len(kept):
+            break
+        sixth, mean_square = kept, float(np.mean(kept ** 2))
+    sigma = math.sqrt(mean_square / _SIXTH_GAIN)
+    scale = float(np.median(gradient))
+    return sigma, sigma / scale if scale > 0 else math.inf
+
+
+def _viewed_values(volume, sign, pad, background, points):
+    """The viewed volume (``sign * volume`` in ``pad`` layers of ``background``) at
+    lattice ``points`` (P, 3) of it, float64."""
+    inner = points - pad
+    inside = ((inner >= 0) & (inner < np.array(volume.shape))).all(axis=1)
+    values = np.full(len(points), float(background))
+    values[inside] = sign * volume[tuple(inner[inside].T)].astype(np.float64)
+    return values
+
+
+def _noise_roughness(pool, kernels, options, sigma, samples, linear, origin, far, thin,
+                     index_vertices, faces, delta):
+    """Per face, the area that noise of ``sigma`` adds to the estimated surface: the
+    estimate again with synthetic noise of that size added to the samples, and again with
+    its opposite (which cancels the first-order change), less the plain one; on every
+    k-th face (up to ``samples`` faces), weighted by k, and 0 on the others."""
+    m, n_vertices = len(faces), len(index_vertices)
+    every = max(1, -(-m // samples))
+    picked = np.ascontiguousarray(faces[::every])
+    projected = np.empty_like(index_vertices)
+    moved = np.empty(n_vertices)
+    status = np.empty(n_vertices, np.int8)
+    noisy = np.empty((len(picked), 4))
+    counts = np.empty((len(picked), len(kernels.COUNT_NAMES)), np.int8)
+    added = np.zeros(len(picked))
+    for amplitude in (sigma, -sigma):
+        noised = options[:4] + (amplitude,) + options[5:]
+        _pieces(pool, n_vertices, lambda lo, hi: kernels.project_vertices(
+            *noised, index_vertices, lo, hi, projected, moved, status))
+        _pieces(pool, len(picked), lambda lo, hi: kernels.face_sums(
+            *noised, linear, origin, far, thin, 0, index_vertices, projected, moved,
+            status, picked, lo, hi, noisy, counts))
+        added += 0.5 * noisy[:, 3]
+    roughness = np.zeros(m)
+    roughness[::every] = every * (added - delta[::every, 3])
+    return roughness
 
 
 def _viewed_volume(data, surface):
@@ -366,7 +468,8 @@ def _empty(components):
             "area_rel_error": None, "points": 0, "skipped_nonfinite": 0, "skipped_flat": 0,
             "unconverged": 0, "far": 0, "flipped": 0, "sampled_faces": 0,
             "thin_share": None, "gap_share": None, "mean_displacement_voxels": 0.0,
-            "rms_displacement_voxels": 0.0, "max_displacement_voxels": 0.0, "open": False,
+            "rms_displacement_voxels": 0.0, "max_displacement_voxels": 0.0, "noise": 0.0,
+            "noise_voxels": 0.0, "area_noise_correction": 0.0, "open": False,
             "trustworthy": False, "reasons": ["the surface is empty"],
             "components": _per_component(np.zeros(0, np.int64), np.zeros((0, 4)),
                                          np.zeros((0, 8), np.int64),

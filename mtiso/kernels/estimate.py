@@ -7,7 +7,10 @@ The reconstruction is read through a virtual view of the volume the extraction m
 layers of ``background`` (``close=True``), without making that volume. Its value is the
 value of ``mtiso.kernels.refine._value`` on that volume, bit for bit (the same taps, in
 the same order); the gradient is that of the same piecewise cubic (the derivative of the
-Catmull-Rom weights; of the linear rule in the first and last cell of an axis).
+Catmull-Rom weights; of the linear rule in the first and last cell of an axis). A
+``noise`` other than 0 adds that much synthetic noise to every lattice point of the view
+(:func:`_lattice_noise`): the estimate's measure of what the samples' own noise adds to
+the area (``docs/ESTIMATE.md``).
 
 Status codes of a projected point: :data:`MOVED` (converged), :data:`UNCONVERGED` (the
 last Newton step was still above the tolerance, or Newton went more than :data:`REACH`
@@ -50,8 +53,28 @@ def _weights(x, n, w, dw):
     return first
 
 
+# splitmix64's constants: the synthetic noise of a lattice point is a hash of its indices
+_MIX_I = np.uint64(0x9E3779B97F4A7C15)
+_MIX_J = np.uint64(0xC2B2AE3D27D4EB4F)
+_MIX_K = np.uint64(0x165667B19E3779F9)
+_MIX_1 = np.uint64(0xBF58476D1CE4E5B9)
+_MIX_2 = np.uint64(0x94D049BB133111EB)
+_UNIFORM_SCALE = math.sqrt(12.0) * 2.0 ** -53  # 53 random bits -> unit variance
+
+
 @jit(inline="always")
-def _tap(volume, sign, pad, background, i, j, k):
+def _lattice_noise(i, j, k):
+    """A pseudo-random value of mean 0 and variance 1 (uniform) at lattice point (i, j, k):
+    a function of the point alone, so the same for any thread and evaluation order."""
+    z = (np.uint64(i) * _MIX_I) ^ (np.uint64(j) * _MIX_J) ^ (np.uint64(k) * _MIX_K)
+    z = (z ^ (z >> np.uint64(30))) * _MIX_1
+    z = (z ^ (z >> np.uint64(27))) * _MIX_2
+    z = z ^ (z >> np.uint64(31))
+    return (float(z >> np.uint64(11)) - 2.0 ** 52) * _UNIFORM_SCALE
+
+
+@jit(inline="always")
+def _viewed(volume, sign, pad, background, i, j, k):
     """The viewed volume's value at its lattice point (i, j, k) (already clamped)."""
     i -= pad
     j -= pad
@@ -62,8 +85,18 @@ def _tap(volume, sign, pad, background, i, j, k):
     return sign * float(volume[i, j, k])
 
 
+@jit(inline="always")
+def _tap(volume, sign, pad, background, noise, i, j, k):
+    """:func:`_viewed`, plus ``noise`` times the point's :func:`_lattice_noise` (when
+    ``noise`` is not 0)."""
+    if noise != 0.0:
+        return (_viewed(volume, sign, pad, background, i, j, k)
+                + noise * _lattice_noise(i, j, k))
+    return _viewed(volume, sign, pad, background, i, j, k)
+
+
 @jit(cache=True, nogil=True)
-def value_gradient(volume, sign, pad, background, x, y, z, w, out):
+def value_gradient(volume, sign, pad, background, noise, x, y, z, w, out):
     """The reconstruction at index-space (x, y, z) in ``out[0]``, its index-space gradient
     in ``out[1:4]``; ``w`` (6, 4) scratch. A tap of zero weight does not enter the value
     (nor one of zero derivative weight the gradient): 0 x inf would be NaN."""
@@ -86,6 +119,8 @@ def value_gradient(volume, sign, pad, background, x, y, z, w, out):
                 along_k = d_along_k = 0.0
                 for c in range(4):
                     v = sign * float(volume[i0 + a, j0 + b, k0 + c])
+                    if noise != 0.0:
+                        v += noise * _lattice_noise(first_i + a, first_j + b, first_k + c)
                     along_k += w[2, c] * v
                     d_along_k += w[5, c] * v
                 along_j += w[1, b] * along_k
@@ -114,7 +149,8 @@ def value_gradient(volume, sign, pad, background, x, y, z, w, out):
                 wc, dc = w[2, c], w[5, c]
                 if wc == 0.0 and dc == 0.0:
                     continue
-                v = _tap(volume, sign, pad, background, i, j, min(max(first_k + c, 0), n2 - 1))
+                v = _tap(volume, sign, pad, background, noise, i, j,
+                         min(max(first_k + c, 0), n2 - 1))
                 if wc != 0.0:
                     along_k += wc * v
                 if dc != 0.0:
@@ -137,16 +173,16 @@ def value_gradient(volume, sign, pad, background, x, y, z, w, out):
 
 
 @jit(cache=True, nogil=True)
-def sample_points(volume, sign, pad, background, points, out):
+def sample_points(volume, sign, pad, background, noise, points, out):
     """``out[p]`` = (value, gradient) of the reconstruction at ``points[p]`` (index space)."""
     w = np.empty((6, 4))
     for p in range(points.shape[0]):
-        value_gradient(volume, sign, pad, background, points[p, 0], points[p, 1], points[p, 2],
+        value_gradient(volume, sign, pad, background, noise, points[p, 0], points[p, 1], points[p, 2],
                        w, out[p])
 
 
 @jit(inline="always")
-def _project(volume, sign, pad, background, level, inverse_metric, voxel, steps, tolerance,
+def _project(volume, sign, pad, background, noise, level, inverse_metric, voxel, steps, tolerance,
              p0, p1, p2, w, vg, out):
     """Move index-space point p along the world gradient to the level set: up to ``steps``
     Newton steps, each after the first only while the last one exceeded ``tolerance``
@@ -158,7 +194,7 @@ def _project(volume, sign, pad, background, level, inverse_metric, voxel, steps,
     status = UNCONVERGED
     taken = 0
     for _ in range(steps):
-        value_gradient(volume, sign, pad, background, x0, x1, x2, w, vg)
+        value_gradient(volume, sign, pad, background, noise, x0, x1, x2, w, vg)
         r = vg[0] - level
         g0, g1, g2 = vg[1], vg[2], vg[3]
         if not (math.isfinite(r) and math.isfinite(g0) and math.isfinite(g1)
@@ -196,7 +232,7 @@ def _project(volume, sign, pad, background, level, inverse_metric, voxel, steps,
 
 
 @jit(cache=True, nogil=True)
-def project_vertices(volume, sign, pad, background, level, inverse_metric, voxel, steps,
+def project_vertices(volume, sign, pad, background, noise, level, inverse_metric, voxel, steps,
                      tolerance, points, lo, hi, out, moved, status):
     """Project ``points[lo:hi]`` (index space) onto the level set: positions in ``out``,
     signed distances moved (voxels) in ``moved``, status codes in ``status``."""
@@ -204,7 +240,7 @@ def project_vertices(volume, sign, pad, background, level, inverse_metric, voxel
     vg = np.empty(4)
     res = np.empty(4)
     for v in range(lo, hi):
-        status[v] = _project(volume, sign, pad, background, level, inverse_metric, voxel,
+        status[v] = _project(volume, sign, pad, background, noise, level, inverse_metric, voxel,
                              steps, tolerance, points[v, 0], points[v, 1], points[v, 2], w, vg,
                              res)
         out[v, 0], out[v, 1], out[v, 2] = res[0], res[1], res[2]
@@ -247,7 +283,7 @@ def _count_point(status, moved, far, counts):
 
 
 @jit(cache=True, nogil=True)
-def face_sums(volume, sign, pad, background, level, inverse_metric, voxel, steps, tolerance,
+def face_sums(volume, sign, pad, background, noise, level, inverse_metric, voxel, steps, tolerance,
               linear, origin, far, thin, stride, index_vertices, projected, moved, status,
               faces, lo, hi, delta, counts):
     """For faces ``lo:hi``: ``delta[f]`` = the face's (volume, area) and those of the
@@ -289,7 +325,7 @@ def face_sums(volume, sign, pad, background, level, inverse_metric, voxel, steps
             u = faces[f, e]
             v = faces[f, (e + 1) % 3]
             # the midpoint of P1's edge: the same bits from both faces of the edge
-            st = _project(volume, sign, pad, background, level, inverse_metric, voxel, steps,
+            st = _project(volume, sign, pad, background, noise, level, inverse_metric, voxel, steps,
                           tolerance, 0.5 * (projected[u, 0] + projected[v, 0]),
                           0.5 * (projected[u, 1] + projected[v, 1]),
                           0.5 * (projected[u, 2] + projected[v, 2]), w, vg, res)
@@ -316,13 +352,13 @@ def face_sums(volume, sign, pad, background, level, inverse_metric, voxel, steps
         delta[f, 3] = ((4.0 * s2[1] - s1[1]) / 3.0 - s0[1]) / 2.0
         if stride > 0 and f % stride == 0:
             counts[f, 7] = 1
-            _thin_test(volume, sign, pad, background, level, inverse_metric, voxel, thin,
+            _thin_test(volume, sign, pad, background, noise, level, inverse_metric, voxel, thin,
                        projected, a, b, c, w, vg, counts[f])
     return 0
 
 
 @jit(inline="always")
-def _thin_test(volume, sign, pad, background, level, inverse_metric, voxel, thin, projected,
+def _thin_test(volume, sign, pad, background, noise, level, inverse_metric, voxel, thin, projected,
                a, b, c, w, vg, count):
     """From the centroid of the projected corners, along the world gradient: ``count[5]``
     = 1 if going inward leaves the inside within ``thin`` voxels (at 1, 2, ... and
@@ -330,7 +366,7 @@ def _thin_test(volume, sign, pad, background, level, inverse_metric, voxel, thin
     x0 = (projected[a, 0] + projected[b, 0] + projected[c, 0]) / 3.0
     x1 = (projected[a, 1] + projected[b, 1] + projected[c, 1]) / 3.0
     x2 = (projected[a, 2] + projected[b, 2] + projected[c, 2]) / 3.0
-    value_gradient(volume, sign, pad, background, x0, x1, x2, w, vg)
+    value_gradient(volume, sign, pad, background, noise, x0, x1, x2, w, vg)
     g0, g1, g2 = vg[1], vg[2], vg[3]
     h0 = inverse_metric[0, 0] * g0 + inverse_metric[0, 1] * g1 + inverse_metric[0, 2] * g2
     h1 = inverse_metric[1, 0] * g0 + inverse_metric[1, 1] * g1 + inverse_metric[1, 2] * g2
@@ -343,7 +379,7 @@ def _thin_test(volume, sign, pad, background, level, inverse_metric, voxel, thin
     for direction in (1.0, -1.0):  # inward (up the gradient), then outward
         for m in range(1, n + 1):
             s = direction * scale * min(float(m), thin)
-            value_gradient(volume, sign, pad, background, x0 + s * h0, x1 + s * h1,
+            value_gradient(volume, sign, pad, background, noise, x0 + s * h0, x1 + s * h1,
                            x2 + s * h2, w, vg)
             v = vg[0]
             if direction > 0.0 and v < level:
