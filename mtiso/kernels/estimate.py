@@ -177,8 +177,8 @@ def sample_points(volume, sign, pad, background, noise, points, out):
     """``out[p]`` = (value, gradient) of the reconstruction at ``points[p]`` (index space)."""
     w = np.empty((6, 4))
     for p in range(points.shape[0]):
-        value_gradient(volume, sign, pad, background, noise, points[p, 0], points[p, 1], points[p, 2],
-                       w, out[p])
+        value_gradient(volume, sign, pad, background, noise, points[p, 0], points[p, 1],
+                       points[p, 2], w, out[p])
 
 
 @jit(inline="always")
@@ -325,8 +325,8 @@ def face_sums(volume, sign, pad, background, noise, level, inverse_metric, voxel
             u = faces[f, e]
             v = faces[f, (e + 1) % 3]
             # the midpoint of P1's edge: the same bits from both faces of the edge
-            st = _project(volume, sign, pad, background, noise, level, inverse_metric, voxel, steps,
-                          tolerance, 0.5 * (projected[u, 0] + projected[v, 0]),
+            st = _project(volume, sign, pad, background, noise, level, inverse_metric, voxel,
+                          steps, tolerance, 0.5 * (projected[u, 0] + projected[v, 0]),
                           0.5 * (projected[u, 1] + projected[v, 1]),
                           0.5 * (projected[u, 2] + projected[v, 2]), w, vg, res)
             _count_point(st, res[3], far, counts[f])
