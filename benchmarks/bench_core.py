@@ -2,6 +2,7 @@
 
     python benchmarks/bench_core.py [--size 256] [--repeat 3] [--cases sphere,...]
                                     [--skip-memory] [--skip-start]
+    python benchmarks/bench_core.py --cases refine --skip-memory --skip-start
 
 Prints warm times (best of --repeat), ratios to the anchors and triangle counts for
 a float32 sphere distance field, a smooth random field and a folded, brain-like
@@ -10,7 +11,9 @@ integer level, where lattice and auxiliary values tie with the level along the
 surface; and as a 0/1 mask at 0.5, where face and body centres tie everywhere on
 it); then the peak RSS of a 512^3 int16 extraction (in a fresh process) against the
 memory budget, and the cold (empty numba cache) and warm start of a first extract()
-call. ``--cases`` picks some of the volumes (e.g. ``--cases sphere,folded``).
+call. ``--cases`` picks some of the volumes (e.g. ``--cases sphere,folded``);
+``refine`` times ``extract(refine=True)`` against ``extract`` on the sphere and the
+smooth random field (aux cubic, schemes 6, 24 and 48), alternating the two.
 """
 
 import argparse
@@ -152,6 +155,28 @@ def compare(name, v, level, repeat, schemes=ALL_SCHEMES, count_degenerate=False)
               f"   time ratio: {ratios}{zero}")
 
 
+def refine_cost(name, v, level, repeat, schemes=("6", "24", "48")):
+    """The time ``refine=True`` adds to ``extract``: both timed in turn, best of
+    ``repeat`` each, and the ratio of the added time to the extraction's."""
+    import mtiso
+
+    print(f"\n== refine, {name}: {v.shape} {v.dtype}, level {level:.4g}")
+    for scheme in schemes:
+        small = v[::16, ::16, ::16]
+        mtiso.extract(small, level, scheme=scheme, aux="cubic", refine=True)  # JIT warm-up
+        plain, refined = [], []
+        for _ in range(repeat):
+            plain.append(best_of(1, lambda: mtiso.extract(v, level, scheme=scheme,
+                                                          aux="cubic"))[0])
+            t, s = best_of(1, lambda: mtiso.extract(v, level, scheme=scheme, aux="cubic",
+                                                    refine=True))
+            refined.append(t)
+        t_plain, t_refined = min(plain), min(refined)
+        print(f"  mtiso {scheme:>3s} cubic  extract {t_plain * 1e3:8.1f} ms  refine=True "
+              f"{t_refined * 1e3:8.1f} ms  {len(s.vertices):>10,d} vertices  refining adds "
+              f"{(t_refined - t_plain) / t_plain:5.2f}x")
+
+
 MEMORY_SCRIPT = textwrap.dedent("""
     import sys, numpy as np, mtiso
 
@@ -204,7 +229,7 @@ def start_times():
             print(f"  {label:26s} import + first extract: {float(out):6.2f} s")
 
 
-CASES = ("sphere", "random", "folded", "folded-uint8", "folded-mask")
+CASES = ("sphere", "random", "folded", "folded-uint8", "folded-mask", "refine")
 
 
 def main():
@@ -228,6 +253,9 @@ def main():
         compare("sphere distance field", *sphere(args.size), args.repeat)
     if "random" in cases:
         compare("smooth random field", *smooth_random(args.size), args.repeat)
+    if "refine" in cases:
+        refine_cost("sphere distance field", *sphere(args.size), args.repeat)
+        refine_cost("smooth random field", *smooth_random(args.size), args.repeat)
     if {"folded", "folded-uint8", "folded-mask"} & set(cases):
         brain, level = folded_brain()
         if "folded" in cases:

@@ -57,21 +57,21 @@ def refined_positions(volume, level, edge_ids, scheme, index_vertices):
 
     from mtiso.kernels.refine import edge_roots
 
-    on_edge = np.flatnonzero(edge_ids >= 0)
-    a, b = edge_endpoints(edge_ids[on_edge], scheme, volume.shape)
-    step = b - a
-    start = np.einsum("ij,ij->i", index_vertices[on_edge] - a, step) / np.einsum(
-        "ij,ij->i", step, step)
-    roots, done = np.empty_like(a), np.zeros(len(a), dtype=bool)
+    slot_coords = np.ascontiguousarray(_COORDS[scheme_tables(scheme).slot_points])
+    edge_ids = np.ascontiguousarray(edge_ids, dtype=np.int64)
+    index_vertices = np.ascontiguousarray(index_vertices, dtype=np.float64)
+    n = len(edge_ids)
+    roots, done = np.empty((n, 3)), np.zeros(n, dtype=bool)
     readable = _readable(volume)
     threads = get_num_threads()
-    bounds = np.linspace(0, len(a), (4 * threads if len(a) > 10_000 else 1) + 1).astype(int)
+    bounds = np.linspace(0, n, (4 * threads if n > 10_000 else 1) + 1).astype(int)
     with ThreadPoolExecutor(max_workers=threads) as pool:  # the kernel releases the GIL
-        for job in [pool.submit(edge_roots, readable, float(level), a[lo:hi], b[lo:hi],
-                                start[lo:hi], roots[lo:hi], done[lo:hi])  # views: written
+        for job in [pool.submit(edge_roots, readable, float(level), edge_ids, slot_coords,
+                                index_vertices, lo, hi, roots, done)
                     for lo, hi in zip(bounds[:-1], bounds[1:]) if hi > lo]:
             job.result()
-    return on_edge[done], roots[done]
+    rows = np.flatnonzero(done)
+    return rows, roots[rows]
 
 
 def _readable(volume):

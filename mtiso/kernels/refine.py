@@ -1,5 +1,6 @@
 """The tricubic reconstruction of a volume and the root of the level along tet edges
-(``mtiso.refine``), jitted: a vertex at a time, 64 samples per evaluation.
+(``mtiso.refine``), jitted: a value at a time (64 samples), and a vertex at a time (the
+reconstruction on its edge as a polynomial: 4, 16 or 64 samples read once).
 
 On each axis, in a cell with a sample on both sides, the Catmull-Rom cubic through the
 four nearest samples; in the first and last cell, the line through the two (the
@@ -13,8 +14,8 @@ import numpy as np
 
 from mtiso.kernels import jit
 
-ITERATIONS = 40  # at most: Illinois converges superlinearly, most edges in under 10
-TOLERANCE = 1e-12  # relative to the bracket's values: as close as float64 gets
+ITERATIONS = 60  # at most: Newton from the kernels' crossing takes 3 to 5 steps
+STEP_TOLERANCE = 1e-15  # of the edge's parameter: as close as float64 gets
 
 
 @jit(inline="always")
@@ -72,47 +73,153 @@ def interpolate_points(volume, points, out):
         out[p] = _value(volume, points[p, 0], points[p, 1], points[p, 2], w)
 
 
+# the Catmull-Rom weights of the 4 taps as cubics A u^3 + B u^2 + C u + D of the position
+# u in the cell (the rows of ``_weights``)
+_CUBIC = np.array([[-0.5, 1.0, -0.5, 0.0], [1.5, -2.5, 0.0, 1.0], [-1.5, 2.0, 0.5, 0.0],
+                   [0.5, -0.5, 0.0, 0.0]])
+
+
+@jit(inline="always")
+def _edge_weights(x, step, n, w):
+    """Along one axis of ``n`` samples, on the segment ``x + t step`` (t in [0, 1]): the
+    weights of the 4 taps as polynomials in t, ``w[tap, power]``; returns (first tap, the
+    range of the taps of non-zero weight, the degree: 0, 1 or 3). A fixed axis (``step`` 0) takes ``_weights``'
+    values at x; a moving one the cubic (or, in the first and last cell, the line) of the
+    cell the segment lies in, composed with u = x - cell + t step. The taps of non-zero
+    weight are in range: those that ``_value`` reads."""
+    if step == 0.0:
+        first = _weights(x, n, w[:, 0])
+        lo, hi = 4, 0
+        for tap in range(4):
+            w[tap, 1] = w[tap, 2] = w[tap, 3] = 0.0
+            if w[tap, 0] != 0.0:
+                lo, hi = min(lo, tap), tap + 1
+        return first, lo, hi, 0
+    base = min(max(int(math.floor(min(x, x + step))), 0), n - 2)
+    u = x - base
+    if base >= 1 and base + 2 <= n - 1:
+        for tap in range(4):
+            a, b, c, d = _CUBIC[tap, 0], _CUBIC[tap, 1], _CUBIC[tap, 2], _CUBIC[tap, 3]
+            w[tap, 0] = ((a * u + b) * u + c) * u + d
+            w[tap, 1] = ((3.0 * a * u + 2.0 * b) * u + c) * step
+            w[tap, 2] = (3.0 * a * u + b) * step * step
+            w[tap, 3] = a * step * step * step
+        return base - 1, 0, 4, 3
+    for tap in range(4):
+        w[tap, 0] = w[tap, 1] = w[tap, 2] = w[tap, 3] = 0.0
+    w[1, 0], w[1, 1] = 1.0 - u, -step
+    w[2, 0], w[2, 1] = u, step
+    return base - 1, 1, 3, 1
+
+
+@jit(inline="always")
+def _edge_polynomial(volume, a0, a1, a2, s0, s1, s2, w, g, h, p):
+    """The reconstruction on the segment ``a + t s`` as a polynomial in t: its 10
+    coefficients in ``p`` (by power; of degree 3 per moving axis, the others 0). The taps
+    are summed in ``_value``'s nesting, and only those of non-zero weight are read;
+    ``w`` (3, 4, 4), ``g`` (4) and ``h`` (7) scratch."""
+    n0, n1, n2 = volume.shape
+    fi, ilo, ihi, di = _edge_weights(a0, s0, n0, w[0])
+    fj, jlo, jhi, dj = _edge_weights(a1, s1, n1, w[1])
+    fk, klo, khi, dk = _edge_weights(a2, s2, n2, w[2])
+    for q in range(10):
+        p[q] = 0.0
+    for a in range(ilo, ihi):
+        for q in range(dj + dk + 1):
+            h[q] = 0.0
+        for b in range(jlo, jhi):
+            for r in range(dk + 1):
+                g[r] = 0.0
+            for c in range(klo, khi):
+                v = float(volume[fi + a, fj + b, fk + c])
+                for r in range(dk + 1):
+                    g[r] += w[2, c, r] * v
+            for q in range(dj + 1):
+                for r in range(dk + 1):
+                    h[q + r] += w[1, b, q] * g[r]
+        for q in range(di + 1):
+            for r in range(dj + dk + 1):
+                p[q + r] += w[0, a, q] * h[r]
+
+
+@jit(inline="always")
+def _horner(p, t):
+    """The polynomial ``p`` (degree 9) and its derivative at t."""
+    value = p[9]
+    slope = 0.0
+    for q in range(8, -1, -1):
+        slope = slope * t + value
+        value = value * t + p[q]
+    return value, slope
+
+
 @jit(cache=True, nogil=True)
-def edge_roots(volume, level, a, b, start, out, done):
-    """For each edge ``a[e] -> b[e]`` (index space) whose ends the reconstruction puts on
-    both sides of ``level``, its crossing in ``out[e]`` and ``done[e]`` set (Illinois'
-    regula falsi, from the bracket that ``start[e]``, the kernels' crossing as a fraction
-    of the edge, splits off)."""
-    w = np.empty((3, 4))
-    for e in range(a.shape[0]):
-        fa = _value(volume, a[e, 0], a[e, 1], a[e, 2], w) - level
-        fb = _value(volume, b[e, 0], b[e, 1], b[e, 2], w) - level
+def edge_roots(volume, level, edge_ids, slot_coords, vertices, lo, hi, out, done):
+    """For the vertices ``lo:hi`` on an edge (``edge_ids >= 0``: owner cell and slot, of
+    a volume of ``volume``'s shape, whose slot's end points have the doubled local
+    coordinates ``slot_coords[slot]`` (2, 3)) whose ends the reconstruction puts on both
+    sides of ``level``: the crossing in ``out[v]`` (index space) and ``done[v]`` set.
+
+    On the edge a + t (b - a) the reconstruction is a polynomial in t (of degree 3, 6 or
+    9 as 1, 2 or 3 coordinates change along it), built once from the taps. Its root is
+    found by Newton's method from the vertex (the kernels' crossing), kept in the part
+    of the bracket [0, 1] that the vertex splits off (a step that leaves it bisects
+    instead), until a step is below :data:`STEP_TOLERANCE`."""
+    w = np.empty((3, 4, 4))
+    g = np.empty(4)
+    h = np.empty(7)
+    p = np.empty(10)
+    n_slots = slot_coords.shape[0]
+    n1, n2 = volume.shape[1], volume.shape[2]
+    for e in range(lo, hi):
+        if edge_ids[e] < 0:
+            continue  # a vertex at a point: it stays
+        cell, slot = edge_ids[e] // n_slots, edge_ids[e] % n_slots
+        k0 = cell % n2
+        j0 = cell // n2 % n1
+        i0 = cell // n2 // n1
+        a0 = i0 + 0.5 * slot_coords[slot, 0, 0]
+        a1 = j0 + 0.5 * slot_coords[slot, 0, 1]
+        a2 = k0 + 0.5 * slot_coords[slot, 0, 2]
+        s0 = 0.5 * (slot_coords[slot, 1, 0] - slot_coords[slot, 0, 0])
+        s1 = 0.5 * (slot_coords[slot, 1, 1] - slot_coords[slot, 0, 1])
+        s2 = 0.5 * (slot_coords[slot, 1, 2] - slot_coords[slot, 0, 2])
+        _edge_polynomial(volume, a0, a1, a2, s0, s1, s2, w, g, h, p)
+        p[0] -= level
+        fa = p[0]
+        fb = _horner(p, 1.0)[0]
         if not (fa * fb < 0.0 and math.isfinite(fa) and math.isfinite(fb)):
             continue  # no bracket, or NaN or infinity at an end: the vertex stays
-        lo, hi, kept = 0.0, 1.0, 0
-        t = min(max(start[e], 0.0), 1.0)
-        ft = _value(volume, a[e, 0] + t * (b[e, 0] - a[e, 0]), a[e, 1] + t * (b[e, 1] - a[e, 1]),
-                    a[e, 2] + t * (b[e, 2] - a[e, 2]), w) - level
-        finite = math.isfinite(ft)
-        if (ft < 0.0) == (fa < 0.0):
-            lo, fa = t, ft
-        else:
-            hi, fb = t, ft
-        for _ in range(ITERATIONS if finite else 0):
-            t = min(max(lo - fa * (hi - lo) / (fb - fa), lo), hi)
-            ft = _value(volume, a[e, 0] + t * (b[e, 0] - a[e, 0]),
-                        a[e, 1] + t * (b[e, 1] - a[e, 1]),
-                        a[e, 2] + t * (b[e, 2] - a[e, 2]), w) - level
-            if not math.isfinite(ft):  # a tap at NaN or infinity inside the edge
-                finite = False
-                break
-            if abs(ft) <= TOLERANCE * (abs(fa) + abs(fb)):
-                break
-            if (ft < 0.0) == (fa < 0.0):  # the crossing is in (t, hi]
-                if kept == 1:
-                    fb *= 0.5
-                lo, fa, kept = t, ft, 1
-            else:
-                if kept == -1:
-                    fa *= 0.5
-                hi, fb, kept = t, ft, -1
-        if not finite:
+        finite = True
+        for q in range(10):
+            finite = finite and math.isfinite(p[q])
+        if not finite:  # a tap at NaN or infinity inside the edge
             continue
-        for axis in range(3):
-            out[e, axis] = a[e, axis] + t * (b[e, axis] - a[e, axis])
+        t = ((vertices[e, 0] - a0) * s0 + (vertices[e, 1] - a1) * s1
+             + (vertices[e, 2] - a2) * s2) / (s0 * s0 + s1 * s1 + s2 * s2)
+        t = min(max(t, 0.0), 1.0)
+        ft, slope = _horner(p, t)
+        low, high = 0.0, 1.0
+        if (ft < 0.0) == (fa < 0.0):
+            low = t
+        else:
+            high = t
+        for _ in range(ITERATIONS):
+            if ft == 0.0:
+                break
+            nxt = t - ft / slope if slope != 0.0 else math.inf
+            if not (low < nxt < high):
+                nxt = 0.5 * (low + high)
+            if abs(nxt - t) <= STEP_TOLERANCE:
+                t = nxt
+                break
+            t = nxt
+            ft, slope = _horner(p, t)
+            if (ft < 0.0) == (fa < 0.0):
+                low = t
+            else:
+                high = t
+        out[e, 0] = a0 + t * s0
+        out[e, 1] = a1 + t * s1
+        out[e, 2] = a2 + t * s2
         done[e] = True
