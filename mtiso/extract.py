@@ -115,12 +115,9 @@ def extract(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
     if refine or normals:  # they read the padding too: a padded copy
         volume = _dense(volume)
     if refine and len(faces):
-        from mtiso.refine import refined_positions
+        from mtiso.refine import refine_vertices
 
-        linear, shift = affine[:3, :3], affine[:3, 3]
-        rows, moved = refined_positions(volume, level, edge_ids, name,
-                                        (vertices - shift) @ np.linalg.inv(linear).T)
-        vertices[rows] = moved @ linear.T + shift
+        refine_vertices(volume, level, edge_ids, name, vertices, affine)
     vertex_normals = None
     if normals:
         from mtiso.analysis.normals import gradient_normals

@@ -50,28 +50,39 @@ def refined_positions(volume, level, edge_ids, scheme, index_vertices):
     """The vertices the reconstruction moves (see the module's docstring) and where to:
     ``(rows, positions)``, rows into ``edge_ids`` and ``index_vertices`` (an extraction's
     identities and index-space vertices, on those edges) and index-space positions
-    (len(rows), 3) on their edges. Chunks of vertices run on threads."""
+    (len(rows), 3) on their edges."""
+    moved = np.array(index_vertices, dtype=np.float64, order="C")
+    rows = np.flatnonzero(refine_vertices(volume, level, edge_ids, scheme, moved))
+    return rows, moved[rows]
+
+
+def refine_vertices(volume, level, edge_ids, scheme, vertices, affine=None):
+    """Move an extraction's ``vertices`` ((V, 3) float64, C order: world coordinates
+    under ``affine``, index space without) in place to the reconstruction's crossings on
+    their edges (``edge_ids``, see the module's docstring); returns the mask of those
+    moved. Chunks of vertices run on threads."""
     from concurrent.futures import ThreadPoolExecutor
 
     from numba import get_num_threads
 
     from mtiso.kernels.refine import edge_roots
 
+    to_world = np.eye(4)[:3] if affine is None else np.asarray(affine, np.float64)[:3]
+    to_index = np.linalg.inv(np.vstack([to_world, [0.0, 0.0, 0.0, 1.0]]))[:3]
     slot_coords = np.ascontiguousarray(_COORDS[scheme_tables(scheme).slot_points])
     edge_ids = np.ascontiguousarray(edge_ids, dtype=np.int64)
-    index_vertices = np.ascontiguousarray(index_vertices, dtype=np.float64)
     n = len(edge_ids)
-    roots, done = np.empty((n, 3)), np.zeros(n, dtype=bool)
+    done = np.zeros(n, dtype=bool)
     readable = _readable(volume)
     threads = get_num_threads()
     bounds = np.linspace(0, n, (4 * threads if n > 10_000 else 1) + 1).astype(int)
     with ThreadPoolExecutor(max_workers=threads) as pool:  # the kernel releases the GIL
         for job in [pool.submit(edge_roots, readable, float(level), edge_ids, slot_coords,
-                                index_vertices, lo, hi, roots, done)
+                                np.ascontiguousarray(to_index), np.ascontiguousarray(to_world),
+                                vertices, lo, hi, done)
                     for lo, hi in zip(bounds[:-1], bounds[1:]) if hi > lo]:
             job.result()
-    rows = np.flatnonzero(done)
-    return rows, roots[rows]
+    return done
 
 
 def _readable(volume):

@@ -49,16 +49,19 @@ def test_refined_spheres_are_closer_and_keep_their_mesh(radius, scheme):
     assert again.vertices.tobytes() == refined.vertices.tobytes()
 
 
-def test_refined_vertices_stay_on_their_edges_at_the_crossing():
+@pytest.mark.parametrize("scheme", ["6", "24", "48"])
+def test_refined_vertices_stay_on_their_edges_at_the_crossing(scheme):
+    # the edges along 1, 2 and 3 axes, from lattice and auxiliary points, in the first and
+    # last cells (the linear rule) and inside: the root of the 64-tap reconstruction
     field = np.random.default_rng(5).standard_normal((7, 8, 9)).cumsum(axis=0)
-    block = mtiso.extract_block(field, 0.3, (0, 0, 0), (6, 7, 8), scheme="24", aux="cubic")
-    rows, moved = refined_positions(field, 0.3, block.edge_ids, "24", block.vertices)
+    block = mtiso.extract_block(field, 0.3, (0, 0, 0), (6, 7, 8), scheme=scheme, aux="cubic")
+    rows, moved = refined_positions(field, 0.3, block.edge_ids, scheme, block.vertices)
     assert len(rows) > 0.9 * np.count_nonzero(block.edge_ids >= 0)
-    a, b = edge_endpoints(block.edge_ids[rows], "24", field.shape)
+    a, b = edge_endpoints(block.edge_ids[rows], scheme, field.shape)
     t = np.einsum("ij,ij->i", moved - a, b - a) / np.einsum("ij,ij->i", b - a, b - a)
     assert np.all((t >= 0) & (t <= 1))
     np.testing.assert_allclose(moved, a + t[:, None] * (b - a), atol=1e-12)  # on the segment
-    assert np.abs(interpolate(field, moved) - 0.3).max() < 1e-6
+    assert np.abs(interpolate(field, moved) - 0.3).max() < 1e-11 * np.abs(field).max()
 
 
 def test_the_command_refines_and_says_so(tmp_path):

@@ -83,10 +83,10 @@ _CUBIC = np.array([[-0.5, 1.0, -0.5, 0.0], [1.5, -2.5, 0.0, 1.0], [-1.5, 2.0, 0.
 def _edge_weights(x, step, n, w):
     """Along one axis of ``n`` samples, on the segment ``x + t step`` (t in [0, 1]): the
     weights of the 4 taps as polynomials in t, ``w[tap, power]``; returns (first tap, the
-    range of the taps of non-zero weight, the degree: 0, 1 or 3). A fixed axis (``step`` 0) takes ``_weights``'
-    values at x; a moving one the cubic (or, in the first and last cell, the line) of the
-    cell the segment lies in, composed with u = x - cell + t step. The taps of non-zero
-    weight are in range: those that ``_value`` reads."""
+    range of the taps of non-zero weight, the degree: 0, 1 or 3). A fixed axis (``step``
+    0) takes ``_weights``' values at x; a moving one the cubic (or, in the first and last
+    cell, the line) of the cell the segment lies in, composed with u = x - cell + t step.
+    The taps of non-zero weight are in range: those that ``_value`` reads."""
     if step == 0.0:
         first = _weights(x, n, w[:, 0])
         lo, hi = 4, 0
@@ -113,52 +113,71 @@ def _edge_weights(x, step, n, w):
 
 
 @jit(inline="always")
-def _edge_polynomial(volume, a0, a1, a2, s0, s1, s2, w, g, h, p):
+def _edge_polynomial(volume, a0, a1, a2, s0, s1, s2, w, p):
     """The reconstruction on the segment ``a + t s`` as a polynomial in t: its 10
-    coefficients in ``p`` (by power; of degree 3 per moving axis, the others 0). The taps
-    are summed in ``_value``'s nesting, and only those of non-zero weight are read;
-    ``w`` (3, 4, 4), ``g`` (4) and ``h`` (7) scratch."""
+    coefficients in ``p`` (by power); returns its degree (3 per moving axis, 1 per
+    moving axis in a first or last cell). The taps are summed in ``_value``'s nesting,
+    and only those of non-zero weight are read; ``w`` (3, 4, 4) scratch. The partial
+    sums are scalars, so that they stay in registers."""
     n0, n1, n2 = volume.shape
     fi, ilo, ihi, di = _edge_weights(a0, s0, n0, w[0])
     fj, jlo, jhi, dj = _edge_weights(a1, s1, n1, w[1])
     fk, klo, khi, dk = _edge_weights(a2, s2, n2, w[2])
-    for q in range(10):
-        p[q] = 0.0
+    p0 = p1 = p2 = p3 = p4 = p5 = p6 = p7 = p8 = p9 = 0.0
     for a in range(ilo, ihi):
-        for q in range(dj + dk + 1):
-            h[q] = 0.0
+        h0 = h1 = h2 = h3 = h4 = h5 = h6 = 0.0
         for b in range(jlo, jhi):
-            for r in range(dk + 1):
-                g[r] = 0.0
+            g0 = g1 = g2 = g3 = 0.0
             for c in range(klo, khi):
                 v = float(volume[fi + a, fj + b, fk + c])
-                for r in range(dk + 1):
-                    g[r] += w[2, c, r] * v
-            for q in range(dj + 1):
-                for r in range(dk + 1):
-                    h[q + r] += w[1, b, q] * g[r]
-        for q in range(di + 1):
-            for r in range(dj + dk + 1):
-                p[q + r] += w[0, a, q] * h[r]
+                g0 += w[2, c, 0] * v
+                g1 += w[2, c, 1] * v
+                g2 += w[2, c, 2] * v
+                g3 += w[2, c, 3] * v
+            y0, y1, y2, y3 = w[1, b, 0], w[1, b, 1], w[1, b, 2], w[1, b, 3]
+            h0 += y0 * g0
+            h1 += y0 * g1 + y1 * g0
+            h2 += y0 * g2 + y1 * g1 + y2 * g0
+            h3 += y0 * g3 + y1 * g2 + y2 * g1 + y3 * g0
+            h4 += y1 * g3 + y2 * g2 + y3 * g1
+            h5 += y2 * g3 + y3 * g2
+            h6 += y3 * g3
+        x0, x1, x2, x3 = w[0, a, 0], w[0, a, 1], w[0, a, 2], w[0, a, 3]
+        p0 += x0 * h0
+        p1 += x0 * h1 + x1 * h0
+        p2 += x0 * h2 + x1 * h1 + x2 * h0
+        p3 += x0 * h3 + x1 * h2 + x2 * h1 + x3 * h0
+        p4 += x0 * h4 + x1 * h3 + x2 * h2 + x3 * h1
+        p5 += x0 * h5 + x1 * h4 + x2 * h3 + x3 * h2
+        p6 += x0 * h6 + x1 * h5 + x2 * h4 + x3 * h3
+        p7 += x1 * h6 + x2 * h5 + x3 * h4
+        p8 += x2 * h6 + x3 * h5
+        p9 += x3 * h6
+    p[0], p[1], p[2], p[3], p[4] = p0, p1, p2, p3, p4
+    p[5], p[6], p[7], p[8], p[9] = p5, p6, p7, p8, p9
+    return di + dj + dk
 
 
 @jit(inline="always")
-def _horner(p, t):
-    """The polynomial ``p`` (degree 9) and its derivative at t."""
-    value = p[9]
+def _horner(p, degree, t):
+    """The polynomial ``p`` of ``degree`` and its derivative at t."""
+    value = p[degree]
     slope = 0.0
-    for q in range(8, -1, -1):
+    for q in range(degree - 1, -1, -1):
         slope = slope * t + value
         value = value * t + p[q]
     return value, slope
 
 
 @jit(cache=True, nogil=True)
-def edge_roots(volume, level, edge_ids, slot_coords, vertices, lo, hi, out, done):
-    """For the vertices ``lo:hi`` on an edge (``edge_ids >= 0``: owner cell and slot, of
+def edge_roots(volume, level, edge_ids, slot_coords, to_index, to_world, vertices, lo, hi,
+               done):
+    """Move the vertices ``lo:hi`` on an edge (``edge_ids >= 0``: owner cell and slot, of
     a volume of ``volume``'s shape, whose slot's end points have the doubled local
     coordinates ``slot_coords[slot]`` (2, 3)) whose ends the reconstruction puts on both
-    sides of ``level``: the crossing in ``out[v]`` (index space) and ``done[v]`` set.
+    sides of ``level`` to its crossing, in place, and set ``done[v]``. ``vertices`` are
+    in the space that the (3, 4) affine maps ``to_index`` and ``to_world`` leave and
+    return to (world coordinates; index space for identities).
 
     On the edge a + t (b - a) the reconstruction is a polynomial in t (of degree 3, 6 or
     9 as 1, 2 or 3 coordinates change along it), built once from the taps. Its root is
@@ -166,8 +185,6 @@ def edge_roots(volume, level, edge_ids, slot_coords, vertices, lo, hi, out, done
     of the bracket [0, 1] that the vertex splits off (a step that leaves it bisects
     instead), until a step is below :data:`STEP_TOLERANCE`."""
     w = np.empty((3, 4, 4))
-    g = np.empty(4)
-    h = np.empty(7)
     p = np.empty(10)
     n_slots = slot_coords.shape[0]
     n1, n2 = volume.shape[1], volume.shape[2]
@@ -184,21 +201,25 @@ def edge_roots(volume, level, edge_ids, slot_coords, vertices, lo, hi, out, done
         s0 = 0.5 * (slot_coords[slot, 1, 0] - slot_coords[slot, 0, 0])
         s1 = 0.5 * (slot_coords[slot, 1, 1] - slot_coords[slot, 0, 1])
         s2 = 0.5 * (slot_coords[slot, 1, 2] - slot_coords[slot, 0, 2])
-        _edge_polynomial(volume, a0, a1, a2, s0, s1, s2, w, g, h, p)
+        degree = _edge_polynomial(volume, a0, a1, a2, s0, s1, s2, w, p)
         p[0] -= level
         fa = p[0]
-        fb = _horner(p, 1.0)[0]
+        fb = _horner(p, degree, 1.0)[0]
         if not (fa * fb < 0.0 and math.isfinite(fa) and math.isfinite(fb)):
             continue  # no bracket, or NaN or infinity at an end: the vertex stays
         finite = True
-        for q in range(10):
+        for q in range(degree + 1):
             finite = finite and math.isfinite(p[q])
         if not finite:  # a tap at NaN or infinity inside the edge
             continue
-        t = ((vertices[e, 0] - a0) * s0 + (vertices[e, 1] - a1) * s1
-             + (vertices[e, 2] - a2) * s2) / (s0 * s0 + s1 * s1 + s2 * s2)
+        x0, x1, x2 = vertices[e, 0], vertices[e, 1], vertices[e, 2]
+        v0 = to_index[0, 0] * x0 + to_index[0, 1] * x1 + to_index[0, 2] * x2 + to_index[0, 3]
+        v1 = to_index[1, 0] * x0 + to_index[1, 1] * x1 + to_index[1, 2] * x2 + to_index[1, 3]
+        v2 = to_index[2, 0] * x0 + to_index[2, 1] * x1 + to_index[2, 2] * x2 + to_index[2, 3]
+        t = (((v0 - a0) * s0 + (v1 - a1) * s1 + (v2 - a2) * s2)
+             / (s0 * s0 + s1 * s1 + s2 * s2))
         t = min(max(t, 0.0), 1.0)
-        ft, slope = _horner(p, t)
+        ft, slope = _horner(p, degree, t)
         low, high = 0.0, 1.0
         if (ft < 0.0) == (fa < 0.0):
             low = t
@@ -214,12 +235,13 @@ def edge_roots(volume, level, edge_ids, slot_coords, vertices, lo, hi, out, done
                 t = nxt
                 break
             t = nxt
-            ft, slope = _horner(p, t)
+            ft, slope = _horner(p, degree, t)
             if (ft < 0.0) == (fa < 0.0):
                 low = t
             else:
                 high = t
-        out[e, 0] = a0 + t * s0
-        out[e, 1] = a1 + t * s1
-        out[e, 2] = a2 + t * s2
+        v0, v1, v2 = a0 + t * s0, a1 + t * s1, a2 + t * s2
+        for axis in range(3):
+            vertices[e, axis] = (to_world[axis, 0] * v0 + to_world[axis, 1] * v1
+                                 + to_world[axis, 2] * v2 + to_world[axis, 3])
         done[e] = True
