@@ -159,6 +159,21 @@ def _edge_polynomial(volume, a0, a1, a2, s0, s1, s2, w, p):
 
 
 @jit(inline="always")
+def _divmod(x, n, inverse):
+    """``divmod(x, n)`` for 0 <= x < 2^52, by a float product and a correction (an
+    integer division costs about as much as the rest of a vertex's setup)."""
+    q = int(x * inverse)
+    r = x - q * n
+    if r < 0:
+        q -= 1
+        r += n
+    elif r >= n:
+        q += 1
+        r -= n
+    return q, r
+
+
+@jit(inline="always")
 def _horner(p, degree, t):
     """The polynomial ``p`` of ``degree`` and its derivative at t."""
     value = p[degree]
@@ -188,13 +203,13 @@ def edge_roots(volume, level, edge_ids, slot_coords, to_index, to_world, vertice
     p = np.empty(10)
     n_slots = slot_coords.shape[0]
     n1, n2 = volume.shape[1], volume.shape[2]
+    per_slot, per_j, per_k = 1.0 / n_slots, 1.0 / n1, 1.0 / n2
     for e in range(lo, hi):
         if edge_ids[e] < 0:
             continue  # a vertex at a point: it stays
-        cell, slot = edge_ids[e] // n_slots, edge_ids[e] % n_slots
-        k0 = cell % n2
-        j0 = cell // n2 % n1
-        i0 = cell // n2 // n1
+        cell, slot = _divmod(edge_ids[e], n_slots, per_slot)
+        row, k0 = _divmod(cell, n2, per_k)
+        i0, j0 = _divmod(row, n1, per_j)
         a0 = i0 + 0.5 * slot_coords[slot, 0, 0]
         a1 = j0 + 0.5 * slot_coords[slot, 0, 1]
         a2 = k0 + 0.5 * slot_coords[slot, 0, 2]
