@@ -594,7 +594,7 @@ def count_layers(vol, level, aux, lo, hi, first, last, tables, gate, out):
     tie_rows = np.empty(layer_cells.size, dtype=np.int32)
     taps = np.empty((4, 4, 4))  # _fill_cells' work space
     m2 = hi[2] - lo[2] + 1
-    inverse = 1.0 / m2
+    masked = gate.size != 0  # tested first in the loop: without a mask, the loop of before
     for i in range(first, last):
         n_active, n_inside, level_here = layer_activity(
             vol, level, aux, i, lo, hi, active, owns_level, inside, flags, flags_base, scratch,
@@ -627,9 +627,9 @@ def count_layers(vol, level, aux, lo, hi, first, last, tables, gate, out):
                 batch_ties = _any_equal(vals[:stop - start], level)
             n_ties = 0
             for row in range(start, stop):
-                jl, kl = _cell_position(layer_cells[row], m2, inverse)
-                j = lo[1] + jl
-                k = lo[2] + kl
+                cell = layer_cells[row]
+                j = lo[1] + cell // m2
+                k = lo[2] + cell % m2
                 e1 = 1 if j < hi[1] else 0
                 e2 = 1 if k < hi[2] else 0
                 parity = (i + j + k) & 1
@@ -642,8 +642,9 @@ def count_layers(vol, level, aux, lo, hi, first, last, tables, gate, out):
                         continue
                     counts = corner_counts[parity, virtual, layer_cases[row]]
                     n_vert += counts[0]
-                    if virtual == 0 and _meshed(gate, i, j, k):
-                        n_face += counts[1]
+                    n_face += counts[1]  # none on a virtual cell
+                    if masked and virtual == 0 and not gate[i, j, k]:
+                        n_face -= counts[1]
                     continue
                 if batch_ties:
                     bits, at_level = _inside_and_level_bits(vals[row - start], used, level)
@@ -928,18 +929,50 @@ def _cell_layer(lo, hi, i, level, aux, tables, gate, cells, cases, cell_vals, ma
     one of them has a vertex its owner did not make (an owner not listed active).
     ``aux`` None: the scheme reads only the corners (``_corner_cells``). Cells that
     ``_meshed`` refuses make none."""
-    edge_owner, edge_slot = tables.edge_owner, tables.edge_slot
-    positions, known, tris, edge_id, targets = work
-    f = first_face
+    positions, known, tris, _, _ = work
     m2 = map_lo.shape[1]
-    ties = 0
-    if aux is None:
+    f = first_face
+    if aux is None:  # a branch on the argument itself: numba compiles only one of them
         f, ties = _corner_cells(lo, hi, i, level, tables, gate, cells, cases, cell_vals,
                                 map_lo, map_hi, cut_lo, cut_hi, ids_lo, ids_hi, first_lo,
                                 first_hi, f, end_face, faces, metric, flip, work)
+    else:
+        f, ties = _walked_cells(lo, hi, i, level, tables, gate, cells, cases, cell_vals,
+                                map_lo, map_hi, cut_lo, cut_hi, ids_lo, ids_hi, first_lo,
+                                first_hi, f, end_face, faces, metric, flip, work)
+    if f < 0:
+        return -1
+    # cells with points at the level after the others: their code in the loop above, even
+    # never run, made it 5-40 % slower
+    for row in range(cells.size if ties else 0):
+        j = lo[1] + cells[row] // m2
+        k = lo[2] + cells[row] % m2
+        if cases[row] != TIE_CASE or j == hi[1] or k == hi[2] or not _meshed(gate, i, j, k):
+            continue
+        parity = (i + j + k) & 1
+        known[:] = False
+        n = _cell_triangles(cell_vals[row], level, parity, tables, metric, positions, known,
+                            tris)
+        f = _tie_faces(lo, i, j, k, level, parity, tables, cell_vals[row], map_lo, map_hi,
+                       cut_lo, cut_hi, points_lo, points_hi, ids_lo, ids_hi, first_lo, first_hi,
+                       f, end_face, faces, flip, n, work)
         if f < 0:
             return -1
-    for row in range(cells.size if aux is not None else 0):
+    return f - first_face
+
+
+@jit(inline="always")
+def _walked_cells(lo, hi, i, level, tables, gate, cells, cases, cell_vals, map_lo, map_hi, cut_lo,
+                  cut_hi, ids_lo, ids_hi, first_lo, first_hi, f, end_face, faces, metric, flip,
+                  work):
+    """``_cell_layer``'s loop over the cells without points at the level, for schemes with
+    auxiliary points: each cell's tets walked (``_cell_triangles``). Returns as
+    ``_corner_cells``."""
+    edge_owner, edge_slot = tables.edge_owner, tables.edge_slot
+    positions, known, tris, edge_id, _ = work
+    m2 = map_lo.shape[1]
+    ties = 0
+    for row in range(cells.size):
         j = lo[1] + cells[row] // m2
         k = lo[2] + cells[row] % m2
         if j == hi[1] or k == hi[2] or not _meshed(gate, i, j, k):  # virtual or masked
@@ -963,35 +996,19 @@ def _cell_layer(lo, hi, i, level, aux, tables, gate, cells, cases, cell_vals, ma
                     if owner >> 2:
                         owner_row = map_hi[jj, kk]
                         if owner_row < 0 or not (cut_hi[owner_row] >> slot) & 1:
-                            return -1
+                            return -1, 0
                         edge_id[edge] = first_hi + ids_hi[owner_row, slot]
                     else:
                         owner_row = map_lo[jj, kk]
                         if owner_row < 0 or not (cut_lo[owner_row] >> slot) & 1:
-                            return -1
+                            return -1, 0
                         edge_id[edge] = first_lo + ids_lo[owner_row, slot]
             if f < end_face:
                 faces[f, 0] = edge_id[tris[r, 0]]
                 faces[f, 1 + flip] = edge_id[tris[r, 1]]
                 faces[f, 2 - flip] = edge_id[tris[r, 2]]
             f += 1
-    # cells with points at the level after the others: their code in the loop above, even
-    # never run, made it 5-40 % slower
-    for row in range(cells.size if ties else 0):
-        j = lo[1] + cells[row] // m2
-        k = lo[2] + cells[row] % m2
-        if cases[row] != TIE_CASE or j == hi[1] or k == hi[2] or not _meshed(gate, i, j, k):
-            continue
-        parity = (i + j + k) & 1
-        known[:] = False
-        n = _cell_triangles(cell_vals[row], level, parity, tables, metric, positions, known,
-                            tris)
-        f = _tie_faces(lo, i, j, k, level, parity, tables, cell_vals[row], map_lo, map_hi,
-                       cut_lo, cut_hi, points_lo, points_hi, ids_lo, ids_hi, first_lo, first_hi,
-                       f, end_face, faces, flip, n, work)
-        if f < 0:
-            return -1
-    return f - first_face
+    return f, ties
 
 
 @jit(inline="always")
