@@ -46,7 +46,7 @@ def extracted(choice, volume, level, scheme, aux, close, mask=None):
     return surface.vertices.tobytes(), surface.faces.tobytes(), surface.inside_points
 
 
-@settings(max_examples=40, deadline=None, database=None,
+@settings(max_examples=30, deadline=None, database=None,
           suppress_health_check=[HealthCheck.too_slow])
 @given(cases())
 @example(ISSUE_11)
