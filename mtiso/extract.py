@@ -98,10 +98,10 @@ def extract(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
         integer or leaves fewer than 2 points along an axis.
     """
     volume, affine, space = unpack_volume(volume, affine)
-    shape = np.shape(volume)
+    given_shape = np.shape(volume)
     volume, level, name, affine = _prepare(volume, level, scheme, aux, spacing, affine, close,
                                            inside, step_size)
-    gate = _cell_gate(_stepped_mask(mask, shape, step_size), volume)
+    gate = _cell_gate(_stepped_mask(mask, given_shape, step_size), volume)
     shape = np.array(volume.shape, dtype=np.int64)
     vertices, faces, edge_ids, n_inside = _extract_block(volume, level, name, aux,
                                                          np.zeros(3, np.int64), shape - 1,
@@ -220,10 +220,10 @@ def measure(volume, level, *, scheme="6", aux="linear", spacing=(1.0, 1.0, 1.0),
     from mtiso.kernels import march
 
     volume, affine, _ = unpack_volume(volume, affine)
-    shape = np.shape(volume)
+    given_shape = np.shape(volume)
     volume, level, name, affine = _prepare(volume, level, scheme, aux, spacing, affine, close,
                                            inside, step_size)
-    gate = _cell_gate(_stepped_mask(mask, shape, step_size), volume)
+    gate = _cell_gate(_stepped_mask(mask, given_shape, step_size), volume)
     t = scheme_tables(name)
     lo = np.zeros(3, dtype=np.int64)
     hi = np.array(volume.shape, dtype=np.int64) - 1

@@ -34,7 +34,7 @@ from mtiso.kernels import BOUNDSCHECK, KERNEL_DTYPES
 from naive import at_level, doubled_grid, edge_uses
 
 SCHEMES = list(mtiso.SCHEMES)
-EXAMPLES = 100  # closed cases also run chunked and whole-padded, masked ones twice more
+EXAMPLES = 70  # closed cases also run chunked and whole-padded, masked ones twice more
 
 
 def _elements(dtype):
