@@ -263,14 +263,31 @@ def _extract_block(volume, level, scheme, aux, lo, hi, affine, *, with_edge_ids=
     # a float64 (numba's type for a Python float too): numpy would compare float32 values
     # with a Python float in float32, and the interpreted kernels would see other ties
     level = np.float64(level)
-    return _with_kernels(_work(int(np.prod(hi - lo)), t, aux), lambda march: _march_block(
+    marched = _with_kernels(_work(int(np.prod(hi - lo)), t, aux), lambda march: _march_block(
         march, lattice_of, volume, level, t, _kernel_aux(t, aux),
         f"scheme {scheme}, aux {aux}", lo, hi, affine, with_edge_ids, gate))
+    return marched.vertices, marched.faces, marched.edge_ids, marched.inside_points
+
+
+class _Marched(NamedTuple):
+    """What ``_march_block`` makes: the mesh, the inside lattice points, and where each
+    owner layer's vertices (``first_vertex[i - lo0]``) and each cell layer's faces
+    (``first_face[i - lo0]``) start, before any unused vertex is dropped."""
+
+    vertices: np.ndarray
+    faces: np.ndarray
+    edge_ids: np.ndarray
+    inside_points: int
+    first_vertex: np.ndarray
+    first_face: np.ndarray
+    level_points: np.ndarray  # per owner layer, its vertices that are points at the level
 
 
 def _march_block(march, lattice_of, volume, level, t, code, what, lo, hi, affine, with_edge_ids,
-                 gate):
-    """``_extract_block``'s work with the kernels of ``march`` (compiled or interpreted)."""
+                 gate, drop=True):
+    """``_extract_block``'s work with the kernels of ``march`` (compiled or interpreted);
+    without ``drop`` the vertices no face uses are kept (``mtiso.chunked`` decides over
+    a wider block which of them another block's faces use)."""
     from mtiso.kernels.march import EMIT_PROBLEMS
 
     chunks = _chunks(int(lo[0]), int(hi[0]), volume, march)
@@ -305,10 +322,11 @@ def _march_block(march, lattice_of, volume, level, t, code, what, lo, hi, affine
                                    f"{EMIT_PROBLEMS[problem]} in "
                                    f"layer {layer}; please report it")
         # points at the level that no triangle ended up using; crossings only masked cells use
-        if counts[:, 4].any() or gate.size:
+        if drop and (counts[:, 4].any() or gate.size):
             kept = march.drop_unused_vertices(vertices, faces, edge_ids)
             vertices, edge_ids = vertices[:kept], edge_ids[:kept if with_edge_ids else 0]
-    return vertices, faces, edge_ids, int(counts[:, 3].sum())
+    return _Marched(vertices, faces, edge_ids, int(counts[:, 3].sum()), first_vertex, first_face,
+                    counts[:, 4])
 
 
 def _kernel_aux(tables, aux):
@@ -427,28 +445,61 @@ _NEGATED = {np.uint8: np.int16, np.uint16: np.int32, np.int16: np.int32, np.int3
 
 def _background_below(volume, level):
     """A value of the volume's dtype (or a wider one) below ``level``: its minimum if that is."""
+    low = _nanmin(volume)
+    high = None if low < level else _finite_max(volume)  # only then needed
+    return background_from_extremes(volume.dtype, low, high, level)
+
+
+def data_extremes(values):
+    """(NaN-ignoring minimum, largest finite value or -inf) of an array: what
+    ``close`` needs of a volume to choose its background; a slab's extremes combine
+    with ``min`` and ``max`` into the volume's."""
+    return _nanmin(values), _finite_max(values)
+
+
+def _nanmin(values):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN volumes
-        low = np.nanmin(volume)
+        return np.nanmin(values)
+
+
+def _finite_max(values):
+    """The largest finite value, or -inf; a slab at a time, so that the finite values'
+    copy stays small beside the volume."""
+    if values.dtype.kind != "f":
+        return values.max()
+    largest = -np.inf
+    step = max(1, 2**22 // max(1, values[0].size))
+    for first in range(0, len(values), step):
+        part = values[first:first + step]
+        part = part[np.isfinite(part)]
+        if part.size:
+            largest = max(largest, part.max())
+    return largest
+
+
+def background_from_extremes(dtype, low, high, level):
+    """``close``'s background for a volume of ``dtype`` whose ``data_extremes`` are
+    ``(low, high)`` (``high`` may be None if ``low < level``): (its dtype, or a wider
+    one; a value of it below ``level``)."""
+    dtype = np.dtype(dtype)
     if low < level:
-        return volume.dtype, low
-    if volume.dtype.kind == "f":
+        return dtype, low
+    if dtype.kind == "f":
         # as far below as the data reach above: a value just below the level would put
         # the crossings from above it on the padding, at t = 1 after rounding
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", RuntimeWarning)
-            reach = float(np.nanmax(np.where(np.isfinite(volume), volume, level))) - level
+        reach = float(max(high, level)) - level
         below = max(level - max(reach, 1.0), -np.finfo(np.float64).max)
         if below >= level:  # a level at the bottom of float64
             below = np.nextafter(level, -np.inf)
         with np.errstate(over="ignore"):
-            narrow = volume.dtype.type(below)
+            narrow = dtype.type(below)
         if np.isfinite(narrow) and narrow < level:
-            return volume.dtype, narrow
+            return dtype, narrow
         return np.dtype(np.float64), below
     below = math.ceil(level) - 1
-    if below >= np.iinfo(volume.dtype).min:
-        return volume.dtype, below
+    if below >= np.iinfo(dtype).min:
+        return dtype, below
     return np.dtype(np.float64), float(below)
 
 
@@ -482,9 +533,12 @@ class _Padded:
     # curvature reach two layers below its first and three above its last
     HALO = (2, 3)
 
-    def __init__(self, volume, level):
+    def __init__(self, volume, level, background=None):
+        """``volume``: an array, or anything with ``shape`` and slices of layers
+        (``volume[a:b]``) whose ``background`` (``_background_below``'s answer) is given."""
         self.volume, self.level = volume, level
-        self.dtype, self.background = _background_below(volume, level)
+        self.dtype, self.background = (_background_below(volume, level) if background is None
+                                       else background)
         self.shape = tuple(n + 2 for n in volume.shape)
 
     def layers(self, first, stop, order="C"):

@@ -183,11 +183,8 @@ def encode_ply(vertices, faces, *, ascii=False, comment="mtiso", normals=None) -
         :func:`write_atomic`; binary ones made as they are written, ``_CHUNK`` rows at a
         time, so that temporaries stay small beside the mesh.
     """
-    names = ("x", "y", "z") + (("nx", "ny", "nz") if normals is not None else ())
-    header = ("ply\nformat {} 1.0\ncomment {}\nelement vertex {}\n{}element face {}\n"
-              "property list uchar int vertex_indices\nend_header\n").format(
-        "ascii" if ascii else "binary_little_endian", comment, len(vertices),
-        "".join(f"property float {name}\n" for name in names), len(faces))
+    header = ply_header(len(vertices), len(faces), ascii=ascii, comment=comment,
+                        normals=normals is not None)
     if ascii:
         if normals is not None:
             vertices = np.hstack([vertices, normals])
@@ -198,6 +195,45 @@ def encode_ply(vertices, faces, *, ascii=False, comment="mtiso", normals=None) -
     return _binary_ply(header, vertices, normals, faces)
 
 
+# PLY's vertex index types by the largest count each holds: int, as every reader takes;
+# uint beyond (trimesh, VTK and MeshLab read it)
+_PLY_INDEX = (("int", "<i4", 2**31 - 1), ("uint", "<u4", 2**32 - 1))
+
+
+def _ply_index(n_vertices):
+    """(PLY type, numpy dtype) of the vertex indices of a mesh of ``n_vertices``."""
+    for name, dtype, largest in _PLY_INDEX:
+        if n_vertices <= largest + 1:
+            return name, dtype
+    raise ValueError(f"{n_vertices} vertices: PLY's widest vertex index (uint) numbers at most "
+                     f"{_PLY_INDEX[-1][2] + 1}")
+
+
+def ply_header(n_vertices, n_faces, *, ascii=False, comment="mtiso", normals=False) -> str:
+    """The header of :func:`encode_ply`'s file for a mesh of these counts.
+
+    Raises
+    ------
+    ValueError
+        More vertices than 32-bit unsigned indices number.
+    """
+    names = ("x", "y", "z") + (("nx", "ny", "nz") if normals else ())
+    return ("ply\nformat {} 1.0\ncomment {}\nelement vertex {}\n{}element face {}\n"
+            "property list uchar {} vertex_indices\nend_header\n").format(
+        "ascii" if ascii else "binary_little_endian", comment, n_vertices,
+        "".join(f"property float {name}\n" for name in names), n_faces,
+        _ply_index(n_vertices)[0])
+
+
+def ply_face_records(faces, n_vertices) -> np.ndarray:
+    """Binary PLY's 13-byte records of ``faces`` (a count, then 3 indices) in a file of
+    ``n_vertices`` vertices."""
+    records = np.empty((len(faces), 13), np.uint8)  # count, then 3 indices (unaligned)
+    records[:, 0] = 3
+    records[:, 1:].view(_ply_index(n_vertices)[1])[:] = faces
+    return records
+
+
 def _binary_ply(header, vertices, normals, faces):
     yield header.encode()
     for start in range(0, len(vertices), _CHUNK):
@@ -206,11 +242,7 @@ def _binary_ply(header, vertices, normals, faces):
             rows = np.hstack([rows, normals[start:start + _CHUNK]])
         yield np.ascontiguousarray(rows, dtype="<f4")
     for start in range(0, len(faces), _CHUNK):
-        part = faces[start:start + _CHUNK]
-        records = np.empty((len(part), 13), np.uint8)  # count, then 3 int32 (unaligned)
-        records[:, 0] = 3
-        records[:, 1:].view("<i4")[:] = part
-        yield records
+        yield ply_face_records(faces[start:start + _CHUNK], len(vertices))
 
 
 _CHUNK = 1 << 20  # rows of a binary mesh file encoded at a time
@@ -277,25 +309,45 @@ def _stl_parts(vertices, faces, ascii, header):
     if ascii:
         yield f"solid {name}\n".encode()
     else:
-        yield header.encode("ascii")[:80].ljust(80, b" ")
-        yield np.uint32(len(faces)).tobytes()
+        yield stl_header(len(faces), header)
     for start in range(0, len(faces), _CHUNK):
         corners = vertices[np.asarray(faces[start:start + _CHUNK])]
-        normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
-        lengths = np.linalg.norm(normals, axis=1, keepdims=True)
-        normals = np.divide(normals, lengths, out=np.zeros_like(normals), where=lengths > 0)
         if ascii:
-            rows = np.hstack([normals, corners.reshape(-1, 9)]).astype(np.float32).tolist()
-            yield "".join(facet % tuple(row) for row in rows).encode()
+            rows = np.hstack([_unit_normals(corners), corners.reshape(-1, 9)])
+            yield "".join(facet % tuple(row) for row in rows.astype(np.float32).tolist()).encode()
             continue
-        records = np.zeros(len(corners), dtype=[("normal", "<f4", 3),
-                                                ("corners", "<f4", (3, 3)),
-                                                ("attributes", "<u2")])
-        records["normal"] = normals
-        records["corners"] = corners
-        yield records
+        yield stl_records(corners)
     if ascii:
         yield f"endsolid {name}\n".encode()
+
+
+def _unit_normals(corners):
+    """The unit normals of triangles ``corners`` (m, 3, 3); zero for a degenerate one."""
+    normals = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    lengths = np.linalg.norm(normals, axis=1, keepdims=True)
+    return np.divide(normals, lengths, out=np.zeros_like(normals), where=lengths > 0)
+
+
+def stl_header(n_faces, header="mtiso") -> bytes:
+    """Binary STL's first 84 bytes: ``header`` padded to 80 bytes, then the count.
+
+    Raises
+    ------
+    ValueError
+        More faces than STL's 32-bit count holds.
+    """
+    if n_faces >= 2**32:
+        raise ValueError(f"{n_faces} triangles: binary STL counts at most {2**32 - 1}")
+    return header.encode("ascii")[:80].ljust(80, b" ") + np.uint32(n_faces).tobytes()
+
+
+def stl_records(corners) -> np.ndarray:
+    """Binary STL's 50-byte records of the triangles ``corners`` (m, 3, 3), float64."""
+    records = np.zeros(len(corners), dtype=[("normal", "<f4", 3), ("corners", "<f4", (3, 3)),
+                                            ("attributes", "<u2")])
+    records["normal"] = _unit_normals(corners)
+    records["corners"] = corners
+    return records
 
 
 def _gltf_matrix(space) -> np.ndarray:
@@ -779,3 +831,105 @@ def _check_coordinates(vertices, kind, path):
         raise OutputError(path, f"coordinates up to {largest:.3g} mm do not fit the 32-bit "
                                 f"floats of .{kind} (at most {_FLOAT32_MAX:.3g}): "
                                 f"nothing written")
+
+
+BLOCK_FORMATS = ("ply", "stl")  # the formats a mesh can be written in by blocks
+
+
+class BlockFile:
+    """A binary PLY or STL file written in place by blocks, in any order and by several
+    tasks at once (threads, processes, or machines that share the folder): its size and
+    header are known from the mesh's counts, and a block's vertices and faces have
+    their places in it (``mtiso.chunked``), so the mesh is never whole in memory.
+
+    Made beside ``path`` as a temporary file of the final size, put in place by
+    :meth:`commit` (as :func:`stage`'s files: never over a file made meanwhile, a
+    regular file replaced only with ``force``), removed by :meth:`discard`. Pickled,
+    it is the file's name and layout: a task anywhere opens it to write its part.
+
+    Raises
+    ------
+    OutputError
+        Not a .ply or .stl path, the checks of :func:`check_target`, a target that is
+        not a regular file (a block file is written at offsets), counts the format
+        cannot hold, or the file cannot be made.
+    """
+
+    def __init__(self, path, n_vertices, n_faces, *, force=False, space=None):
+        path = os.fspath(path)
+        self.kind = mesh_format(path)
+        if self.kind not in BLOCK_FORMATS:
+            raise OutputError(path, f"a mesh written by blocks is binary .ply or .stl, "
+                                    f"not .{self.kind}")
+        self.path, self.how = path, check_target(path, force=force)
+        if self.how == "stream":
+            raise OutputError(path, "is not a regular file: a mesh written by blocks needs "
+                                    "one (it is written at offsets)")
+        self.n_vertices, self.n_faces = int(n_vertices), int(n_faces)
+        marker = space_marker(space)
+        try:
+            if self.kind == "ply":
+                header = ply_header(self.n_vertices, self.n_faces, comment=marker).encode()
+                self.face_start = len(header) + 12 * self.n_vertices
+                size = self.face_start + 13 * self.n_faces
+            else:
+                header = stl_header(self.n_faces, marker)
+                self.face_start, size = len(header), len(header) + 50 * self.n_faces
+        except ValueError as err:
+            raise OutputError(path, f"{err}: nothing written") from None
+        self.vertex_start = len(header)
+        real = os.path.realpath(path) if self.how == "replace" else os.path.abspath(path)
+        self.temp = None
+        try:
+            handle, self.temp = _create_temporary(real)
+            with os.fdopen(handle, "wb") as f:
+                f.write(header)
+                f.truncate(size)
+        except OSError as err:
+            self.discard()
+            raise OutputError(path, f"cannot write: {err.strerror or err}") from None
+
+    def write(self, first_vertex, vertices, first_face, faces):
+        """Write a block's ``vertices`` (float64, world) from vertex number
+        ``first_vertex`` on, and its ``faces`` (global vertex numbers) from face number
+        ``first_face`` on; STL needs the faces' corners: ``vertices`` are then the
+        corners, (m, 3, 3), and ``first_vertex`` is ignored."""
+        if self.kind == "ply":
+            parts = [(self.vertex_start + 12 * first_vertex,
+                      np.ascontiguousarray(vertices, dtype="<f4")),
+                     (self.face_start + 13 * first_face,
+                      ply_face_records(faces, self.n_vertices))]
+        else:
+            parts = [(self.face_start + 50 * first_face, stl_records(vertices))]
+        try:
+            handle = os.open(self.temp, os.O_WRONLY)
+            try:
+                for offset, data in parts:
+                    view = memoryview(data).cast("B")
+                    while view:
+                        written = os.pwrite(handle, view, offset)
+                        view, offset = view[written:], offset + written
+            finally:
+                os.close(handle)
+        except OSError as err:
+            raise OutputError(self.path, f"cannot write: {err.strerror or err}") from None
+
+    def commit(self):
+        """Sync the file and put it in place (see :meth:`StagedWrite.commit`)."""
+        try:
+            handle = os.open(self.temp, os.O_WRONLY)
+            try:
+                os.fsync(handle)
+            finally:
+                os.close(handle)
+        except OSError as err:
+            self.discard()
+            raise OutputError(self.path, f"cannot write: {err.strerror or err}") from None
+        staged, self.temp = StagedWrite(self.path, self.how, temp=self.temp), None
+        staged.commit()
+
+    def discard(self):
+        """Remove the temporary file, if any (nothing was put in place)."""
+        if self.temp is not None:
+            _remove(self.temp)
+            self.temp = None

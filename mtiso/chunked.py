@@ -1,0 +1,574 @@
+"""Volumes bigger than memory: :func:`extract_chunked` makes :func:`mtiso.extract`'s mesh,
+byte for byte, slab by slab, on dask; :func:`measure_chunked` its volume and area.
+
+The volume is read from storage (:mod:`mtiso.io.sources`) in slabs of cell layers along
+axis 0. ``extract`` numbers the vertices by owner layer (the layer of the cell that owns
+each cut edge, see :mod:`mtiso.kernels.march`), each layer in a fixed order, and the
+faces by cell layer, so the whole mesh is the slabs' meshes one after the other. Two
+passes over the slabs, each slab a task that reads its own layers:
+
+1. count: the slab's vertices (those of its owner layers that a triangle uses) and
+   triangles; one prefix sum gives every slab its place in the output.
+2. emit: the slab's cells and one cell layer more on each side are extracted (the layer
+   below holds the other triangles around the points at the level of the slab's first
+   owner layer, the one above those around the next slab's first owner layer, whose
+   vertices the slab's last triangles use: from them follows which of those vertices
+   are kept and their numbers); the slab's own vertices and triangles are written at
+   their places.
+
+Nothing global but three integers per slab, no merge by position, no sort. A vertex
+that no triangle uses is one at the level (see docs/SCHEMES.md, "Ties"): only slabs
+whose owner layers have such points extract in the first pass too. The layers a task
+reads: its cells, one more on each side, and the halo of the kernels' reads (two lattice
+layers below, three above: ``mtiso.extract._Padded.HALO``).
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from typing import NamedTuple
+
+import numpy as np
+
+from mtiso.arguments import check_affine, check_level
+from mtiso.extract import (_NEGATED, Measures, _chunks, _kernel_aux, _march_block,
+                           _Padded, _run, background_from_extremes, data_extremes)
+from mtiso.schemes import AUX, canonical_scheme, scheme_tables
+from mtiso.surface import Surface
+
+DEFAULT_BLOCK = 64  # cell layers per slab
+_NO_GATE = np.zeros((0, 0, 0), dtype=np.bool_)
+
+
+class ChunkedResult(NamedTuple):
+    """What :func:`extract_chunked` made.
+
+    ``surface`` is the whole mesh when no ``output`` was given (None otherwise);
+    ``output`` the file written. ``volume`` (signed, about the volume's centre) and
+    ``area`` are summed over the slabs; ``bounds`` is (min, max) of the vertices;
+    ``mesh`` the topology found slab by slab (by vertex number, which is by position:
+    coinciding crossings are one vertex, see docs/SCHEMES.md): ``boundary_edges``,
+    ``nonmanifold_edges`` (misoriented ones included, as the report counts them),
+    ``misoriented_edges``, ``degenerate_faces``, ``watertight``.
+    """
+
+    surface: Surface | None
+    output: str | None
+    vertices: int
+    faces: int
+    volume: float
+    area: float
+    bounds: tuple
+    mesh: dict
+    inside_points: int
+    slabs: int
+    timing: dict
+
+
+class _Plan(NamedTuple):
+    """What every task needs (pickled to dask's workers): the source, the kernels'
+    level and lattice (negated for ``inside`` "below", padded for ``close``), the slabs
+    (first cell layer, stop) and the numba threads per task."""
+
+    source: object
+    level: float
+    below: bool
+    scheme: str
+    aux: str
+    affine: np.ndarray
+    close: bool
+    background: tuple | None
+    shape: tuple
+    slabs: tuple
+    threads: int
+
+
+def extract_chunked(source, level, *, scheme="6", aux="linear", affine=None, close=False,
+                    inside="above", block=DEFAULT_BLOCK, output=None, force=False, space=None,
+                    client=None, workers=None, threads_per_task=None,
+                    progress=None) -> ChunkedResult:
+    """:func:`mtiso.extract`'s surface of a volume read from storage a slab at a time,
+    the same mesh byte for byte, never whole in memory when written to a file.
+
+    Parameters
+    ----------
+    source : Source, ndarray or path
+        A volume on storage (:func:`mtiso.io.sources.open_source`: zarr, OME-Zarr,
+        HDF5, NIfTI), or what ``open_source`` opens.
+    level, scheme, aux, close, inside
+        As :func:`mtiso.extract`.
+    affine : ndarray, shape (4, 4), optional
+        Index-to-world matrix; default the source's.
+    block : int, optional
+        Cell layers (along axis 0) per slab, the unit of work: a task holds about
+        ``block + 7`` layers of the volume and the slab's part of the mesh.
+    output : str or path-like, optional
+        A binary .ply or .stl file, written in place by the slabs (see
+        :class:`mtiso.io.export.BlockFile`); without one the mesh is gathered in
+        memory and returned as ``surface``.
+    force : bool, optional
+        Replace an existing ``output``.
+    space : str, optional
+        The world space named in the file's header (``SPACE=RAS``), as
+        :func:`mtiso.io.export.save`.
+    client : dask.distributed.Client, optional
+        Run the tasks on its cluster (``output`` must then be on a folder its workers
+        share); default dask's threaded scheduler, or one task after another without
+        dask installed.
+    workers : int, optional
+        Threads of the threaded scheduler (default: numba's thread count).
+    threads_per_task : int, optional
+        numba threads each task uses (default: the cores left per worker thread, 1 on
+        a cluster), so that tasks do not oversubscribe the cores.
+    progress : callable, optional
+        Called with the number of tasks done since the last call and their total
+        (``progress(done, total)``), after each task.
+
+    Returns
+    -------
+    ChunkedResult
+
+    Raises
+    ------
+    ValueError
+        For what :func:`mtiso.extract` refuses, a ``block`` that is not a positive
+        integer, a ``workers`` or ``threads_per_task`` that is not.
+    InputError
+        The source cannot be read.
+    OutputError
+        ``output`` cannot be written (nothing is left behind).
+    EmptySurfaceError
+        Nothing crosses ``level`` (nothing is written).
+    """
+    from mtiso.errors import EmptySurfaceError
+    from mtiso.io.export import BlockFile
+
+    started = time.perf_counter()
+    plan, source_space = _make_plan(source, level, scheme, aux, affine, close, inside, block,
+                                    workers, threads_per_task, client)
+    space = source_space if space is None else space
+    n_slabs = len(plan.slabs)
+    tasks = [(_count_slab, (plan, s)) for s in range(n_slabs)]
+    counted = _map(tasks, client, workers, _reporter(progress, 2 * n_slabs, 0))
+    n_vertices, n_faces, inside_points = (int(n) for n in np.sum(counted, axis=0))
+    timing = {"count": time.perf_counter() - started}
+    if n_faces == 0:
+        raise EmptySurfaceError(getattr(plan.source, "path", "<array>"),
+                                f"nothing crosses level {level:g}: empty surface")
+    first_vertex = np.concatenate(([0], np.cumsum([c[0] for c in counted])))
+    first_face = np.concatenate(([0], np.cumsum([c[1] for c in counted])))
+    sink = BlockFile(output, n_vertices, n_faces, force=force, space=space) if output else None
+    try:
+        tasks = [(_emit_slab, (plan, s, int(first_vertex[s]), int(first_vertex[s + 1]),
+                               int(first_face[s]), sink)) for s in range(n_slabs)]
+        emitted = _map(tasks, client, workers, _reporter(progress, 2 * n_slabs, n_slabs))
+        if sink is not None:
+            sink.commit()
+    except BaseException:
+        if sink is not None:
+            sink.discard()
+        raise
+    timing["emit"] = time.perf_counter() - started - timing["count"]
+    surface = None
+    if sink is None:
+        surface = Surface(vertices=np.concatenate([e.vertices for e in emitted]),
+                          faces=np.concatenate([e.faces for e in emitted]),
+                          level=-plan.level if plan.below else plan.level,
+                          scheme=plan.scheme, aux=plan.aux, affine=plan.affine,
+                          closed=plan.close, space=space, inside_points=inside_points,
+                          inside=inside)
+    defects = np.sum([e.defects for e in emitted], axis=0)
+    boundary, nonmanifold, misoriented, degenerate = (int(n) for n in defects)
+    low = np.min([e.bounds[0] for e in emitted if e.bounds is not None], axis=0)
+    high = np.max([e.bounds[1] for e in emitted if e.bounds is not None], axis=0)
+    return ChunkedResult(
+        surface=surface, output=None if output is None else os.fspath(output),
+        vertices=n_vertices, faces=n_faces,
+        volume=float(sum(e.sums[0] for e in emitted) / 6.0),
+        area=float(sum(e.sums[1] for e in emitted) / 2.0),
+        bounds=(tuple(low.tolist()), tuple(high.tolist())),
+        mesh={"boundary_edges": boundary, "nonmanifold_edges": nonmanifold + misoriented,
+              "misoriented_edges": misoriented, "degenerate_faces": degenerate,
+              "watertight": boundary == 0 and nonmanifold + misoriented == 0},
+        inside_points=inside_points, slabs=n_slabs, timing=timing)
+
+
+def measure_chunked(source, level, *, scheme="6", aux="linear", affine=None, close=False,
+                    inside="above", block=DEFAULT_BLOCK, client=None, workers=None,
+                    threads_per_task=None, progress=None) -> Measures:
+    """:func:`mtiso.measure` of a volume read from storage a slab at a time: the volume,
+    area and triangle count of the surface, a sum over slabs (one pass, one task per
+    slab, nothing but three numbers per slab kept). Parameters as
+    :func:`extract_chunked`; equal to ``measure`` up to rounding."""
+    plan, _ = _make_plan(source, level, scheme, aux, affine, close, inside, block, workers,
+                         threads_per_task, client)
+    tasks = [(_measure_slab, (plan, s)) for s in range(len(plan.slabs))]
+    sums = np.sum(_map(tasks, client, workers, _reporter(progress, len(tasks), 0)), axis=0)
+    sign = -1.0 if np.linalg.det(plan.affine[:3, :3]) < 0 else 1.0
+    return Measures(volume=float(sign * sums[0] / 6.0), area=float(sums[1] / 2.0),
+                    faces=int(sums[2]))
+
+
+def _positive(name, value, default):
+    if value is None:
+        return default
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) \
+            or value < 1:
+        raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    return int(value)
+
+
+def _as_source(source):
+    """A Source: ``source`` itself if it is one, else what ``open_source`` makes of it."""
+    if hasattr(source, "read") and hasattr(source, "shape") and hasattr(source, "dtype"):
+        return source
+    from mtiso.io.sources import open_source
+
+    return open_source(source)
+
+
+def _make_plan(source, level, scheme, aux, affine, close, inside, block, workers,
+               threads_per_task, client):
+    """The validated ``_Plan`` and the source's world space."""
+    from numba import get_num_threads
+
+    source = _as_source(source)
+    level = check_level(level)
+    name = canonical_scheme(scheme)
+    if aux not in AUX:
+        raise ValueError(f"unknown aux {aux!r}; choose one of {', '.join(AUX)}")
+    if inside not in ("above", "below"):
+        raise ValueError(f"inside must be 'above' or 'below', got {inside!r}")
+    block = _positive("block", block, DEFAULT_BLOCK)
+    workers = _positive("workers", workers, get_num_threads())
+    shape = tuple(int(n) for n in source.shape)
+    if len(shape) != 3 or min(shape) < 2:
+        raise ValueError(f"volume must be 3D with at least 2 points per axis, got shape {shape}")
+    affine = check_affine(getattr(source, "affine", np.eye(4)) if affine is None else affine)
+    below = inside == "below"
+    level = -level if below else level
+    background = None
+    if close:
+        background = _background(source, below, level, client, workers)
+        shape = tuple(n + 2 for n in shape)
+        from mtiso.arguments import translation
+
+        affine = affine @ translation(-1.0)
+    cells = shape[0] - 1
+    bounds = list(range(0, cells, block)) + [cells]
+    slabs = tuple(zip(bounds[:-1], bounds[1:]))
+    default_threads = 1 if client is not None else max(
+        1, get_num_threads() // min(workers, len(slabs)))
+    threads = _positive("threads_per_task", threads_per_task, default_threads)
+    plan = _Plan(source, np.float64(level), below, name, aux, affine, bool(close), background,
+                 shape, slabs, threads)
+    return plan, getattr(source, "space", None)
+
+
+def _background(source, below, level, client, workers):
+    """``close``'s background (``extract._background_below``), from every slab's extremes."""
+    n0 = source.shape[0]
+    step = max(1, min(n0, 2**27 // max(1, source.shape[1] * source.shape[2])))
+    tasks = [(_slab_extremes, (source, below, a, min(a + step, n0))) for a in range(0, n0, step)]
+    extremes = _map(tasks, client, workers, None)
+    low = np.fmin.reduce([e[0] for e in extremes])
+    high = max(e[1] for e in extremes)
+    return background_from_extremes(_layers_dtype(source, below), low, high, level)
+
+
+def _layers_dtype(source, below):
+    dtype = np.dtype(source.dtype)
+    return np.dtype(_NEGATED.get(dtype.type, dtype)) if below else dtype
+
+
+class _Layers:
+    """A source's layers as the kernels see them (negated for ``inside`` "below"): what
+    ``extract._Padded`` pads, sliced ``layers[a:b]``."""
+
+    def __init__(self, source, below):
+        self.source, self.below = source, below
+        self.shape = tuple(source.shape)
+        self.dtype = _layers_dtype(source, below)
+
+    def __getitem__(self, layers):
+        first, stop = max(layers.start, 0), min(layers.stop, self.shape[0])
+        if first >= stop:
+            return np.empty((0,) + self.shape[1:], dtype=self.dtype)
+        values = self.source.read(first, stop)
+        return np.negative(values, dtype=self.dtype) if self.below else values
+
+
+def _slab_extremes(source, below, first, stop):
+    return data_extremes(_Layers(source, below)[first:stop])
+
+
+def _read(plan, first, stop):
+    """Lattice layers ``first..stop-1`` of the kernels' (padded) volume."""
+    layers = _Layers(plan.source, plan.below)
+    if plan.close:
+        return _Padded(layers, plan.level, plan.background).layers(first, stop)
+    return np.ascontiguousarray(layers[first:stop])
+
+
+def _block(plan, s, wide):
+    """The kernels' cell range of slab ``s`` (one cell layer more on each side if
+    ``wide``) and a Lattice of every layer its kernels read."""
+    from mtiso.kernels.lattice import lattice
+
+    a, b = plan.slabs[s]
+    last = plan.shape[0] - 1  # owner layers run to it (the cells to last - 1)
+    lo = np.array([max(a - 1, 0) if wide else a, 0, 0], dtype=np.int64)
+    hi = np.array([min(b + 1, last) if wide else b] + [n - 1 for n in plan.shape[1:]],
+                  dtype=np.int64)
+    halo_below, halo_above = _Padded.HALO
+    first, stop = max(lo[0] - halo_below, 0), min(hi[0] + 1 + halo_above, plan.shape[0])
+    return lo, hi, lattice(_read(plan, first, stop), origin=(first, 0, 0), shape=plan.shape)
+
+
+class _Shape(NamedTuple):  # what the kernels' callers ask of a volume: its shape and dtype
+    shape: tuple
+    dtype: np.dtype
+
+
+def _march(plan, lo, hi, volume):
+    """``extract._march_block`` on the Lattice ``volume``, no vertex dropped."""
+    from mtiso.kernels import march
+
+    t = scheme_tables(plan.scheme)
+    return _march_block(march, lambda first, stop: volume, _Shape(plan.shape, plan.source.dtype),
+                        plan.level, t, _kernel_aux(t, plan.aux),
+                        f"scheme {plan.scheme}, aux {plan.aux}", lo, hi, plan.affine, False,
+                        _NO_GATE, drop=False)
+
+
+def _owned(plan, s, lo):
+    """Slab ``s``'s owner layers as a range of the block from ``lo``: (first, stop)."""
+    a, b = plan.slabs[s]
+    last = plan.shape[0] - 1
+    return a - lo[0], (b + 1 if b == last else b) - lo[0]
+
+
+def _used(marched):
+    """Whether each vertex of ``marched`` is used by one of its faces."""
+    used = np.zeros(len(marched.vertices), dtype=np.bool_)
+    used[marched.faces.ravel()] = True
+    return used
+
+
+class _TaskThreads:
+    """numba's thread count in a task's thread (numba keeps it per thread), restored after."""
+
+    def __init__(self, count):
+        self.count = count
+
+    def __enter__(self):
+        from numba import get_num_threads, set_num_threads
+
+        self.before = get_num_threads()
+        set_num_threads(self.count)
+
+    def __exit__(self, *_):
+        from numba import set_num_threads
+
+        set_num_threads(self.before)
+
+
+def _count_slab(plan, s):
+    """Pass 1 of slab ``s``: (its vertices, its triangles, its inside lattice points)."""
+    from mtiso.kernels import march
+
+    with _TaskThreads(plan.threads):
+        a, b = plan.slabs[s]
+        lo, hi, volume = _block(plan, s, wide=False)
+        first, stop = _owned(plan, s, lo)
+        t = scheme_tables(plan.scheme)
+        code = _kernel_aux(t, plan.aux)
+        counts = np.zeros((hi[0] - lo[0] + 1, 5), dtype=np.int64)
+        _run(_chunks(a, a + stop, _Shape(plan.shape, None), march),
+             lambda x, y: march.count_layers(volume, plan.level, code, lo, hi, x, y, t, _NO_GATE,
+                                             counts))
+        n_vertices = int(counts[first:stop, 0].sum())
+        if counts[first:stop, 4].any():  # points at the level: which does a triangle use?
+            lo, hi, volume = _block(plan, s, wide=True)
+            marched = _march(plan, lo, hi, volume)
+            first, stop = _owned(plan, s, lo)
+            n_vertices = int(np.count_nonzero(_used(marched)[
+                marched.first_vertex[first]:marched.first_vertex[stop]])) \
+                if len(marched.faces) else 0
+        return n_vertices, int(counts[:, 1].sum()), int(counts[:, 3].sum())
+
+
+class _Emitted(NamedTuple):
+    """What pass 2 returns of a slab: its mesh (only when no file is written), the sums
+    of its triangles (6 x signed volume, 2 x area), the bounds of its vertices (None
+    without any) and its defects (boundary, non-manifold, misoriented edges,
+    degenerate faces)."""
+
+    vertices: np.ndarray | None
+    faces: np.ndarray | None
+    sums: tuple
+    bounds: tuple | None
+    defects: tuple
+
+
+def _emit_slab(plan, s, first_vertex, next_first_vertex, first_face, sink):
+    """Pass 2 of slab ``s``: its vertices from number ``first_vertex`` on (the next
+    slab's from ``next_first_vertex``) and its faces from ``first_face`` on, written to
+    ``sink`` (a BlockFile) or returned."""
+    with _TaskThreads(plan.threads):
+        lo, hi, volume = _block(plan, s, wide=True)
+        marched = _march(plan, lo, hi, volume)
+        del volume
+        a, b = plan.slabs[s]
+        first, stop = _owned(plan, s, lo)
+        v0, v1 = marched.first_vertex[first], marched.first_vertex[stop]
+        own = slice(marched.first_face[a - lo[0]], marched.first_face[b - lo[0]])
+        faces = marched.faces[own]
+        # global numbers of the slab's vertices and of the next slab's first owner layer
+        number = np.full(len(marched.vertices), -1, dtype=np.int64)
+        ranges = [(v0, v1, first_vertex)]
+        if stop < len(marched.first_vertex) - 1:
+            ranges.append((v1, marched.first_vertex[stop + 1], next_first_vertex))
+        if len(marched.faces) == 0:  # nor any vertex a triangle of another slab uses
+            if next_first_vertex != first_vertex:
+                raise RuntimeError(f"internal error: slab {s} made no vertices, its count "
+                                   f"{next_first_vertex - first_vertex}; please report it")
+            return _Emitted(None if sink else marched.vertices, None if sink else marched.faces,
+                            (0.0, 0.0), None, (0, 0, 0, 0))
+        ties = marched.level_points[first:stop + 1].any()
+        used = _used(marched) if ties else None
+        for start, end, base in ranges:
+            if used is None:
+                number[start:end] = base + np.arange(end - start)
+            else:
+                kept = used[start:end]
+                number[start:end][kept] = base + np.arange(np.count_nonzero(kept))
+        vertices = marched.vertices[v0:v1] if used is None else marched.vertices[v0:v1][
+            used[v0:v1]]
+        if len(vertices) != next_first_vertex - first_vertex:
+            raise RuntimeError(f"internal error: slab {s} made {len(vertices)} vertices, its "
+                               f"count {next_first_vertex - first_vertex}; please report it")
+        global_faces = number[faces]
+        if len(faces) and global_faces.min() < 0:
+            raise RuntimeError(f"internal error: slab {s} has a triangle on a vertex that no "
+                               f"slab numbers; please report it")
+        corners = marched.vertices[faces]
+        sums = _sums(corners, _centre(plan))
+        defects = _defects(marched, lo, a, b)
+        bounds = None if len(vertices) == 0 else (vertices.min(axis=0), vertices.max(axis=0))
+        if sink is not None:
+            sink.write(first_vertex, vertices if sink.kind == "ply" else corners, first_face,
+                       global_faces)
+            return _Emitted(None, None, sums, bounds, defects)
+        return _Emitted(vertices, global_faces, sums, bounds, defects)
+
+
+def _centre(plan):
+    """The world position of the lattice's centre: the volume sums are taken about it,
+    to limit cancellation."""
+    middle = (np.array(plan.shape, dtype=np.float64) - 1) / 2
+    return plan.affine[:3, :3] @ middle + plan.affine[:3, 3]
+
+
+def _sums(corners, centre):
+    """(6 x signed volume about ``centre``, 2 x area) of triangles ``corners`` (m, 3, 3)."""
+    p, q, r = (corners[:, k] - centre for k in range(3))
+    normals = np.cross(q - p, r - p)
+    return float(np.einsum("ij,ij->", p, normals)), float(np.linalg.norm(normals, axis=1).sum())
+
+
+def _defects(marched, lo, a, b):
+    """(boundary, non-manifold, misoriented edges, zero-area faces) among the edges whose
+    lowest face is in cell layers ``a..b-1``: every face around such an edge lies in that
+    layer or the next (the edge lies on a tet of one of them), inside the wide block, so
+    each edge is counted by one slab and exactly."""
+    faces = marched.faces
+    if len(faces) == 0:
+        return 0, 0, 0, 0
+    layer = np.repeat(np.arange(len(marched.first_face) - 1),
+                      np.diff(marched.first_face)) + lo[0]
+    tails = faces.ravel()
+    heads = faces[:, [1, 2, 0]].ravel()
+    keys = np.minimum(tails, heads) * len(marched.vertices) + np.maximum(tails, heads)
+    order = np.argsort(keys, kind="stable")
+    keys = keys[order]
+    starts = np.flatnonzero(np.concatenate(([True], keys[1:] != keys[:-1])))
+    around = np.diff(np.append(starts, len(keys)))
+    lowest = np.minimum.reduceat(np.repeat(layer, 3)[order], starts)
+    forward = np.add.reduceat((tails < heads)[order].astype(np.int64), starts)
+    counted = (lowest >= a) & (lowest < b)
+    p, q, r = (marched.vertices[faces[:, k]] for k in range(3))
+    own = (layer >= a) & (layer < b)
+    degenerate = np.count_nonzero(own & ~np.cross(q - p, r - p).any(axis=1))
+    return (int(np.count_nonzero(counted & (around == 1))),
+            int(np.count_nonzero(counted & (around > 2))),
+            int(np.count_nonzero(counted & (around == 2) & (forward != 1))), int(degenerate))
+
+
+def _measure_slab(plan, s):
+    """(6 x signed volume, 2 x area, triangles) of slab ``s``'s cells, about the centre
+    of the volume's first cell, as ``measure`` sums them."""
+    from mtiso.kernels import march
+
+    with _TaskThreads(plan.threads):
+        a, b = plan.slabs[s]
+        _, hi, volume = _block(plan, s, wide=False)
+        t = scheme_tables(plan.scheme)
+        linear = np.ascontiguousarray(plan.affine[:3, :3])
+        metric = np.ascontiguousarray(linear.T @ linear)
+        lo = np.zeros(3, dtype=np.int64)  # the whole volume's: rows and origin as measure's
+        sums = np.zeros((b, 3))
+        _run(_chunks(a, b, _Shape(plan.shape, None), march),
+             lambda x, y: march.measure_layers(volume, plan.level, _kernel_aux(t, plan.aux),
+                                               lo, hi, x, y, t, _NO_GATE, linear, metric, sums))
+        return tuple(sums[a:].sum(axis=0))
+
+
+def _reporter(progress, total, done):
+    """``progress`` told (done, total) after each task, counting from ``done``."""
+    if progress is None:
+        return None
+    count = [done]
+
+    def tell():
+        count[0] += 1
+        progress(count[0], total)
+    return tell
+
+
+def _map(tasks, client, workers, tell):
+    """``[function(*args) for function, args in tasks]``: on ``client``'s cluster, on
+    dask's threaded scheduler, or (without dask) one after another; ``tell()`` after each."""
+    if client is not None:
+        from distributed import as_completed
+
+        futures = [client.submit(function, *args, pure=False) for function, args in tasks]
+        for future in as_completed(futures):
+            future.result()  # a task's error, raised here
+            if tell is not None:
+                tell()
+        return client.gather(futures)
+    try:
+        import dask
+    except ImportError:
+        results = []
+        for function, args in tasks:
+            results.append(function(*args))
+            if tell is not None:
+                tell()
+        return results
+    from dask.callbacks import Callback
+
+    class _Tell(Callback):
+        def _posttask(self, key, result, dsk, state, worker_id):
+            if tell is not None and key in wanted:
+                tell()
+
+    delayed = [dask.delayed(function, pure=False)(*args) for function, args in tasks]
+    wanted = {d.key for d in delayed}
+    with _Tell():
+        return list(dask.compute(*delayed, scheduler="threads", num_workers=workers))
+
+
+__all__ = ["extract_chunked", "measure_chunked", "ChunkedResult", "DEFAULT_BLOCK"]
