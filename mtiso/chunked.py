@@ -82,6 +82,7 @@ class _Plan(NamedTuple):
     shape: tuple
     slabs: tuple
     threads: int
+    degenerate_area: float  # faces of at most this area are degenerate (the report's rule)
 
 
 def extract_chunked(source, level, *, scheme="6", aux="linear", affine=None, close=False,
@@ -141,6 +142,19 @@ def extract_chunked(source, level, *, scheme="6", aux="linear", affine=None, clo
     EmptySurfaceError
         Nothing crosses ``level`` (nothing is written).
     """
+    result, sink = _extract_chunked(source, level, scheme=scheme, aux=aux, affine=affine,
+                                    close=close, inside=inside, block=block, output=output,
+                                    force=force, space=space, client=client, workers=workers,
+                                    threads_per_task=threads_per_task, progress=progress)
+    if sink is not None:
+        sink.commit()
+    return result
+
+
+def _extract_chunked(source, level, *, scheme, aux, affine, close, inside, block, output, force,
+                     space, client, workers, threads_per_task, progress, gather=True):
+    """:func:`extract_chunked`, the file (a BlockFile, or None) left to commit (or discard);
+    without ``output`` the mesh is gathered only with ``gather`` (else only measured)."""
     from mtiso.errors import EmptySurfaceError
     from mtiso.io.export import BlockFile
 
@@ -161,17 +175,16 @@ def extract_chunked(source, level, *, scheme="6", aux="linear", affine=None, clo
     sink = BlockFile(output, n_vertices, n_faces, force=force, space=space) if output else None
     try:
         tasks = [(_emit_slab, (plan, s, int(first_vertex[s]), int(first_vertex[s + 1]),
-                               int(first_face[s]), sink)) for s in range(n_slabs)]
+                               int(first_face[s]), sink, gather and sink is None))
+                 for s in range(n_slabs)]
         emitted = _map(tasks, client, workers, _reporter(progress, 2 * n_slabs, n_slabs))
-        if sink is not None:
-            sink.commit()
     except BaseException:
         if sink is not None:
             sink.discard()
         raise
     timing["emit"] = time.perf_counter() - started - timing["count"]
     surface = None
-    if sink is None:
+    if sink is None and gather:
         surface = Surface(vertices=np.concatenate([e.vertices for e in emitted]),
                           faces=np.concatenate([e.faces for e in emitted]),
                           level=-plan.level if plan.below else plan.level,
@@ -182,7 +195,7 @@ def extract_chunked(source, level, *, scheme="6", aux="linear", affine=None, clo
     boundary, nonmanifold, misoriented, degenerate = (int(n) for n in defects)
     low = np.min([e.bounds[0] for e in emitted if e.bounds is not None], axis=0)
     high = np.max([e.bounds[1] for e in emitted if e.bounds is not None], axis=0)
-    return ChunkedResult(
+    result = ChunkedResult(
         surface=surface, output=None if output is None else os.fspath(output),
         vertices=n_vertices, faces=n_faces,
         volume=float(sum(e.sums[0] for e in emitted) / 6.0),
@@ -192,6 +205,7 @@ def extract_chunked(source, level, *, scheme="6", aux="linear", affine=None, clo
               "misoriented_edges": misoriented, "degenerate_faces": degenerate,
               "watertight": boundary == 0 and nonmanifold + misoriented == 0},
         inside_points=inside_points, slabs=n_slabs, timing=timing)
+    return result, sink
 
 
 def measure_chunked(source, level, *, scheme="6", aux="linear", affine=None, close=False,
@@ -261,8 +275,11 @@ def _make_plan(source, level, scheme, aux, affine, close, inside, block, workers
     default_threads = 1 if client is not None else max(
         1, get_num_threads() // min(workers, len(slabs)))
     threads = _positive("threads_per_task", threads_per_task, default_threads)
+    from mtiso.analysis.report import degenerate_area
+
+    spacing = np.linalg.norm(affine[:3, :3], axis=0)
     plan = _Plan(source, np.float64(level), below, name, aux, affine, bool(close), background,
-                 shape, slabs, threads)
+                 shape, slabs, threads, degenerate_area(spacing))
     return plan, getattr(source, "space", None)
 
 
@@ -412,10 +429,10 @@ class _Emitted(NamedTuple):
     defects: tuple
 
 
-def _emit_slab(plan, s, first_vertex, next_first_vertex, first_face, sink):
+def _emit_slab(plan, s, first_vertex, next_first_vertex, first_face, sink, gather):
     """Pass 2 of slab ``s``: its vertices from number ``first_vertex`` on (the next
     slab's from ``next_first_vertex``) and its faces from ``first_face`` on, written to
-    ``sink`` (a BlockFile) or returned."""
+    ``sink`` (a BlockFile, or None), returned if ``gather``, and measured."""
     with _TaskThreads(plan.threads):
         lo, hi, volume = _block(plan, s, wide=True)
         marched = _march(plan, lo, hi, volume)
@@ -434,8 +451,8 @@ def _emit_slab(plan, s, first_vertex, next_first_vertex, first_face, sink):
             if next_first_vertex != first_vertex:
                 raise RuntimeError(f"internal error: slab {s} made no vertices, its count "
                                    f"{next_first_vertex - first_vertex}; please report it")
-            return _Emitted(None if sink else marched.vertices, None if sink else marched.faces,
-                            (0.0, 0.0), None, (0, 0, 0, 0))
+            return _Emitted(marched.vertices if gather else None,
+                            marched.faces if gather else None, (0.0, 0.0), None, (0, 0, 0, 0))
         ties = marched.level_points[first:stop + 1].any()
         used = _used(marched) if ties else None
         for start, end, base in ranges:
@@ -455,13 +472,14 @@ def _emit_slab(plan, s, first_vertex, next_first_vertex, first_face, sink):
                                f"slab numbers; please report it")
         corners = marched.vertices[faces]
         sums = _sums(corners, _centre(plan))
-        defects = _defects(marched, lo, a, b)
+        defects = _defects(marched, lo, a, b, plan.degenerate_area)
         bounds = None if len(vertices) == 0 else (vertices.min(axis=0), vertices.max(axis=0))
         if sink is not None:
             sink.write(first_vertex, vertices if sink.kind == "ply" else corners, first_face,
                        global_faces)
-            return _Emitted(None, None, sums, bounds, defects)
-        return _Emitted(vertices, global_faces, sums, bounds, defects)
+        if gather:
+            return _Emitted(vertices, global_faces, sums, bounds, defects)
+        return _Emitted(None, None, sums, bounds, defects)
 
 
 def _centre(plan):
@@ -478,8 +496,9 @@ def _sums(corners, centre):
     return float(np.einsum("ij,ij->", p, normals)), float(np.linalg.norm(normals, axis=1).sum())
 
 
-def _defects(marched, lo, a, b):
-    """(boundary, non-manifold, misoriented edges, zero-area faces) among the edges whose
+def _defects(marched, lo, a, b, degenerate_area):
+    """(boundary, non-manifold, misoriented edges, degenerate faces: those of at most
+    ``degenerate_area``) among the edges whose
     lowest face is in cell layers ``a..b-1``: every face around such an edge lies in that
     layer or the next (the edge lies on a tet of one of them), inside the wide block, so
     each edge is counted by one slab and exactly."""
@@ -500,7 +519,8 @@ def _defects(marched, lo, a, b):
     counted = (lowest >= a) & (lowest < b)
     p, q, r = (marched.vertices[faces[:, k]] for k in range(3))
     own = (layer >= a) & (layer < b)
-    degenerate = np.count_nonzero(own & ~np.cross(q - p, r - p).any(axis=1))
+    areas = 0.5 * np.linalg.norm(np.cross(q - p, r - p), axis=1)
+    degenerate = np.count_nonzero(own & (areas <= degenerate_area))
     return (int(np.count_nonzero(counted & (around == 1))),
             int(np.count_nonzero(counted & (around > 2))),
             int(np.count_nonzero(counted & (around == 2) & (forward != 1))), int(degenerate))

@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import json
 import os
+import shlex
+import sys
 import time
 import warnings
 from concurrent import futures
@@ -561,3 +563,143 @@ def json_default(value):
     if isinstance(value, np.ndarray):
         return value.tolist()
     return str(value)
+
+
+# what a report of a chunked extraction leaves out, and why (mtiso.chunked counts the
+# topology slab by slab; these need the whole mesh or the whole volume at once)
+CHUNKED_NOT_COMPUTED = {
+    "components": "needs the whole mesh", "euler_characteristic": "needs the components",
+    "nonmanifold_vertices": "needs each vertex's whole fan of faces",
+    "duplicate_vertices": "0 by construction: coinciding crossings are one vertex",
+    "estimate": "needs the whole mesh and the volume's reconstruction",
+    "normals": "needs the whole mesh", "quality": "needs the whole mesh",
+}
+
+
+def run_chunked(input, options: Options, *, block=None, scheduler=None, on_stage=None,
+                on_block=None) -> dict:
+    """:func:`run` for a volume bigger than memory: :func:`mtiso.chunked.extract_chunked`
+    a slab of ``block`` cell layers at a time, the mesh written by the slabs in place,
+    then the report (:data:`CHUNKED_NOT_COMPUTED` says what it leaves out).
+
+    ``options``: level (a number), scheme, aux, close, inside, space, ``load``'s
+    ``volume_index``, output (binary .ply or .stl), report, force, argv; ``scheduler``:
+    the address of a dask.distributed scheduler (default: dask's threaded scheduler);
+    ``on_block(done, total)`` after each task of the two passes.
+
+    Returns the report (a dict), also written to ``options.report`` if given.
+
+    Raises
+    ------
+    OptionError
+        Options that do not apply to a chunked extraction.
+    MtisoError
+        As :func:`run`; nothing is written.
+    """
+    from mtiso.chunked import DEFAULT_BLOCK, _extract_chunked
+    from mtiso.io.sources import open_source
+    from mtiso.volume import space_change
+
+    started = time.perf_counter()
+    stages = Stages(on_stage)
+    if not isinstance(options.level, (int, float)):
+        raise OptionError("a chunked extraction (--block) needs a numeric --level: Otsu's "
+                          "threshold would read the whole volume first", "level")
+    output, report_path, force = options.output, options.report, options.force
+    if output is not None and os.path.splitext(output)[1].lower() not in (".ply", ".stl"):
+        raise OptionError(f"a chunked extraction (--block) writes binary .ply or .stl, not "
+                          f"{output!r}", "output")
+    for path in (output, report_path):
+        if path is not None:
+            export.check_output(path, force=force)
+    with stages.stage("load", f"open {input}"):
+        source = open_source(input, volume_index=options.load.get("volume_index"))
+    affine, space = source.affine, source.space
+    if options.space is not None:
+        change, space = space_change(affine, source.space, options.space)
+        affine = affine if change is None else change @ affine
+    client = None
+    if scheduler is not None:
+        client = _client(scheduler)
+    level = float(options.level)
+    for path in (output, report_path):
+        if path is not None:
+            export.make_folder(path)
+    sink = None
+    staged = []
+    try:
+        with stages.stage("extract", f"extract level {level:g} (given), scheme "
+                                     f"{options.scheme}, aux {options.aux}, space {space}, "
+                                     f"blocks of {block or DEFAULT_BLOCK} layers"):
+            result, sink = _extract_chunked(
+                source, level, scheme=options.scheme, aux=options.aux, affine=affine,
+                close=options.close, inside=options.inside, block=block, output=output,
+                force=force, space=space, client=client, workers=None, threads_per_task=None,
+                progress=on_block, gather=False)
+        report = _chunked_report(source, result, level, options, space, affine, block,
+                                 scheduler, dict(stages.timing), started)
+        if report_path is not None:
+            text = json.dumps(report, indent=2, default=json_default) + "\n"
+            staged.append(export.stage(report_path, text.encode(), force=force))
+        if sink is not None:
+            sink.commit()
+            sink = None
+        for pending in staged:
+            pending.commit()
+    finally:
+        if sink is not None:
+            sink.discard()
+        for pending in staged:
+            pending.discard()
+        if client is not None:
+            client.close()
+    return report
+
+
+def _client(address):
+    """A dask.distributed Client of the scheduler at ``address``."""
+    try:
+        from distributed import Client
+    except ImportError:
+        raise UnavailableError("--scheduler", "dask.distributed is not installed: "
+                                              "pip install 'mtiso[scale]'") from None
+    try:
+        return Client(address, timeout=30)
+    except (OSError, TimeoutError) as err:
+        raise InputError(address, f"no dask scheduler answers there ({err})") from None
+
+
+def _chunked_report(source, result, level, options, space, affine, block, scheduler, timing,
+                    started):
+    """The report of a chunked extraction: what :func:`run`'s has that can be computed
+    slab by slab."""
+    from mtiso import __version__
+    from mtiso.chunked import DEFAULT_BLOCK
+    from mtiso.schemes import canonical_scheme
+
+    spacing = np.linalg.norm(affine[:3, :3], axis=0)
+    voxel = abs(float(np.linalg.det(affine[:3, :3])))
+    low, high = result.bounds
+    return {
+        "input": {"source": source.path, "format": source.format,
+                  "shape": list(source.shape), "dtype": str(np.dtype(source.dtype)),
+                  "spacing": [float(s) for s in spacing], "space": space,
+                  "chunks": None if source.chunks is None else list(source.chunks)},
+        "level": level, "level_method": "given", "scheme": canonical_scheme(options.scheme),
+        "aux": options.aux, "closed": bool(options.close), "refined": False,
+        "inside": options.inside, "postprocess": [],
+        "mesh": {"vertices": result.vertices, "faces": result.faces, **result.mesh},
+        "volume": result.volume, "area": result.area,
+        "voxel_volume": result.inside_points * voxel,
+        "bounds": {"min": list(low), "max": list(high)},
+        "chunked": {"block": block or DEFAULT_BLOCK, "slabs": result.slabs,
+                    "scheduler": scheduler or "threads"},
+        "not_computed": CHUNKED_NOT_COMPUTED,
+        "timing": {**timing, "count": result.timing["count"], "emit": result.timing["emit"],
+                   "total": time.perf_counter() - started},
+        "mtiso_version": __version__,
+        "command_line": shlex.join(sys.argv if options.argv is None else options.argv),
+        "space": space,
+        "output": options.output,
+    }
+

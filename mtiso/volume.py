@@ -115,24 +115,38 @@ def to_space(volume, space):
     """
     if space is None:
         return volume
-    target = {"ras": "RAS", "lps": "LPS", "voxel": "voxel"}.get(str(space).lower())
-    if target is None:
-        raise ValueError(f"space must be ras, lps or voxel, got {space!r}")
-    if target == volume.space:
+    change, target = space_change(volume.affine, volume.space, space)
+    if change is None:
         return volume
-    if target == "voxel":
-        try:
-            change = np.linalg.inv(volume.affine)
-        except np.linalg.LinAlgError:
-            raise ValueError("the affine is singular: there is no voxel space") from None
-    elif volume.space in ("RAS", "LPS"):
-        change = _FLIP_XY
-    else:  # physical or voxel coordinates, labelled with the space asked for
-        change = np.eye(4)
     truth = volume.truth
     if truth is not None and truth.normal is not None:
         truth = dataclasses.replace(truth, normal=_normal_in(truth.normal, change))
     return dataclasses.replace(volume, affine=change @ volume.affine, space=target, truth=truth)
+
+
+def space_change(affine, current, space):
+    """(the 4x4 world-to-world matrix, the new space's name) that takes ``affine``,
+    whose world space is ``current``, to ``space`` (as :func:`to_space`); the matrix is
+    None when nothing changes.
+
+    Raises
+    ------
+    ValueError
+        An unknown space, or ``voxel`` for a singular affine.
+    """
+    target = {"ras": "RAS", "lps": "LPS", "voxel": "voxel"}.get(str(space).lower())
+    if target is None:
+        raise ValueError(f"space must be ras, lps or voxel, got {space!r}")
+    if target == current:
+        return None, target
+    if target == "voxel":
+        try:
+            return np.linalg.inv(affine), target
+        except np.linalg.LinAlgError:
+            raise ValueError("the affine is singular: there is no voxel space") from None
+    if current in ("RAS", "LPS"):
+        return _FLIP_XY, target
+    return np.eye(4), target  # physical or voxel coordinates, labelled with the space asked
 
 
 def _normal_in(normal, change):

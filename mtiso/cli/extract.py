@@ -9,6 +9,7 @@ import sys
 import click
 
 from mtiso.cli import exitcodes
+from mtiso.cli.chunked import check_block_options, extract_in_blocks
 from mtiso.cli.labels import check_label_options, extract_label_meshes, parse_labels
 from mtiso.cli.options import (Command, FiniteFloatRange, Progress, check_distinct, check_suffix,
                                check_template, describe_error, extraction_options,
@@ -24,6 +25,7 @@ Examples:
   mtiso extract *.nii.gz -o '{stem}_{scheme}_{level}.ply'
   mtiso extract scan.raw --shape 256x256x128 --dtype int16 --spacing 0.5x0.5x1 -o s.ply
   mtiso extract aseg.nii.gz --labels 2,41,10-13 -o 'aseg_{label}.ply'
+  mtiso extract ct.zarr -l 300 --block 64 -o ct.ply --report ct.json
 
 """ + exitcodes.help_text()
 
@@ -194,11 +196,19 @@ def read_input_list(source) -> list:
 @click.option("--min-voxels", type=click.IntRange(min=1), default=None, metavar="N",
               help="With --labels: drop each label's connected pieces (and cavities) that "
                    "enclose fewer than N voxels.")
+@click.option("--block", type=click.IntRange(min=1), default=None, metavar="N",
+              help="INPUT is bigger than memory (zarr, OME-Zarr, HDF5 file.h5:/path, NIfTI): "
+                   "mesh it in slabs of N cell layers, on dask, the same mesh byte for byte, "
+                   "written in place to a binary .ply or .stl (needs a numeric --level).")
+@click.option("--scheduler", default=None, metavar="ADDRESS",
+              help="With --block: run the slabs on this dask.distributed scheduler "
+                   "(tcp://host:8786; the output folder must be one its workers share) "
+                   "instead of dask's threads.")
 @extraction_options
 @handle_errors
 def extract(inputs, input_list, processes, keep_going, output, out_dir, ascii, largest, smooth,
             decimate, refine, normals, mask, step_size, report_path, json_out, force, labels,
-            lut, scene, min_voxels, opts):
+            lut, scene, min_voxels, block, scheduler, opts):
     """Extract the isosurface of each INPUT and write it as a mesh.
 
     INPUT is a NIfTI (.nii, .nii.gz), MGH (.mgz), Analyze, MINC, PAR/REC, AFNI, NRRD,
@@ -220,6 +230,11 @@ def extract(inputs, input_list, processes, keep_going, output, out_dir, ascii, l
                              stem=input_stem(inputs[0]), lut=lut, min_voxels=min_voxels,
                              smooth=smooth, scene=scene,
                              report_path=report_path, json_out=json_out)
+        return
+    if block is not None or scheduler is not None:
+        check_block_options(click.get_current_context(), inputs, output, report_path, json_out)
+        extract_in_blocks(inputs[0], opts, block=block, scheduler=scheduler, output=output,
+                          report_path=report_path, json_out=json_out, force=force)
         return
     for name, value in (("--lut", lut), ("--scene", scene), ("--min-voxels", min_voxels)):
         if value is not None:
