@@ -1,6 +1,7 @@
 """mtiso: isosurfaces of volumes by marching tetrahedra, with error estimates.
 
 Public API: :func:`extract`, :func:`extract_block`, :func:`extract_labels`, :func:`measure`,
+:func:`extract_chunked` and :func:`measure_chunked` (volumes bigger than memory),
 :func:`load`, :class:`Volume`, :class:`GroundTruth`, :class:`Surface`, :data:`SCHEMES`.
 """
 
@@ -9,6 +10,7 @@ from mtiso.volume import GroundTruth, Volume
 from mtiso.schemes import SCHEMES
 from mtiso.extract import Measures, extract, extract_block, measure
 from mtiso.labels import extract_labels
+from mtiso.chunked import ChunkedResult, extract_chunked, measure_chunked
 
 __version__ = "0.1.0"
 
@@ -23,5 +25,6 @@ def load(path, **options):
     return _load(path, **options)
 
 
-__all__ = ["extract", "extract_block", "extract_labels", "measure", "Measures", "load", "Volume",
+__all__ = ["extract", "extract_block", "extract_labels", "measure", "Measures",
+           "extract_chunked", "measure_chunked", "ChunkedResult", "load", "Volume",
            "GroundTruth", "Surface", "SCHEMES", "__version__"]

@@ -19,8 +19,9 @@ passes over the slabs, each slab a task that reads its own layers:
 Nothing global but three integers per slab, no merge by position, no sort. A vertex
 that no triangle uses is one at the level (see docs/SCHEMES.md, "Ties"): only slabs
 whose owner layers have such points extract in the first pass too. The layers a task
-reads: its cells, one more on each side, and the halo of the kernels' reads (two lattice
-layers below, three above: ``mtiso.extract._Padded.HALO``).
+reads: its cells' lattice layers, one cell layer more on each side, and for cubic aux
+values the halo of the cubic taps and of the curvature behind their activity bound (two
+lattice layers below, three above: ``mtiso.extract._Padded.HALO``).
 """
 
 from __future__ import annotations
@@ -90,7 +91,8 @@ def extract_chunked(source, level, *, scheme="6", aux="linear", affine=None, clo
                     client=None, workers=None, threads_per_task=None,
                     progress=None) -> ChunkedResult:
     """:func:`mtiso.extract`'s surface of a volume read from storage a slab at a time,
-    the same mesh byte for byte, never whole in memory when written to a file.
+    the same mesh byte for byte, never whole in memory when written to a file (the
+    design: docs/CHUNKED.md).
 
     Parameters
     ----------
@@ -102,8 +104,9 @@ def extract_chunked(source, level, *, scheme="6", aux="linear", affine=None, clo
     affine : ndarray, shape (4, 4), optional
         Index-to-world matrix; default the source's.
     block : int, optional
-        Cell layers (along axis 0) per slab, the unit of work: a task holds about
-        ``block + 7`` layers of the volume and the slab's part of the mesh.
+        Cell layers (along axis 0) per slab, the unit of work: a task holds
+        ``block + 3`` layers of the volume (``block + 8`` for cubic aux values) and
+        the slab's part of the mesh.
     output : str or path-like, optional
         A binary .ply or .stl file, written in place by the slabs (see
         :class:`mtiso.io.export.BlockFile`); without one the mesh is gathered in
@@ -264,7 +267,7 @@ def _make_plan(source, level, scheme, aux, affine, close, inside, block, workers
     level = -level if below else level
     background = None
     if close:
-        background = _background(source, below, level, client, workers)
+        background = _background(source, below, level, block, client, workers)
         shape = tuple(n + 2 for n in shape)
         from mtiso.arguments import translation
 
@@ -283,11 +286,11 @@ def _make_plan(source, level, scheme, aux, affine, close, inside, block, workers
     return plan, getattr(source, "space", None)
 
 
-def _background(source, below, level, client, workers):
-    """``close``'s background (``extract._background_below``), from every slab's extremes."""
+def _background(source, below, level, block, client, workers):
+    """``close``'s background (``extract._background_below``), from the extremes of
+    slabs of ``block`` layers."""
     n0 = source.shape[0]
-    step = max(1, min(n0, 2**27 // max(1, source.shape[1] * source.shape[2])))
-    tasks = [(_slab_extremes, (source, below, a, min(a + step, n0))) for a in range(0, n0, step)]
+    tasks = [(_slab_extremes, (source, below, a, min(a + block, n0))) for a in range(0, n0, block)]
     extremes = _map(tasks, client, workers, None)
     low = np.fmin.reduce([e[0] for e in extremes])
     high = max(e[1] for e in extremes)
@@ -338,7 +341,10 @@ def _block(plan, s, wide):
     lo = np.array([max(a - 1, 0) if wide else a, 0, 0], dtype=np.int64)
     hi = np.array([min(b + 1, last) if wide else b] + [n - 1 for n in plan.shape[1:]],
                   dtype=np.int64)
-    halo_below, halo_above = _Padded.HALO
+    # linear aux values are means of a cell's corners: the cells' own lattice layers hold
+    # them; cubic taps and the curvature behind their activity bound reach further
+    cubic = plan.aux == "cubic" and scheme_tables(plan.scheme).used_points.size > 8
+    halo_below, halo_above = _Padded.HALO if cubic else (0, 0)
     first, stop = max(lo[0] - halo_below, 0), min(hi[0] + 1 + halo_above, plan.shape[0])
     return lo, hi, lattice(_read(plan, first, stop), origin=(first, 0, 0), shape=plan.shape)
 

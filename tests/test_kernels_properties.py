@@ -7,7 +7,9 @@ the mesh, no face repeats a vertex, and closed surfaces are closed and consisten
 2-manifold except where parts touch along points at exactly the level (or where NaN
 cuts edges at their midpoints); closed surfaces are the same bytes when every cell layer
 is a chunk of its own (``close`` pads a slab per chunk: its halo must hold what the
-kernels read) and when the padded volume is given whole. With a random ``mask``: the
+kernels read) and when the padded volume is given whole; open or closed, the chunked
+extraction with one slab per cell layer (each read alone from its source, with its
+halo) gives the same bytes. With a random ``mask``: the
 same checks, and its triangles are among the unmasked surface's.
 ``test_kernels_under_bounds_checks`` runs the property in a subprocess with that build;
 ``benchmarks/fuzz_kernels.py`` runs it longer.
@@ -28,7 +30,9 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 import mtiso
+from array_source import ArraySource
 from mtiso.arguments import translation
+from mtiso.chunked import extract_chunked
 from mtiso.extract import pad_with_background
 from mtiso.kernels import BOUNDSCHECK, KERNEL_DTYPES
 from naive import at_level, doubled_grid, edge_uses
@@ -96,6 +100,10 @@ def check_extraction(volume, level, scheme, aux, close, mask=None):
     assert ((faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2])
             & (faces[:, 2] != faces[:, 0])).all(), "a face repeats a vertex"
     assert measures.area == pytest.approx(surface.area, rel=1e-9, abs=1e-12)
+    # one slab per cell layer, each read with its halo alone: the same bytes
+    chunked = extract_chunked(ArraySource(volume), level, block=1, workers=1, **options).surface
+    assert chunked.faces.tobytes() == faces.tobytes()
+    assert chunked.vertices.tobytes() == vertices.tobytes()
     if close:  # the signed volume of an open surface depends on the origin
         edges, counts, balance = edge_uses(faces)
         assert (balance == 0).all(), "not closed or not consistently wound"

@@ -1,0 +1,222 @@
+"""extract_chunked and measure_chunked (issue 17): extract's mesh byte for byte from slabs
+read one at a time, on dask's threads, without dask, and on a dask.distributed cluster;
+the mesh file written in place by the slabs; the topology counted slab by slab."""
+
+import os
+import sys
+
+import numpy as np
+import pytest
+
+import mtiso
+from array_source import ArraySource
+from mtiso.analysis.mesh import mesh_topology
+from mtiso.analysis.report import degenerate_area
+from mtiso.chunked import extract_chunked, measure_chunked
+from mtiso.errors import EmptySurfaceError, OutputError
+from mtiso.io.export import BlockFile, ply_face_records, ply_header, save
+
+SCHEMES = list(mtiso.SCHEMES)
+TOPOLOGY = ("boundary_edges", "nonmanifold_edges", "misoriented_edges", "degenerate_faces")
+
+
+def smooth_field(shape, seed):
+    """A smooth random field with folds (a few random plane waves) and noise."""
+    rng = np.random.default_rng(seed)
+    grid = np.stack(np.meshgrid(*[np.linspace(-1, 1, n) for n in shape], indexing="ij"), -1)
+    waves = sum(np.sin(grid @ rng.normal(0, 3, 3) + rng.uniform(0, 6)) for _ in range(3))
+    return waves + 0.05 * rng.standard_normal(shape)
+
+
+def same_mesh(a, b):
+    return a.vertices.tobytes() == b.vertices.tobytes() and a.faces.tobytes() == b.faces.tobytes()
+
+
+@pytest.mark.parametrize("aux", ["linear", "cubic"])
+@pytest.mark.parametrize("scheme", SCHEMES)
+def test_slabs_give_extract_byte_for_byte(scheme, aux):
+    """Random fields (float32, and int16 with many ties) in random slabs, 1-layer slabs
+    and one slab for all among them, open and closed: the same bytes as extract, the same
+    measures, and the topology of the whole mesh (merged by position) counted by slabs."""
+    rng = np.random.default_rng(SCHEMES.index(scheme) * 2 + (aux == "cubic"))
+    for case, block in enumerate([1, int(rng.integers(2, 5)), 100]):
+        shape = tuple(int(n) for n in rng.integers(4, 11, 3))
+        field = smooth_field(shape, case)
+        volume = field.astype(np.float32) if case % 2 == 0 else np.round(3 * field).astype(
+            np.int16)
+        level = 0.25 if case % 2 == 0 else 1.0  # a tie with the int16 values
+        for close in (False, True):
+            options = dict(scheme=scheme, aux=aux, close=close)
+            whole = mtiso.extract(volume, level, **options)
+            source = ArraySource(volume)
+            result = extract_chunked(source, level, block=block, **options)
+            assert same_mesh(result.surface, whole), (block, close)
+            assert (result.vertices, result.faces) == (len(whole.vertices), len(whole.faces))
+            topology = mesh_topology(whole.vertices, whole.faces,  # the report's threshold
+                                     degenerate_area=degenerate_area((1.0, 1.0, 1.0)))
+            assert {k: result.mesh[k] for k in TOPOLOGY} == {k: topology[k] for k in TOPOLOGY}
+            assert result.area == pytest.approx(whole.area, rel=1e-9)
+            if close:
+                assert result.volume == pytest.approx(whole.volume, rel=1e-9, abs=1e-9)
+            assert result.bounds == (tuple(whole.vertices.min(axis=0)),
+                                     tuple(whole.vertices.max(axis=0)))
+            # a task reads its slab, one cell layer more each side and the cubic taps' halo
+            cubic = aux == "cubic" and scheme not in ("5e", "5o", "6")
+            assert max(b - a for a, b in source.reads) <= block + (8 if cubic else 3)
+            measured = measure_chunked(ArraySource(volume), level, block=block, **options)
+            expected = mtiso.measure(volume, level, **options)
+            assert measured.faces == expected.faces
+            assert measured.area == pytest.approx(expected.area, rel=1e-9)
+            assert measured.volume == pytest.approx(expected.volume, rel=1e-9, abs=1e-9)
+
+
+def test_closed_surfaces_are_watertight_and_wound_out():
+    volume = smooth_field((14, 12, 13), 7).astype(np.float32)
+    result = extract_chunked(ArraySource(volume), 0.5, close=True, block=3)
+    assert result.mesh == {"boundary_edges": 0, "nonmanifold_edges": 0, "misoriented_edges": 0,
+                           "degenerate_faces": 0, "watertight": True}
+    assert result.volume > 0
+    opened = extract_chunked(ArraySource(volume), 0.5, block=3)
+    assert opened.mesh["boundary_edges"] > 0 and not opened.mesh["watertight"]
+
+
+def test_inside_below_and_world_affines():
+    """inside "below" (negated slabs), and an affine with a negative determinant
+    (winding flipped): extract's bytes."""
+    volume = np.round(3 * smooth_field((9, 10, 8), 3)).astype(np.int16)
+    affine = np.array([[-0.5, 0, 0, 10], [0, 0.7, 0.1, -3], [0, 0, 1.2, 4], [0, 0, 0, 1]])
+    for options in (dict(inside="below"), dict(affine=affine), dict(affine=affine, close=True,
+                                                                     inside="below")):
+        whole = mtiso.extract(volume, 1.0, **options)
+        source = ArraySource(volume, affine=options.get("affine"))
+        result = extract_chunked(source, 1.0, block=2, **{k: v for k, v in options.items()
+                                                          if k != "affine"})
+        assert same_mesh(result.surface, whole)
+        if options.get("close"):
+            assert result.volume == pytest.approx(whole.volume, rel=1e-9)
+            assert result.mesh["boundary_edges"] == 0 and result.mesh["misoriented_edges"] == 0
+
+
+def test_uint8_closed_below_widens_the_background():
+    """uint8 at level 0 inside "below": the padding must be below -0 after negation, in a
+    wider type (extract's rule), found from the slabs' extremes."""
+    volume = np.zeros((6, 5, 7), np.uint8)
+    volume[2:4, 1:3, 2:5] = 9
+    whole = mtiso.extract(volume, 3, close=True, inside="below")
+    assert same_mesh(extract_chunked(ArraySource(volume), 3, close=True, inside="below",
+                                     block=1).surface, whole)
+
+
+@pytest.mark.parametrize("suffix", [".ply", ".stl"])
+def test_written_in_place_equals_save(tmp_path, suffix):
+    volume = smooth_field((16, 11, 12), 5).astype(np.float32)
+    whole = mtiso.extract(volume, 0.2, close=True)
+    save(whole, tmp_path / f"whole{suffix}", space="RAS")
+    target = tmp_path / f"blocks{suffix}"
+    result = extract_chunked(ArraySource(volume), 0.2, close=True, block=4, output=target,
+                             space="RAS")
+    assert result.surface is None and result.output == str(target)
+    assert target.read_bytes() == (tmp_path / f"whole{suffix}").read_bytes()
+    assert sorted(os.listdir(tmp_path)) == [f"blocks{suffix}", f"whole{suffix}"]
+
+
+def test_an_existing_file_is_kept_and_nothing_is_left(tmp_path):
+    volume = smooth_field((8, 8, 8), 1)
+    target = tmp_path / "mesh.ply"
+    target.write_bytes(b"mine")
+    with pytest.raises(OutputError, match="exists"):
+        extract_chunked(ArraySource(volume), 0.0, output=target)
+    assert target.read_bytes() == b"mine" and os.listdir(tmp_path) == ["mesh.ply"]
+    extract_chunked(ArraySource(volume), 0.0, output=target, force=True)
+    assert target.read_bytes().startswith(b"ply\n")
+    with pytest.raises(OutputError, match=r"a mesh written by blocks is binary \.ply or \.stl"):
+        extract_chunked(ArraySource(volume), 0.0, output=tmp_path / "mesh.obj")
+    os.mkfifo(tmp_path / "fifo.ply")
+    with pytest.raises(OutputError, match="is not a regular file: a mesh written by blocks"):
+        extract_chunked(ArraySource(volume), 0.0, output=tmp_path / "fifo.ply")
+    assert sorted(os.listdir(tmp_path)) == ["fifo.ply", "mesh.ply"]
+
+
+def test_a_failing_slab_leaves_no_file(tmp_path):
+    """A read that fails in the second pass: the error reaches the caller and the
+    partial file is removed."""
+    class Failing(ArraySource):
+        def read(self, first, stop):
+            if len(self.reads) > 6:
+                raise OSError("the disk went away")
+            return super().read(first, stop)
+
+    with pytest.raises(OSError, match="the disk went away"):
+        extract_chunked(Failing(smooth_field((12, 8, 8), 2)), 0.0, block=2,
+                        output=tmp_path / "m.ply", workers=1)
+    assert os.listdir(tmp_path) == []
+
+
+def test_empty_surface_writes_nothing(tmp_path):
+    with pytest.raises(EmptySurfaceError, match="nothing crosses level 5"):
+        extract_chunked(ArraySource(np.zeros((5, 5, 5))), 5.0, output=tmp_path / "m.ply")
+    assert os.listdir(tmp_path) == []
+
+
+def test_arguments_are_checked():
+    source = ArraySource(np.zeros((4, 4, 4)))
+    for options, message in ((dict(block=0), "block must be a positive integer, got 0"),
+                             (dict(block=2.5), "block must be a positive integer, got 2.5"),
+                             (dict(workers=0), "workers must be a positive integer, got 0"),
+                             (dict(threads_per_task=True),
+                              "threads_per_task must be a positive integer, got True"),
+                             (dict(scheme="7"), "unknown scheme"),
+                             (dict(aux="quintic"), "unknown aux 'quintic'"),
+                             (dict(inside="left"), "inside must be 'above' or 'below'")):
+        with pytest.raises(ValueError, match=message):
+            extract_chunked(source, 0.5, **options)
+    with pytest.raises(ValueError, match="at least 2 points per axis"):
+        extract_chunked(ArraySource(np.zeros((1, 4, 4))), 0.5)
+
+
+def test_progress_threads_and_no_dask(monkeypatch):
+    """Progress counts every task of both passes; the bytes are the same with 1 or 2
+    numba threads per task, and one task after another when dask is not installed."""
+    volume = smooth_field((13, 9, 10), 4)
+    whole = mtiso.extract(volume, 0.1)
+    seen = []
+    result = extract_chunked(ArraySource(volume), 0.1, block=3, threads_per_task=2,
+                             progress=lambda done, total: seen.append((done, total)))
+    assert seen == [(n, 8) for n in range(1, 9)]  # 4 slabs, 2 passes
+    assert same_mesh(result.surface, whole)
+    monkeypatch.setitem(sys.modules, "dask", None)  # import dask fails
+    result = extract_chunked(ArraySource(volume), 0.1, block=3, threads_per_task=1)
+    assert same_mesh(result.surface, whole)
+
+
+def test_on_a_distributed_cluster(tmp_path):
+    """Two worker processes (the plan and the source pickled to them): the same mesh,
+    gathered and written in place."""
+    distributed = pytest.importorskip("distributed")
+    volume = smooth_field((15, 10, 9), 6).astype(np.float32)
+    whole = mtiso.extract(volume, 0.3, close=True)
+    save(whole, tmp_path / "whole.ply")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster, \
+            distributed.Client(cluster) as client:
+        result = extract_chunked(ArraySource(volume), 0.3, close=True, block=3, client=client)
+        assert same_mesh(result.surface, whole)
+        extract_chunked(ArraySource(volume), 0.3, close=True, block=4, client=client,
+                        output=tmp_path / "blocks.ply")
+    assert (tmp_path / "blocks.ply").read_bytes() == (tmp_path / "whole.ply").read_bytes()
+
+
+def test_ply_indices_widen_then_refuse(tmp_path):
+    """Up to 2^31 vertices PLY's indices are int, as every reader takes; then uint; past
+    2^32 the file is refused, with nothing written."""
+    assert "property list uchar int vertex_indices" in ply_header(2**31, 1)
+    assert "property list uchar uint vertex_indices" in ply_header(2**31 + 1, 1)
+    records = ply_face_records(np.array([[2**31 + 5, 0, 1]]), 2**31 + 6)
+    assert records[0, 1:5].view("<u4")[0] == 2**31 + 5
+    with pytest.raises(ValueError, match="PLY's widest vertex index"):
+        ply_header(2**32 + 1, 1)
+    with pytest.raises(OutputError, match="numbers at most 4294967296: nothing written"):
+        BlockFile(tmp_path / "huge.ply", 2**32 + 1, 10)
+    with pytest.raises(OutputError, match="binary STL counts at most 4294967295"):
+        BlockFile(tmp_path / "huge.stl", 3, 2**32)
+    assert os.listdir(tmp_path) == []
