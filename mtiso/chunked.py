@@ -7,18 +7,18 @@ each cut edge, see :mod:`mtiso.kernels.march`), each layer in a fixed order, and
 faces by cell layer, so the whole mesh is the slabs' meshes one after the other. Two
 passes over the slabs, each slab a task that reads its own layers:
 
-1. count: the slab's vertices (those of its owner layers that a triangle uses) and
-   triangles; one prefix sum gives every slab its place in the output.
-2. emit: the slab's cells and one cell layer more on each side are extracted (the layer
-   below holds the other triangles around the points at the level of the slab's first
-   owner layer, the one above those around the next slab's first owner layer, whose
-   vertices the slab's last triangles use: from them follows which of those vertices
-   are kept and their numbers); the slab's own vertices and triangles are written at
-   their places.
+1. extract: the slab's cells and one cell layer more on each side (the layer below
+   holds the other triangles around the points at the level of the slab's first owner
+   layer, the one above those around the next slab's first owner layer, whose vertices
+   the slab's last triangles use: from them follows which of those vertices are kept
+   and their ranks); the slab's own vertices and its triangles, numbered within the
+   slab, are spilled to a folder beside the output, and their counts returned.
+2. write: one prefix sum over the counts gives every slab its place; each slab's spill
+   is renumbered and written at it (no volume read, no extraction).
 
-Nothing global but three integers per slab, no merge by position, no sort. A vertex
-that no triangle uses is one at the level (see docs/SCHEMES.md, "Ties"): only slabs
-whose owner layers have such points extract in the first pass too. The layers a task
+Nothing global but three integers per slab, no merge by position, no sort, and the
+volume is read once (its decoding is often the dearest part). A vertex that no triangle
+uses is one at the level (see docs/SCHEMES.md, "Ties"). The layers a task
 reads: its cells' lattice layers, one cell layer more on each side, and for cubic aux
 values the halo of the cubic taps and of the curvature behind their activity bound (two
 lattice layers below, three above: ``mtiso.extract._Padded.HALO``).
@@ -166,49 +166,59 @@ def _extract_chunked(source, level, *, scheme, aux, affine, close, inside, block
                                     workers, threads_per_task, client)
     space = source_space if space is None else space
     n_slabs = len(plan.slabs)
-    tasks = [(_count_slab, (plan, s)) for s in range(n_slabs)]
-    counted = _map(tasks, client, workers, _reporter(progress, 2 * n_slabs, 0))
-    n_vertices, n_faces, inside_points = (int(n) for n in np.sum(counted, axis=0))
-    timing = {"count": time.perf_counter() - started}
-    if n_faces == 0:
-        raise EmptySurfaceError(getattr(plan.source, "path", "<array>"),
-                                f"nothing crosses level {level:g}: empty surface")
-    first_vertex = np.concatenate(([0], np.cumsum([c[0] for c in counted])))
-    first_face = np.concatenate(([0], np.cumsum([c[1] for c in counted])))
-    sink = BlockFile(output, n_vertices, n_faces, force=force, space=space) if output else None
+    sink = BlockFile(output, force=force, space=space) if output is not None else None
     try:
-        tasks = [(_emit_slab, (plan, s, int(first_vertex[s]), int(first_vertex[s + 1]),
-                               int(first_face[s]), sink, gather and sink is None))
+        tasks = [(_extract_slab, (plan, s, sink, gather and sink is None))
                  for s in range(n_slabs)]
-        emitted = _map(tasks, client, workers, _reporter(progress, 2 * n_slabs, n_slabs))
+        slabs = _map(tasks, client, workers, _reporter(progress, n_slabs + (sink is not None)
+                                                       * n_slabs, 0))
+        timing = {"extract": time.perf_counter() - started}
+        n_vertices, n_faces, inside_points = (sum(slab[k] for slab in slabs) for k in range(3))
+        if n_faces == 0:
+            raise EmptySurfaceError(getattr(plan.source, "path", "<array>"),
+                                    f"nothing crosses level {level:g}: empty surface")
+        first_vertex = np.concatenate(([0], np.cumsum([slab.vertices for slab in slabs])))
+        first_face = np.concatenate(([0], np.cumsum([slab.faces for slab in slabs])))
+        if sink is not None:
+            sink.allocate(n_vertices, n_faces)
+            tasks = [(sink.write_block, (s, int(first_vertex[s]), int(first_vertex[s + 1]),
+                                         int(first_face[s]))) for s in range(n_slabs)]
+            _map(tasks, client, workers, _reporter(progress, 2 * n_slabs, n_slabs))
+            timing["write"] = time.perf_counter() - started - timing["extract"]
     except BaseException:
         if sink is not None:
             sink.discard()
         raise
-    timing["emit"] = time.perf_counter() - started - timing["count"]
     surface = None
     if sink is None and gather:
-        surface = Surface(vertices=np.concatenate([e.vertices for e in emitted]),
-                          faces=np.concatenate([e.faces for e in emitted]),
+        surface = Surface(vertices=np.concatenate([slab.mesh[0] for slab in slabs]),
+                          faces=np.concatenate([_numbered(slab.mesh[1], first_vertex[s],
+                                                          first_vertex[s + 1])
+                                                for s, slab in enumerate(slabs)]),
                           level=-plan.level if plan.below else plan.level,
                           scheme=plan.scheme, aux=plan.aux, affine=plan.affine,
                           closed=plan.close, space=space, inside_points=inside_points,
                           inside=inside)
-    defects = np.sum([e.defects for e in emitted], axis=0)
-    boundary, nonmanifold, misoriented, degenerate = (int(n) for n in defects)
-    low = np.min([e.bounds[0] for e in emitted if e.bounds is not None], axis=0)
-    high = np.max([e.bounds[1] for e in emitted if e.bounds is not None], axis=0)
+    boundary, nonmanifold, misoriented, degenerate = (
+        int(n) for n in np.sum([slab.defects for slab in slabs], axis=0))
+    low = np.min([slab.bounds[0] for slab in slabs if slab.bounds is not None], axis=0)
+    high = np.max([slab.bounds[1] for slab in slabs if slab.bounds is not None], axis=0)
     result = ChunkedResult(
         surface=surface, output=None if output is None else os.fspath(output),
         vertices=n_vertices, faces=n_faces,
-        volume=float(sum(e.sums[0] for e in emitted) / 6.0),
-        area=float(sum(e.sums[1] for e in emitted) / 2.0),
+        volume=float(sum(slab.sums[0] for slab in slabs) / 6.0),
+        area=float(sum(slab.sums[1] for slab in slabs) / 2.0),
         bounds=(tuple(low.tolist()), tuple(high.tolist())),
         mesh={"boundary_edges": boundary, "nonmanifold_edges": nonmanifold + misoriented,
               "misoriented_edges": misoriented, "degenerate_faces": degenerate,
               "watertight": boundary == 0 and nonmanifold + misoriented == 0},
         inside_points=inside_points, slabs=n_slabs, timing=timing)
     return result, sink
+
+
+def _numbered(faces, first_vertex, next_first_vertex):
+    """A slab's ``faces`` (numbered within it, see ``BlockFile.spill``) in the whole mesh."""
+    return np.where(faces >= 0, faces + first_vertex, next_first_vertex - 1 - faces)
 
 
 def measure_chunked(source, level, *, scheme="6", aux="linear", affine=None, close=False,
@@ -397,83 +407,55 @@ class _TaskThreads:
         set_num_threads(self.before)
 
 
-def _count_slab(plan, s):
-    """Pass 1 of slab ``s``: (its vertices, its triangles, its inside lattice points)."""
-    from mtiso.kernels import march
+class _Slab(NamedTuple):
+    """What a slab's task returns: its vertex, face and inside lattice point counts, the
+    sums of its triangles (6 x signed volume, 2 x area), the bounds of its vertices
+    (None without any), its defects (boundary, non-manifold, misoriented edges,
+    degenerate faces) and, when gathered, its mesh (vertices, faces numbered within the
+    slab as ``BlockFile.spill`` says)."""
 
-    with _TaskThreads(plan.threads):
-        a, b = plan.slabs[s]
-        lo, hi, volume = _block(plan, s, wide=False)
-        first, stop = _owned(plan, s, lo)
-        t = scheme_tables(plan.scheme)
-        code = _kernel_aux(t, plan.aux)
-        counts = np.zeros((hi[0] - lo[0] + 1, 5), dtype=np.int64)
-        _run(_chunks(a, a + stop, _Shape(plan.shape, None), march),
-             lambda x, y: march.count_layers(volume, plan.level, code, lo, hi, x, y, t, _NO_GATE,
-                                             counts))
-        n_vertices = int(counts[first:stop, 0].sum())
-        if counts[first:stop, 4].any():  # points at the level: which does a triangle use?
-            lo, hi, volume = _block(plan, s, wide=True)
-            marched = _march(plan, lo, hi, volume)
-            first, stop = _owned(plan, s, lo)
-            n_vertices = int(np.count_nonzero(_used(marched)[
-                marched.first_vertex[first]:marched.first_vertex[stop]])) \
-                if len(marched.faces) else 0
-        return n_vertices, int(counts[:, 1].sum()), int(counts[:, 3].sum())
-
-
-class _Emitted(NamedTuple):
-    """What pass 2 returns of a slab: its mesh (only when no file is written), the sums
-    of its triangles (6 x signed volume, 2 x area), the bounds of its vertices (None
-    without any) and its defects (boundary, non-manifold, misoriented edges,
-    degenerate faces)."""
-
-    vertices: np.ndarray | None
-    faces: np.ndarray | None
+    vertices: int
+    faces: int
+    inside_points: int
     sums: tuple
     bounds: tuple | None
     defects: tuple
+    mesh: tuple | None
 
 
-def _emit_slab(plan, s, first_vertex, next_first_vertex, first_face, sink, gather):
-    """Pass 2 of slab ``s``: its vertices from number ``first_vertex`` on (the next
-    slab's from ``next_first_vertex``) and its faces from ``first_face`` on, written to
-    ``sink`` (a BlockFile, or None), returned if ``gather``, and measured."""
+def _extract_slab(plan, s, sink, gather):
+    """Slab ``s``: extract its wide block (its cells and one cell layer more on each
+    side), keep its own vertices (owner layers ``a..b-1``, those a triangle uses: the
+    wide block holds every triangle around them) and its triangles, numbered within the
+    slab; spilled to ``sink`` (a BlockFile, or None), returned if ``gather``, measured."""
     with _TaskThreads(plan.threads):
         lo, hi, volume = _block(plan, s, wide=True)
         marched = _march(plan, lo, hi, volume)
         del volume
         a, b = plan.slabs[s]
         first, stop = _owned(plan, s, lo)
+        inside_points = int(marched.counts[first:stop, 3].sum())
+        if len(marched.faces) == 0:  # nor any vertex that a triangle of another slab uses
+            empty = (np.empty((0, 3)), np.empty((0, 3), dtype=np.int64))
+            if sink is not None:
+                sink.spill(s, empty[0].reshape(0, 3, 3) if sink.kind == "stl" else empty[0],
+                           empty[1])
+            return _Slab(0, 0, inside_points, (0.0, 0.0), None, (0, 0, 0, 0),
+                         empty if gather else None)
         v0, v1 = marched.first_vertex[first], marched.first_vertex[stop]
         own = slice(marched.first_face[a - lo[0]], marched.first_face[b - lo[0]])
         faces = marched.faces[own]
-        # global numbers of the slab's vertices and of the next slab's first owner layer
-        number = np.full(len(marched.vertices), -1, dtype=np.int64)
-        ranges = [(v0, v1, first_vertex)]
+        # numbers of the slab's vertices (n >= 0) and the next slab's first layer's (-1 - n)
+        number = np.full(len(marched.vertices), np.iinfo(np.int64).min, dtype=np.int64)
+        ties = marched.counts[first:stop + 1, 4].any()
+        used = _used(marched) if ties else np.ones(len(marched.vertices), dtype=np.bool_)
+        number[v0:v1][used[v0:v1]] = np.arange(np.count_nonzero(used[v0:v1]))
         if stop < len(marched.first_vertex) - 1:
-            ranges.append((v1, marched.first_vertex[stop + 1], next_first_vertex))
-        if len(marched.faces) == 0:  # nor any vertex a triangle of another slab uses
-            if next_first_vertex != first_vertex:
-                raise RuntimeError(f"internal error: slab {s} made no vertices, its count "
-                                   f"{next_first_vertex - first_vertex}; please report it")
-            return _Emitted(marched.vertices if gather else None,
-                            marched.faces if gather else None, (0.0, 0.0), None, (0, 0, 0, 0))
-        ties = marched.level_points[first:stop + 1].any()
-        used = _used(marched) if ties else None
-        for start, end, base in ranges:
-            if used is None:
-                number[start:end] = base + np.arange(end - start)
-            else:
-                kept = used[start:end]
-                number[start:end][kept] = base + np.arange(np.count_nonzero(kept))
-        vertices = marched.vertices[v0:v1] if used is None else marched.vertices[v0:v1][
-            used[v0:v1]]
-        if len(vertices) != next_first_vertex - first_vertex:
-            raise RuntimeError(f"internal error: slab {s} made {len(vertices)} vertices, its "
-                               f"count {next_first_vertex - first_vertex}; please report it")
-        global_faces = number[faces]
-        if len(faces) and global_faces.min() < 0:
+            v2 = marched.first_vertex[stop + 1]
+            number[v1:v2][used[v1:v2]] = -1 - np.arange(np.count_nonzero(used[v1:v2]))
+        vertices = marched.vertices[v0:v1][used[v0:v1]]
+        numbered = number[faces]
+        if len(faces) and numbered.min() == np.iinfo(np.int64).min:
             raise RuntimeError(f"internal error: slab {s} has a triangle on a vertex that no "
                                f"slab numbers; please report it")
         corners = marched.vertices[faces]
@@ -481,11 +463,9 @@ def _emit_slab(plan, s, first_vertex, next_first_vertex, first_face, sink, gathe
         defects = _defects(marched, lo, a, b, plan.degenerate_area)
         bounds = None if len(vertices) == 0 else (vertices.min(axis=0), vertices.max(axis=0))
         if sink is not None:
-            sink.write(first_vertex, vertices if sink.kind == "ply" else corners, first_face,
-                       global_faces)
-        if gather:
-            return _Emitted(vertices, global_faces, sums, bounds, defects)
-        return _Emitted(None, None, sums, bounds, defects)
+            sink.spill(s, vertices if sink.kind == "ply" else corners, numbered)
+        return _Slab(len(vertices), len(faces), inside_points, sums, bounds, defects,
+                     (vertices, numbered) if gather else None)
 
 
 def _centre(plan):

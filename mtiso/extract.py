@@ -266,21 +266,22 @@ def _extract_block(volume, level, scheme, aux, lo, hi, affine, *, with_edge_ids=
     marched = _with_kernels(_work(int(np.prod(hi - lo)), t, aux), lambda march: _march_block(
         march, lattice_of, volume, level, t, _kernel_aux(t, aux),
         f"scheme {scheme}, aux {aux}", lo, hi, affine, with_edge_ids, gate))
-    return marched.vertices, marched.faces, marched.edge_ids, marched.inside_points
+    return marched.vertices, marched.faces, marched.edge_ids, int(marched.counts[:, 3].sum())
 
 
 class _Marched(NamedTuple):
-    """What ``_march_block`` makes: the mesh, the inside lattice points, and where each
-    owner layer's vertices (``first_vertex[i - lo0]``) and each cell layer's faces
-    (``first_face[i - lo0]``) start, before any unused vertex is dropped."""
+    """What ``_march_block`` makes: the mesh, the count pass's ``counts`` per owner layer
+    (``march.count_layers``: vertices, triangles, active cells, inside lattice points,
+    points at the level), and where each owner layer's vertices (``first_vertex[i -
+    lo0]``) and each cell layer's faces (``first_face[i - lo0]``) start, before any
+    unused vertex is dropped."""
 
     vertices: np.ndarray
     faces: np.ndarray
     edge_ids: np.ndarray
-    inside_points: int
+    counts: np.ndarray
     first_vertex: np.ndarray
     first_face: np.ndarray
-    level_points: np.ndarray  # per owner layer, its vertices that are points at the level
 
 
 def _march_block(march, lattice_of, volume, level, t, code, what, lo, hi, affine, with_edge_ids,
@@ -325,8 +326,7 @@ def _march_block(march, lattice_of, volume, level, t, code, what, lo, hi, affine
         if drop and (counts[:, 4].any() or gate.size):
             kept = march.drop_unused_vertices(vertices, faces, edge_ids)
             vertices, edge_ids = vertices[:kept], edge_ids[:kept if with_edge_ids else 0]
-    return _Marched(vertices, faces, edge_ids, int(counts[:, 3].sum()), first_vertex, first_face,
-                    counts[:, 4])
+    return _Marched(vertices, faces, edge_ids, counts, first_vertex, first_face)
 
 
 def _kernel_aux(tables, aux):

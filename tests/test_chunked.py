@@ -138,11 +138,11 @@ def test_an_existing_file_is_kept_and_nothing_is_left(tmp_path):
 
 
 def test_a_failing_slab_leaves_no_file(tmp_path):
-    """A read that fails in the second pass: the error reaches the caller and the
-    partial file is removed."""
+    """A read that fails after other slabs were spilled: the error reaches the caller
+    and the spills are removed."""
     class Failing(ArraySource):
         def read(self, first, stop):
-            if len(self.reads) > 6:
+            if len(self.reads) > 3:
                 raise OSError("the disk went away")
             return super().read(first, stop)
 
@@ -174,16 +174,21 @@ def test_arguments_are_checked():
         extract_chunked(ArraySource(np.zeros((1, 4, 4))), 0.5)
 
 
-def test_progress_threads_and_no_dask(monkeypatch):
-    """Progress counts every task of both passes; the bytes are the same with 1 or 2
-    numba threads per task, and one task after another when dask is not installed."""
+def test_progress_threads_and_no_dask(monkeypatch, tmp_path):
+    """Progress counts every task (one per slab, one more per slab to write a file); the
+    bytes are the same with 1 or 2 numba threads per task, and one task after another
+    when dask is not installed."""
     volume = smooth_field((13, 9, 10), 4)
     whole = mtiso.extract(volume, 0.1)
     seen = []
     result = extract_chunked(ArraySource(volume), 0.1, block=3, threads_per_task=2,
                              progress=lambda done, total: seen.append((done, total)))
-    assert seen == [(n, 8) for n in range(1, 9)]  # 4 slabs, 2 passes
+    assert seen == [(n, 4) for n in range(1, 5)]  # 4 slabs
     assert same_mesh(result.surface, whole)
+    seen.clear()
+    extract_chunked(ArraySource(volume), 0.1, block=3, output=tmp_path / "m.ply",
+                    progress=lambda done, total: seen.append((done, total)))
+    assert seen == [(n, 8) for n in range(1, 9)]
     monkeypatch.setitem(sys.modules, "dask", None)  # import dask fails
     result = extract_chunked(ArraySource(volume), 0.1, block=3, threads_per_task=1)
     assert same_mesh(result.surface, whole)
@@ -215,8 +220,10 @@ def test_ply_indices_widen_then_refuse(tmp_path):
     assert records[0, 1:5].view("<u4")[0] == 2**31 + 5
     with pytest.raises(ValueError, match="PLY's widest vertex index"):
         ply_header(2**32 + 1, 1)
-    with pytest.raises(OutputError, match="numbers at most 4294967296: nothing written"):
-        BlockFile(tmp_path / "huge.ply", 2**32 + 1, 10)
-    with pytest.raises(OutputError, match="binary STL counts at most 4294967295"):
-        BlockFile(tmp_path / "huge.stl", 3, 2**32)
+    for name, counts, message in (("huge.ply", (2**32 + 1, 10), "numbers at most 4294967296"),
+                                  ("huge.stl", (3, 2**32), "binary STL counts at most 4294967295")):
+        file = BlockFile(tmp_path / name)
+        with pytest.raises(OutputError, match=f"{message}: nothing written"):
+            file.allocate(*counts)
+        file.discard()
     assert os.listdir(tmp_path) == []

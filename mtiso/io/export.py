@@ -24,7 +24,9 @@ import atexit
 import errno
 import os
 import secrets
+import shutil
 import stat
+import tempfile
 import threading
 
 import numpy as np
@@ -837,25 +839,27 @@ BLOCK_FORMATS = ("ply", "stl")  # the formats a mesh can be written in by blocks
 
 
 class BlockFile:
-    """A binary PLY or STL file written in place by blocks, in any order and by several
-    tasks at once (threads, processes, or machines that share the folder): its size and
-    header are known from the mesh's counts, and a block's vertices and faces have
-    their places in it (``mtiso.chunked``), so the mesh is never whole in memory.
+    """A binary PLY or STL file written by blocks (``mtiso.chunked``), in any order and
+    by several tasks at once (threads, processes, or machines that share the folder),
+    so that the mesh is never whole in memory.
 
-    Made beside ``path`` as a temporary file of the final size, put in place by
-    :meth:`commit` (as :func:`stage`'s files: never over a file made meanwhile, a
-    regular file replaced only with ``force``), removed by :meth:`discard`. Pickled,
-    it is the file's name and layout: a task anywhere opens it to write its part.
+    Each block's part is first *spilled* (:meth:`spill`: its vertices, or for STL its
+    face records, and its faces numbered within the block) to a folder beside ``path``;
+    once every block's counts are known, :meth:`allocate` makes the file of its final
+    size and :meth:`write_block` puts each block's part at its place, renumbered. The
+    file is made beside ``path`` and put in place by :meth:`commit` (as :func:`stage`'s
+    files: never over a file made meanwhile, a regular file replaced only with
+    ``force``); :meth:`discard` removes it and the spills. Pickled, it is names and
+    numbers: a task anywhere opens the files itself.
 
     Raises
     ------
     OutputError
         Not a .ply or .stl path, the checks of :func:`check_target`, a target that is
-        not a regular file (a block file is written at offsets), counts the format
-        cannot hold, or the file cannot be made.
+        not a regular file (the file is written at offsets), or the files cannot be made.
     """
 
-    def __init__(self, path, n_vertices, n_faces, *, force=False, space=None):
+    def __init__(self, path, *, force=False, space=None):
         path = os.fspath(path)
         self.kind = mesh_format(path)
         if self.kind not in BLOCK_FORMATS:
@@ -865,43 +869,78 @@ class BlockFile:
         if self.how == "stream":
             raise OutputError(path, "is not a regular file: a mesh written by blocks needs "
                                     "one (it is written at offsets)")
-        self.n_vertices, self.n_faces = int(n_vertices), int(n_faces)
-        marker = space_marker(space)
-        try:
-            if self.kind == "ply":
-                header = ply_header(self.n_vertices, self.n_faces, comment=marker).encode()
-                self.face_start = len(header) + 12 * self.n_vertices
-                size = self.face_start + 13 * self.n_faces
-            else:
-                header = stl_header(self.n_faces, marker)
-                self.face_start, size = len(header), len(header) + 50 * self.n_faces
-        except ValueError as err:
-            raise OutputError(path, f"{err}: nothing written") from None
-        self.vertex_start = len(header)
+        self.marker = space_marker(space)
         real = os.path.realpath(path) if self.how == "replace" else os.path.abspath(path)
-        self.temp = None
+        self.temp = self.spills = None
         try:
             handle, self.temp = _create_temporary(real)
-            with os.fdopen(handle, "wb") as f:
-                f.write(header)
-                f.truncate(size)
+            os.close(handle)
+            self.spills = tempfile.mkdtemp(prefix=f".{os.path.basename(real)}.",
+                                           suffix=".spill", dir=os.path.dirname(real))
+            with _LOCK:
+                _SPILLS.add(self.spills)
         except OSError as err:
             self.discard()
             raise OutputError(path, f"cannot write: {err.strerror or err}") from None
 
-    def write(self, first_vertex, vertices, first_face, faces):
-        """Write a block's ``vertices`` (float64, world) from vertex number
-        ``first_vertex`` on, and its ``faces`` (global vertex numbers) from face number
-        ``first_face`` on; STL needs the faces' corners: ``vertices`` are then the
-        corners, (m, 3, 3), and ``first_vertex`` is ignored."""
-        if self.kind == "ply":
-            parts = [(self.vertex_start + 12 * first_vertex,
-                      np.ascontiguousarray(vertices, dtype="<f4")),
-                     (self.face_start + 13 * first_face,
-                      ply_face_records(faces, self.n_vertices))]
-        else:
-            parts = [(self.face_start + 50 * first_face, stl_records(vertices))]
+    def _spilled(self, block):
+        return os.path.join(self.spills, f"{block}.records.npy"), \
+            os.path.join(self.spills, f"{block}.faces.npy")
+
+    def spill(self, block, vertices, faces):
+        """Keep block number ``block``'s part until :meth:`write_block`: its vertices
+        (float64, world; for STL the corners of its faces, (m, 3, 3)) and its faces,
+        numbered within the block (``n >= 0``: its own vertex n; ``-1 - n``: the next
+        block's vertex n)."""
+        records = np.ascontiguousarray(vertices, dtype="<f4") if self.kind == "ply" else \
+            stl_records(vertices)
         try:
+            for name, data in zip(self._spilled(block), (records, faces)):
+                np.save(name, data, allow_pickle=False)
+        except OSError as err:
+            raise OutputError(self.path, f"cannot write: {err.strerror or err}") from None
+
+    def allocate(self, n_vertices, n_faces):
+        """Make the file of a mesh of these counts (its header, and its size).
+
+        Raises
+        ------
+        OutputError
+            Counts the format cannot hold, or the file cannot be written.
+        """
+        self.n_vertices, self.n_faces = int(n_vertices), int(n_faces)
+        try:
+            if self.kind == "ply":
+                header = ply_header(self.n_vertices, self.n_faces, comment=self.marker).encode()
+                self.face_start = len(header) + 12 * self.n_vertices
+                size = self.face_start + 13 * self.n_faces
+            else:
+                header = stl_header(self.n_faces, self.marker)
+                self.face_start, size = len(header), len(header) + 50 * self.n_faces
+        except ValueError as err:
+            raise OutputError(self.path, f"{err}: nothing written") from None
+        self.vertex_start = len(header)
+        try:
+            with open(self.temp, "r+b") as f:
+                f.write(header)
+                f.truncate(size)
+        except OSError as err:
+            raise OutputError(self.path, f"cannot write: {err.strerror or err}") from None
+
+    def write_block(self, block, first_vertex, next_first_vertex, first_face):
+        """Write block ``block``'s spilled part: its vertices from number ``first_vertex``
+        on (the next block's vertices are numbered from ``next_first_vertex``) and its
+        faces from ``first_face`` on; then drop the spill."""
+        names = self._spilled(block)
+        try:
+            records, faces = (np.load(name) for name in names)
+            if self.kind == "ply":
+                faces = np.where(faces >= 0, faces + first_vertex, next_first_vertex - 1 - faces)
+                parts = [(self.vertex_start + 12 * first_vertex, records),
+                         (self.face_start + 13 * first_face,
+                          ply_face_records(faces, self.n_vertices))]
+            else:
+                parts = [(self.face_start + 50 * first_face, records)]
             handle = os.open(self.temp, os.O_WRONLY)
             try:
                 for offset, data in parts:
@@ -911,6 +950,8 @@ class BlockFile:
                         view, offset = view[written:], offset + written
             finally:
                 os.close(handle)
+            for name in names:
+                os.unlink(name)
         except OSError as err:
             raise OutputError(self.path, f"cannot write: {err.strerror or err}") from None
 
@@ -925,11 +966,35 @@ class BlockFile:
         except OSError as err:
             self.discard()
             raise OutputError(self.path, f"cannot write: {err.strerror or err}") from None
+        self._remove_spills()
         staged, self.temp = StagedWrite(self.path, self.how, temp=self.temp), None
         staged.commit()
 
     def discard(self):
-        """Remove the temporary file, if any (nothing was put in place)."""
+        """Remove the file and the spills, if any (nothing was put in place)."""
         if self.temp is not None:
             _remove(self.temp)
             self.temp = None
+        self._remove_spills()
+
+    def _remove_spills(self):
+        if self.spills is not None:
+            _remove_folder(self.spills)
+            self.spills = None
+
+
+_SPILLS = set()  # folders of BlockFile spills, removed at exit if still there
+
+
+def _remove_folder(folder):
+    with _LOCK:
+        _SPILLS.discard(folder)
+    shutil.rmtree(folder, ignore_errors=True)
+
+
+@atexit.register
+def _remove_spill_leftovers():
+    with _LOCK:
+        leftovers = list(_SPILLS)
+    for folder in leftovers:
+        _remove_folder(folder)
