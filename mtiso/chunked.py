@@ -27,7 +27,9 @@ lattice layers below, three above: ``mtiso.extract._Padded.HALO``).
 from __future__ import annotations
 
 import os
+import threading
 import time
+from collections import OrderedDict
 from typing import NamedTuple
 
 import numpy as np
@@ -80,6 +82,7 @@ class _Plan(NamedTuple):
     affine: np.ndarray
     close: bool
     background: tuple | None
+    provisional: bool  # the background is a guess, to be checked against the slabs' extremes
     shape: tuple
     slabs: tuple
     threads: int
@@ -172,6 +175,7 @@ def _extract_chunked(source, level, *, scheme, aux, affine, close, inside, block
                  for s in range(n_slabs)]
         slabs = _map(tasks, client, workers, _reporter(progress, n_slabs + (sink is not None)
                                                        * n_slabs, 0))
+        plan, slabs = _settle_background(plan, slabs, sink, gather, client, workers)
         timing = {"extract": time.perf_counter() - started}
         n_vertices, n_faces, inside_points = (sum(slab[k] for slab in slabs) for k in range(3))
         if n_faces == 0:
@@ -216,6 +220,28 @@ def _extract_chunked(source, level, *, scheme, aux, affine, close, inside, block
     return result, sink
 
 
+def _settle_background(plan, slabs, sink, gather, client, workers):
+    """With a provisional background: the true one (``extract._background_below`` of the
+    slabs' extremes) and the slabs extracted again where it shapes the surface (a point
+    next to the padding inside), if it is not the guess; else as they are."""
+    if not plan.provisional:
+        return plan, slabs
+    low = np.fmin.reduce([slab.padding[1][0] for slab in slabs])
+    high = max(slab.padding[1][1] for slab in slabs)
+    guess = plan.background
+    true = background_from_extremes(guess[0], low, high, plan.level)
+    plan = plan._replace(provisional=False, background=true)
+    again = [s for s, slab in enumerate(slabs) if slab.padding[0]]
+    if (np.dtype(true[0]), true[1]) == (np.dtype(guess[0]), guess[1]) or not again:
+        return plan, slabs
+    redone = _map([(_extract_slab, (plan, s, sink, gather)) for s in again], client, workers,
+                  None)
+    slabs = list(slabs)
+    for s, slab in zip(again, redone):
+        slabs[s] = slab
+    return plan, slabs
+
+
 def _numbered(faces, first_vertex, next_first_vertex):
     """A slab's ``faces`` (numbered within it, see ``BlockFile.spill``) in the whole mesh."""
     return np.where(faces >= 0, faces + first_vertex, next_first_vertex - 1 - faces)
@@ -229,7 +255,7 @@ def measure_chunked(source, level, *, scheme="6", aux="linear", affine=None, clo
     slab, nothing but three numbers per slab kept). Parameters as
     :func:`extract_chunked`; equal to ``measure`` up to rounding."""
     plan, _ = _make_plan(source, level, scheme, aux, affine, close, inside, block, workers,
-                         threads_per_task, client)
+                         threads_per_task, client, guess=False)
     tasks = [(_measure_slab, (plan, s)) for s in range(len(plan.slabs))]
     sums = np.sum(_map(tasks, client, workers, _reporter(progress, len(tasks), 0)), axis=0)
     sign = -1.0 if np.linalg.det(plan.affine[:3, :3]) < 0 else 1.0
@@ -256,8 +282,9 @@ def _as_source(source):
 
 
 def _make_plan(source, level, scheme, aux, affine, close, inside, block, workers,
-               threads_per_task, client):
-    """The validated ``_Plan`` and the source's world space."""
+               threads_per_task, client, guess=True):
+    """The validated ``_Plan`` and the source's world space; without ``guess`` the
+    background of ``close`` is found first (see ``_settle_background``)."""
     from numba import get_num_threads
 
     source = _as_source(source)
@@ -275,16 +302,22 @@ def _make_plan(source, level, scheme, aux, affine, close, inside, block, workers
     affine = check_affine(getattr(source, "affine", np.eye(4)) if affine is None else affine)
     below = inside == "below"
     level = -level if below else level
-    background = None
-    if close:
+    background, provisional = None, False
+    if close and (_cubic(name, aux) or not guess):  # cubic taps read the padding's value
         background = _background(source, below, level, block, client, workers)
+    elif close:
+        # with linear aux values the background matters only where a point next to the
+        # padding is inside: a guess, checked after the slabs are extracted (a pass over
+        # the volume saved: decoding it may cost as much as extracting it)
+        background = background_from_extremes(_layers_dtype(source, below), np.inf, -np.inf,
+                                               level)
+        provisional = True
+    if close:
         shape = tuple(n + 2 for n in shape)
         from mtiso.arguments import translation
 
         affine = affine @ translation(-1.0)
-    cells = shape[0] - 1
-    bounds = list(range(0, cells, block)) + [cells]
-    slabs = tuple(zip(bounds[:-1], bounds[1:]))
+    slabs = _slabs(shape[0] - 1, block, getattr(source, "chunks", None), int(bool(close)))
     default_threads = 1 if client is not None else max(
         1, get_num_threads() // min(workers, len(slabs)))
     threads = _positive("threads_per_task", threads_per_task, default_threads)
@@ -292,8 +325,21 @@ def _make_plan(source, level, scheme, aux, affine, close, inside, block, workers
 
     spacing = np.linalg.norm(affine[:3, :3], axis=0)
     plan = _Plan(source, np.float64(level), below, name, aux, affine, bool(close), background,
-                 shape, slabs, threads, degenerate_area(spacing))
+                 provisional, shape, slabs, threads, degenerate_area(spacing))
     return plan, getattr(source, "space", None)
+
+
+def _slabs(cells, block, chunks, offset):
+    """(first cell layer, stop) of each slab: ``block`` layers each, or, for a source
+    stored in chunks, the multiple of their depth nearest ``block``, the slabs starting
+    where the rows of chunks do (``offset``: the lattice's first layer in the source, 1
+    with close), so that each row is decoded once (``_RowEdges``)."""
+    depth = chunks[0] if chunks else 1
+    if depth > 1:
+        block = max(1, round(block / depth)) * depth
+    starts = range(offset if depth > 1 and offset else 0, cells, block)
+    bounds = sorted({0, cells, *(a for a in starts if 0 < a < cells)})
+    return tuple(zip(bounds[:-1], bounds[1:]))
 
 
 def _background(source, below, level, block, client, workers):
@@ -325,8 +371,127 @@ class _Layers:
         first, stop = max(layers.start, 0), min(layers.stop, self.shape[0])
         if first >= stop:
             return np.empty((0,) + self.shape[1:], dtype=self.dtype)
-        values = self.source.read(first, stop)
+        values = _ROW_EDGES.read(self.source, first, stop)
         return np.negative(values, dtype=self.dtype) if self.below else values
+
+
+class _RowEdges:
+    """The first and last ``EDGE`` layers of the storage rows (the chunks at one place
+    along axis 0) that this process decoded, kept for the neighbouring slabs: their
+    halos reach a few layers into a row that is not theirs, and decoding it again for
+    those (zarr decodes whole chunks) would triple the decoding of slabs one row thick.
+
+    Slabs start at row boundaries (``_make_plan``); a read decodes the rows it covers
+    beyond their edges first (publishing their edges), then takes the edges it needs:
+    from the cache, else waiting for the task that decodes that row, else decoding it
+    itself and keeping the whole row for the slab it belongs to (which has not started).
+    An edge or row is taken once (by the one slab that needs it); at most ``KEPT`` edges
+    and ``KEPT_ROWS`` rows are kept."""
+
+    EDGE = 5  # the halos reach 3 layers below a slab and 5 above it (cubic aux values)
+    KEPT = 8
+    KEPT_ROWS = 2
+
+    def __init__(self):
+        self.lock = threading.Lock()
+        self.edges = OrderedDict()  # (source, row, "low" or "high") -> layers
+        self.rows = OrderedDict()  # (source, row) -> a row decoded for another slab's edge
+        self.decoding = {}  # (source, row) -> Event set once its edges are in
+
+    def read(self, source, first, stop):
+        depth = (getattr(source, "chunks", None) or (1,))[0]
+        if depth <= 2 * self.EDGE:
+            return source.read(first, stop)
+        key = _source_key(source)
+        n0 = source.shape[0]
+        parts = {}
+        edges = []
+        for row in range(first // depth, (stop - 1) // depth + 1):
+            low, high = row * depth, min((row + 1) * depth, n0)
+            part = (max(first, low), min(stop, high))
+            if part[1] <= low + self.EDGE and high - low > 2 * self.EDGE:
+                edges.append((row, "low", part, low))
+            elif part[0] >= high - self.EDGE and high - low > 2 * self.EDGE:
+                edges.append((row, "high", part, high - self.EDGE))
+            else:
+                parts[part] = self._decode(source, key, row, part, low, high)
+        for row, end, part, start in edges:
+            layers = self._edge(source, key, row, end, depth)
+            parts[part] = layers[part[0] - start:part[1] - start]
+        return np.concatenate([parts[part] for part in sorted(parts)])
+
+    def _decode(self, source, key, row, part, low, high):
+        """Layers ``part`` of row ``row`` (``low..high-1``): the whole row another slab
+        decoded for its edge (waiting for it if that is under way), else decoded; its
+        edges kept when the part holds them."""
+        with self.lock:
+            under_way = self.decoding.get((key, row))
+        if under_way is not None and not under_way.is_set():
+            under_way.wait()
+        with self.lock:
+            whole = self.rows.pop((key, row), None)
+            if whole is None:
+                self.decoding[(key, row)] = done = threading.Event()
+        if whole is not None:
+            return whole[part[0] - low:part[1] - low]
+        try:
+            values = source.read(*part)
+            with self.lock:
+                if part[0] == low:
+                    self._keep((key, row, "low"), values[:self.EDGE])
+                if part[1] == high:
+                    self._keep((key, row, "high"), values[len(values) - self.EDGE:])
+        finally:  # a failed read too: who waits then reads the row itself
+            done.set()
+        return values
+
+    def _edge(self, source, key, row, end, depth):
+        while True:
+            with self.lock:
+                if (key, row, end) in self.edges:
+                    return self.edges.pop((key, row, end))
+                done = self.decoding.get((key, row))
+                if done is None:  # nobody decodes it: this task does
+                    self.decoding[(key, row)] = done = threading.Event()
+                    mine = True
+                else:
+                    mine = False
+            if not mine:
+                done.wait()
+                with self.lock:
+                    if (key, row, end) in self.edges:
+                        return self.edges.pop((key, row, end))
+                    # decoded, its edge taken or evicted: decode it again
+                    self.decoding.pop((key, row), None)
+                continue
+            low, high = row * depth, min((row + 1) * depth, source.shape[0])
+            try:
+                values = source.read(low, high)
+                with self.lock:
+                    self.rows[(key, row)] = values
+                    while len(self.rows) > self.KEPT_ROWS:
+                        self.rows.popitem(last=False)
+            finally:
+                done.set()
+            return np.ascontiguousarray(values[:self.EDGE] if end == "low"
+                                        else values[-self.EDGE:])
+
+    def _keep(self, key, layers):
+        self.edges[key] = np.ascontiguousarray(layers)
+        while len(self.edges) > self.KEPT:
+            self.edges.popitem(last=False)
+
+
+def _source_key(source):
+    """What names a source across the tasks of a process (a pickled Source arrives anew
+    in every task): its path and layout, or the object itself for an unnamed array."""
+    path = getattr(source, "path", "<array>")
+    if path.startswith("<"):
+        return id(source)
+    return (type(source).__name__, path, tuple(source.shape), str(source.dtype))
+
+
+_ROW_EDGES = _RowEdges()
 
 
 def _slab_extremes(source, below, first, stop):
@@ -353,10 +518,32 @@ def _block(plan, s, wide):
                   dtype=np.int64)
     # linear aux values are means of a cell's corners: the cells' own lattice layers hold
     # them; cubic taps and the curvature behind their activity bound reach further
-    cubic = plan.aux == "cubic" and scheme_tables(plan.scheme).used_points.size > 8
-    halo_below, halo_above = _Padded.HALO if cubic else (0, 0)
+    halo_below, halo_above = _Padded.HALO if _cubic(plan.scheme, plan.aux) else (0, 0)
     first, stop = max(lo[0] - halo_below, 0), min(hi[0] + 1 + halo_above, plan.shape[0])
-    return lo, hi, lattice(_read(plan, first, stop), origin=(first, 0, 0), shape=plan.shape)
+    layers = _read(plan, first, stop)
+    return lo, hi, lattice(layers, origin=(first, 0, 0), shape=plan.shape), layers, first
+
+
+def _cubic(scheme, aux):
+    """Whether the scheme's auxiliary points get cubic values (schemes that read only
+    the corners have none)."""
+    return aux == "cubic" and scheme_tables(scheme).used_points.size > 8
+
+
+def _padding_facts(plan, s, layers, first):
+    """For ``close``'s provisional background: whether a point of the volume next to the
+    padding is inside in the padded ``layers`` (from lattice layer ``first`` on: the
+    background then shapes the surface there), and the extremes of slab ``s``'s own
+    layers of the volume (each layer is one slab's)."""
+    n = plan.shape[0]
+    data = layers[:, 1:-1, 1:-1]
+    ends = [x - first for x in (1, n - 2) if first <= x < first + len(layers)]
+    touches = bool(any((data[x] >= plan.level).any() for x in ends) or any(
+        (side >= plan.level).any() for side in (data[:, 0], data[:, -1], data[:, :, 0],
+                                                data[:, :, -1])))
+    a, b = plan.slabs[s]
+    own = data[max(a, 1) - first:min(b + 1 if b == n - 1 else b, n - 1) - first]
+    return touches, data_extremes(own) if own.size else (np.inf, -np.inf)
 
 
 class _Shape(NamedTuple):  # what the kernels' callers ask of a volume: its shape and dtype
@@ -412,7 +599,8 @@ class _Slab(NamedTuple):
     sums of its triangles (6 x signed volume, 2 x area), the bounds of its vertices
     (None without any), its defects (boundary, non-manifold, misoriented edges,
     degenerate faces) and, when gathered, its mesh (vertices, faces numbered within the
-    slab as ``BlockFile.spill`` says)."""
+    slab as ``BlockFile.spill`` says) and, with a provisional background, what
+    ``_padding_facts`` found."""
 
     vertices: int
     faces: int
@@ -421,6 +609,7 @@ class _Slab(NamedTuple):
     bounds: tuple | None
     defects: tuple
     mesh: tuple | None
+    padding: tuple | None  # with a provisional background: _padding_facts
 
 
 def _extract_slab(plan, s, sink, gather):
@@ -429,7 +618,9 @@ def _extract_slab(plan, s, sink, gather):
     wide block holds every triangle around them) and its triangles, numbered within the
     slab; spilled to ``sink`` (a BlockFile, or None), returned if ``gather``, measured."""
     with _TaskThreads(plan.threads):
-        lo, hi, volume = _block(plan, s, wide=True)
+        lo, hi, volume, layers, first = _block(plan, s, wide=True)
+        padding = _padding_facts(plan, s, layers, first) if plan.provisional else None
+        del layers
         marched = _march(plan, lo, hi, volume)
         del volume
         a, b = plan.slabs[s]
@@ -441,7 +632,7 @@ def _extract_slab(plan, s, sink, gather):
                 sink.spill(s, empty[0].reshape(0, 3, 3) if sink.kind == "stl" else empty[0],
                            empty[1])
             return _Slab(0, 0, inside_points, (0.0, 0.0), None, (0, 0, 0, 0),
-                         empty if gather else None)
+                         empty if gather else None, padding)
         v0, v1 = marched.first_vertex[first], marched.first_vertex[stop]
         own = slice(marched.first_face[a - lo[0]], marched.first_face[b - lo[0]])
         faces = marched.faces[own]
@@ -465,7 +656,7 @@ def _extract_slab(plan, s, sink, gather):
         if sink is not None:
             sink.spill(s, vertices if sink.kind == "ply" else corners, numbered)
         return _Slab(len(vertices), len(faces), inside_points, sums, bounds, defects,
-                     (vertices, numbered) if gather else None)
+                     (vertices, numbered) if gather else None, padding)
 
 
 def _centre(plan):
@@ -519,7 +710,7 @@ def _measure_slab(plan, s):
 
     with _TaskThreads(plan.threads):
         a, b = plan.slabs[s]
-        _, hi, volume = _block(plan, s, wide=False)
+        _, hi, volume, _, _ = _block(plan, s, wide=False)
         t = scheme_tables(plan.scheme)
         linear = np.ascontiguousarray(plan.affine[:3, :3])
         metric = np.ascontiguousarray(linear.T @ linear)

@@ -4,6 +4,7 @@ the mesh file written in place by the slabs; the topology counted slab by slab."
 
 import os
 import sys
+from collections import Counter
 
 import numpy as np
 import pytest
@@ -227,3 +228,48 @@ def test_ply_indices_widen_then_refuse(tmp_path):
             file.allocate(*counts)
         file.discard()
     assert os.listdir(tmp_path) == []
+
+
+def ball(n, radius):
+    x = np.arange(n) - (n - 1) / 2
+    return radius - np.sqrt(x[:, None, None] ** 2 + x[None, :, None] ** 2 + x[None, None, :] ** 2)
+
+
+def test_close_reads_the_volume_once_unless_the_border_is_inside():
+    """With linear aux values close's background is a guess checked afterwards: a ball
+    inside the box (no cut next to the padding) is read once, slab by slab; a ball cut
+    by the box is read again where it meets the border, with the true background (the
+    volume's minimum): extract's bytes either way."""
+    for radius, read_again in ((6.0, False), (11.0, True)):
+        volume = ball(20, radius).astype(np.float32)
+        source = ArraySource(volume)
+        result = extract_chunked(source, 0.0, close=True, block=4)
+        assert same_mesh(result.surface, mtiso.extract(volume, 0.0, close=True))
+        assert (len(source.reads) > result.slabs) == read_again, (radius, source.reads)
+
+
+class ChunkedSource(ArraySource):
+    """An ArraySource stored in chunks of ``depth`` layers (as zarr's): reads are
+    counted per row of chunks they decode."""
+
+    def __init__(self, array, depth):
+        super().__init__(array)
+        self.chunks, self.path = (depth,) + self.shape[1:], "chunked-test-source"
+
+    def decoded_rows(self):
+        depth = self.chunks[0]
+        return Counter(row for a, b in self.reads for row in range(a // depth,
+                                                                   (b - 1) // depth + 1))
+
+
+@pytest.mark.parametrize("aux", ["linear", "cubic"])
+def test_each_row_of_chunks_is_decoded_once(aux):
+    """Slabs start where rows of storage chunks do (the block rounded to a multiple of
+    their depth), and the few layers of a neighbouring row that a slab's halo needs come
+    from the row's decoded edges: every row is decoded once."""
+    volume = smooth_field((61, 9, 10), 8).astype(np.float32)
+    source = ChunkedSource(volume, 12)
+    result = extract_chunked(source, 0.1, scheme="24", aux=aux, block=20, workers=2)
+    assert same_mesh(result.surface, mtiso.extract(volume, 0.1, scheme="24", aux=aux))
+    assert result.slabs == 3  # 24 layers a slab
+    assert set(source.decoded_rows().values()) == {1}, source.reads
