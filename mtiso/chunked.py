@@ -129,8 +129,8 @@ def extract_chunked(source, level, *, scheme="6", aux="linear", affine=None, clo
         numba threads each task uses (default: the cores left per worker thread, 1 on
         a cluster), so that tasks do not oversubscribe the cores.
     progress : callable, optional
-        Called with the number of tasks done since the last call and their total
-        (``progress(done, total)``), after each task.
+        ``progress(done, total)`` after each task: the tasks done so far and all
+        there are (one per slab, one more per slab to write ``output``).
 
     Returns
     -------
@@ -162,7 +162,7 @@ def _extract_chunked(source, level, *, scheme, aux, affine, close, inside, block
     """:func:`extract_chunked`, the file (a BlockFile, or None) left to commit (or discard);
     without ``output`` the mesh is gathered only with ``gather`` (else only measured)."""
     from mtiso.errors import EmptySurfaceError
-    from mtiso.io.export import BlockFile
+    from mtiso.io.export import BlockFile, renumbered
 
     started = time.perf_counter()
     plan, source_space = _make_plan(source, level, scheme, aux, affine, close, inside, block,
@@ -170,9 +170,9 @@ def _extract_chunked(source, level, *, scheme, aux, affine, close, inside, block
     space = source_space if space is None else space
     n_slabs = len(plan.slabs)
     sink = BlockFile(output, force=force, space=space) if output is not None else None
+    gather = gather and sink is None
     try:
-        tasks = [(_extract_slab, (plan, s, sink, gather and sink is None))
-                 for s in range(n_slabs)]
+        tasks = [(_extract_slab, (plan, s, sink, gather)) for s in range(n_slabs)]
         slabs = _map(tasks, client, workers, _reporter(progress, n_slabs + (sink is not None)
                                                        * n_slabs, 0))
         plan, slabs = _settle_background(plan, slabs, sink, gather, client, workers)
@@ -194,10 +194,10 @@ def _extract_chunked(source, level, *, scheme, aux, affine, close, inside, block
             sink.discard()
         raise
     surface = None
-    if sink is None and gather:
+    if gather:
         surface = Surface(vertices=np.concatenate([slab.mesh[0] for slab in slabs]),
-                          faces=np.concatenate([_numbered(slab.mesh[1], first_vertex[s],
-                                                          first_vertex[s + 1])
+                          faces=np.concatenate([renumbered(slab.mesh[1], first_vertex[s],
+                                                           first_vertex[s + 1])
                                                 for s, slab in enumerate(slabs)]),
                           level=-plan.level if plan.below else plan.level,
                           scheme=plan.scheme, aux=plan.aux, affine=plan.affine,
@@ -240,11 +240,6 @@ def _settle_background(plan, slabs, sink, gather, client, workers):
     for s, slab in zip(again, redone):
         slabs[s] = slab
     return plan, slabs
-
-
-def _numbered(faces, first_vertex, next_first_vertex):
-    """A slab's ``faces`` (numbered within it, see ``BlockFile.spill``) in the whole mesh."""
-    return np.where(faces >= 0, faces + first_vertex, next_first_vertex - 1 - faces)
 
 
 def measure_chunked(source, level, *, scheme="6", aux="linear", affine=None, close=False,

@@ -935,7 +935,7 @@ class BlockFile:
         try:
             records, faces = (np.load(name) for name in names)
             if self.kind == "ply":
-                faces = np.where(faces >= 0, faces + first_vertex, next_first_vertex - 1 - faces)
+                faces = renumbered(faces, first_vertex, next_first_vertex)
                 parts = [(self.vertex_start + 12 * first_vertex, records),
                          (self.face_start + 13 * first_face,
                           ply_face_records(faces, self.n_vertices))]
@@ -981,6 +981,13 @@ class BlockFile:
         if self.spills is not None:
             _remove_folder(self.spills)
             self.spills = None
+
+
+def renumbered(faces, first_vertex, next_first_vertex):
+    """A block's ``faces``, numbered within it (see :meth:`BlockFile.spill`), in the whole
+    mesh: its vertices from ``first_vertex`` on, the next block's from
+    ``next_first_vertex``."""
+    return np.where(faces >= 0, faces + first_vertex, next_first_vertex - 1 - faces)
 
 
 _SPILLS = set()  # folders of BlockFile spills, removed at exit if still there
