@@ -38,7 +38,7 @@ from mtiso.arguments import check_affine, check_level
 from mtiso.extract import (_NEGATED, Measures, _chunks, _kernel_aux, _march_block,
                            _Padded, _run, background_from_extremes, data_extremes)
 from mtiso.schemes import AUX, canonical_scheme, scheme_tables
-from mtiso.surface import Surface
+from mtiso.surface import Surface, volume_and_area_about
 
 DEFAULT_BLOCK = 64  # cell layers per slab
 _NO_GATE = np.zeros((0, 0, 0), dtype=np.bool_)
@@ -50,7 +50,7 @@ class ChunkedResult(NamedTuple):
     ``surface`` is the whole mesh when no ``output`` was given (None otherwise);
     ``output`` the file written. ``volume`` (signed, about the volume's centre) and
     ``area`` are summed over the slabs; ``bounds`` is (min, max) of the vertices;
-    ``mesh`` the topology found slab by slab (by vertex number, which is by position:
+    ``mesh`` (with ``topology``, else None) the topology found slab by slab (by vertex number, which is by position:
     coinciding crossings are one vertex, see docs/SCHEMES.md): ``boundary_edges``,
     ``nonmanifold_edges`` (misoriented ones included, as the report counts them),
     ``misoriented_edges``, ``degenerate_faces``, ``watertight``.
@@ -87,12 +87,13 @@ class _Plan(NamedTuple):
     slabs: tuple
     threads: int
     degenerate_area: float  # faces of at most this area are degenerate (the report's rule)
+    topology: bool  # count the slabs' defects (boundary, non-manifold edges, ...)
 
 
 def extract_chunked(source, level, *, scheme="6", aux="linear", affine=None, close=False,
                     inside="above", block=DEFAULT_BLOCK, output=None, force=False, space=None,
-                    client=None, workers=None, threads_per_task=None,
-                    progress=None) -> ChunkedResult:
+                    client=None, workers=None, threads_per_task=None, progress=None,
+                    topology=False) -> ChunkedResult:
     """:func:`mtiso.extract`'s surface of a volume read from storage a slab at a time,
     the same mesh byte for byte, never whole in memory when written to a file (the
     design: docs/CHUNKED.md).
@@ -131,6 +132,10 @@ def extract_chunked(source, level, *, scheme="6", aux="linear", affine=None, clo
     progress : callable, optional
         ``progress(done, total)`` after each task: the tasks done so far and all
         there are (one per slab, one more per slab to write ``output``).
+    topology : bool, optional
+        Also count, slab by slab, the mesh's boundary, non-manifold and misoriented
+        edges and degenerate faces (``ChunkedResult.mesh``; a sort of each slab's edges:
+        about as long as the extraction).
 
     Returns
     -------
@@ -151,14 +156,15 @@ def extract_chunked(source, level, *, scheme="6", aux="linear", affine=None, clo
     result, sink = _extract_chunked(source, level, scheme=scheme, aux=aux, affine=affine,
                                     close=close, inside=inside, block=block, output=output,
                                     force=force, space=space, client=client, workers=workers,
-                                    threads_per_task=threads_per_task, progress=progress)
+                                    threads_per_task=threads_per_task, progress=progress,
+                                    topology=topology)
     if sink is not None:
         sink.commit()
     return result
 
 
 def _extract_chunked(source, level, *, scheme, aux, affine, close, inside, block, output, force,
-                     space, client, workers, threads_per_task, progress, gather=True):
+                     space, client, workers, threads_per_task, progress, topology, gather=True):
     """:func:`extract_chunked`, the file (a BlockFile, or None) left to commit (or discard);
     without ``output`` the mesh is gathered only with ``gather`` (else only measured)."""
     from mtiso.errors import EmptySurfaceError
@@ -166,7 +172,7 @@ def _extract_chunked(source, level, *, scheme, aux, affine, close, inside, block
 
     started = time.perf_counter()
     plan, source_space = _make_plan(source, level, scheme, aux, affine, close, inside, block,
-                                    workers, threads_per_task, client)
+                                    workers, threads_per_task, client, topology=topology)
     space = source_space if space is None else space
     n_slabs = len(plan.slabs)
     sink = BlockFile(output, force=force, space=space) if output is not None else None
@@ -203,19 +209,21 @@ def _extract_chunked(source, level, *, scheme, aux, affine, close, inside, block
                           scheme=plan.scheme, aux=plan.aux, affine=plan.affine,
                           closed=plan.close, space=space, inside_points=inside_points,
                           inside=inside)
-    boundary, nonmanifold, misoriented, degenerate = (
-        int(n) for n in np.sum([slab.defects for slab in slabs], axis=0))
+    mesh = None
+    if plan.topology:
+        boundary, nonmanifold, misoriented, degenerate = (
+            int(n) for n in np.sum([slab.defects for slab in slabs], axis=0))
+        mesh = {"boundary_edges": boundary, "nonmanifold_edges": nonmanifold + misoriented,
+                "misoriented_edges": misoriented, "degenerate_faces": degenerate,
+                "watertight": boundary == 0 and nonmanifold + misoriented == 0}
     low = np.min([slab.bounds[0] for slab in slabs if slab.bounds is not None], axis=0)
     high = np.max([slab.bounds[1] for slab in slabs if slab.bounds is not None], axis=0)
     result = ChunkedResult(
         surface=surface, output=None if output is None else os.fspath(output),
         vertices=n_vertices, faces=n_faces,
-        volume=float(sum(slab.sums[0] for slab in slabs) / 6.0),
-        area=float(sum(slab.sums[1] for slab in slabs) / 2.0),
-        bounds=(tuple(low.tolist()), tuple(high.tolist())),
-        mesh={"boundary_edges": boundary, "nonmanifold_edges": nonmanifold + misoriented,
-              "misoriented_edges": misoriented, "degenerate_faces": degenerate,
-              "watertight": boundary == 0 and nonmanifold + misoriented == 0},
+        volume=float(sum(slab.sums[0] for slab in slabs)),
+        area=float(sum(slab.sums[1] for slab in slabs)),
+        bounds=(tuple(low.tolist()), tuple(high.tolist())), mesh=mesh,
         inside_points=inside_points, slabs=n_slabs, timing=timing)
     return result, sink
 
@@ -277,7 +285,7 @@ def _as_source(source):
 
 
 def _make_plan(source, level, scheme, aux, affine, close, inside, block, workers,
-               threads_per_task, client, guess=True):
+               threads_per_task, client, guess=True, topology=False):
     """The validated ``_Plan`` and the source's world space; without ``guess`` the
     background of ``close`` is found first (see ``_settle_background``)."""
     from numba import get_num_threads
@@ -298,21 +306,25 @@ def _make_plan(source, level, scheme, aux, affine, close, inside, block, workers
     below = inside == "below"
     level = -level if below else level
     background, provisional = None, False
+    chunks = getattr(source, "chunks", None)
     if close and (_cubic(name, aux) or not guess):  # cubic taps read the padding's value
-        background = _background(source, below, level, block, client, workers)
+        background = _background(source, below, level, _stored_block(block, chunks), client,
+                                 workers)
     elif close:
         # with linear aux values the background matters only where a point next to the
-        # padding is inside: a guess, checked after the slabs are extracted (a pass over
-        # the volume saved: decoding it may cost as much as extracting it)
-        background = background_from_extremes(_layers_dtype(source, below), np.inf, -np.inf,
-                                               level)
+        # padding is inside: a guess from the first layer (often holding the volume's
+        # minimum: a CT's air; its row is decoded once, kept for its slab), checked after
+        # the slabs are extracted (a pass over the volume saved: decoding it may cost as
+        # much as extracting it)
+        layers = _Layers(source, below)
+        background = background_from_extremes(layers.dtype, *data_extremes(layers[0:1]), level)
         provisional = True
     if close:
         shape = tuple(n + 2 for n in shape)
         from mtiso.arguments import translation
 
         affine = affine @ translation(-1.0)
-    slabs = _slabs(shape[0] - 1, block, getattr(source, "chunks", None), int(bool(close)))
+    slabs = _slabs(shape[0] - 1, block, chunks, int(bool(close)))
     default_threads = 1 if client is not None else max(
         1, get_num_threads() // min(workers, len(slabs)))
     threads = _positive("threads_per_task", threads_per_task, default_threads)
@@ -320,19 +332,25 @@ def _make_plan(source, level, scheme, aux, affine, close, inside, block, workers
 
     spacing = np.linalg.norm(affine[:3, :3], axis=0)
     plan = _Plan(source, np.float64(level), below, name, aux, affine, bool(close), background,
-                 provisional, shape, slabs, threads, degenerate_area(spacing))
+                 provisional, shape, slabs, threads, degenerate_area(spacing), bool(topology))
     return plan, getattr(source, "space", None)
 
 
-def _slabs(cells, block, chunks, offset):
-    """(first cell layer, stop) of each slab: ``block`` layers each, or, for a source
-    stored in chunks, the multiple of their depth nearest ``block``, the slabs starting
-    where the rows of chunks do (``offset``: the lattice's first layer in the source, 1
-    with close), so that each row is decoded once (``_RowEdges``)."""
+def _stored_block(block, chunks):
+    """``block``, or for a source stored in chunks the multiple of their depth nearest
+    it, so that slabs are whole rows of chunks."""
     depth = chunks[0] if chunks else 1
-    if depth > 1:
-        block = max(1, round(block / depth)) * depth
-    starts = range(offset if depth > 1 and offset else 0, cells, block)
+    return max(1, round(block / depth)) * depth
+
+
+def _slabs(cells, block, chunks, offset):
+    """(first cell layer, stop) of each slab: ``block`` layers each (see
+    ``_stored_block``), starting, for a source stored in chunks, where the rows of chunks
+    do (``offset``: the lattice's first layer in the source, 1 with close), so that each
+    row is decoded once (``_RowEdges``)."""
+    stored = bool(chunks) and chunks[0] > 1
+    block = _stored_block(block, chunks)
+    starts = range(offset if stored else 0, cells, block)
     bounds = sorted({0, cells, *(a for a in starts if 0 < a < cells)})
     return tuple(zip(bounds[:-1], bounds[1:]))
 
@@ -445,6 +463,10 @@ class _RowEdges:
             with self.lock:
                 if (key, row, end) in self.edges:
                     return self.edges.pop((key, row, end))
+                whole = self.rows.get((key, row))  # kept for its slab: left there
+                if whole is not None:
+                    return np.ascontiguousarray(whole[:self.EDGE] if end == "low"
+                                                else whole[-self.EDGE:])
                 done = self.decoding.get((key, row))
                 if done is None:  # nobody decodes it: this task does
                     self.decoding[(key, row)] = done = threading.Event()
@@ -456,6 +478,8 @@ class _RowEdges:
                 with self.lock:
                     if (key, row, end) in self.edges:
                         return self.edges.pop((key, row, end))
+                    if (key, row) in self.rows:
+                        continue
                     # decoded, its edge taken or evicted: decode it again
                     self.decoding.pop((key, row), None)
                 continue
@@ -591,7 +615,8 @@ class _TaskThreads:
 
 class _Slab(NamedTuple):
     """What a slab's task returns: its vertex, face and inside lattice point counts, the
-    sums of its triangles (6 x signed volume, 2 x area), the bounds of its vertices
+    sums of its triangles (signed volume about the volume's centre, area), the bounds of
+    its vertices
     (None without any), its defects (boundary, non-manifold, misoriented edges,
     degenerate faces) and, when gathered, its mesh (vertices, faces numbered within the
     slab as ``BlockFile.spill`` says) and, with a provisional background, what
@@ -626,8 +651,9 @@ def _extract_slab(plan, s, sink, gather):
             if sink is not None:
                 sink.spill(s, empty[0].reshape(0, 3, 3) if sink.kind == "stl" else empty[0],
                            empty[1])
-            return _Slab(0, 0, inside_points, (0.0, 0.0), None, (0, 0, 0, 0),
-                         empty if gather else None, padding)
+            return _Slab(0, 0, inside_points, (0.0, 0.0), None,
+                         (0, 0, 0, 0) if plan.topology else None, empty if gather else None,
+                         padding)
         v0, v1 = marched.first_vertex[first], marched.first_vertex[stop]
         own = slice(marched.first_face[a - lo[0]], marched.first_face[b - lo[0]])
         faces = marched.faces[own]
@@ -644,12 +670,11 @@ def _extract_slab(plan, s, sink, gather):
         if len(faces) and numbered.min() == np.iinfo(np.int64).min:
             raise RuntimeError(f"internal error: slab {s} has a triangle on a vertex that no "
                                f"slab numbers; please report it")
-        corners = marched.vertices[faces]
-        sums = _sums(corners, _centre(plan))
-        defects = _defects(marched, lo, a, b, plan.degenerate_area)
+        sums = volume_and_area_about(marched.vertices, faces, _centre(plan))
+        defects = _defects(marched, lo, a, b, plan.degenerate_area) if plan.topology else None
         bounds = None if len(vertices) == 0 else (vertices.min(axis=0), vertices.max(axis=0))
         if sink is not None:
-            sink.spill(s, vertices if sink.kind == "ply" else corners, numbered)
+            sink.spill(s, vertices if sink.kind == "ply" else marched.vertices[faces], numbered)
         return _Slab(len(vertices), len(faces), inside_points, sums, bounds, defects,
                      (vertices, numbered) if gather else None, padding)
 
@@ -659,13 +684,6 @@ def _centre(plan):
     to limit cancellation."""
     middle = (np.array(plan.shape, dtype=np.float64) - 1) / 2
     return plan.affine[:3, :3] @ middle + plan.affine[:3, 3]
-
-
-def _sums(corners, centre):
-    """(6 x signed volume about ``centre``, 2 x area) of triangles ``corners`` (m, 3, 3)."""
-    p, q, r = (corners[:, k] - centre for k in range(3))
-    normals = np.cross(q - p, r - p)
-    return float(np.einsum("ij,ij->", p, normals)), float(np.linalg.norm(normals, axis=1).sum())
 
 
 def _defects(marched, lo, a, b, degenerate_area):

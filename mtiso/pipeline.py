@@ -635,7 +635,8 @@ def run_chunked(input, options: Options, *, block=None, scheduler=None, on_stage
                 source, level, scheme=options.scheme, aux=options.aux, affine=affine,
                 close=options.close, inside=options.inside, block=block, output=output,
                 force=force, space=space, client=client, workers=None, threads_per_task=None,
-                progress=on_block, gather=False)
+                progress=on_block, topology=report_path is not None or options.build_report,
+                gather=False)
         report = _chunked_report(source, result, level, options, space, affine, block,
                                  scheduler, dict(stages.timing), started)
         if report_path is not None:
@@ -688,15 +689,14 @@ def _chunked_report(source, result, level, options, space, affine, block, schedu
         "level": level, "level_method": "given", "scheme": canonical_scheme(options.scheme),
         "aux": options.aux, "closed": bool(options.close), "refined": False,
         "inside": options.inside, "postprocess": [],
-        "mesh": {"vertices": result.vertices, "faces": result.faces, **result.mesh},
+        "mesh": {"vertices": result.vertices, "faces": result.faces, **(result.mesh or {})},
         "volume": result.volume, "area": result.area,
         "voxel_volume": result.inside_points * voxel,
         "bounds": {"min": list(low), "max": list(high)},
         "chunked": {"block": block or DEFAULT_BLOCK, "slabs": result.slabs,
                     "scheduler": scheduler or "threads"},
         "not_computed": CHUNKED_NOT_COMPUTED,
-        "timing": {**timing, "count": result.timing["count"], "emit": result.timing["emit"],
-                   "total": time.perf_counter() - started},
+        "timing": {**timing, **result.timing, "total": time.perf_counter() - started},
         "mtiso_version": __version__,
         "command_line": shlex.join(sys.argv if options.argv is None else options.argv),
         "space": space,

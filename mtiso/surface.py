@@ -109,7 +109,15 @@ def _volume_and_area(vertices, faces):
         o1 += vertices[v, 1]
         o2 += vertices[v, 2]
     n = max(vertices.shape[0], 1)
-    o0, o1, o2 = o0 / n, o1 / n, o2 / n
+    return volume_and_area_about(vertices, faces, np.array([o0 / n, o1 / n, o2 / n]))
+
+
+@njit(cache=True, nogil=True)
+def volume_and_area_about(vertices, faces, origin):
+    """(signed volume of the cones from ``origin`` to the triangles ``faces``, their
+    area): the enclosed volume for a closed mesh; for a piece of one, what adds up with
+    the other pieces' about the same origin."""
+    o0, o1, o2 = origin[0], origin[1], origin[2]
     six_volume = twice_area = 0.0
     for start in range(0, faces.shape[0], _BLOCK):
         block_volume = block_area = 0.0

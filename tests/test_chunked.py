@@ -50,7 +50,7 @@ def test_slabs_give_extract_byte_for_byte(scheme, aux):
             options = dict(scheme=scheme, aux=aux, close=close)
             whole = mtiso.extract(volume, level, **options)
             source = ArraySource(volume)
-            result = extract_chunked(source, level, block=block, **options)
+            result = extract_chunked(source, level, block=block, topology=True, **options)
             assert same_mesh(result.surface, whole), (block, close)
             assert (result.vertices, result.faces) == (len(whole.vertices), len(whole.faces))
             topology = mesh_topology(whole.vertices, whole.faces,  # the report's threshold
@@ -73,11 +73,11 @@ def test_slabs_give_extract_byte_for_byte(scheme, aux):
 
 def test_closed_surfaces_are_watertight_and_wound_out():
     volume = smooth_field((14, 12, 13), 7).astype(np.float32)
-    result = extract_chunked(ArraySource(volume), 0.5, close=True, block=3)
+    result = extract_chunked(ArraySource(volume), 0.5, close=True, block=3, topology=True)
     assert result.mesh == {"boundary_edges": 0, "nonmanifold_edges": 0, "misoriented_edges": 0,
                            "degenerate_faces": 0, "watertight": True}
     assert result.volume > 0
-    opened = extract_chunked(ArraySource(volume), 0.5, block=3)
+    opened = extract_chunked(ArraySource(volume), 0.5, block=3, topology=True)
     assert opened.mesh["boundary_edges"] > 0 and not opened.mesh["watertight"]
 
 
@@ -90,8 +90,8 @@ def test_inside_below_and_world_affines():
                                                                      inside="below")):
         whole = mtiso.extract(volume, 1.0, **options)
         source = ArraySource(volume, affine=options.get("affine"))
-        result = extract_chunked(source, 1.0, block=2, **{k: v for k, v in options.items()
-                                                          if k != "affine"})
+        result = extract_chunked(source, 1.0, block=2, topology=True,
+                                 **{k: v for k, v in options.items() if k != "affine"})
         assert same_mesh(result.surface, whole)
         if options.get("close"):
             assert result.volume == pytest.approx(whole.volume, rel=1e-9)
@@ -236,16 +236,19 @@ def ball(n, radius):
 
 
 def test_close_reads_the_volume_once_unless_the_border_is_inside():
-    """With linear aux values close's background is a guess checked afterwards: a ball
-    inside the box (no cut next to the padding) is read once, slab by slab; a ball cut
-    by the box is read again where it meets the border, with the true background (the
-    volume's minimum): extract's bytes either way."""
+    """With linear aux values close's background is a guess (from the first layer)
+    checked afterwards: a ball inside the box (no cut next to the padding) is read once,
+    slab by slab; a ball cut by the box is read again where it meets the border, with
+    the true background (the volume's minimum, which the first layer does not hold
+    here): extract's bytes either way."""
     for radius, read_again in ((6.0, False), (11.0, True)):
         volume = ball(20, radius).astype(np.float32)
+        volume[10, 10, 10] = -100  # the minimum, inside
         source = ArraySource(volume)
         result = extract_chunked(source, 0.0, close=True, block=4)
         assert same_mesh(result.surface, mtiso.extract(volume, 0.0, close=True))
-        assert (len(source.reads) > result.slabs) == read_again, (radius, source.reads)
+        assert source.reads[0] == (0, 1)  # the guess
+        assert (len(source.reads) > result.slabs + 1) == read_again, (radius, source.reads)
 
 
 class ChunkedSource(ArraySource):
@@ -262,14 +265,19 @@ class ChunkedSource(ArraySource):
                                                                    (b - 1) // depth + 1))
 
 
+@pytest.mark.parametrize("close", [False, True])
 @pytest.mark.parametrize("aux", ["linear", "cubic"])
-def test_each_row_of_chunks_is_decoded_once(aux):
+def test_each_row_of_chunks_is_decoded_once(aux, close):
     """Slabs start where rows of storage chunks do (the block rounded to a multiple of
     their depth), and the few layers of a neighbouring row that a slab's halo needs come
-    from the row's decoded edges: every row is decoded once."""
-    volume = smooth_field((61, 9, 10), 8).astype(np.float32)
-    source = ChunkedSource(volume, 12)
-    result = extract_chunked(source, 0.1, scheme="24", aux=aux, block=20, workers=2)
-    assert same_mesh(result.surface, mtiso.extract(volume, 0.1, scheme="24", aux=aux))
-    assert result.slabs == 3  # 24 layers a slab
-    assert set(source.decoded_rows().values()) == {1}, source.reads
+    from the row's decoded edges: every row is decoded once (twice for closed cubic
+    aux values: their background is found by a pass of its own)."""
+    volume = smooth_field((60, 9, 10), 8).astype(np.float32)
+    volume[[0, -1]] = volume[:, [0, -1]] = volume[:, :, [0, -1]] = -5  # no cut at the border:
+    source = ChunkedSource(volume, 12)  # close extracts no slab again
+    options = dict(scheme="24", aux=aux, close=close)
+    result = extract_chunked(source, 0.1, block=20, workers=2, **options)
+    assert same_mesh(result.surface, mtiso.extract(volume, 0.1, **options))
+    assert result.slabs == 3 + close  # 24 layers a slab (with close: and the padding's)
+    passes = 2 if close and aux == "cubic" else 1
+    assert set(source.decoded_rows().values()) == {passes}, source.reads

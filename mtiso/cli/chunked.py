@@ -39,8 +39,8 @@ def extract_in_blocks(input, opts, *, block, scheduler, output, report_path, jso
     from mtiso import pipeline
     from mtiso.cli.extract import on_terminal
 
-    options = opts.pipeline(output=output, report=report_path, force=force,
-                            argv=list(sys.argv))
+    options = opts.pipeline(output=output, report=report_path, build_report=json_out,
+                            force=force, argv=list(sys.argv))
     progress = Progress(2, quiet=opts.quiet, verbose=opts.verbose)
     bar = None
     if not opts.quiet and on_terminal():
@@ -67,6 +67,4 @@ def extract_in_blocks(input, opts, *, block, scheduler, output, report_path, jso
     progress.note(f"{output or input}: {mesh['vertices']} vertices, {mesh['faces']} triangles, "
                   f"level {report['level']:g}, scheme {report['scheme']}, aux {report['aux']}, "
                   f"space {report['space']}, volume {report['volume']:.6g} mm^3, "
-                  f"area {report['area']:.6g} mm^2, "
-                  f"{'watertight' if mesh['watertight'] else 'NOT watertight'}, "
-                  f"{report['chunked']['slabs']} slabs")
+                  f"area {report['area']:.6g} mm^2, {report['chunked']['slabs']} slabs")

@@ -944,6 +944,8 @@ class BlockFile:
             handle = os.open(self.temp, os.O_WRONLY)
             try:
                 for offset, data in parts:
+                    if data.size == 0:  # a slab without triangles
+                        continue
                     view = memoryview(data).cast("B")
                     while view:
                         written = os.pwrite(handle, view, offset)
