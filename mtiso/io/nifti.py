@@ -131,10 +131,55 @@ def read_nifti(path, *, volume_index=None):
         allocated: gzipped data are decompressed in pieces), more than the free memory,
         a voxel type that is not a number.
     """
+    path = os.fspath(path)
+    image, kind, shape, meta = open_image(path, volume_index=volume_index)
+    stored = image.get_data_dtype()
+    # NIfTI and MGH are checked and streamed by mtiso (their corrupt headers are common);
+    # the other formats are read by nibabel as it knows them (per-volume scaling etc.)
+    gzipped = _check_claim(path, image, math.prod(shape[:3])) if kind in ("nifti", "mgh") \
+        else False
+    index = int(volume_index) if len(shape) == 4 else 0
+    try:
+        if gzipped:
+            data = _scaled(image.dataobj, _gzip_voxels(path, image.dataobj, index))
+        elif len(shape) == 4:
+            data = np.asanyarray(image.dataobj[..., index])
+        else:
+            data = np.asanyarray(image.dataobj).reshape(shape)
+        if _is_scaled(image) and stored != np.float64 and _float32_holds(image, data):
+            data = data.astype(np.float32)  # like rescaled DICOM; float32 holds int16 * slope
+    except InputError:
+        raise
+    except Exception as err:  # truncated data, bad compression stream
+        raise InputError(path, f"cannot read the voxel data (truncated or corrupt?): "
+                               f"{_reason(err)}") from None
+    meta.update(affine_source(image))
+    data = data.astype(data.dtype.newbyteorder("="), copy=False)
+    if not (data.flags.c_contiguous or data.flags.f_contiguous):
+        data = np.ascontiguousarray(data)  # NIfTI is Fortran order: kept, extract reads it
+    return Volume(data=data, affine=np.asarray(image.affine, float),
+                  space="RAS", source=path, format=kind, meta=meta)
+
+
+def open_image(path, *, volume_index=None):
+    """Open the image nibabel reads at ``path`` (its header: no voxel data) and check
+    its sizes, the 4D ``volume_index`` and the voxel type.
+
+    Returns
+    -------
+    tuple
+        ``(image, kind, shape, meta)``: the nibabel image, the format (``"nifti"``,
+        ``"mgh"``, ...), the shape without a length-1 fourth axis, and ``meta`` with
+        the 4D ``"volume_index"`` / ``"volumes"``.
+
+    Raises
+    ------
+    InputError
+        What :func:`read_nifti` finds before it reads the voxel data.
+    """
     import nibabel as nib
     from nibabel.imageglobals import logger
 
-    path = os.fspath(path)
     opened = header_file(path)
     _check_dimensions(opened)
     level = logger.level
@@ -175,36 +220,19 @@ def read_nifti(path, *, volume_index=None):
     stored = image.get_data_dtype()
     if stored.kind not in "biuf":
         raise InputError(path, f"voxel type {stored} is not a scalar number")
-    # NIfTI and MGH are checked and streamed by mtiso (their corrupt headers are common);
-    # the other formats are read by nibabel as it knows them (per-volume scaling etc.)
-    gzipped = _check_claim(path, image, math.prod(shape[:3])) if kind in ("nifti", "mgh") \
-        else False
-    index = int(volume_index) if len(shape) == 4 else 0
-    try:
-        if gzipped:
-            data = _scaled(image.dataobj, _gzip_voxels(path, image.dataobj, index))
-        elif len(shape) == 4:
-            data = np.asanyarray(image.dataobj[..., index])
-        else:
-            data = np.asanyarray(image.dataobj).reshape(shape)
-        if _is_scaled(image) and stored != np.float64 and _float32_holds(image, data):
-            data = data.astype(np.float32)  # like rescaled DICOM; float32 holds int16 * slope
-    except InputError:
-        raise
-    except Exception as err:  # truncated data, bad compression stream
-        raise InputError(path, f"cannot read the voxel data (truncated or corrupt?): "
-                               f"{_reason(err)}") from None
+    return image, kind, shape, meta
+
+
+def affine_source(image) -> dict:
+    """``{"affine_source": "sform" | "qform" | "none (pixdim only)"}`` for NIfTI-like
+    headers, else ``{}``."""
     header = image.header
-    if hasattr(header, "get_sform"):
-        _, sform_code = header.get_sform(coded=True)
-        _, qform_code = header.get_qform(coded=True)
-        meta["affine_source"] = ("sform" if sform_code else "qform" if qform_code
-                                 else "none (pixdim only)")
-    data = data.astype(data.dtype.newbyteorder("="), copy=False)
-    if not (data.flags.c_contiguous or data.flags.f_contiguous):
-        data = np.ascontiguousarray(data)  # NIfTI is Fortran order: kept, extract reads it
-    return Volume(data=data, affine=np.asarray(image.affine, float),
-                  space="RAS", source=path, format=kind, meta=meta)
+    if not hasattr(header, "get_sform"):
+        return {}
+    _, sform_code = header.get_sform(coded=True)
+    _, qform_code = header.get_qform(coded=True)
+    return {"affine_source": "sform" if sform_code else "qform" if qform_code
+            else "none (pixdim only)"}
 
 
 def _check_dimensions(path):
@@ -226,6 +254,22 @@ def _check_claim(path, image, voxels):
     anything is read (nibabel allocates the claimed size, then finds the data short).
 
     Returns whether the data are gzipped: those are read by :func:`_gzip_voxels`.
+    """
+    gzipped = check_stored(path, image)
+    proxy = image.dataobj
+    if not isinstance(getattr(proxy, "file_like", None), str):
+        return False
+    scaled = 8 if _is_scaled(image) else 0  # the scaled copy beside the stored values
+    check_memory(path, voxels * (proxy.dtype.itemsize + scaled),
+                 f"{'x'.join(map(str, proxy.shape[:3]))} {proxy.dtype.name} voxels")
+    return gzipped
+
+
+def check_stored(path, image) -> bool:
+    """Refuse a NIfTI/MGH header whose voxel data its file cannot hold (a corrupt
+    ``vox_offset``, a short file, more than gzip data can expand to).
+
+    Returns whether the data are gzipped.
     """
     proxy = image.dataobj
     data_file, offset = getattr(proxy, "file_like", None), int(getattr(proxy, "offset", 0))
@@ -256,9 +300,6 @@ def _check_claim(path, image, voxels):
         raise InputError(path, f"{claimed} but {format_bytes(size)} of gzip data cannot "
                                f"hold more than {format_bytes(_DEFLATE_MAX_RATIO * size)} "
                                f"(a corrupt header?)")
-    scaled = 8 if _is_scaled(image) else 0  # the scaled copy beside the stored values
-    check_memory(path, voxels * (proxy.dtype.itemsize + scaled),
-                 f"{'x'.join(map(str, proxy.shape[:3]))} {proxy.dtype.name} voxels")
     return gzipped
 
 

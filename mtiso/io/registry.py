@@ -71,10 +71,13 @@ def find_loader(path) -> Loader:
     if path.startswith("phantom:"):
         return _loader_named("phantom")
     if not os.path.exists(path):
+        if split_dataset(path)[1] is not None:
+            return _loader_named("hdf5")
         raise InputError(path, "no such file or directory")
     mode = os.stat(path).st_mode
     if stat.S_ISDIR(mode):
-        return _loader_named("dicom")
+        zarr = next((entry for entry in REGISTRY if entry.name == "zarr"), None)
+        return zarr if zarr is not None and zarr.sniff(path) else _loader_named("dicom")
     if not stat.S_ISREG(mode):  # reading a FIFO or a device blocks or never ends
         raise InputError(path, f"not a regular file (a {_file_kind(mode)})")
     if not os.access(path, os.R_OK):
@@ -92,6 +95,17 @@ def find_loader(path) -> Loader:
                            f"phantom:NAME)")
 
 
+def split_dataset(path):
+    """``"scan.h5:/data/volume"`` as ``("scan.h5", "/data/volume")`` when ``scan.h5`` is a
+    file, else ``(path, None)``."""
+    at = path.find(":/")
+    while at > 0:
+        if os.path.isfile(path[:at]):
+            return path[:at], path[at + 1:]
+        at = path.find(":/", at + 1)
+    return path, None
+
+
 def _file_kind(mode):
     kinds = ((stat.S_ISFIFO, "FIFO"), (stat.S_ISCHR, "character device"),
              (stat.S_ISBLK, "block device"), (stat.S_ISSOCK, "socket"))
@@ -105,10 +119,13 @@ def load(path, **options):
     ----------
     path : str, path-like, or list of str
         A NIfTI (``.nii``, ``.nii.gz``), MGH (``.mgz``), raw (``.raw``, ``.bin``) or
-        ``.npy`` file, a DICOM file or folder (or a list of DICOM files), or
-        ``phantom:NAME[:key=value,...]`` (see :mod:`mtiso.io.phantom`).
+        ``.npy`` file, a DICOM file or folder (or a list of DICOM files), a zarr store
+        or OME-Zarr image (level 0), an HDF5 dataset (``scan.h5:/path``, or a file's
+        only 3D dataset), or ``phantom:NAME[:key=value,...]`` (see
+        :mod:`mtiso.io.phantom`); zarr and HDF5 need the extra ``mtiso[scale]``.
     volume_index : int, optional
-        Which volume of a 4D input (NIfTI, NRRD, a series of Siemens MOSAIC files).
+        Which volume of a 4D input (NIfTI, NRRD, a series of Siemens MOSAIC files, the
+        time axis of an OME-Zarr image, the first axis of a 4D zarr or HDF5 array).
     series : str, optional
         SeriesInstanceUID to pick when a DICOM folder holds several series.
     resample : bool, optional
@@ -127,7 +144,7 @@ def load(path, **options):
         stays in its Fortran order, uncopied), bool, float16 and long double widened to
         uint8, float32 and float64; ``affine`` index-to-world (mm), finite, invertible;
         ``space`` ``"RAS"`` (NIfTI, phantoms), ``"LPS"`` (DICOM) or ``"physical"``
-        (raw, npy); ``format`` the loader name; ``meta`` loader extras.
+        (raw, npy, zarr, HDF5); ``format`` the loader name; ``meta`` loader extras.
 
     Raises
     ------
