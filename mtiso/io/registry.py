@@ -162,15 +162,27 @@ def load(path, **options):
         raise ValueError(f"unknown load option(s): {', '.join(unknown)} "
                          f"(known: {', '.join(LOAD_OPTIONS)})")
     given = {k: v for k, v in options.items() if v is not None}
-    loader = find_loader(path)
-    source = ", ".join(map(str, path)) if isinstance(path, (list, tuple)) else os.fspath(path)
-    stray = sorted(set(given) - set(loader.options))
-    if stray:
-        raise InputError(source, f"option {stray[0]!r} does not apply to {loader.name} input")
-    volume = loader.read(path, **given)
+    volume = checked_loader(path, given).read(path, **given)
     _check_affine(volume)
     volume.data = _kernel_dtype(volume.data)
     return volume
+
+
+def checked_loader(path, options) -> Loader:
+    """The loader of ``path`` (:func:`find_loader`), after checking that it takes every
+    option in ``options`` (the given ones, not None).
+
+    Raises
+    ------
+    InputError
+        As :func:`find_loader`, or an option that does not apply to the format.
+    """
+    loader = find_loader(path)
+    source = ", ".join(map(str, path)) if isinstance(path, (list, tuple)) else os.fspath(path)
+    stray = sorted(set(options) - set(loader.options))
+    if stray:
+        raise InputError(source, f"option {stray[0]!r} does not apply to {loader.name} input")
+    return loader
 
 
 # types no kernel, histogram or report handles, widened to the nearest one that holds

@@ -126,6 +126,8 @@ class Source:
         index = tuple(next(spans) if taken is None else taken for taken in self._pick)
         try:
             block = np.asarray(self._handle[index])
+        except InputError:
+            raise
         except Exception as err:  # decoders raise their own types for corrupt chunks
             raise InputError(self.path, f"cannot read layers {first}..{stop - 1}: "
                                         f"{_reason(err)}") from None
@@ -522,12 +524,58 @@ def _sniff_nifti(path):
     return sniff_nifti(path)
 
 
-def _open_nifti(target):
-    import nibabel as nib
+class _NiftiLayers:
+    """Layer slabs of a NIfTI image's volume, scaled as nibabel's array proxy scales
+    them. The first axis varies fastest on disk, so that every slab touches the whole
+    volume: an uncompressed file is mapped (a slab reads the pages it touches), a
+    gzipped one decompressed from its start in pieces of whole planes, keeping the
+    slab's layers (gzip cannot seek; nibabel's proxy makes a small read per run)."""
 
-    from mtiso.io.nifti import header_file
+    def __init__(self, path):
+        import nibabel as nib
 
-    return nib.load(header_file(target)).dataobj
+        from mtiso.io.nifti import header_file
+
+        self.path = path
+        self.image = nib.load(header_file(path))
+        self.proxy = self.image.dataobj
+        with open(self.proxy.file_like, "rb") as f:
+            gzipped = f.read(2) == b"\x1f\x8b"
+        self.mapped = None if gzipped else np.memmap(
+            self.proxy.file_like, dtype=self.proxy.dtype, mode="r", offset=self.proxy.offset,
+            shape=self.proxy.shape, order=self.proxy.order)
+
+    def __getitem__(self, index):
+        from mtiso.io.nifti import _is_scaled, _scaled
+
+        layers, volume = index[0], index[3] if len(index) == 4 else 0
+        if self.mapped is not None:
+            stored = np.array(self.mapped[index])
+        else:
+            stored = self._decompressed(layers, volume)
+        return _scaled(self.proxy, stored) if _is_scaled(self.image) else stored
+
+    def _decompressed(self, layers, volume, piece=1 << 24):
+        import gzip
+
+        n0, n1, n2 = (int(n) for n in self.proxy.shape[:3])
+        dtype = self.proxy.dtype
+        plane = n0 * n1 * dtype.itemsize
+        planes = max(1, piece // plane)
+        out = np.empty((layers.stop - layers.start, n1, n2), dtype=dtype)
+        with gzip.open(self.proxy.file_like, "rb") as f:
+            f.seek(int(self.proxy.offset) + volume * plane * n2)  # decompresses what it skips
+            for k in range(0, n2, planes):
+                count = min(planes, n2 - k)
+                raw = f.read(count * plane)
+                if len(raw) < count * plane:
+                    raise InputError(self.path, f"the file decompresses to only "
+                                                f"{k * plane + len(raw)} of the "
+                                                f"{n2 * plane} bytes of voxel data "
+                                                f"(truncated, or a corrupt header)")
+                stored = np.frombuffer(raw, dtype=dtype).reshape((n0, n1, count), order="F")
+                out[:, :, k:k + count] = stored[layers]
+        return out
 
 
 def _nifti_source(path, volume_index):
@@ -546,7 +594,6 @@ def _nifti_source(path, volume_index):
     pick = (None, None, None) + ((meta.get("volume_index", 0),) if len(image.shape) == 4
                                  else ())
     meta.update(affine_source(image), stored_dtype=stored.name)
-    # nibabel's layout: the first axis varies fastest on disk (a slab is strided)
     return Source(path=path, format="nifti", shape=tuple(map(int, shape[:3])), dtype=dtype,
                   affine=np.asarray(image.affine, float), space="RAS", chunks=None,
                   meta=meta, _target=path, _pick=pick)
@@ -578,7 +625,7 @@ def _array_source(array, affine, level, volume_index):
 
 
 _OPENERS = {"zarr": _open_zarr, "ome-zarr": _open_zarr, "hdf5": _open_hdf5,
-            "nifti": _open_nifti, "array": lambda array: array}
+            "nifti": _NiftiLayers, "array": lambda array: array}
 
 
 # ---- the in-memory loaders ----
