@@ -3,7 +3,8 @@
 A CT-like 256^3 int16 volume (``bench_cli.make_volume``) is written as a zarr v3 store
 (chunks 64^3, zarr's default compressor), a ``.nii.gz`` and a ``.nii``; one pass of
 16-layer slabs along axis 0 is timed through ``Source.read`` and, for zarr, through
-``array[a:b]``; for NIfTI, nibabel's whole-volume read for scale. gzip is not seekable:
+``array[a:b]``; for NIfTI, through nibabel's proxy (``dataobj[a:b]``), and its
+whole-volume read for scale. gzip is not seekable:
 without nibabel's optional ``indexed_gzip`` every slab decompresses the file from its
 start (run once with indexed_gzip importable to compare; it is not a dependency).
 Run: ``python benchmarks/bench_sources.py [--size N] [--slab L]``.
@@ -72,6 +73,11 @@ def main():
             seconds, _ = best_of(1, lambda: slab_pass(source.read, n, slab))
             print(f"  {'Source.read':<16} {seconds * 1e3 / slabs:8.2f} ms per slab, "
                   f"{seconds:6.2f} s per pass")
+            proxy = nib.load(path).dataobj  # one image, as a process would keep it
+            for first in (0, n - slab):
+                seconds, _ = best_of(1, lambda: np.asarray(proxy[first:first + slab]))
+                print(f"  {'proxy[a:b]':<16} {seconds * 1e3:8.2f} ms, layers {first}.."
+                      f"{first + slab - 1}")
             seconds, _ = best_of(args.repeat, lambda: np.asarray(nib.load(path).dataobj))
             print(f"  {'nibabel whole':<16} {seconds:6.2f} s whole volume")
 
