@@ -221,6 +221,10 @@ def test_array_likes_and_their_types(tmp_path, field):
         source = open_source(field.astype(stored))
         assert source.dtype == kernel
         np.testing.assert_array_equal(source.read(1, 3), field.astype(stored)[1:3])
+    for text in (np.zeros((2, 2, 2), "U3"), np.zeros((2, 2, 2), [("a", "i2")])):
+        with pytest.raises(InputError, match=r"^<array>: voxel type .+ is not a real number "
+                                             r"type$"):
+            open_source(text)
     four = np.stack([field, field + 5])
     assert_slabs(open_source(four, volume_index=1), four[1])
     assert_slabs(open_source(field[None, None]), field)
@@ -372,6 +376,8 @@ def test_extract_on_zarr_and_hdf5_matches_the_array(tmp_path, field):
         assert result.exit_code == 0, result.output
         outputs.append(out.read_bytes())
     assert outputs[0] == outputs[1] == outputs[2]
+    result = run("extract", tmp_path / "ct.zarr", "-l", "0", "--out-dir", tmp_path / "out", "-q")
+    assert result.exit_code == 0 and os.listdir(tmp_path / "out") == ["ct.ply"]  # {stem}
     result = run("extract", f"{tmp_path / 'ct.h5'}:/nope", "-o", tmp_path / "x.ply")
     assert result.exit_code == 3 and "no dataset /nope in the file" in result.stderr
     assert not os.path.exists(tmp_path / "x.ply")

@@ -38,7 +38,8 @@ def input_stem(input) -> str:
     name = os.path.basename(os.path.normpath(text))
     for suffix in (".nii.gz", ".nii", ".mgz", ".mgh", ".seg.nrrd", ".nrrd", ".nhdr", ".mha",
                    ".mhd", ".mnc", ".hdr", ".img", ".par", ".rec", ".brik.gz", ".brik", ".head",
-                   ".npy", ".raw", ".bin", ".dcm", ".gz"):
+                   ".npy", ".raw", ".bin", ".dcm", ".ome.zarr", ".zarr", ".h5", ".hdf5",
+                   ".he5", ".gz"):
         if name.lower().endswith(suffix) and len(name) > len(suffix):
             return name[: -len(suffix)]
     return name
