@@ -23,6 +23,8 @@ import numpy as np
 from mtiso.arguments import _WIDEN as _EXTRACT_WIDEN
 from mtiso.arguments import check_affine
 from mtiso.errors import InputError, SeveralVolumesError, UnavailableError
+from mtiso.io.nifti import _float32_holds, _is_scaled, _scaled, affine_source, check_stored, \
+    header_file, open_image, sniff_nifti
 from mtiso.io.registry import _WIDEN as _LOAD_WIDEN
 from mtiso.io.registry import Loader, _check_affine, split_dataset
 from mtiso.io.sizes import check_memory
@@ -212,7 +214,7 @@ def open_source(path, *, level=None, volume_index=None, affine=None) -> Source:
     elif dataset is not None:
         raise InputError(path, f"not an HDF5 file: only HDF5 files take ':/dataset' "
                                f"({file})")
-    elif _sniff_nifti(path):
+    elif sniff_nifti(path):
         _no_level(path, level)
         source = _nifti_source(path, volume_index)
     else:
@@ -518,12 +520,6 @@ def _hdf5_source(path, file, dataset, volume_index):
 
 # ---- NIfTI ----
 
-def _sniff_nifti(path):
-    from mtiso.io.nifti import sniff_nifti
-
-    return sniff_nifti(path)
-
-
 class _NiftiLayers:
     """Layer slabs of a NIfTI image's volume, scaled as nibabel's array proxy scales
     them. The first axis varies fastest on disk, so that every slab touches the whole
@@ -533,8 +529,6 @@ class _NiftiLayers:
 
     def __init__(self, path):
         import nibabel as nib
-
-        from mtiso.io.nifti import header_file
 
         self.path = path
         self.image = nib.load(header_file(path))
@@ -546,8 +540,6 @@ class _NiftiLayers:
             shape=self.proxy.shape, order=self.proxy.order)
 
     def __getitem__(self, index):
-        from mtiso.io.nifti import _is_scaled, _scaled
-
         layers, volume = index[0], index[3] if len(index) == 4 else 0
         if self.mapped is not None:
             stored = np.array(self.mapped[index])
@@ -579,9 +571,6 @@ class _NiftiLayers:
 
 
 def _nifti_source(path, volume_index):
-    from mtiso.io.nifti import _float32_holds, _is_scaled, affine_source, check_stored, \
-        open_image
-
     image, _, shape, meta = open_image(path, volume_index=volume_index)
     check_stored(path, image)
     stored = image.get_data_dtype()
