@@ -224,14 +224,14 @@ def test_analyze_pair_by_either_file_gives_the_nifti_mesh(tmp_path):
 
 
 def test_minc2_without_h5py_is_one_line_naming_the_package(tmp_path):
-    import importlib.util
     import subprocess
     import sys
 
-    if importlib.util.find_spec("h5py") is not None:
-        pytest.skip("h5py is installed: MINC 2 reads")
     path = os.path.join(NIBABEL_DATA, "minc2_1_scale.mnc")
-    result = subprocess.run([sys.executable, "-m", "mtiso", "extract", path, "-o",
+    # h5py is a test dependency (mtiso[scale]): the process runs as if it were not installed
+    without_h5py = ("import runpy, sys; sys.modules['h5py'] = None; sys.argv[0] = 'mtiso'; "
+                    "runpy.run_module('mtiso', run_name='__main__')")
+    result = subprocess.run([sys.executable, "-c", without_h5py, "extract", path, "-o",
                              str(tmp_path / "m.ply")], capture_output=True, text=True)
     assert result.returncode == 3  # input error
     assert result.stderr.strip().splitlines() == [
