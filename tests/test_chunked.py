@@ -2,18 +2,22 @@
 read one at a time, on dask's threads, without dask, and on a dask.distributed cluster;
 the mesh file written in place by the slabs; the topology counted slab by slab."""
 
+import json
 import os
+import re
 import sys
 from collections import Counter
 
 import numpy as np
 import pytest
+from click.testing import CliRunner
 
 import mtiso
 from array_source import ArraySource
 from mtiso.analysis.mesh import mesh_topology
 from mtiso.analysis.report import degenerate_area
 from mtiso.chunked import extract_chunked, measure_chunked
+from mtiso.cli.main import cli
 from mtiso.errors import EmptySurfaceError, OutputError
 from mtiso.io.export import BlockFile, ply_face_records, ply_header, save
 
@@ -281,3 +285,91 @@ def test_each_row_of_chunks_is_decoded_once(aux, close):
     assert result.slabs == 3 + close  # 24 layers a slab (with close: and the padding's)
     passes = 2 if close and aux == "cubic" else 1
     assert set(source.decoded_rows().values()) == {passes}, source.reads
+
+
+def run(*args):
+    return CliRunner().invoke(cli, [str(a) for a in args], catch_exceptions=False)
+
+
+@pytest.fixture(scope="module")
+def stored(tmp_path_factory):
+    """A blob with folds (int16) as a zarr store, an HDF5 dataset and a .npy file."""
+    zarr = pytest.importorskip("zarr")
+    h5py = pytest.importorskip("h5py")
+    folder = tmp_path_factory.mktemp("stored")
+    volume = np.round(100 * smooth_field((19, 14, 16), 9)).astype(np.int16)
+    zarr.create_array(folder / "v.zarr", shape=volume.shape, chunks=(8, 8, 8),
+                      dtype=volume.dtype)[:] = volume
+    with h5py.File(folder / "v.h5", "w") as f:
+        f.create_dataset("scan/volume", data=volume, chunks=(4, 14, 16))
+    np.save(folder / "v.npy", volume)
+    return folder, volume
+
+
+@pytest.mark.parametrize("name", ["v.zarr", "v.h5:/scan/volume", "v.npy"])
+@pytest.mark.parametrize("close", ["--close", "--no-close"])
+def test_the_command_writes_extracts_bytes(stored, tmp_path, name, close):
+    """``mtiso extract INPUT --block N`` writes the file ``mtiso extract INPUT`` writes,
+    and its report has what is summed by slabs, the same as the whole mesh's report."""
+    folder, _ = stored
+    source = folder / name if ":" not in name else f"{folder / name.split(':')[0]}:/scan/volume"
+    whole, blocks = tmp_path / "whole.ply", tmp_path / "blocks.ply"
+    done = run("extract", source, "-l", "20", close, "-o", whole, "--report",
+               tmp_path / "whole.json", "-q")
+    assert done.exit_code == 0, done.stderr
+    done = run("extract", source, "-l", "20", close, "--block", "5", "-o", blocks, "--report",
+               tmp_path / "blocks.json", "-q")
+    assert done.exit_code == 0, done.stderr
+    assert done.stderr == "" and done.stdout == ""
+    assert blocks.read_bytes() == whole.read_bytes()
+    wanted, got = (json.loads((tmp_path / f"{n}.json").read_text()) for n in ("whole", "blocks"))
+    for key in ("vertices", "faces", "watertight", "boundary_edges", "nonmanifold_edges",
+                "misoriented_edges", "degenerate_faces"):
+        assert got["mesh"][key] == wanted["mesh"][key], key
+    if close == "--close":  # an open surface's volume depends on the origin of its cones
+        assert got["volume"] == pytest.approx(wanted["volume"], rel=1e-9)
+    assert got["area"] == pytest.approx(wanted["area"], rel=1e-9)
+    assert got["voxel_volume"] == wanted["voxel_volume"]
+    assert set(got["not_computed"]) >= {"components", "estimate"}
+    assert got["chunked"]["slabs"] > 1
+
+
+def test_the_command_says_what_it_cannot_do(stored, tmp_path):
+    folder, _ = stored
+    source = folder / "v.zarr"
+    out = tmp_path / "m.ply"
+    for args, code, message in (
+            (["-l", "20", "--block", "4", "--smooth", "3", "-o", out], 2,
+             "Option '--smooth' does not apply with --block."),
+            (["-l", "20", "--block", "4", "-o", tmp_path / "m.obj"], 2,
+             "--block writes binary .ply or .stl"),
+            (["--block", "4", "-o", out], 2, "a chunked extraction (--block) needs a numeric "
+                                             "--level"),
+            (["-l", "20", "--block", "4"], 2, "nothing to write"),
+            (["-l", "5000", "--block", "4", "-o", out], 4,
+             "nothing crosses level 5000: empty surface"),
+    ):
+        done = run("extract", source, *args)
+        assert done.exit_code == code, (args, done.stderr)
+        assert message in done.stderr, done.stderr
+        assert code == 2 or done.stderr.count("\n") == 1, done.stderr  # usage: with usage
+    done = run("extract", folder / "missing.zarr", "-l", "20", "--block", "4", "-o", out)
+    assert done.exit_code == 3 and "missing.zarr: no such file or directory" in done.stderr
+    out.write_bytes(b"mine")
+    done = run("extract", source, "-l", "20", "--block", "4", "-o", out)
+    assert done.exit_code == 5 and "exists (use --force to overwrite)" in done.stderr
+    assert out.read_bytes() == b"mine" and os.listdir(tmp_path) == ["m.ply"]
+
+
+def test_json_and_summary(stored, tmp_path):
+    folder, _ = stored
+    done = run("extract", folder / "v.npy", "-l", "20", "--block", "4", "--json")
+    assert done.exit_code == 0, done.stderr
+    report = json.loads(done.stdout)
+    assert report["mesh"]["watertight"] is True and report["output"] is None
+    assert report["input"]["format"] == "npy"
+    done = run("extract", folder / "v.npy", "-l", "20", "--block", "4", "-o", tmp_path / "m.stl")
+    assert done.exit_code == 0
+    assert re.fullmatch(r".*m\.stl: \d+ vertices, \d+ triangles, level 20, scheme 6, aux linear, "
+                        r"space physical, volume [\d.e+]+ mm\^3, area [\d.e+]+ mm\^2, \d+ slabs\n",
+                        done.stderr), done.stderr

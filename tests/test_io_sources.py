@@ -256,10 +256,10 @@ def corrupt(tmp_path, field, case):
         return tmp_path / "none.zarr", {}, "no such file or directory"
     if case == "text":
         (tmp_path / "notes.txt").write_text("hello")
-        return tmp_path / "notes.txt", {}, "not a zarr store, HDF5 file or NIfTI image"
+        return tmp_path / "notes.txt", {}, "not a zarr store, HDF5 file, NIfTI image or .npy file"
     if case == "folder":
         (tmp_path / "empty").mkdir()
-        return (tmp_path / "empty", {}, "not a zarr store, HDF5 file or NIfTI image (a folder "
+        return (tmp_path / "empty", {}, "not a zarr store, HDF5 file, NIfTI image or .npy file (a folder "
                                         "without .zarray, .zgroup or zarr.json)")
     if case in ("dataset", "group", "no volume", "flat"):
         path = tmp_path / "s.h5"

@@ -35,7 +35,7 @@ SCALE_EXTRA = "pip install 'mtiso[scale]'"
 _ZARR_FILES = (".zarray", ".zgroup", "zarr.json")
 _HDF5_MAGIC = b"\x89HDF\r\n\x1a\n"
 _HDF5_OFFSETS = (0, 512, 1024, 2048)  # the superblock follows a user block of 2^n bytes
-_NOT_A_SOURCE = "not a zarr store, HDF5 file or NIfTI image"
+_NOT_A_SOURCE = "not a zarr store, HDF5 file, NIfTI image or .npy file"
 
 
 def kernel_dtype(dtype) -> np.dtype:
@@ -58,7 +58,7 @@ class Source:
     path : str
         What messages name: ``"ct.zarr"``, ``"scan.h5:/data/volume"``, ``"<array>"``.
     format : str
-        ``"zarr"``, ``"ome-zarr"``, ``"hdf5"``, ``"nifti"`` or ``"array"``.
+        ``"zarr"``, ``"ome-zarr"``, ``"hdf5"``, ``"nifti"``, ``"npy"`` or ``"array"``.
     shape : tuple of 3 ints
     dtype : numpy.dtype
         What :meth:`read` returns: a kernel type (see :func:`kernel_dtype`); scaled
@@ -155,7 +155,8 @@ def open_source(path, *, level=None, volume_index=None, affine=None) -> Source:
         A zarr store (a folder with ``.zarray`` (v2) or ``zarr.json`` (v3)), a zarr group
         holding one 3D array, an OME-Zarr image (``multiscales`` of OME-NGFF 0.4 or 0.5);
         ``file.h5:/path/to/dataset`` (also ``.hdf5``, ``.he5``; without ``:/path`` the
-        file's only 3D dataset); a NIfTI image (``.nii``, ``.nii.gz``); or an array-like
+        file's only 3D dataset); a NIfTI image (``.nii``, ``.nii.gz``); a ``.npy`` file
+        (memory-mapped); or an array-like
         with ``shape``, ``dtype`` and ``__getitem__`` (numpy array, np.memmap, zarr.Array,
         h5py.Dataset, dask array). Axes before the last three must have length 1, but
         one that ``volume_index`` chooses from (OME-Zarr: the time axis only).
@@ -217,6 +218,9 @@ def open_source(path, *, level=None, volume_index=None, affine=None) -> Source:
     elif sniff_nifti(path):
         _no_level(path, level)
         source = _nifti_source(path, volume_index)
+    elif _sniff_npy(path):
+        _no_level(path, level)
+        source = _npy_source(path, volume_index)
     else:
         raise InputError(path, _NOT_A_SOURCE)
     _check_affine(source.stand_in())
@@ -590,6 +594,27 @@ def _nifti_source(path, volume_index):
 
 # ---- array-likes ----
 
+def _sniff_npy(path):
+    with open(path, "rb") as f:
+        return f.read(6) == b"\x93NUMPY"
+
+
+def _open_npy(path):
+    return np.load(path, mmap_mode="r", allow_pickle=False)
+
+
+def _npy_source(path, volume_index):
+    """A ``.npy`` file, memory-mapped (the identity affine, as ``mtiso.load`` gives
+    without ``--spacing`` and ``--origin``)."""
+    try:
+        array = _open_npy(path)
+    except (ValueError, OSError) as err:
+        raise InputError(path, f"not a readable .npy file ({_reason(err)})") from None
+    source = _array_source(array, None, None, volume_index)
+    source.path, source.format, source._target = path, "npy", path
+    return source
+
+
 def _array_source(array, affine, level, volume_index):
     h5py = sys.modules.get("h5py")
     if h5py is not None and isinstance(array, h5py.Dataset):  # its file handle does not pickle
@@ -614,7 +639,7 @@ def _array_source(array, affine, level, volume_index):
 
 
 _OPENERS = {"zarr": _open_zarr, "ome-zarr": _open_zarr, "hdf5": _open_hdf5,
-            "nifti": _NiftiLayers, "array": lambda array: array}
+            "nifti": _NiftiLayers, "npy": _open_npy, "array": lambda array: array}
 
 
 # ---- the in-memory loaders ----
