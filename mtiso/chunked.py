@@ -29,6 +29,7 @@ from __future__ import annotations
 import os
 import threading
 import time
+import uuid
 from collections import OrderedDict
 from typing import NamedTuple
 
@@ -373,7 +374,8 @@ def _layers_dtype(source, below):
 
 class _Layers:
     """A source's layers as the kernels see them (negated for ``inside`` "below"): what
-    ``extract._Padded`` pads, sliced ``layers[a:b]``."""
+    ``extract._Padded`` pads, sliced ``layers[a:b]`` or read into place (``read_into``:
+    into the padded slab itself, no copy of the slab on the way)."""
 
     def __init__(self, source, below):
         self.source, self.below = source, below
@@ -382,10 +384,14 @@ class _Layers:
 
     def __getitem__(self, layers):
         first, stop = max(layers.start, 0), min(layers.stop, self.shape[0])
-        if first >= stop:
-            return np.empty((0,) + self.shape[1:], dtype=self.dtype)
-        values = _ROW_EDGES.read(self.source, first, stop)
-        return np.negative(values, dtype=self.dtype) if self.below else values
+        out = np.empty((max(stop - first, 0),) + self.shape[1:], dtype=self.dtype)
+        self.read_into(first, stop, out)
+        return out
+
+    def read_into(self, first, stop, out):
+        """Write layers ``first..stop-1`` into ``out`` (any layout)."""
+        if first < stop:
+            _ROW_EDGES.read(self.source, first, stop, out, self.below)
 
 
 class _RowEdges:
@@ -411,13 +417,22 @@ class _RowEdges:
         self.rows = OrderedDict()  # (source, row) -> a row decoded for another slab's edge
         self.decoding = {}  # (source, row) -> Event set once its edges are in
 
-    def read(self, source, first, stop):
+    def read(self, source, first, stop, out, negate):
+        """Layers ``first..stop-1`` of ``source`` into ``out`` (negated if ``negate``), a
+        row's part at a time."""
+        def put(part, values):
+            place = out[part[0] - first:part[1] - first]
+            if negate:
+                np.negative(values, out=place, dtype=out.dtype)
+            else:
+                place[...] = values
+
         depth = (getattr(source, "chunks", None) or (1,))[0]
         if depth <= 2 * self.EDGE:
-            return source.read(first, stop)
+            put((first, stop), source.read(first, stop))
+            return
         key = _source_key(source)
         n0 = source.shape[0]
-        parts = {}
         edges = []
         for row in range(first // depth, (stop - 1) // depth + 1):
             low, high = row * depth, min((row + 1) * depth, n0)
@@ -427,11 +442,9 @@ class _RowEdges:
             elif part[0] >= high - self.EDGE and high - low > 2 * self.EDGE:
                 edges.append((row, "high", part, high - self.EDGE))
             else:
-                parts[part] = self._decode(source, key, row, part, low, high)
+                put(part, self._decode(source, key, row, part, low, high))
         for row, end, part, start in edges:
-            layers = self._edge(source, key, row, end, depth)
-            parts[part] = layers[part[0] - start:part[1] - start]
-        return np.concatenate([parts[part] for part in sorted(parts)])
+            put(part, self._edge(source, key, row, end, depth)[part[0] - start:part[1] - start])
 
     def _decode(self, source, key, row, part, low, high):
         """Layers ``part`` of row ``row`` (``low..high-1``): the whole row another slab
@@ -465,8 +478,7 @@ class _RowEdges:
                     return self.edges.pop((key, row, end))
                 whole = self.rows.get((key, row))  # kept for its slab: left there
                 if whole is not None:
-                    return np.ascontiguousarray(whole[:self.EDGE] if end == "low"
-                                                else whole[-self.EDGE:])
+                    return whole[:self.EDGE] if end == "low" else whole[-self.EDGE:]
                 done = self.decoding.get((key, row))
                 if done is None:  # nobody decodes it: this task does
                     self.decoding[(key, row)] = done = threading.Event()
@@ -492,11 +504,10 @@ class _RowEdges:
                         self.rows.popitem(last=False)
             finally:
                 done.set()
-            return np.ascontiguousarray(values[:self.EDGE] if end == "low"
-                                        else values[-self.EDGE:])
+            return values[:self.EDGE] if end == "low" else values[-self.EDGE:]
 
     def _keep(self, key, layers):
-        self.edges[key] = np.ascontiguousarray(layers)
+        self.edges[key] = layers.copy()  # a view would keep the whole row
         while len(self.edges) > self.KEPT:
             self.edges.popitem(last=False)
 
@@ -522,7 +533,7 @@ def _read(plan, first, stop):
     layers = _Layers(plan.source, plan.below)
     if plan.close:
         return _Padded(layers, plan.level, plan.background).layers(first, stop)
-    return np.ascontiguousarray(layers[first:stop])
+    return layers[first:stop]
 
 
 def _block(plan, s, wide):
@@ -775,7 +786,12 @@ def _map(tasks, client, workers, tell):
             if tell is not None and key in wanted:
                 tell()
 
-    delayed = [dask.delayed(function, pure=False)(*args) for function, args in tasks]
+    # dask's threaded scheduler starts independent tasks in the reverse order of their keys'
+    # names: named so, they start in slab order, as _RowEdges wants (neighbours at once)
+    run = uuid.uuid4().hex
+    delayed = [dask.delayed(function, pure=False)(
+        *args, dask_key_name=f"mtiso-{run}-{len(tasks) - 1 - n:09d}")
+        for n, (function, args) in enumerate(tasks)]
     wanted = {d.key for d in delayed}
     with _Tell():
         return list(dask.compute(*delayed, scheduler="threads", num_workers=workers))

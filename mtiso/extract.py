@@ -535,7 +535,8 @@ class _Padded:
 
     def __init__(self, volume, level, background=None):
         """``volume``: an array, or anything with ``shape`` and slices of layers
-        (``volume[a:b]``) whose ``background`` (``_background_below``'s answer) is given."""
+        (``volume[a:b]``, or ``volume.read_into(a, b, out)``) whose ``background``
+        (``_background_below``'s answer) is given."""
         self.volume, self.level = volume, level
         self.dtype, self.background = (_background_below(volume, level) if background is None
                                        else background)
@@ -546,7 +547,10 @@ class _Padded:
         n0, n1, n2 = self.volume.shape
         out = np.empty((stop - first, n1 + 2, n2 + 2), dtype=self.dtype, order=order)
         a, b = max(first, 1) - first, min(stop, n0 + 1) - first  # the layers of the volume
-        out[a:b, 1:-1, 1:-1] = self.volume[first + a - 1:first + b - 1]
+        if hasattr(self.volume, "read_into"):  # layers on storage (mtiso.chunked), put in place
+            self.volume.read_into(first + a - 1, first + b - 1, out[a:b, 1:-1, 1:-1])
+        else:
+            out[a:b, 1:-1, 1:-1] = self.volume[first + a - 1:first + b - 1]
         # only the border: filling it all first would double the cost
         out[:a] = out[b:] = self.background
         out[a:b, [0, -1]] = self.background
