@@ -95,3 +95,16 @@ def check_mask(mask, shape):
     if mask.shape != tuple(shape):
         raise ValueError(f"mask must have the volume's shape {tuple(shape)}, got {mask.shape}")
     return mask if mask.dtype == np.bool_ else mask != 0
+
+
+def check_count(name, value, *, smallest=1, default=None):
+    """``value`` as an int, at least ``smallest`` (``default`` for None); a ValueError
+    naming ``name`` for anything else (a bool, a float, a smaller number)."""
+    if value is None:
+        return default
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) \
+            or value < smallest:
+        kind = "positive" if smallest == 1 else "non-negative" if smallest == 0 else \
+            f"at least {smallest}"
+        raise ValueError(f"{name} must be a {kind} integer, got {value!r}")
+    return int(value)

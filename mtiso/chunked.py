@@ -35,7 +35,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from mtiso.arguments import check_affine, check_level
+from mtiso.arguments import check_affine, check_count, check_level
 from mtiso.extract import (_NEGATED, Measures, _chunks, _kernel_aux, _march_block,
                            _Padded, _run, background_from_extremes, data_extremes)
 from mtiso.schemes import AUX, canonical_scheme, scheme_tables
@@ -267,15 +267,6 @@ def measure_chunked(source, level, *, scheme="6", aux="linear", affine=None, clo
                     faces=int(sums[2]))
 
 
-def _positive(name, value, default):
-    if value is None:
-        return default
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) \
-            or value < 1:
-        raise ValueError(f"{name} must be a positive integer, got {value!r}")
-    return int(value)
-
-
 def _as_source(source):
     """A Source: ``source`` itself if it is one, else what ``open_source`` makes of it."""
     if hasattr(source, "read") and hasattr(source, "shape") and hasattr(source, "dtype"):
@@ -298,8 +289,8 @@ def _make_plan(source, level, scheme, aux, affine, close, inside, block, workers
         raise ValueError(f"unknown aux {aux!r}; choose one of {', '.join(AUX)}")
     if inside not in ("above", "below"):
         raise ValueError(f"inside must be 'above' or 'below', got {inside!r}")
-    block = _positive("block", block, DEFAULT_BLOCK)
-    workers = _positive("workers", workers, get_num_threads())
+    block = check_count("block", block, default=DEFAULT_BLOCK)
+    workers = check_count("workers", workers, default=get_num_threads())
     shape = tuple(int(n) for n in source.shape)
     if len(shape) != 3 or min(shape) < 2:
         raise ValueError(f"volume must be 3D with at least 2 points per axis, got shape {shape}")
@@ -328,7 +319,7 @@ def _make_plan(source, level, scheme, aux, affine, close, inside, block, workers
     slabs = _slabs(shape[0] - 1, block, chunks, int(bool(close)))
     default_threads = 1 if client is not None else max(
         1, get_num_threads() // min(workers, len(slabs)))
-    threads = _positive("threads_per_task", threads_per_task, default_threads)
+    threads = check_count("threads_per_task", threads_per_task, default=default_threads)
     from mtiso.analysis.report import degenerate_area
 
     spacing = np.linalg.norm(affine[:3, :3], axis=0)

@@ -12,8 +12,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from mtiso.arguments import (check_affine, check_level, check_mask, check_volume, spacing_affine,
-                             translation, unpack_volume)
+from mtiso.arguments import (check_affine, check_count, check_level, check_mask, check_volume,
+                             spacing_affine, translation, unpack_volume)
 from mtiso.schemes import AUX, canonical_scheme, scheme_tables
 from mtiso.surface import Surface
 
@@ -414,9 +414,7 @@ def _prepare(volume, level, scheme, aux, spacing, affine, close, inside="above",
     ``_Padded``)."""
     volume = check_volume(volume)
     level = check_level(level)
-    if isinstance(step_size, (bool, np.bool_)) or not isinstance(step_size, (int, np.integer)) \
-            or step_size < 1:
-        raise ValueError(f"step_size must be a positive integer, got {step_size!r}")
+    step_size = check_count("step_size", step_size)
     if step_size > 1:
         if min(volume.shape) <= step_size:
             raise ValueError(f"step_size {step_size} leaves fewer than 2 points along an "

@@ -8,7 +8,7 @@ import sys
 
 import click
 
-from mtiso.cli.options import Progress
+from mtiso.cli.options import Progress, refuse_options
 
 # options of the in-memory mode that a chunked extraction does not have
 NOT_WITH_BLOCKS = ("processes", "keep_going", "out_dir", "ascii", "largest", "smooth", "decimate",
@@ -19,10 +19,7 @@ NOT_WITH_BLOCKS = ("processes", "keep_going", "out_dir", "ascii", "largest", "sm
 
 def check_block_options(ctx, inputs, output, report_path, json_out):
     """Usage errors for what ``--block`` does not take (before any work)."""
-    for name in NOT_WITH_BLOCKS:
-        if ctx.get_parameter_source(name) not in (None, click.core.ParameterSource.DEFAULT):
-            option = next(p for p in ctx.command.params if p.name == name).opts[-1]
-            raise click.UsageError(f"Option '{option}' does not apply with --block.")
+    refuse_options(ctx, NOT_WITH_BLOCKS, "--block")
     if len(inputs) != 1:
         raise click.UsageError("--block takes one INPUT.")
     if output is None and report_path is None and not json_out:

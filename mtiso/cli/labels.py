@@ -9,7 +9,7 @@ from collections import Counter
 
 import click
 
-from mtiso.cli.options import Progress, check_distinct, check_suffix
+from mtiso.cli.options import Progress, check_distinct, check_suffix, refuse_options
 
 LABEL_TEMPLATE_FIELDS = ("stem", "scheme", "label", "name")
 # options of the isosurface mode that mean nothing for a label map
@@ -40,10 +40,7 @@ def parse_labels(ctx, param, value):
 def check_label_options(ctx, inputs, labels, output, out_dir, scene=None, *, space=None):
     """The output template of a label run (``{label}`` filled in later; None when only a
     ``scene`` file is written); usage errors for what label mode does not take."""
-    for name in NOT_WITH_LABELS:
-        if ctx.get_parameter_source(name) not in (None, click.core.ParameterSource.DEFAULT):
-            option = next(p for p in ctx.command.params if p.name == name).opts[-1]
-            raise click.UsageError(f"Option '{option}' does not apply with --labels.")
+    refuse_options(ctx, NOT_WITH_LABELS, "--labels")
     if len(inputs) != 1:
         raise click.UsageError("--labels takes one INPUT.")
     if scene is not None:

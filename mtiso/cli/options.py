@@ -479,3 +479,13 @@ class Progress(Stages):
             self._echo(f"Warning: {value}")
         elif self.verbose:
             self._echo(value() if callable(value) else value)
+
+
+def refuse_options(ctx, names, mode):
+    """A usage error for the first of the options ``names`` given on the command line
+    (``Option '--smooth' does not apply with --block.``), for a mode (``--labels``,
+    ``--block``) that has no use for them."""
+    for name in names:
+        if ctx.get_parameter_source(name) not in (None, click.core.ParameterSource.DEFAULT):
+            option = next(p for p in ctx.command.params if p.name == name).opts[-1]
+            raise click.UsageError(f"Option '{option}' does not apply with {mode}.")

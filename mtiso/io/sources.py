@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from mtiso.arguments import _WIDEN as _EXTRACT_WIDEN
-from mtiso.arguments import check_affine
+from mtiso.arguments import check_affine, check_count
 from mtiso.errors import InputError, SeveralVolumesError, UnavailableError
 from mtiso.io.nifti import _float32_holds, _is_scaled, _scaled, affine_source, check_stored, \
     header_file, open_image, sniff_nifti
@@ -187,8 +187,8 @@ def open_source(path, *, level=None, volume_index=None, affine=None) -> Source:
         ``level`` or ``volume_index`` not a non-negative integer; ``affine`` not a finite
         invertible 4x4 matrix, or given with a path.
     """
-    level = _count_argument("level", level)
-    volume_index = _count_argument("volume_index", volume_index)
+    level = check_count("level", level, smallest=0)
+    volume_index = check_count("volume_index", volume_index, smallest=0)
     if not isinstance(path, (str, os.PathLike)):
         if not all(hasattr(path, name) for name in ("shape", "dtype", "__getitem__")):
             raise ValueError(f"path must be a path or an array-like with shape, dtype and "
@@ -225,15 +225,6 @@ def open_source(path, *, level=None, volume_index=None, affine=None) -> Source:
         raise InputError(path, _NOT_A_SOURCE)
     _check_affine(source.stand_in())
     return source
-
-
-def _count_argument(name, value):
-    if value is None:
-        return None
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, np.integer)) \
-            or value < 0:
-        raise ValueError(f"{name} must be a non-negative integer, got {value!r}")
-    return int(value)
 
 
 def _no_level(path, level):
