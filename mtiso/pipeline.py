@@ -613,7 +613,8 @@ def run_chunked(input, options: Options, *, block=None, scheduler=None, on_stage
         if path is not None:
             export.check_output(path, force=force)
     with stages.stage("load", f"open {input}"):
-        source = open_source(input, volume_index=options.load.get("volume_index"))
+        source = open_source(input, level=options.load.get("resolution"),
+                             volume_index=options.load.get("volume_index"))
     affine, space = source.affine, source.space
     if options.space is not None:
         change, space = space_change(affine, source.space, options.space)

@@ -381,3 +381,30 @@ def test_extract_on_zarr_and_hdf5_matches_the_array(tmp_path, field):
     result = run("extract", f"{tmp_path / 'ct.h5'}:/nope", "-o", tmp_path / "x.ply")
     assert result.exit_code == 3 and "no dataset /nope in the file" in result.stderr
     assert not os.path.exists(tmp_path / "x.ply")
+
+
+def test_the_commands_take_the_resolution_level(tmp_path, field):
+    """``--resolution N`` picks the OME-Zarr level for extract (in memory and by slabs,
+    the same file) and info; other inputs refuse it."""
+    coarse = field[::2, ::2, ::2]
+    path = tmp_path / "image.ome.zarr"
+    write_ome(path, "0.4", [(field, [0.5, 0.6, 0.7], [10, 20, 30]),
+                            (coarse, [1.0, 1.2, 1.4], [10.25, 20.3, 30.35])], SPACE_AXES)
+    level = float(np.median(coarse))
+    for name, extra in (("whole.ply", []), ("slabs.ply", ["--block", "2"])):
+        done = run("extract", path, "--resolution", "1", "-l", level, "-o", tmp_path / name,
+                   "-q", *extra)
+        assert done.exit_code == 0, done.output
+    assert (tmp_path / "whole.ply").read_bytes() == (tmp_path / "slabs.ply").read_bytes()
+    source = open_source(path, level=1)
+    expected = mtiso.extract(source.read(0, coarse.shape[0]), level, affine=source.affine,
+                             close=True)
+    header = (tmp_path / "whole.ply").read_bytes()[:300].decode(errors="replace")
+    assert f"element face {len(expected.faces)}\n" in header
+    done = run("info", path, "--resolution", "1", "--json")
+    assert json.loads(done.output)["shape"] == list(coarse.shape)
+    np.save(tmp_path / "v.npy", field)
+    done = run("extract", tmp_path / "v.npy", "--resolution", "1", "-l", level, "-o",
+               tmp_path / "n.ply")
+    assert done.exit_code == 3 and "option 'resolution' does not apply to npy input" in \
+        done.output, done.output

@@ -175,9 +175,10 @@ def _storage_facts(input, options):
     if checked_loader(input, options.load).name not in {loader.name for loader in LOADERS}:
         return None
     try:
-        source = open_source(input, volume_index=options.load.get("volume_index"))
+        source = open_source(input, level=options.load.get("resolution"),
+                             volume_index=options.load.get("volume_index"))
     except SeveralVolumesError:  # the metadata are those of every volume
-        source = open_source(input, volume_index=0)
+        source = open_source(input, level=options.load.get("resolution"), volume_index=0)
         del source.meta["volume_index"]
     return describe_storage(source, options.space)
 

@@ -213,6 +213,7 @@ class ExtractionOptions:
     close: bool = True
     inside: str = "above"
     volume_index: int | None = _loader_option()
+    resolution: int | None = _loader_option()
     series: str | None = _loader_option()
     resample: bool | None = _loader_option()
     shape: tuple | None = _loader_option()
@@ -268,6 +269,9 @@ _OPTIONS = {
     "volume_index": click.option(
         "--volume-index", type=click.IntRange(min=0), default=None, metavar="N",
         help="Which volume of a 4D input (0-based)."),
+    "resolution": click.option(
+        "--resolution", type=click.IntRange(min=0), default=None, metavar="N",
+        help="OME-Zarr: which resolution level (0, the default, is the finest)."),
     "series": click.option(
         "--series", default=None, metavar="UID",
         help="Which DICOM series, when the folder holds several."),

@@ -17,8 +17,8 @@ import numpy as np
 
 from mtiso.errors import InputError
 
-LOAD_OPTIONS = ("volume_index", "series", "resample", "shape", "dtype", "spacing", "origin",
-                "byte_order", "header_bytes", "order")
+LOAD_OPTIONS = ("volume_index", "resolution", "series", "resample", "shape", "dtype", "spacing",
+                "origin", "byte_order", "header_bytes", "order")
 
 
 @dataclass(frozen=True)
@@ -120,12 +120,14 @@ def load(path, **options):
     path : str, path-like, or list of str
         A NIfTI (``.nii``, ``.nii.gz``), MGH (``.mgz``), raw (``.raw``, ``.bin``) or
         ``.npy`` file, a DICOM file or folder (or a list of DICOM files), a zarr store
-        or OME-Zarr image (level 0), an HDF5 dataset (``scan.h5:/path``, or a file's
+        or OME-Zarr image, an HDF5 dataset (``scan.h5:/path``, or a file's
         only 3D dataset), or ``phantom:NAME[:key=value,...]`` (see
         :mod:`mtiso.io.phantom`); zarr and HDF5 need the extra ``mtiso[scale]``.
     volume_index : int, optional
         Which volume of a 4D input (NIfTI, NRRD, a series of Siemens MOSAIC files, the
         time axis of an OME-Zarr image, the first axis of a 4D zarr or HDF5 array).
+    resolution : int, optional
+        OME-Zarr: which resolution level (default 0, the finest).
     series : str, optional
         SeriesInstanceUID to pick when a DICOM folder holds several series.
     resample : bool, optional

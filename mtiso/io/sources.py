@@ -635,8 +635,9 @@ _OPENERS = {"zarr": _open_zarr, "ome-zarr": _open_zarr, "hdf5": _open_hdf5,
 
 # ---- the in-memory loaders ----
 
-def read_storage(path, *, volume_index=None):
-    """Read a whole zarr / OME-Zarr (level 0) / HDF5 volume into memory.
+def read_storage(path, *, volume_index=None, resolution=None):
+    """Read a whole zarr / OME-Zarr (its level ``resolution``, default 0) / HDF5 volume
+    into memory.
 
     Parameters
     ----------
@@ -644,6 +645,8 @@ def read_storage(path, *, volume_index=None):
         See :func:`open_source`.
     volume_index : int, optional
         Which volume of a 4D input.
+    resolution : int, optional
+        OME-Zarr: the resolution level (``open_source``'s ``level``).
 
     Returns
     -------
@@ -656,7 +659,7 @@ def read_storage(path, *, volume_index=None):
     InputError
         As :func:`open_source`, or the volume is bigger than the free memory.
     """
-    source = open_source(path, volume_index=volume_index)
+    source = open_source(path, level=resolution, volume_index=volume_index)
     stored = np.dtype(source.meta["stored_dtype"])
     # a widened type is decoded first, then converted
     per_voxel = source.dtype.itemsize + (stored.itemsize if stored != source.dtype else 0)
@@ -668,6 +671,6 @@ def read_storage(path, *, volume_index=None):
 
 
 LOADERS = [
-    Loader("zarr", (".zarr",), sniff_zarr, read_storage, ("volume_index",)),
+    Loader("zarr", (".zarr",), sniff_zarr, read_storage, ("volume_index", "resolution")),
     Loader("hdf5", (".h5", ".hdf5", ".he5"), sniff_hdf5, read_storage, ("volume_index",)),
 ]
