@@ -26,6 +26,7 @@ lattice layers below, three above: ``mtiso.extract._Padded.HALO``).
 
 from __future__ import annotations
 
+import math
 import os
 import threading
 import time
@@ -396,11 +397,13 @@ class _RowEdges:
     from the cache, else waiting for the task that decodes that row, else decoding it
     itself and keeping the whole row for the slab it belongs to (which has not started).
     An edge or row is taken once (by the one slab that needs it); at most ``KEPT`` edges
-    and ``KEPT_ROWS`` rows are kept."""
+    and ``KEPT_ROWS`` rows are kept, and rows only up to ``ROW_BYTES`` (a bigger one's
+    edge alone is decoded, its row decoded again by its slab: time for memory)."""
 
     EDGE = 5  # the halos reach 3 layers below a slab and 5 above it (cubic aux values)
     KEPT = 8
     KEPT_ROWS = 2
+    ROW_BYTES = 2**27
 
     def __init__(self):
         self.lock = threading.Lock()
@@ -487,7 +490,12 @@ class _RowEdges:
                     self.decoding.pop((key, row), None)
                 continue
             low, high = row * depth, min((row + 1) * depth, source.shape[0])
+            whole = (high - low) * math.prod(source.shape[1:]) * source.dtype.itemsize \
+                <= self.ROW_BYTES
             try:
+                if not whole:
+                    return source.read(low, low + self.EDGE) if end == "low" else \
+                        source.read(high - self.EDGE, high)
                 values = source.read(low, high)
                 with self.lock:
                     self.rows[(key, row)] = values
@@ -660,7 +668,8 @@ def _extract_slab(plan, s, sink, gather):
         own = slice(marched.first_face[a - lo[0]], marched.first_face[b - lo[0]])
         faces = marched.faces[own]
         # numbers of the slab's vertices (n >= 0) and the next slab's first layer's (-1 - n)
-        number = np.full(len(marched.vertices), np.iinfo(np.int64).min, dtype=np.int64)
+        kind = np.int32 if len(marched.vertices) < 2**31 else np.int64  # half the spill
+        number = np.full(len(marched.vertices), np.iinfo(kind).min, dtype=kind)
         ties = marched.counts[first:stop + 1, 4].any()
         used = _used(marched) if ties else np.ones(len(marched.vertices), dtype=np.bool_)
         number[v0:v1][used[v0:v1]] = np.arange(np.count_nonzero(used[v0:v1]))
@@ -669,7 +678,7 @@ def _extract_slab(plan, s, sink, gather):
             number[v1:v2][used[v1:v2]] = -1 - np.arange(np.count_nonzero(used[v1:v2]))
         vertices = marched.vertices[v0:v1][used[v0:v1]]
         numbered = number[faces]
-        if len(faces) and numbered.min() == np.iinfo(np.int64).min:
+        if len(faces) and numbered.min() == np.iinfo(kind).min:
             raise RuntimeError(f"internal error: slab {s} has a triangle on a vertex that no "
                                f"slab numbers; please report it")
         sums = volume_and_area_about(marched.vertices, faces, _centre(plan))

@@ -373,3 +373,17 @@ def test_json_and_summary(stored, tmp_path):
     assert re.fullmatch(r".*m\.stl: \d+ vertices, \d+ triangles, level 20, scheme 6, aux linear, "
                         r"space physical, volume [\d.e+]+ mm\^3, area [\d.e+]+ mm\^2, \d+ slabs\n",
                         done.stderr), done.stderr
+
+
+def test_rows_too_big_to_keep_are_read_by_their_edges(monkeypatch):
+    """A row bigger than ROW_BYTES is not kept for its slab: the neighbour reads only the
+    edge it needs (and the row's slab decodes it once more): the same bytes."""
+    from mtiso.chunked import _RowEdges
+
+    monkeypatch.setattr(_RowEdges, "ROW_BYTES", 0)
+    volume = smooth_field((60, 9, 10), 11).astype(np.float32)
+    source = ChunkedSource(volume, 12)
+    result = extract_chunked(source, 0.1, block=12, workers=2)
+    assert same_mesh(result.surface, mtiso.extract(volume, 0.1))
+    assert max(source.decoded_rows().values()) <= 2
+    assert max(b - a for a, b in source.reads) <= 12

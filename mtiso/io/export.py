@@ -989,6 +989,7 @@ def renumbered(faces, first_vertex, next_first_vertex):
     """A block's ``faces``, numbered within it (see :meth:`BlockFile.spill`), in the whole
     mesh: its vertices from ``first_vertex`` on, the next block's from
     ``next_first_vertex``."""
+    faces = faces.astype(np.int64)  # int32 in a spill: the whole mesh's numbers may not be
     return np.where(faces >= 0, faces + first_vertex, next_first_vertex - 1 - faces)
 
 
