@@ -87,6 +87,7 @@ class _Plan(NamedTuple):
     provisional: bool  # the background is a guess, to be checked against the slabs' extremes
     shape: tuple
     slabs: tuple
+    run: str  # this extraction's name (see _RowEdges)
     threads: int
     degenerate_area: float  # faces of at most this area are degenerate (the report's rule)
     topology: bool  # count the slabs' defects (boundary, non-manifold edges, ...)
@@ -111,8 +112,7 @@ def extract_chunked(source, level, *, scheme="6", aux="linear", affine=None, clo
         Index-to-world matrix; default the source's.
     block : int, optional
         Cell layers (along axis 0) per slab, the unit of work: a task holds
-        ``block + 3`` layers of the volume (``block + 8`` for cubic aux values) and
-        the slab's part of the mesh.
+        ``block + 8`` layers of the volume and the slab's part of the mesh.
     output : str or path-like, optional
         A binary .ply or .stl file, written in place by the slabs (see
         :class:`mtiso.io.export.BlockFile`); without one the mesh is gathered in
@@ -201,6 +201,8 @@ def _extract_chunked(source, level, *, scheme, aux, affine, close, inside, block
         if sink is not None:
             sink.discard()
         raise
+    finally:
+        _ROW_EDGES.forget(plan.run)
     surface = None
     if gather:
         surface = Surface(vertices=np.concatenate([slab.mesh[0] for slab in slabs]),
@@ -239,7 +241,8 @@ def _settle_background(plan, slabs, sink, gather, client, workers):
     low = np.fmin.reduce([slab.padding[1][0] for slab in slabs])
     high = max(slab.padding[1][1] for slab in slabs)
     guess = plan.background
-    true = background_from_extremes(guess[0], low, high, plan.level)
+    true = background_from_extremes(_layers_dtype(plan.source, plan.below), low, high,
+                                    plan.level)  # the data's type: the guess's may be wider
     plan = plan._replace(provisional=False, background=true)
     again = [s for s, slab in enumerate(slabs) if slab.padding[0]]
     if (np.dtype(true[0]), true[1]) == (np.dtype(guess[0]), guess[1]) or not again:
@@ -262,7 +265,10 @@ def measure_chunked(source, level, *, scheme="6", aux="linear", affine=None, clo
     plan, _ = _make_plan(source, level, scheme, aux, affine, close, inside, block, workers,
                          threads_per_task, client, guess=False)
     tasks = [(_measure_slab, (plan, s)) for s in range(len(plan.slabs))]
-    sums = np.sum(_map(tasks, client, workers, _reporter(progress, len(tasks), 0)), axis=0)
+    try:
+        sums = np.sum(_map(tasks, client, workers, _reporter(progress, len(tasks), 0)), axis=0)
+    finally:
+        _ROW_EDGES.forget(plan.run)
     sign = -1.0 if np.linalg.det(plan.affine[:3, :3]) < 0 else 1.0
     return Measures(volume=float(sign * sums[0] / 6.0), area=float(sums[1] / 2.0),
                     faces=int(sums[2]))
@@ -298,18 +304,19 @@ def _make_plan(source, level, scheme, aux, affine, close, inside, block, workers
     affine = check_affine(getattr(source, "affine", np.eye(4)) if affine is None else affine)
     below = inside == "below"
     level = -level if below else level
+    run = uuid.uuid4().hex  # what names this run's rows of chunks in _RowEdges
     background, provisional = None, False
     chunks = getattr(source, "chunks", None)
     if close and (_cubic(name, aux) or not guess):  # cubic taps read the padding's value
-        background = _background(source, below, level, _stored_block(block, chunks), client,
-                                 workers)
+        background = _background(source, below, level, _stored_block(block, chunks), run,
+                                 client, workers)
     elif close:
         # with linear aux values the background matters only where a point next to the
         # padding is inside: a guess from the first layer (often holding the volume's
         # minimum: a CT's air; its row is decoded once, kept for its slab), checked after
         # the slabs are extracted (a pass over the volume saved: decoding it may cost as
         # much as extracting it)
-        layers = _Layers(source, below)
+        layers = _Layers(source, below, run)
         background = background_from_extremes(layers.dtype, *data_extremes(layers[0:1]), level)
         provisional = True
     if close:
@@ -325,7 +332,8 @@ def _make_plan(source, level, scheme, aux, affine, close, inside, block, workers
 
     spacing = np.linalg.norm(affine[:3, :3], axis=0)
     plan = _Plan(source, np.float64(level), below, name, aux, affine, bool(close), background,
-                 provisional, shape, slabs, threads, degenerate_area(spacing), bool(topology))
+                 provisional, shape, slabs, run, threads, degenerate_area(spacing),
+                 bool(topology))
     return plan, getattr(source, "space", None)
 
 
@@ -348,11 +356,12 @@ def _slabs(cells, block, chunks, offset):
     return tuple(zip(bounds[:-1], bounds[1:]))
 
 
-def _background(source, below, level, block, client, workers):
+def _background(source, below, level, block, run, client, workers):
     """``close``'s background (``extract._background_below``), from the extremes of
     slabs of ``block`` layers."""
     n0 = source.shape[0]
-    tasks = [(_slab_extremes, (source, below, a, min(a + block, n0))) for a in range(0, n0, block)]
+    tasks = [(_slab_extremes, (source, below, run, a, min(a + block, n0)))
+             for a in range(0, n0, block)]
     extremes = _map(tasks, client, workers, None)
     low = np.fmin.reduce([e[0] for e in extremes])
     high = max(e[1] for e in extremes)
@@ -369,8 +378,8 @@ class _Layers:
     ``extract._Padded`` pads, sliced ``layers[a:b]`` or read into place (``read_into``:
     into the padded slab itself, no copy of the slab on the way)."""
 
-    def __init__(self, source, below):
-        self.source, self.below = source, below
+    def __init__(self, source, below, run):
+        self.source, self.below, self.run = source, below, run
         self.shape = tuple(source.shape)
         self.dtype = _layers_dtype(source, below)
 
@@ -383,7 +392,7 @@ class _Layers:
     def read_into(self, first, stop, out):
         """Write layers ``first..stop-1`` into ``out`` (any layout)."""
         if first < stop:
-            _ROW_EDGES.read(self.source, first, stop, out, self.below)
+            _ROW_EDGES.read(self.source, first, stop, out, self.below, self.run)
 
 
 class _RowEdges:
@@ -411,9 +420,10 @@ class _RowEdges:
         self.rows = OrderedDict()  # (source, row) -> a row decoded for another slab's edge
         self.decoding = {}  # (source, row) -> Event set once its edges are in
 
-    def read(self, source, first, stop, out, negate):
+    def read(self, source, first, stop, out, negate, run):
         """Layers ``first..stop-1`` of ``source`` into ``out`` (negated if ``negate``), a
-        row's part at a time."""
+        row's part at a time; what is kept is kept for the extraction ``run`` alone (a
+        file may change between two)."""
         def put(part, values):
             place = out[part[0] - first:part[1] - first]
             if negate:
@@ -425,7 +435,7 @@ class _RowEdges:
         if depth <= 2 * self.EDGE:
             put((first, stop), source.read(first, stop))
             return
-        key = _source_key(source)
+        key = (run, _source_key(source))
         n0 = source.shape[0]
         edges = []
         for row in range(first // depth, (stop - 1) // depth + 1):
@@ -505,6 +515,13 @@ class _RowEdges:
                 done.set()
             return values[:self.EDGE] if end == "low" else values[-self.EDGE:]
 
+    def forget(self, run):
+        """Drop what is kept for the extraction ``run`` (in this process)."""
+        with self.lock:
+            for kept in (self.edges, self.rows, self.decoding):
+                for key in [key for key in kept if key[0][0] == run]:
+                    del kept[key]
+
     def _keep(self, key, layers):
         self.edges[key] = layers.copy()  # a view would keep the whole row
         while len(self.edges) > self.KEPT:
@@ -512,8 +529,9 @@ class _RowEdges:
 
 
 def _source_key(source):
-    """What names a source across the tasks of a process (a pickled Source arrives anew
-    in every task): its path and layout, or the object itself for an unnamed array."""
+    """What names a source across the tasks of a run in a process (a pickled Source
+    arrives anew in every task): its path and layout, or the object itself for an
+    unnamed array."""
     path = getattr(source, "path", "<array>")
     if path.startswith("<"):
         return id(source)
@@ -523,13 +541,13 @@ def _source_key(source):
 _ROW_EDGES = _RowEdges()
 
 
-def _slab_extremes(source, below, first, stop):
-    return data_extremes(_Layers(source, below)[first:stop])
+def _slab_extremes(source, below, run, first, stop):
+    return data_extremes(_Layers(source, below, run)[first:stop])
 
 
 def _read(plan, first, stop):
     """Lattice layers ``first..stop-1`` of the kernels' (padded) volume."""
-    layers = _Layers(plan.source, plan.below)
+    layers = _Layers(plan.source, plan.below, plan.run)
     if plan.close:
         return _Padded(layers, plan.level, plan.background).layers(first, stop)
     return layers[first:stop]
@@ -545,9 +563,11 @@ def _block(plan, s, wide):
     lo = np.array([max(a - 1, 0) if wide else a, 0, 0], dtype=np.int64)
     hi = np.array([min(b + 1, last) if wide else b] + [n - 1 for n in plan.shape[1:]],
                   dtype=np.int64)
-    # linear aux values are means of a cell's corners: the cells' own lattice layers hold
-    # them; cubic taps and the curvature behind their activity bound reach further
-    halo_below, halo_above = _Padded.HALO if _cubic(plan.scheme, plan.aux) else (0, 0)
+    # the cubic taps and the curvature behind their activity bound reach two lattice
+    # layers below and three above (the halo close's padded slabs have); linear aux values
+    # need none of it, but the bounds-checked build found a read past the block (scheme 12,
+    # all points at the level) that is not understood yet: the same halo for all
+    halo_below, halo_above = _Padded.HALO
     first, stop = max(lo[0] - halo_below, 0), min(hi[0] + 1 + halo_above, plan.shape[0])
     layers = _read(plan, first, stop)
     return lo, hi, lattice(layers, origin=(first, 0, 0), shape=plan.shape), layers, first

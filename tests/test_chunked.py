@@ -65,9 +65,8 @@ def test_slabs_give_extract_byte_for_byte(scheme, aux):
                 assert result.volume == pytest.approx(whole.volume, rel=1e-9, abs=1e-9)
             assert result.bounds == (tuple(whole.vertices.min(axis=0)),
                                      tuple(whole.vertices.max(axis=0)))
-            # a task reads its slab, one cell layer more each side and the cubic taps' halo
-            cubic = aux == "cubic" and scheme not in ("5e", "5o", "6")
-            assert max(b - a for a, b in source.reads) <= block + (8 if cubic else 3)
+            # a task reads its slab, one cell layer more each side and the kernels' halo
+            assert max(b - a for a, b in source.reads) <= block + 8
             measured = measure_chunked(ArraySource(volume), level, block=block, **options)
             expected = mtiso.measure(volume, level, **options)
             assert measured.faces == expected.faces
@@ -376,8 +375,9 @@ def test_json_and_summary(stored, tmp_path):
 
 
 def test_rows_too_big_to_keep_are_read_by_their_edges(monkeypatch):
-    """A row bigger than ROW_BYTES is not kept for its slab: the neighbour reads only the
-    edge it needs (and the row's slab decodes it once more): the same bytes."""
+    """A row bigger than ROW_BYTES is not kept for its slab: a neighbour that comes first
+    reads only the edge it needs (and the row's slab decodes it once more): the same
+    bytes; a row is decoded at most by its slab and its two neighbours."""
     from mtiso.chunked import _RowEdges
 
     monkeypatch.setattr(_RowEdges, "ROW_BYTES", 0)
@@ -385,5 +385,5 @@ def test_rows_too_big_to_keep_are_read_by_their_edges(monkeypatch):
     source = ChunkedSource(volume, 12)
     result = extract_chunked(source, 0.1, block=12, workers=2)
     assert same_mesh(result.surface, mtiso.extract(volume, 0.1))
-    assert max(source.decoded_rows().values()) <= 2
+    assert max(source.decoded_rows().values()) <= 3
     assert max(b - a for a, b in source.reads) <= 12

@@ -144,6 +144,11 @@ def check_masked(volume, level, scheme, aux, close, mask):
 # finite, but the cubic aux values overflow to inf and NaN: NaN cuts pinch the surface
 OVERFLOW = (np.where(np.arange(8).reshape(2, 2, 2) == 7, -np.finfo(np.float64).max, 0.0),
             0.0, "12", "cubic", True)
+# found by the chunked extraction's bounds-checked run: close's true background from a
+# uint8 volume whose guess was widened to float64; a read past a one-layer slab
+UINT8_TIE_5E = (np.array([[[2, 0], [0, 0]], [[0, 0], [0, 0]]], np.uint8), 0.0, "5e", "linear",
+                True)
+UINT8_TIE_12 = (np.zeros((2, 2, 2), np.uint8), 0.0, "12", "linear", True)
 ISSUE_11 = (np.array([[[-0.67739886, np.nan], [-1.0, 0.48005384]],
                       [[0.47001874, -1.0958383], [1.6194421, 0.53025603]]], np.float32),
             0.551470671053063, "48", "cubic", True)
@@ -156,6 +161,8 @@ ISSUE_11 = (np.array([[[-0.67739886, np.nan], [-1.0, 0.48005384]],
 @given(cases())
 @example(ISSUE_11)
 @example(OVERFLOW)
+@example(UINT8_TIE_5E)
+@example(UINT8_TIE_12)
 def test_kernel_properties(case):
     check_extraction(*case)
 

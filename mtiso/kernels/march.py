@@ -152,10 +152,19 @@ def _fill_flags(vol, level, first, lo, hi, flags):
     flag_columns(vol, first, min(first + flags.shape[2], hi[0] + 1), lo, hi, level, flags)
 
 
-@jit(**_JIT)
-def _activity_buffers(vol, lo, hi):
+@jit(inline="always")
+def _curvature_scratch(aux, n1, n2):
+    if aux is not None:  # a test on the argument itself: numba drops the branch for None
+        if aux == CUBIC:
+            return np.empty((7, n1, n2))
+    return np.empty((7, 0, 0))
+
+
+@jit(inline="always")
+def _activity_buffers(vol, lo, hi, aux):
     """Work arrays of ``layer_activity`` (active, owns_level, inside, flags, flags_base,
-    scratch, ring_layers, cells, cases)."""
+    scratch, ring_layers, cells, cases); the cubic curvature's scratch (7 float64 layers:
+    235 MB for 2048^2 layers, in every chunk's call) only for cubic aux values."""
     n0, n1, n2 = vol.shape
     m1, m2 = hi[1] - lo[1] + 1, hi[2] - lo[2] + 1
     padded = (m1, (m2 + 7) // 8 * 8)  # rows padded to 8 bytes
@@ -164,7 +173,7 @@ def _activity_buffers(vol, lo, hi):
     return (np.zeros(padded, dtype=np.uint8), np.zeros(padded, dtype=np.uint8),
             np.empty((n1, n2), dtype=np.uint8),
             np.empty((n1 if block else 0, n2 if block else 0, block), dtype=np.uint8),
-            np.full(1, -block, dtype=np.int64), np.empty((7, n1, n2)),
+            np.full(1, -block, dtype=np.int64), _curvature_scratch(aux, n1, n2),
             np.full(4, -1, dtype=np.int64), np.empty(m1 * m2, dtype=np.int32),
             np.empty(m1 * m2, dtype=np.uint8))
 
@@ -585,7 +594,7 @@ def count_layers(vol, level, aux, lo, hi, first, last, tables, gate, out):
     tet_points, used, kind = tables.tet_points, tables.used_points, tables.kind
     corner_counts = tables.corner_counts
     active, owns_level, inside, flags, flags_base, scratch, ring_layers, layer_cells, \
-        layer_cases = _activity_buffers(vol, lo, hi)
+        layer_cases = _activity_buffers(vol, lo, hi, aux)
     found = np.empty(max(16, 4 * active.shape[0]), dtype=np.int32)
     found_cases = np.empty(found.size, dtype=np.uint8)
     n_found = 0
@@ -1286,7 +1295,7 @@ def measure_layers(vol, level, aux, lo, hi, first, last, tables, gate, affine, m
     """
     used, edge_points = tables.used_points, tables.edge_points
     active, owns_level, inside, flags, flags_base, scratch, ring_layers, cells, cases = \
-        _activity_buffers(vol, lo, hi)
+        _activity_buffers(vol, lo, hi, aux)
     cell_vals = np.empty((_FILL_ROWS, 27))
     taps = np.empty((4, 4, 4))  # _fill_cells' work space
     positions, known, tris, _, targets = _work_buffers(edge_points.shape[1],
