@@ -424,8 +424,8 @@ class _RowEdges:
         """Layers ``first..stop-1`` of ``source`` into ``out`` (negated if ``negate``), a
         row's part at a time; what is kept is kept for the extraction ``run`` alone (a
         file may change between two)."""
-        def put(part, values):
-            place = out[part[0] - first:part[1] - first]
+        def put(part, values, rows=slice(None)):
+            place = out[part[0] - first:part[1] - first, rows]
             if negate:
                 np.negative(values, out=place, dtype=out.dtype)
             else:
@@ -446,14 +446,15 @@ class _RowEdges:
             elif part[0] >= high - self.EDGE and high - low > 2 * self.EDGE:
                 edges.append((row, "high", part, high - self.EDGE))
             else:
-                put(part, self._decode(source, key, row, part, low, high))
+                self._decode(source, key, row, part, low, high, put)
         for row, end, part, start in edges:
             put(part, self._edge(source, key, row, end, depth)[part[0] - start:part[1] - start])
 
-    def _decode(self, source, key, row, part, low, high):
-        """Layers ``part`` of row ``row`` (``low..high-1``): the whole row another slab
-        decoded for its edge (waiting for it if that is under way), else decoded; its
-        edges kept when the part holds them."""
+    def _decode(self, source, key, row, part, low, high, put):
+        """``put`` layers ``part`` of row ``row`` (``low..high-1``): of the whole row
+        another slab decoded for its edge (waiting for it if that is under way), else
+        decoded a chunk high along axis 1 at a time (so that no copy of the part is made
+        on the way); its edges kept when the part holds them."""
         with self.lock:
             under_way = self.decoding.get((key, row))
         if under_way is not None and not under_way.is_set():
@@ -462,18 +463,28 @@ class _RowEdges:
             whole = self.rows.pop((key, row), None)
             if whole is None:
                 self.decoding[(key, row)] = done = threading.Event()
-        if whole is not None:
-            return whole[part[0] - low:part[1] - low]
-        try:
-            values = source.read(*part)
+        if whole is not None:  # its edges for the neighbours, as if decoded here
             with self.lock:
-                if part[0] == low:
-                    self._keep((key, row, "low"), values[:self.EDGE])
-                if part[1] == high:
-                    self._keep((key, row, "high"), values[len(values) - self.EDGE:])
+                self._keep((key, row, "low"), whole[:self.EDGE].copy())
+                self._keep((key, row, "high"), whole[-self.EDGE:].copy())
+            put(part, whole[part[0] - low:part[1] - low])
+            return
+        n1, n2 = source.shape[1:]
+        edges = {end: np.empty((self.EDGE, n1, n2), dtype=source.dtype)
+                 for end, held in (("low", part[0] == low), ("high", part[1] == high)) if held}
+        height = source.chunks[1]
+        try:
+            for j in range(0, n1, height):
+                rows = slice(j, min(j + height, n1))
+                values = source.read(*part, rows=(rows.start, rows.stop))
+                put(part, values, rows)
+                for end, edge in edges.items():
+                    edge[:, rows] = values[:self.EDGE] if end == "low" else values[-self.EDGE:]
+            with self.lock:
+                for end, edge in edges.items():
+                    self._keep((key, row, end), edge)
         finally:  # a failed read too: who waits then reads the row itself
             done.set()
-        return values
 
     def _edge(self, source, key, row, end, depth):
         while True:
@@ -523,7 +534,7 @@ class _RowEdges:
                     del kept[key]
 
     def _keep(self, key, layers):
-        self.edges[key] = layers.copy()  # a view would keep the whole row
+        self.edges[key] = layers
         while len(self.edges) > self.KEPT:
             self.edges.popitem(last=False)
 

@@ -16,7 +16,9 @@ class ArraySource:
                                                                       "array", None, {})
         self.reads = []
 
-    def read(self, first, stop):
+    def read(self, first, stop, rows=None):
         assert 0 <= first < stop <= self.shape[0], (first, stop)
-        self.reads.append((first, stop))
-        return np.ascontiguousarray(self.array[first:stop])
+        if rows is None or rows[0] == 0:  # a slab read a chunk high at a time: one read
+            self.reads.append((first, stop))
+        rows = slice(None) if rows is None else slice(*rows)
+        return np.ascontiguousarray(self.array[first:stop, rows])

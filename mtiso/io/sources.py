@@ -96,17 +96,21 @@ class Source:
         state["_handle"] = None  # open files do not travel: each process opens its own
         return state
 
-    def read(self, first, stop) -> np.ndarray:
-        """Layers ``first..stop-1`` along axis 0, all of axes 1 and 2.
+    def read(self, first, stop, *, rows=None) -> np.ndarray:
+        """Layers ``first..stop-1`` along axis 0, all of axis 2 and of axis 1 (or its
+        ``rows``).
 
         Parameters
         ----------
         first, stop : int
             ``0 <= first < stop <= shape[0]``.
+        rows : (int, int), optional
+            ``(j0, j1)``: only rows ``j0..j1-1`` of axis 1 (a chunk's height of them at a
+            time reads a slab of chunks with no copy of the slab decoded on the way).
 
         Returns
         -------
-        ndarray, shape (stop - first, n1, n2)
+        ndarray, shape (stop - first, n1 or j1 - j0, n2)
             A new C-contiguous array, native byte order, of :attr:`dtype`. The file is
             opened on the first read in this process.
 
@@ -124,7 +128,8 @@ class Source:
             raise ValueError(f"stop must be in {first + 1}..{self.shape[0]}, got {stop}")
         if self._handle is None:
             self._handle = _OPENERS[self.format](self._target)
-        spans = iter((slice(first, stop), slice(None), slice(None)))
+        spans = iter((slice(first, stop), slice(None) if rows is None else slice(*rows),
+                      slice(None)))
         index = tuple(next(spans) if taken is None else taken for taken in self._pick)
         try:
             block = np.asarray(self._handle[index])
