@@ -707,7 +707,7 @@ def _extract_slab(plan, s, sink, gather):
         if stop < len(marched.first_vertex) - 1:
             v2 = marched.first_vertex[stop + 1]
             number[v1:v2][used[v1:v2]] = -1 - np.arange(np.count_nonzero(used[v1:v2]))
-        vertices = marched.vertices[v0:v1][used[v0:v1]]
+        vertices = marched.vertices[v0:v1][used[v0:v1]] if ties else marched.vertices[v0:v1]
         numbered = number[faces]
         if len(faces) and numbered.min() == np.iinfo(kind).min:
             raise RuntimeError(f"internal error: slab {s} has a triangle on a vertex that no "
