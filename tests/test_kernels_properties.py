@@ -165,8 +165,9 @@ def test_kernel_properties(case):
 def test_the_build_checks_bounds():
     from mtiso.kernels.values import LINEAR, point_value
 
+    # the origin a tuple, as the kernels pass it: the signature the properties compiled
     with pytest.raises(IndexError):  # the midpoint of two lattice points, from a block of one
-        point_value(np.zeros((1, 1, 1)), np.zeros(3, np.int64), (4, 4, 4), 1, 0, 0, LINEAR)
+        point_value(np.zeros((1, 1, 1)), (0, 0, 0), (4, 4, 4), 1, 0, 0, LINEAR)
 
 
 def run_bounds_checked(output):
