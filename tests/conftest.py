@@ -9,6 +9,7 @@ compiles the other half itself; every test process waits for both halves before 
 first test. They meet through files in a folder named after the run.
 """
 
+import importlib.util
 import os
 import shutil
 import signal
@@ -29,6 +30,13 @@ from mtiso.kernels import BOUNDSCHECK, on_first_compile
 os.environ["MTISO_INTERPRET"] = "0"
 TESTS = os.path.dirname(__file__)
 WAIT_LIMIT = 1800  # seconds: past that, tests go on and compile what they need
+if os.environ.get("MTISO_LOG_COMPILES"):  # tests/compile_log: here and in every child process
+    _LOG_SITE = os.path.join(TESTS, "compile_log")
+    os.environ["PYTHONPATH"] = os.pathsep.join(
+        [_LOG_SITE] + [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep) if p])
+    _spec = importlib.util.spec_from_file_location(
+        "mtiso_compile_log", os.path.join(_LOG_SITE, "sitecustomize.py"))
+    _spec.loader.exec_module(importlib.util.module_from_spec(_spec))
 _RUN = {"helpers": {}}  # helpers: the file each writes last -> its process
 
 
