@@ -19,9 +19,9 @@ passes over the slabs, each slab a task that reads its own layers:
 Nothing global but three integers per slab, no merge by position, no sort, and the
 volume is read once (its decoding is often the dearest part). A vertex that no triangle
 uses is one at the level (see docs/SCHEMES.md, "Ties"). The layers a task
-reads: its cells' lattice layers, one cell layer more on each side, and for cubic aux
-values the halo of the cubic taps and of the curvature behind their activity bound (two
-lattice layers below, three above: ``mtiso.extract._Padded.HALO``).
+reads: its cells' lattice layers, one cell layer more on each side, and the halo of the
+cubic taps and of the curvature behind their activity bound (two lattice layers below,
+three above: ``mtiso.extract._Padded.HALO``).
 """
 
 from __future__ import annotations
@@ -52,8 +52,9 @@ class ChunkedResult(NamedTuple):
     ``surface`` is the whole mesh when no ``output`` was given (None otherwise);
     ``output`` the file written. ``volume`` (signed, about the volume's centre) and
     ``area`` are summed over the slabs; ``bounds`` is (min, max) of the vertices;
-    ``mesh`` (with ``topology``, else None) the topology found slab by slab (by vertex number, which is by position:
-    coinciding crossings are one vertex, see docs/SCHEMES.md): ``boundary_edges``,
+    ``mesh`` (with ``topology``, else None) the topology found slab by slab (by vertex
+    number, which is by position: coinciding crossings are one vertex, see
+    docs/SCHEMES.md): ``boundary_edges``,
     ``nonmanifold_edges`` (misoriented ones included, as the report counts them),
     ``misoriented_edges``, ``degenerate_faces``, ``watertight``.
     """

@@ -224,8 +224,9 @@ def test_ply_indices_widen_then_refuse(tmp_path):
     assert records[0, 1:5].view("<u4")[0] == 2**31 + 5
     with pytest.raises(ValueError, match="PLY's widest vertex index"):
         ply_header(2**32 + 1, 1)
-    for name, counts, message in (("huge.ply", (2**32 + 1, 10), "numbers at most 4294967296"),
-                                  ("huge.stl", (3, 2**32), "binary STL counts at most 4294967295")):
+    for name, counts, message in (
+            ("huge.ply", (2**32 + 1, 10), "numbers at most 4294967296"),
+            ("huge.stl", (3, 2**32), "binary STL counts at most 4294967295")):
         file = BlockFile(tmp_path / name)
         with pytest.raises(OutputError, match=f"{message}: nothing written"):
             file.allocate(*counts)

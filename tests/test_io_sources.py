@@ -17,6 +17,8 @@ from mtiso.errors import InputError, SeveralVolumesError, UnavailableError
 from mtiso.io import find_loader
 from mtiso.io.sources import open_source
 
+NOT_A_SOURCE = "not a zarr store, HDF5 file, NIfTI image or .npy file"
+
 zarr = pytest.importorskip("zarr")
 h5py = pytest.importorskip("h5py")
 nib = pytest.importorskip("nibabel")
@@ -256,11 +258,11 @@ def corrupt(tmp_path, field, case):
         return tmp_path / "none.zarr", {}, "no such file or directory"
     if case == "text":
         (tmp_path / "notes.txt").write_text("hello")
-        return tmp_path / "notes.txt", {}, "not a zarr store, HDF5 file, NIfTI image or .npy file"
+        return tmp_path / "notes.txt", {}, NOT_A_SOURCE
     if case == "folder":
         (tmp_path / "empty").mkdir()
-        return (tmp_path / "empty", {}, "not a zarr store, HDF5 file, NIfTI image or .npy file (a folder "
-                                        "without .zarray, .zgroup or zarr.json)")
+        return (tmp_path / "empty", {}, f"{NOT_A_SOURCE} (a folder without .zarray, .zgroup or "
+                                        f"zarr.json)")
     if case in ("dataset", "group", "no volume", "flat"):
         path = tmp_path / "s.h5"
         with h5py.File(path, "w") as file:
