@@ -678,14 +678,26 @@ def _extract_slab(plan, s, sink, gather):
     """Slab ``s``: extract its wide block (its cells and one cell layer more on each
     side), keep its own vertices (owner layers ``a..b-1``, those a triangle uses: the
     wide block holds every triangle around them) and its triangles, numbered within the
-    slab; spilled to ``sink`` (a BlockFile, or None), returned if ``gather``, measured."""
+    slab; spilled to ``sink`` (a BlockFile, or None), returned if ``gather``, measured.
+
+    The cell layer below is extracted only when the slab's first owner layer has points
+    at the level, or for the topology (its edges' faces): else every vertex there is
+    used by the slab's own triangles (a cut tet edge is in a triangle of every tet
+    around it), and that layer may be a closed volume's cap, a slab's worth of triangles
+    of its own."""
     with _TaskThreads(plan.threads):
         lo, hi, volume, layers, first = _block(plan, s, wide=True)
         padding = _padding_facts(plan, s, layers, first) if plan.provisional else None
         del layers
-        marched = _march(plan, lo, hi, volume)
-        del volume
         a, b = plan.slabs[s]
+        wide = lo
+        if not plan.topology:
+            lo = np.array([a, lo[1], lo[2]], dtype=np.int64)
+        marched = _march(plan, lo, hi, volume)
+        if lo[0] > wide[0] and marched.counts[0, 4]:
+            lo = wide
+            marched = _march(plan, lo, hi, volume)
+        del volume
         first, stop = _owned(plan, s, lo)
         inside_points = int(marched.counts[first:stop, 3].sum())
         if len(marched.faces) == 0:  # nor any vertex that a triangle of another slab uses
