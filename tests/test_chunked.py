@@ -388,3 +388,18 @@ def test_rows_too_big_to_keep_are_read_by_their_edges(monkeypatch):
     assert same_mesh(result.surface, mtiso.extract(volume, 0.1))
     assert max(source.decoded_rows().values()) <= 3
     assert max(b - a for a, b in source.reads) <= 12
+
+
+def test_a_bar_over_the_tasks_on_a_terminal(stored, tmp_path, monkeypatch):
+    """On a terminal a bar counts the slabs' tasks (two passes for a file) on stderr;
+    ``-q`` silences it."""
+    import mtiso.cli.extract as command
+
+    monkeypatch.setattr(command, "on_terminal", lambda: True)
+    folder, volume = stored
+    args = ["extract", folder / "v.npy", "-l", "20", "--block", "6", "-o", tmp_path / "m.ply"]
+    done = run(*args)
+    slabs = len(range(0, volume.shape[0] + 1, 6))  # closed: the padded lattice's cells
+    assert done.exit_code == 0 and f"/{2 * slabs} [" in done.stderr, done.stderr  # n/8 [time
+    done = run(*args, "-f", "-q")
+    assert done.exit_code == 0 and done.stderr == ""
