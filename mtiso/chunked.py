@@ -20,8 +20,9 @@ Nothing global but three integers per slab, no merge by position, no sort, and t
 volume is read once (its decoding is often the dearest part). A vertex that no triangle
 uses is one at the level (see docs/SCHEMES.md, "Ties"). The layers a task
 reads: its cells' lattice layers, one cell layer more on each side, and the halo of the
-cubic taps and of the curvature behind their activity bound (two lattice layers below,
-three above: ``mtiso.extract._Padded.HALO``).
+taps of the cells on its upper faces (one lattice layer below, two above), or with cubic
+aux values of the cubic taps and of the curvature behind their activity bound (two
+below, three above: ``mtiso.extract._Padded.HALO``).
 """
 
 from __future__ import annotations
@@ -113,7 +114,8 @@ def extract_chunked(source, level, *, scheme="6", aux="linear", affine=None, clo
         Index-to-world matrix; default the source's.
     block : int, optional
         Cell layers (along axis 0) per slab, the unit of work: a task holds
-        ``block + 8`` layers of the volume and the slab's part of the mesh.
+        ``block + 6`` layers of the volume (``block + 8`` for cubic aux values) and
+        the slab's part of the mesh.
     output : str or path-like, optional
         A binary .ply or .stl file, written in place by the slabs (see
         :class:`mtiso.io.export.BlockFile`); without one the mesh is gathered in
@@ -576,10 +578,11 @@ def _block(plan, s, wide):
     hi = np.array([min(b + 1, last) if wide else b] + [n - 1 for n in plan.shape[1:]],
                   dtype=np.int64)
     # the cubic taps and the curvature behind their activity bound reach two lattice
-    # layers below and three above (the halo close's padded slabs have); linear aux values
-    # need none of it, but the bounds-checked build found a read past the block (scheme 12,
-    # all points at the level) that is not understood yet: the same halo for all
-    halo_below, halo_above = _Padded.HALO
+    # layers below and three above (the halo close's padded slabs have); with linear aux
+    # values a cell on the block's upper faces (a "virtual" one, owning only edges there)
+    # still takes its values from its 4x4x4 taps (march._fill_cells_of), one layer below
+    # and two above (the bounds-checked build found it, a read past a one-layer slab)
+    halo_below, halo_above = _Padded.HALO if _cubic(plan.scheme, plan.aux) else (1, 2)
     first, stop = max(lo[0] - halo_below, 0), min(hi[0] + 1 + halo_above, plan.shape[0])
     layers = _read(plan, first, stop)
     return lo, hi, lattice(layers, origin=(first, 0, 0), shape=plan.shape), layers, first

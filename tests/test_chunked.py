@@ -66,7 +66,8 @@ def test_slabs_give_extract_byte_for_byte(scheme, aux):
             assert result.bounds == (tuple(whole.vertices.min(axis=0)),
                                      tuple(whole.vertices.max(axis=0)))
             # a task reads its slab, one cell layer more each side and the kernels' halo
-            assert max(b - a for a, b in source.reads) <= block + 8
+            cubic = aux == "cubic" and scheme not in ("5e", "5o", "6")
+            assert max(b - a for a, b in source.reads) <= block + (8 if cubic else 6)
             measured = measure_chunked(ArraySource(volume), level, block=block, **options)
             expected = mtiso.measure(volume, level, **options)
             assert measured.faces == expected.faces
@@ -400,6 +401,6 @@ def test_a_bar_over_the_tasks_on_a_terminal(stored, tmp_path, monkeypatch):
     args = ["extract", folder / "v.npy", "-l", "20", "--block", "6", "-o", tmp_path / "m.ply"]
     done = run(*args)
     slabs = len(range(0, volume.shape[0] + 1, 6))  # closed: the padded lattice's cells
-    assert done.exit_code == 0 and f"/{2 * slabs} [" in done.stderr, done.stderr  # n/8 [time
+    assert done.exit_code == 0 and f"{2 * slabs}/{2 * slabs} [" in done.stderr, done.stderr
     done = run(*args, "-f", "-q")
     assert done.exit_code == 0 and done.stderr == ""

@@ -145,7 +145,8 @@ def check_masked(volume, level, scheme, aux, close, mask):
 OVERFLOW = (np.where(np.arange(8).reshape(2, 2, 2) == 7, -np.finfo(np.float64).max, 0.0),
             0.0, "12", "cubic", True)
 # found by the chunked extraction's bounds-checked run: close's true background from a
-# uint8 volume whose guess was widened to float64; a read past a one-layer slab
+# uint8 volume whose guess was widened to float64; a read past a one-layer slab without
+# a halo for linear aux (the taps of the cells on its upper faces)
 UINT8_TIE_5E = (np.array([[[2, 0], [0, 0]], [[0, 0], [0, 0]]], np.uint8), 0.0, "5e", "linear",
                 True)
 UINT8_TIE_12 = (np.zeros((2, 2, 2), np.uint8), 0.0, "12", "linear", True)

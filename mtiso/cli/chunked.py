@@ -43,7 +43,9 @@ def extract_in_blocks(input, opts, *, block, scheduler, output, report_path, jso
     if not opts.quiet and on_terminal():
         from tqdm import tqdm
 
-        bar = tqdm(total=0, unit="task", file=sys.stderr, dynamic_ncols=True, leave=False)
+        # every task shown: a slab's task takes seconds, the throttle is for fast loops
+        bar = tqdm(total=0, unit="task", file=sys.stderr, dynamic_ncols=True, leave=False,
+                   mininterval=0)
 
     def on_block(done, total):
         if bar is not None:
