@@ -717,13 +717,17 @@ def _extract_slab(plan, s, sink, gather):
         # numbers of the slab's vertices (n >= 0) and the next slab's first layer's (-1 - n)
         kind = np.int32 if len(marched.vertices) < 2**31 else np.int64  # half the spill
         number = np.full(len(marched.vertices), np.iinfo(kind).min, dtype=kind)
-        ties = marched.counts[first:stop + 1, 4].any()
-        used = _used(marched) if ties else np.ones(len(marched.vertices), dtype=np.bool_)
-        number[v0:v1][used[v0:v1]] = np.arange(np.count_nonzero(used[v0:v1]))
+        used = _used(marched) if marched.counts[first:stop + 1, 4].any() else None
+
+        def kept(start, end):  # the vertices of start..end a triangle uses (all, if no ties)
+            return slice(start, end) if used is None else np.flatnonzero(used[start:end]) + start
+
+        own_vertices = kept(v0, v1)
+        vertices = marched.vertices[own_vertices]  # a view without ties
+        number[own_vertices] = np.arange(len(vertices))
         if stop < len(marched.first_vertex) - 1:
-            v2 = marched.first_vertex[stop + 1]
-            number[v1:v2][used[v1:v2]] = -1 - np.arange(np.count_nonzero(used[v1:v2]))
-        vertices = marched.vertices[v0:v1][used[v0:v1]] if ties else marched.vertices[v0:v1]
+            next_vertices = kept(v1, marched.first_vertex[stop + 1])
+            number[next_vertices] = -1 - np.arange(len(number[next_vertices]))
         numbered = number[faces]
         if len(faces) and numbered.min() == np.iinfo(kind).min:
             raise RuntimeError(f"internal error: slab {s} has a triangle on a vertex that no "
