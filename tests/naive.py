@@ -12,6 +12,7 @@
   maps (SCHEMES.md, "Label maps"), per tet and per label.
 """
 
+import functools
 import itertools
 from collections import Counter
 
@@ -200,14 +201,28 @@ def label_tet_volumes(points, labels):
     return volumes
 
 
+@functools.lru_cache(maxsize=None)
+def _pattern_volumes(corners, pattern):
+    """``label_tet_volumes`` of the tet with doubled corners ``corners`` (relative to its
+    first) and corner labels ``pattern`` (0, 1, ... in order of first appearance): a
+    region's volume depends on the tet's shape and on which corners share a label, not
+    on where the tet is nor on the labels' values, so the references compute each of the
+    few such pairs once (they were most of the label tests' time)."""
+    return label_tet_volumes(np.array(corners) / 2.0, list(pattern))
+
+
 def label_volumes(labels, scheme):
     """Per label, the sum over all tets of its region's volume (index units)."""
     total = Counter()
     for points, tet_labels in _label_tets(labels, scheme):
         if points is None:
             total[tet_labels[0]] += 1.0
-        else:
-            total.update(label_tet_volumes(points / 2.0, tet_labels))
+            continue
+        distinct = list(dict.fromkeys(tet_labels))  # the labels in order of first appearance
+        pattern = tuple(distinct.index(label) for label in tet_labels)
+        corners = tuple(map(tuple, (points - points[0]).tolist()))
+        for index, volume in _pattern_volumes(corners, pattern).items():
+            total[distinct[index]] += volume
     return dict(total)
 
 
