@@ -41,7 +41,7 @@ from mtiso.arguments import check_affine, check_count, check_level
 from mtiso.extract import (_NEGATED, Measures, _chunks, _kernel_aux, _march_block,
                            _Padded, _run, background_from_extremes, data_extremes)
 from mtiso.schemes import AUX, canonical_scheme, scheme_tables
-from mtiso.surface import Surface, volume_and_area_about
+from mtiso.surface import Surface
 
 DEFAULT_BLOCK = 64  # cell layers per slab
 _NO_GATE = np.zeros((0, 0, 0), dtype=np.bool_)
@@ -688,6 +688,8 @@ def _extract_slab(plan, s, sink, gather):
     used by the slab's own triangles (a cut tet edge is in a triangle of every tet
     around it), and that layer may be a closed volume's cap, a slab's worth of triangles
     of its own."""
+    from mtiso.kernels.sums import volume_and_area_about
+
     with _TaskThreads(plan.threads):
         lo, hi, volume, layers, first = _block(plan, s, wide=True)
         padding = _padding_facts(plan, s, layers, first) if plan.provisional else None

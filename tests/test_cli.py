@@ -372,6 +372,26 @@ def test_help_has_an_example(command):
         assert "Exit codes" in result.stdout
 
 
+def test_importing_mtiso_and_every_help_load_no_heavy_library():
+    """``import mtiso`` and ``mtiso COMMAND --help`` load neither numba (with scipy, half
+    a second) nor the readers and writers: those come with the work that needs them."""
+    from mtiso.cli.main import COMMANDS
+
+    heavy = ("numba", "scipy", "trimesh", "nibabel", "pydicom", "dask", "zarr", "h5py",
+             "matplotlib", "vtkmodules", "SimpleITK", "skimage")
+    code = ("import contextlib, io, sys\n"
+            "import mtiso\n"
+            "from mtiso.cli.main import main\n"
+            f"for args in [['--help']] + [[name, '--help'] for name in {list(COMMANDS)!r}]:\n"
+            "    with contextlib.redirect_stdout(io.StringIO()):\n"
+            "        with contextlib.suppress(SystemExit):\n"
+            "            main(args)\n"
+            f"print(sorted(name for name in {heavy!r} if name in sys.modules))\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          check=True)
+    assert done.stdout == "[]\n", done.stdout
+
+
 def test_every_command_help_works_without_the_editable_install_hook(tmp_path):
     """A plain ``pip install .`` has no import hook that loads ``importlib.util`` and
     friends first: import the package from a copy with site processing off (``-S``), so

@@ -10,7 +10,6 @@ import csv
 import math
 import warnings
 
-import numba
 import numpy as np
 
 from mtiso.analysis.spheres import VALUE_TYPES, sphere_truth, sphere_volume
@@ -88,58 +87,23 @@ def _measure(data, scheme, aux, centre, mirrored_axes):
     ``m`` axis planes through ``centre`` (an even lattice point), so only the cells on the
     upper side of those planes are extracted: from two lattice layers below the centre
     (keeping cell parity and the cubic taps of the cells at the centre), and of the
-    triangles only those whose centroid is not below it (see :func:`_mirrored_sums`).
+    triangles only those whose centroid is not below it (see
+    :func:`mtiso.kernels.sums.mirrored_sums`).
     On the lattice-centred spheres of the study this beats :func:`mtiso.measure` of the
     whole volume 1.5-4x once r > 4 (it extracts an eighth or half of the cells), while
     ``measure`` of a block cannot drop the triangles below the planes.
     """
+    from mtiso.kernels.sums import mirrored_sums  # here: importing the CLI imports no numba
+
     if mirrored_axes == 0:
         return tuple(measure(data, 0.0, scheme=scheme, aux=aux))
     corner = np.zeros(3, dtype=np.int64)
     corner[:mirrored_axes] = np.rint(centre[:mirrored_axes]).astype(np.int64) - 2
     block = data[corner[0]:, corner[1]:, corner[2]:]
     surface = extract(block, 0.0, scheme=scheme, aux=aux)
-    six_volume, twice_area, faces = _mirrored_sums(surface.vertices, surface.faces,
-                                                   centre - corner, mirrored_axes)
+    six_volume, twice_area, faces = mirrored_sums(surface.vertices, surface.faces,
+                                                  centre - corner, mirrored_axes)
     return six_volume / 6.0, twice_area / 2.0, int(round(faces))
-
-
-@numba.njit(cache=True)
-def _mirrored_sums(vertices, faces, centre, mirrored_axes):
-    """6 x volume, 2 x area and count of the whole surface from its part above the planes.
-
-    A triangle whose centroid is above ``m`` mirror planes stands for itself and its
-    mirror images (weight 2 per plane); one lying in a plane is counted once, since its
-    mirror image is emitted by the cell on the other side; one below a plane is the
-    mirror of another and counts 0. The volume of each piece is its cone from the
-    centre: the planes pass through the centre, so they add no flux and the pieces add
-    up to the enclosed volume exactly.
-    """
-    six_volume = twice_area = count = 0.0
-    for f in range(faces.shape[0]):
-        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
-        weight = 1.0
-        for axis in range(mirrored_axes):
-            # three times the centroid's height above the plane, exact on the plane
-            height = ((vertices[a, axis] - centre[axis]) + (vertices[b, axis] - centre[axis])
-                      + (vertices[c, axis] - centre[axis]))
-            if height < 0:
-                weight = 0.0
-                break
-            if height > 0:
-                weight *= 2.0
-        if weight == 0.0:
-            continue
-        p, q, r = vertices[a], vertices[b], vertices[c]
-        ax, ay, az = p[0] - centre[0], p[1] - centre[1], p[2] - centre[2]
-        ux, uy, uz = q[0] - p[0], q[1] - p[1], q[2] - p[2]
-        vx, vy, vz = r[0] - p[0], r[1] - p[1], r[2] - p[2]
-        nx, ny, nz = uy * vz - uz * vy, uz * vx - ux * vz, ux * vy - uy * vx
-        # a . (b x c) = a . ((b - a) x (c - a)): the cone volume from the one cross product
-        six_volume += weight * (ax * nx + ay * ny + az * nz)
-        twice_area += weight * np.sqrt(nx * nx + ny * ny + nz * nz)
-        count += weight
-    return six_volume, twice_area, count
 
 
 def _scene_rows(scene, options):
