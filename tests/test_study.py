@@ -18,8 +18,8 @@ from mtiso.study.sphere import COLUMNS, parse_radii, read_csv, run_sphere_study
 from naive import doubled_grid
 
 ALL = ("5e", "5o", "6", "12", "24a", "24", "48")
-HEADER = ("radius,values,center,scheme,aux,volume,area,true_volume,true_area,volume_rel_error,"
-          "area_rel_error,faces")
+HEADER = ("radius,values,center,scheme,aux,refined,volume,area,true_volume,true_area,"
+          "volume_rel_error,area_rel_error,faces")
 
 
 def _det(u, v, w):
@@ -335,3 +335,59 @@ def test_the_estimate_study_refuses_unknown_shapes_and_sizes(tmp_path):
                                           str(tmp_path / "out"), option, value])
         assert result.exit_code == 2 and message in result.output, result.output
         assert not (tmp_path / "out").exists()
+
+
+def test_the_refined_study_is_closer_from_r_3_on_and_prints_its_gains(tmp_path):
+    """``--refine``: every refined surface closer to the true volume than the same one
+    unrefined, at every r >= 3; the gains over marching cubes printed as computed from
+    the CSV; the refined surfaces a chart panel of their own, marching cubes in each."""
+    from mtiso.study.sphere import gains_text, refinement_gains
+
+    result = CliRunner().invoke(cli, ["study", "sphere", "--out-dir", str(tmp_path), "--radii",
+                                      "3:7:1", "--values", "real", "--schemes", "6,24,48",
+                                      "--aux", "cubic", "--refine", "--with-mc", "-j", "1", "-q"])
+    assert result.exit_code == 0, result.output
+    rows = read_csv(tmp_path / "sphere_study.csv")
+    by_key = {(r["scheme"], r["radius"], r["refined"]): r for r in rows}
+    assert len(rows) == 5 * (2 * 3 + 1)
+    for scheme in ("6", "24", "48"):
+        for radius in parse_radii("3:7:1"):
+            plain, refined = by_key[scheme, radius, False], by_key[scheme, radius, True]
+            assert refined["faces"] == plain["faces"]
+            assert abs(refined["volume_rel_error"]) < abs(plain["volume_rel_error"]), refined
+    gains = refinement_gains(rows)
+    assert gains_text(gains) in result.output
+    best = next(g for g in gains if g["scheme"] == "48" and g["band"][0] == 5.0)
+    assert best["scenes"] == 3 and best["volume_vs_mc"][0] == min(
+        abs(by_key["mc", r, False]["volume_rel_error"] / by_key["48", r, True]["volume_rel_error"])
+        for r in (5.0, 6.0, 7.0))
+    fig = study_figure(rows, "volume")
+    titles = sorted(ax.get_title() for ax in fig.axes if ax.get_lines())
+    assert titles == ["real values, aux cubic", "real values, aux cubic refined"]
+    for ax in fig.axes:
+        assert "marching cubes" in [line.get_label() for line in ax.get_lines()]
+    import matplotlib.pyplot as plt
+
+    plt.close("all")
+
+
+def test_refined_rows_off_lattice_and_the_mirrored_octant_agree_with_whole_meshes():
+    import mtiso
+
+    rows = run_sphere_study(radii=[3.0, 4.5], values=("real",), center="random", samples=1,
+                            seed=2, schemes=("6", "48"), aux=("linear", "cubic"), refine=True)
+    rows += run_sphere_study(radii=[4.0], values=("real",), schemes=("24", "48"),
+                             aux=("cubic",), refine=True)  # lattice: an octant measured
+    offset = np.random.default_rng(2).random((1, 3))[0]
+    for row in rows:
+        if not row["refined"]:
+            continue
+        data, _ = sphere_volume(row["radius"], offset=offset if row["center"] == "random"
+                                else (0.0, 0.0, 0.0))
+        # float64: the same values, and the refine kernels' one build in the suite
+        whole = mtiso.extract(data.astype(np.float64), 0.0, scheme=row["scheme"],
+                              aux=row["aux"], refine=True)
+        volume, area = whole.measures()
+        assert row["faces"] == len(whole.faces)
+        assert row["volume"] == pytest.approx(volume, rel=1e-12)
+        assert row["area"] == pytest.approx(area, rel=1e-12)

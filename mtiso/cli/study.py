@@ -15,8 +15,8 @@ from mtiso.errors import UnavailableError
 from mtiso.schemes import AUX, SCHEMES
 from mtiso.study import estimate as estimate_study
 from mtiso.study.charts import FORMATS, QUANTITIES, chart_images, pyplot
-from mtiso.study.sphere import (CENTERS, VALUE_TYPES, csv_text, parse_radii, run_sphere_study,
-                                scene_count)
+from mtiso.study.sphere import (CENTERS, VALUE_TYPES, csv_text, gains_text, parse_radii,
+                                refinement_gains, run_sphere_study, scene_count)
 
 CSV_NAME = "sphere_study.csv"
 
@@ -78,6 +78,9 @@ def study():
               help="Auxiliary-point rules, comma-separated.")
 @click.option("--with-mc", is_flag=True,
               help="Add scikit-image marching cubes as a reference (needs scikit-image).")
+@click.option("--refine", is_flag=True,
+              help="Add every surface refined (extract --refine) and print how much closer "
+                   "it is than the unrefined one and than marching cubes (with --with-mc).")
 @click.option("--format", "formats", callback=_formats, default="png", show_default=True,
               help=f"Chart formats, comma-separated: {', '.join(FORMATS)} (e.g. png,svg).")
 @click.option("-j", "--jobs", type=click.IntRange(min=1), default=os.cpu_count() or 1,
@@ -86,7 +89,7 @@ def study():
 @click.option("-q", "--quiet", is_flag=True, help="No progress or summary on stderr.")
 @handle_errors
 def sphere(out_dir, radii, values, int_scale, center, samples, seed, schemes, aux, with_mc,
-           formats, jobs, force, quiet):
+           refine, formats, jobs, force, quiet):
     """Relative volume and area error of spheres, r = 0.1 .. 20 voxels.
 
     Writes DIR/sphere_study.csv, DIR/volume_error.png and DIR/area_error.png (and
@@ -115,10 +118,14 @@ def sphere(out_dir, radii, values, int_scale, center, samples, seed, schemes, au
                            hidden=quiet) as bar:
         rows = run_sphere_study(radii=radii, values=values, int_scale=int_scale, center=center,
                                 samples=samples, seed=seed, schemes=schemes, aux=aux,
-                                with_mc=with_mc, jobs=jobs, on_scene=bar.update)
+                                with_mc=with_mc, refine=refine, jobs=jobs,
+                                on_scene=bar.update)
     elapsed = time.perf_counter() - start
     contents = {CSV_NAME: csv_text(rows).encode(), **chart_images(rows, formats)}
     paths = _write_outputs(contents, out_dir, names, force)
+    if refine:
+        click.echo("refined surfaces: gain over the scenes, smallest / median (|error| of "
+                   "the other / |error| refined)\n" + gains_text(refinement_gains(rows)))
     if not quiet:
         click.echo(f"{len(rows)} extractions of {total} scenes in {elapsed:.2f} s", err=True)
         for path in paths:

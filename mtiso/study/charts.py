@@ -16,6 +16,7 @@ from collections import defaultdict
 import numpy as np
 
 from mtiso.errors import UnavailableError
+from mtiso.study.sphere import MC
 
 QUANTITIES = {"volume": "volume_rel_error", "area": "area_rel_error"}
 FORMATS = ("png", "svg", "pdf")
@@ -45,11 +46,20 @@ def chart_series(rows, quantity):
     dict
         ``(values, aux) -> {scheme: (radius, mean, low, high)}``, arrays of shape (n,):
         relative error in percent, mean and range over the centre samples of a radius.
+        Refined surfaces' rows are a panel of their own, aux ``"<aux> refined"``; the
+        marching cubes rows (scheme ``"mc"``) are in every panel of their value type.
     """
     column = QUANTITIES[quantity]
     grouped = defaultdict(lambda: defaultdict(lambda: defaultdict(list)))
+    references = [row for row in rows if row["scheme"] == MC]
     for row in rows:
-        grouped[(row["values"], row["aux"])][row["scheme"]][row["radius"]].append(row[column])
+        if row["scheme"] != MC:
+            aux = f"{row['aux']} refined" if row.get("refined") else row["aux"]
+            grouped[(row["values"], aux)][row["scheme"]][row["radius"]].append(row[column])
+    for row in references:
+        for value_type, aux in list(grouped):
+            if value_type == row["values"]:
+                grouped[(value_type, aux)][MC][row["radius"]].append(row[column])
     series = {}
     for panel, by_scheme in grouped.items():
         series[panel] = {}
@@ -129,7 +139,8 @@ def study_figure(rows, quantity):
     series = chart_series(rows, quantity)
     panels = sorted(series, key=lambda p: (p[0] != "real", p[1] != "linear", p))
     values_types = sorted({p[0] for p in panels}, key=lambda v: v != "real")
-    aux_rules = sorted({p[1] for p in panels}, key=lambda a: a != "linear")
+    aux_rules = sorted({p[1] for p in panels},
+                       key=lambda a: (a.endswith("refined"), not a.startswith("linear")))
     n_rows, n_cols = len(values_types), len(aux_rules)
     fig, axes = plt.subplots(n_rows, n_cols, squeeze=False, sharex=True, sharey=True,
                              figsize=(PANEL_SIZE[0] * n_cols, PANEL_SIZE[1] * n_rows))
@@ -140,11 +151,15 @@ def study_figure(rows, quantity):
         ax = axes[row][col]
         drawn = {scheme: plotted_curve(value_type, *curve) for scheme, curve in curves.items()}
         for scheme, (radius, y, band_low, band_high) in drawn.items():
+            if scheme == MC:  # the reference: the same dashed line in every panel
+                ax.plot(radius, y, label="marching cubes", color="0.3", linestyle="--",
+                        linewidth=1.2)
+                continue
             line, = ax.plot(radius, y, label=scheme, linewidth=1.2)
             if band_low is not None and np.any(band_high > band_low):
                 ax.fill_between(radius, band_low, band_high, color=line.get_color(),
                                 alpha=0.15, linewidth=0)
-        if coincide(drawn):
+        if coincide({k: v for k, v in drawn.items() if k != MC}):
             ax.text(0.03, 0.04, f"all schemes within {COINCIDE:.0%} of each other",
                     transform=ax.transAxes, fontsize=9)
         ax.set_xscale("log")

@@ -16,8 +16,8 @@ from mtiso.analysis.spheres import VALUE_TYPES, sphere_truth, sphere_volume
 from mtiso.extract import extract, measure
 from mtiso.schemes import AUX, SCHEMES, canonical_scheme
 
-COLUMNS = ("radius", "values", "center", "scheme", "aux", "volume", "area", "true_volume",
-           "true_area", "volume_rel_error", "area_rel_error", "faces")
+COLUMNS = ("radius", "values", "center", "scheme", "aux", "refined", "volume", "area",
+           "true_volume", "true_area", "volume_rel_error", "area_rel_error", "faces")
 CENTERS = ("lattice", "cell", "random")
 MC = "mc"  # scheme name of the scikit-image marching cubes reference rows
 
@@ -74,14 +74,18 @@ def _marching_cubes(data):
     """Volume and area of scikit-image's marching cubes surface at level 0."""
     from skimage import measure
 
-    verts, faces, _, _ = measure.marching_cubes(data.astype(np.float32), 0.0)
+    try:
+        verts, faces, _, _ = measure.marching_cubes(data.astype(np.float32), 0.0)
+    except RuntimeError:  # "No surface found": a sphere too small for its samples
+        return 0.0, 0.0, 0
     a, b, c = (verts[faces[:, k]].astype(np.float64) for k in range(3))
     volume = abs(float(np.einsum("ij,ij->i", a, np.cross(b, c)).sum()) / 6.0)
     return volume, float(measure.mesh_surface_area(verts, faces)), len(faces)
 
 
-def _measure(data, scheme, aux, centre, mirrored_axes):
-    """Volume, area and triangle count of the surface at level 0.
+def _measure(data, scheme, aux, centre, mirrored_axes, refine=False):
+    """Volume, area and triangle count of the surface at level 0 (its vertices refined
+    with ``refine``, :mod:`mtiso.refine`).
 
     With ``mirrored_axes = m > 0`` the scene is symmetric under reflection in the first
     ``m`` axis planes through ``centre`` (an even lattice point), so only the cells on the
@@ -95,12 +99,18 @@ def _measure(data, scheme, aux, centre, mirrored_axes):
     """
     from mtiso.kernels.sums import mirrored_sums  # here: importing the CLI imports no numba
 
-    if mirrored_axes == 0:
+    if mirrored_axes == 0 and not refine:
         return tuple(measure(data, 0.0, scheme=scheme, aux=aux))
     corner = np.zeros(3, dtype=np.int64)
     corner[:mirrored_axes] = np.rint(centre[:mirrored_axes]).astype(np.int64) - 2
+    # refined, the reconstruction of a cell at the centre reads a layer below it: the
+    # block's first cell (the linear rule there) holds none of the triangles counted
     block = data[corner[0]:, corner[1]:, corner[2]:]
-    surface = extract(block, 0.0, scheme=scheme, aux=aux)
+    if refine:  # the values are exact in float64, the one build of the refine kernels
+        block = np.ascontiguousarray(block, dtype=np.float64)  # that the suite makes
+    surface = extract(block, 0.0, scheme=scheme, aux=aux, refine=refine)
+    if mirrored_axes == 0:
+        return (*surface.measures(), len(surface.faces))
     six_volume, twice_area, faces = mirrored_sums(surface.vertices, surface.faces,
                                                   centre - corner, mirrored_axes)
     return six_volume / 6.0, twice_area / 2.0, int(round(faces))
@@ -109,27 +119,29 @@ def _measure(data, scheme, aux, centre, mirrored_axes):
 def _scene_rows(scene, options):
     """The rows of one scene ``(value type, radius, offset)``, every scheme and aux."""
     value_type, radius, offset = scene
-    schemes, aux, int_scale, center, with_mc = options
+    schemes, aux, int_scale, center, with_mc, refine = options
     true_volume, true_area = sphere_truth(radius)
     data, centre = sphere_volume(radius, offset=offset, values=value_type, int_scale=int_scale)
     results = []
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # tiny spheres may be empty
         for name in schemes:
-            measured = None
-            for rule in aux:
-                # schemes on corners only never see the aux rule: measure once
-                if measured is None or not SCHEMES[name].corners_only:
-                    mirrored = SCHEMES[name].mirror_axes if center == "lattice" else 0
-                    measured = _measure(data, name, rule, centre, mirrored)
-                results.append((name, rule, *measured))
+            mirrored = SCHEMES[name].mirror_axes if center == "lattice" else 0
+            for refined in (False, True) if refine else (False,):
+                measured = None
+                for rule in aux:
+                    # schemes on corners only never see the aux rule: measure once
+                    if measured is None or not SCHEMES[name].corners_only:
+                        measured = _measure(data, name, rule, centre, mirrored, refined)
+                    results.append((name, rule, refined, *measured))
     if with_mc:
-        results.append((MC, "-", *_marching_cubes(data)))
+        results.append((MC, "-", False, *_marching_cubes(data)))
     return [{"radius": radius, "values": value_type, "center": center, "scheme": name,
-             "aux": rule, "volume": volume, "area": area, "true_volume": true_volume,
-             "true_area": true_area, "volume_rel_error": volume / true_volume - 1.0,
+             "aux": rule, "refined": refined, "volume": volume, "area": area,
+             "true_volume": true_volume, "true_area": true_area,
+             "volume_rel_error": volume / true_volume - 1.0,
              "area_rel_error": area / true_area - 1.0, "faces": faces}
-            for name, rule, volume, area, faces in results]
+            for name, rule, refined, volume, area, faces in results]
 
 
 def _chunk_rows(scenes, options):
@@ -144,7 +156,7 @@ def _single_threaded_worker():
 
 def run_sphere_study(*, radii, values=VALUE_TYPES, int_scale=1.0, center="lattice",
                      samples=1, seed=0, schemes=tuple(SCHEMES), aux=AUX,
-                     with_mc=False, jobs=1, on_scene=None):
+                     with_mc=False, refine=False, jobs=1, on_scene=None):
     """Extract spheres of many radii with many schemes; measure volume and area errors.
 
     Parameters
@@ -161,6 +173,9 @@ def run_sphere_study(*, radii, values=VALUE_TYPES, int_scale=1.0, center="lattic
     aux : sequence of {"linear", "cubic"}
     with_mc : bool
         Add scikit-image marching cubes rows (scheme ``"mc"``, aux ``"-"``).
+    refine : bool
+        Add, for every scheme and aux, the rows of the same surface refined
+        (``extract(..., refine=True)``; ``refined`` True in its rows).
     jobs : int
         Worker processes (>= 1). The scenes are small, so processes beat the kernels'
         own threads; results do not depend on ``jobs``.
@@ -171,7 +186,7 @@ def run_sphere_study(*, radii, values=VALUE_TYPES, int_scale=1.0, center="lattic
     -------
     list of dict
         One row per scene, scheme and aux, with the keys of :data:`COLUMNS`, ordered by
-        value type, radius, centre sample, scheme, aux.
+        value type, radius, centre sample, scheme, refined or not, aux.
     """
     if not radii or min(radii) <= 0:
         raise ValueError("radii must be a non-empty list of positive numbers")
@@ -187,7 +202,7 @@ def run_sphere_study(*, radii, values=VALUE_TYPES, int_scale=1.0, center="lattic
     offsets = center_offsets(center, samples=samples, seed=seed)
     scenes = [(v, float(r), tuple(float(x) for x in o))
               for v in values for r in radii for o in offsets]
-    options = (schemes, tuple(aux), float(int_scale), center, bool(with_mc))
+    options = (schemes, tuple(aux), float(int_scale), center, bool(with_mc), bool(refine))
     on_scene = on_scene or (lambda n: None)
     if int(jobs) == 1 or len(scenes) < 8:
         rows = []
@@ -213,6 +228,78 @@ def run_sphere_study(*, radii, values=VALUE_TYPES, int_scale=1.0, center="lattic
     return [row for scene_rows in by_scene for row in scene_rows]
 
 
+GAIN_BANDS = ((3.0, 5.0), (5.0, math.inf))  # radii of issue 16's goals for --refine
+
+
+def refinement_gains(rows, bands=GAIN_BANDS):
+    """How much closer to the truth the refined surfaces are, scene by scene.
+
+    Parameters
+    ----------
+    rows : list of dict
+        Rows of :func:`run_sphere_study` with ``refine=True`` (and ``with_mc=True`` for
+        the gains over marching cubes).
+    bands : sequence of (float, float)
+        Radius ranges ``lo <= r < hi``.
+
+    Returns
+    -------
+    list of dict
+        Per value type, aux, scheme and band: ``scenes``, and the gains of its scenes:
+        ``|unrefined error| / |refined error|`` of the volume (``volume_vs_unrefined``)
+        and ``|marching cubes error| / |refined error|`` of the volume and area
+        (``volume_vs_mc``, ``area_vs_mc``; None without marching cubes rows), each as
+        ``(smallest, median)``. A gain is inf where the refined error is 0.
+    """
+    scene = ("values", "radius", "center", "true_volume")  # true_volume: the centre sample
+    by_key = {tuple(row[k] for k in scene) + (row["scheme"], row["aux"], row["refined"]): row
+              for row in rows}
+    ratios = {}
+    for key, row in by_key.items():
+        *where, scheme, aux, refined = key
+        if not refined:
+            continue
+        plain = by_key[(*where, scheme, aux, False)]
+        mc = by_key.get((*where, MC, "-", False))
+        for lo, hi in bands:
+            if lo <= row["radius"] < hi:
+                entry = ratios.setdefault((row["values"], aux, scheme, lo, hi),
+                                          {"volume_vs_unrefined": [], "volume_vs_mc": [],
+                                           "area_vs_mc": []})
+                entry["volume_vs_unrefined"].append(_gain(plain, row, "volume"))
+                if mc is not None:
+                    for quantity in ("volume", "area"):
+                        entry[f"{quantity}_vs_mc"].append(_gain(mc, row, quantity))
+    return [{"values": values, "aux": aux, "scheme": scheme, "band": (lo, hi),
+             "scenes": len(entry["volume_vs_unrefined"]),
+             **{name: (min(gains), float(np.median(gains))) if gains else None
+                for name, gains in entry.items()}}
+            for (values, aux, scheme, lo, hi), entry in ratios.items()]
+
+
+def _gain(other, refined, quantity):
+    """|other's relative error| / |the refined one's| (inf when that is 0)."""
+    error = abs(refined[f"{quantity}_rel_error"])
+    return math.inf if error == 0 else abs(other[f"{quantity}_rel_error"]) / error
+
+
+def gains_text(gains) -> str:
+    """:func:`refinement_gains` as a table, one line per value type, aux, scheme, band:
+    each gain as "smallest / median"."""
+    def cell(gain):
+        return "-" if gain is None else " / ".join(f"{x:.1f}x" for x in gain)
+
+    out = [f"{'values':6} {'aux':6} {'scheme':6} {'radius':>12} {'scenes':>6}  "
+           f"{'volume vs unrefined':>19} {'volume vs MC':>15} {'area vs MC':>15}"]
+    for g in gains:
+        lo, hi = g["band"]
+        band = f"r >= {lo:g}" if hi == math.inf else f"{lo:g} <= r < {hi:g}"
+        out.append(f"{g['values']:6} {g['aux']:6} {g['scheme']:6} {band:>12} {g['scenes']:6d}"
+                   f"  {cell(g['volume_vs_unrefined']):>19} {cell(g['volume_vs_mc']):>15} "
+                   f"{cell(g['area_vs_mc']):>15}")
+    return "\n".join(out)
+
+
 def scene_count(radii, values, center, samples):
     """How many scenes :func:`run_sphere_study` will sample (for progress bars)."""
     return len(radii) * len(values) * (samples if center == "random" else 1)
@@ -230,5 +317,6 @@ def read_csv(path):
     numeric = {"radius", "volume", "area", "true_volume", "true_area", "volume_rel_error",
                "area_rel_error"}
     with open(path, newline="") as handle:
-        return [{k: (float(v) if k in numeric else int(v) if k == "faces" else v)
+        return [{k: (float(v) if k in numeric else int(v) if k == "faces"
+                     else v == "True" if k == "refined" else v)
                  for k, v in row.items()} for row in csv.DictReader(handle)]
