@@ -88,3 +88,55 @@ def test_nan_and_infinities_leave_their_vertices_where_they_were():
         assert np.isfinite(refined.vertices).all()
         assert 0 < np.count_nonzero((refined.vertices != plain.vertices).any(axis=1)) \
             < len(plain.vertices)  # those near NaN and inf stay, the others move
+
+
+def _face_normals(vertices, faces):
+    a, b, c = (vertices[faces[:, k]] for k in range(3))
+    return np.cross(b - a, c - a)
+
+
+def test_the_intersection_check_finds_what_a_brute_force_finds():
+    # two overlapping spheres as one mesh cross along a curve; each alone does not
+    from mtiso.analysis.intersections import _crossing, self_intersections
+    from mtiso.analysis.spheres import sphere_volume
+
+    data, _ = sphere_volume(1.6, offset=(0.3, 0.1, 0.7))
+    one = mtiso.extract(data.astype(np.float64), 0.0, scheme="6")
+    vertices = np.vstack([one.vertices, one.vertices + [0.7, 0.4, 0.2]])
+    faces = np.vstack([one.faces, one.faces + len(one.vertices)])
+    pairs = np.array([(f, g) for f in range(len(faces)) for g in range(f + 1, len(faces))])
+    corners = vertices[faces]
+    brute = pairs[_crossing(corners[pairs[:, 0]], corners[pairs[:, 1]])]
+    found = self_intersections(vertices, faces)
+    assert len(found) > 20 and np.array_equal(found, brute)
+    assert np.all((found[:, 0] < len(one.faces)) & (found[:, 1] >= len(one.faces)))
+    assert len(self_intersections(one.vertices, one.faces)) == 0
+
+
+@pytest.mark.parametrize("values", ["real", "int"])
+def test_refined_study_spheres_stay_closed_outward_unfolded_and_deterministic(values):
+    # the study's scenes, at and off the lattice, r = 3 to 6: no face flips against its
+    # unrefined self, none pierces another, the same bytes on every run
+    from mtiso.analysis.intersections import self_intersections
+    from mtiso.analysis.spheres import sphere_volume
+
+    for radius, offset in ((3.0, (0.0, 0.0, 0.0)), (4.5, (0.31, 0.72, 0.05)),
+                           (6.0, (0.5, 0.5, 0.5))):
+        data, centre = sphere_volume(radius, offset=offset, values=values)
+        data = data.astype(np.float64)
+        for scheme in SCHEMES:
+            plain = mtiso.extract(data, 0.0, scheme=scheme, aux="cubic")
+            refined = mtiso.extract(data, 0.0, scheme=scheme, aux="cubic", refine=True)
+            case = (radius, scheme)
+            topology = mesh_topology(refined.vertices, refined.faces)
+            assert topology == mesh_topology(plain.vertices, plain.faces), case
+            assert topology["boundary_edges"] == 0, case
+            if values == "real":  # integer values have ties: vertices at points, shared
+                assert topology["nonmanifold_edges"] == 0, case
+            assert refined.volume > 0, case
+            turned = np.einsum("ij,ij->i", _face_normals(refined.vertices, refined.faces),
+                               _face_normals(plain.vertices, plain.faces))
+            assert np.all(turned > 0), case
+            assert len(self_intersections(refined.vertices, refined.faces)) == 0, case
+            again = mtiso.extract(data, 0.0, scheme=scheme, aux="cubic", refine=True)
+            assert again.vertices.tobytes() == refined.vertices.tobytes(), case
