@@ -294,21 +294,51 @@ def catmull_rom(volume, points):
     """The tricubic reconstruction of mtiso.refine at index-space points (P, 3), by its
     definition: per axis the Catmull-Rom cubic of the 4 nearest samples (a = -1/2), or
     the line through 2 in the first and last cell; tensor product, all 64 taps."""
+    return _tensor_product(volume, points, _catmull_rom_axis)
+
+
+def _catmull_rom_axis(x, n):
+    """The taps and weights of one axis of :func:`catmull_rom` at x (n samples)."""
+    base = min(max(int(np.floor(x)), 0), n - 2)
+    t = x - base
+    if 1 <= base <= n - 3:
+        return [base - 1, base, base + 1, base + 2], [
+            (-t ** 3 + 2 * t ** 2 - t) / 2, (3 * t ** 3 - 5 * t ** 2 + 2) / 2,
+            (-3 * t ** 3 + 4 * t ** 2 + t) / 2, (t ** 3 - t ** 2) / 2]
+    return [base, base + 1], [1 - t, t]
+
+
+def _tensor_product(volume, points, axis_weights):
+    """sum over the taps of w_i w_j w_k v[i, j, k] at each point, the taps and weights of
+    each axis from ``axis_weights(x, n)``."""
     volume = np.asarray(volume, dtype=np.float64)
     out = np.empty(len(points))
     for p, point in enumerate(points):
-        weights = []
-        for x, n in zip(point, volume.shape):
-            base = min(max(int(np.floor(x)), 0), n - 2)
-            t = x - base
-            if 1 <= base <= n - 3:
-                taps = [base - 1, base, base + 1, base + 2]
-                w = [(-t ** 3 + 2 * t ** 2 - t) / 2, (3 * t ** 3 - 5 * t ** 2 + 2) / 2,
-                     (-3 * t ** 3 + 4 * t ** 2 + t) / 2, (t ** 3 - t ** 2) / 2]
-            else:
-                taps, w = [base, base + 1], [1 - t, t]
-            weights.append((taps, w))
-        (ti, wi), (tj, wj), (tk, wk) = weights
+        (ti, wi), (tj, wj), (tk, wk) = (axis_weights(x, n) for x, n in zip(point, volume.shape))
         out[p] = sum(wi[a] * wj[b] * wk[c] * volume[ti[a], tj[b], tk[c]]
                      for a in range(len(ti)) for b in range(len(tj)) for c in range(len(tk)))
     return out
+
+
+def keys_six(volume, points):
+    """The a-posteriori estimate's reconstruction (mtiso.kernels.estimate) at index-space
+    points (P, 3), by its definition: per axis Keys' 6-point cubic convolution kernel
+    (Keys 1981) in a cell with 3 samples on each side, else :func:`catmull_rom`'s rule;
+    tensor product."""
+    def kernel(s):
+        s = abs(s)
+        if s < 1:
+            return 4 / 3 * s ** 3 - 7 / 3 * s ** 2 + 1
+        if s < 2:
+            return -7 / 12 * s ** 3 + 3 * s ** 2 - 59 / 12 * s + 15 / 6
+        return 1 / 12 * s ** 3 - 2 / 3 * s ** 2 + 7 / 4 * s - 3 / 2 if s < 3 else 0.0
+
+    def axis(x, n):
+        base = min(max(int(np.floor(x)), 0), n - 2)
+        if 2 <= base <= n - 4:
+            taps = list(range(base - 2, base + 4))
+            return taps, [kernel(x - tap) for tap in taps]
+        return _catmull_rom_axis(x, n)
+
+    return _tensor_product(volume, points, axis)
+

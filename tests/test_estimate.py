@@ -12,8 +12,8 @@ import mtiso
 from mtiso.analysis.estimate import estimate_errors
 from mtiso.analysis.spheres import sphere_truth, sphere_volume
 from mtiso.extract import pad_with_background
-from mtiso.refine import interpolate
 from mtiso.study.estimate import ellipsoid_area
+from naive import keys_six
 
 
 def _sample(data, sign=1.0, pad=0, background=0.0, points=None, noise=0.0):
@@ -25,23 +25,36 @@ def _sample(data, sign=1.0, pad=0, background=0.0, points=None, noise=0.0):
 
 
 @pytest.mark.parametrize("dtype, order", [(np.float64, "C"), (np.int16, "F")])
-def test_value_is_refines_reconstruction_and_gradient_its_derivative(dtype, order):
+def test_value_is_keys_six_point_reconstruction_and_gradient_its_derivative(dtype, order):
     rng = np.random.default_rng(1)
-    data = np.asarray(rng.integers(-50, 50, (6, 7, 8)), dtype=dtype, order=order)
+    data = np.asarray(rng.integers(-50, 50, (8, 7, 9)), dtype=dtype, order=order)
     points = rng.uniform(0, 1, (300, 3)) * (np.array(data.shape) - 1)
     out = _sample(data, points=points)
-    np.testing.assert_array_equal(out[:, 0], interpolate(data, points))
+    np.testing.assert_allclose(out[:, 0], keys_six(data, points), rtol=0, atol=1e-11)
     h = 1e-5
     for axis in range(3):
         step = np.zeros(3)
         step[axis] = h
-        central = (interpolate(data, points + step) - interpolate(data, points - step)) / (2 * h)
+        central = (_sample(data, points=points + step)[:, 0]
+                   - _sample(data, points=points - step)[:, 0]) / (2 * h)
         np.testing.assert_allclose(out[:, 1 + axis], central, rtol=0, atol=1e-5)
     # the virtual view: negated and padded as extract(close=True, inside="below") meshes it
     padded = pad_with_background(np.negative(data, dtype=np.float64), 3.0)
     points = rng.uniform(0, 1, (300, 3)) * (np.array(padded.shape) - 1)
     out = _sample(data, -1.0, 1, float(padded[0, 0, 0]), points)
-    np.testing.assert_array_equal(out[:, 0], interpolate(padded, points))
+    np.testing.assert_array_equal(out[:, 0], _sample(padded, points=points)[:, 0])
+    np.testing.assert_allclose(out[:, 0], keys_six(padded, points), rtol=0, atol=1e-11)
+
+
+def test_the_reconstruction_is_exact_for_cubics_where_it_has_3_samples_a_side():
+    # O(h^4): Keys' 6-point rule reproduces cubics (Catmull-Rom only quadratics)
+    x, y, z = np.indices((10, 11, 12)).astype(np.float64)
+    cubic = 0.01 * x ** 3 - 0.02 * y ** 2 * z + 0.03 * x * y * z + 0.004 * z ** 3 - y
+    points = np.random.default_rng(2).uniform(2, 7, (200, 3))
+    px, py, pz = points.T
+    expected = 0.01 * px ** 3 - 0.02 * py ** 2 * pz + 0.03 * px * py * pz + 0.004 * pz ** 3 - py
+    np.testing.assert_allclose(_sample(cubic, points=points)[:, 0], expected, rtol=0,
+                               atol=1e-12)
 
 
 @pytest.mark.parametrize("scheme, aux", [("6", "linear"), ("24", "cubic"), ("5", "linear")])
@@ -67,7 +80,7 @@ def _quadratic_ellipsoid(axes, centre, shape):
 
 
 def test_a_quadratic_field_is_reconstructed_exactly_so_the_estimate_is_the_truth():
-    # Catmull-Rom reproduces quadratics: the reconstructed surface is the ellipsoid itself
+    # the reconstruction reproduces quadratics: the reconstructed surface is the ellipsoid
     axes, centre = (7.0, 5.0, 4.0), (10.3, 8.6, 7.45)
     data = _quadratic_ellipsoid(axes, centre, (21, 18, 16))
     surface = mtiso.extract(data, 0.0)

@@ -1,9 +1,9 @@
 """An a-posteriori estimate of a mesh's volume and area errors, from its own samples.
 
-The extracted mesh is compared with the level set of the tricubic Catmull-Rom
-reconstruction of the same samples (:mod:`mtiso.refine`): every vertex is projected onto
-that level set along the reconstruction's world gradient (Newton), and every face's edge
-midpoints too; the projected corners make the triangle P1, the projected midpoints split
+The extracted mesh is compared with the level set of a piecewise-cubic reconstruction of
+the same samples (Keys' 6-point rule per axis, O(h^4): :mod:`mtiso.kernels.estimate`):
+every vertex is projected onto that level set along the reconstruction's world gradient
+(Newton), and every face's edge midpoints too; the projected corners make the triangle P1, the projected midpoints split
 it into four, P2. Both interpolate the reconstructed surface; their chord (sag) errors
 are in the ratio 4 : 1, so Richardson's ``(4 P2 - P1) / 3`` extrapolates the volume and
 area of the reconstructed surface over the face. The estimate of the true volume (area)
@@ -51,8 +51,9 @@ def estimate_errors(data, surface, *, newton_steps=NEWTON_STEPS, tolerance=TOLER
                     samples=SAMPLES, noise=True, components=True) -> dict:
     """Estimate the signed relative volume and area errors of an extracted surface.
 
-    The truth is taken to be the level set of the tricubic Catmull-Rom reconstruction of
-    the samples the surface was extracted from (:func:`mtiso.refine.interpolate`), of
+    The truth is taken to be the level set of a piecewise-cubic reconstruction of the
+    samples the surface was extracted from (per axis Keys' 6-point cubic convolution,
+    exact for cubics; Catmull-Rom and then the line in the two cells at a border), of
     the volume the extraction meshed: negated for ``inside="below"``, padded with the
     background for ``close=True``. It cannot see what the samples do not: below the
     sampling (objects or gaps thinner than a few voxels, noise, the quantisation of

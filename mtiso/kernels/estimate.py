@@ -1,16 +1,18 @@
-"""The a-posteriori error estimate's kernels (``mtiso.analysis.estimate``), jitted: the
-tricubic Catmull-Rom reconstruction of ``mtiso.kernels.refine`` with its gradient, the
+"""The a-posteriori error estimate's kernels (``mtiso.analysis.estimate``), jitted: a
+separable piecewise-cubic reconstruction of the samples with its gradient, the
 projection of points onto its level set, and the per-face sums.
 
-The reconstruction is read through a virtual view of the volume the extraction meshed:
+The reconstruction: on each axis, Keys' 6-point cubic convolution (exact for cubics,
+O(h^4): the level set of the Catmull-Rom rule of ``mtiso.refine``, O(h^3), was itself off
+by a third of a gyroid's mesh error) in a cell with 3 samples on each side, the
+Catmull-Rom cubic in the cells with only 2, the line in the first and last cell. It is
+read through a virtual view of the volume the extraction meshed:
 ``sign * volume`` (``sign`` -1 for ``inside="below"``, which negated it), padded by ``pad``
-layers of ``background`` (``close=True``), without making that volume. Its value is the
-value of ``mtiso.kernels.refine._value`` on that volume, bit for bit (the same taps, in
-the same order); the gradient is that of the same piecewise cubic (the derivative of the
-Catmull-Rom weights; of the linear rule in the first and last cell of an axis). A
-``noise`` other than 0 adds that much synthetic noise to every lattice point of the view
-(:func:`_lattice_noise`): the estimate's measure of what the samples' own noise adds to
-the area (``docs/ESTIMATE.md``).
+layers of ``background`` (``close=True``), without making that volume. The gradient is
+that of the same piecewise cubic (the derivative of the weights). A tap of zero weight is
+not read. A ``noise`` other than 0 adds that much synthetic noise to every lattice point
+of the view (:func:`_lattice_noise`): the estimate's measure of what the samples' own
+noise adds to the area (``docs/ESTIMATE.md``).
 
 Status codes of a projected point: :data:`MOVED` (converged), :data:`UNCONVERGED` (the
 last Newton step was still above the tolerance, or Newton went more than :data:`REACH`
@@ -23,7 +25,6 @@ import math
 import numpy as np
 
 from mtiso.kernels import jit
-from mtiso.kernels.refine import _weights as _value_weights
 
 MOVED, UNCONVERGED, NONFINITE, FLAT = 0, 1, 2, 3
 REACH = 2.0  # voxels: a point that Newton takes further finds no crossing nearby
@@ -34,23 +35,47 @@ COUNT_NAMES = ("skipped_nonfinite", "skipped_flat", "unconverged", "far", "flipp
 
 @jit(inline="always")
 def _weights(x, n, w, dw):
-    """``mtiso.kernels.refine._weights`` (the first of the 4 taps along an axis of ``n`` at
-    ``x``, their weights in ``w``: the very values), and the weights' derivatives in
-    ``dw``."""
-    first = _value_weights(x, n, w)
-    t = x - (first + 1)
-    if first >= 0 and first + 3 <= n - 1:  # a sample on both sides: the cubic
+    """The first of the 6 taps along an axis of ``n`` samples at ``x``, their weights in
+    ``w`` and the weights' derivatives in ``dw``: Keys' 6-point cubic (exact for cubics,
+    O(h^4)) in a cell with 3 samples on each side; the Catmull-Rom cubic of the 4 nearest
+    (``mtiso.kernels.refine``'s) in a cell with 2; the line through the 2 in the first
+    and last cell. The taps they do not use weigh exactly 0."""
+    base = min(max(int(math.floor(x)), 0), n - 2)
+    t = x - base
+    for tap in range(6):
+        w[tap] = 0.0
+        dw[tap] = 0.0
+    if base >= 2 and base + 3 <= n - 1:
+        # the taps base - 2 .. base + 3 are at distances t + 2, t + 1, t, 1 - t, 2 - t, 3 - t
+        for tap in range(6):
+            s = t + 2.0 - tap if tap < 3 else tap - 2.0 - t
+            sign = 1.0 if tap < 3 else -1.0  # d s / d t
+            if s < 1.0:
+                w[tap] = (4.0 / 3.0 * s - 7.0 / 3.0) * s * s + 1.0
+                dw[tap] = sign * (4.0 * s - 14.0 / 3.0) * s
+            elif s < 2.0:
+                w[tap] = ((-7.0 / 12.0 * s + 3.0) * s - 59.0 / 12.0) * s + 2.5
+                dw[tap] = sign * ((-7.0 / 4.0 * s + 6.0) * s - 59.0 / 12.0)
+            else:
+                w[tap] = ((1.0 / 12.0 * s - 2.0 / 3.0) * s + 1.75) * s - 1.5
+                dw[tap] = sign * ((0.25 * s - 4.0 / 3.0) * s + 1.75)
+    elif base >= 1 and base + 2 <= n - 1:
         t2 = t * t
-        dw[0] = -1.5 * t2 + 2.0 * t - 0.5
-        dw[1] = 4.5 * t2 - 5.0 * t
-        dw[2] = -4.5 * t2 + 4.0 * t + 0.5
-        dw[3] = 1.5 * t2 - t
+        t3 = t2 * t
+        w[1] = -0.5 * t3 + t2 - 0.5 * t
+        w[2] = 1.5 * t3 - 2.5 * t2 + 1.0
+        w[3] = -1.5 * t3 + 2.0 * t2 + 0.5 * t
+        w[4] = 0.5 * t3 - 0.5 * t2
+        dw[1] = -1.5 * t2 + 2.0 * t - 0.5
+        dw[2] = 4.5 * t2 - 5.0 * t
+        dw[3] = -4.5 * t2 + 4.0 * t + 0.5
+        dw[4] = 1.5 * t2 - t
     else:
-        dw[0] = 0.0
-        dw[1] = -1.0
-        dw[2] = 1.0
-        dw[3] = 0.0
-    return first
+        w[2] = 1.0 - t
+        w[3] = t
+        dw[2] = -1.0
+        dw[3] = 1.0
+    return base - 2
 
 
 # splitmix64's constants: the synthetic noise of a lattice point is a hash of its indices
@@ -98,8 +123,9 @@ def _tap(volume, sign, pad, background, noise, i, j, k):
 @jit(cache=True, nogil=True)
 def value_gradient(volume, sign, pad, background, noise, x, y, z, w, out):
     """The reconstruction at index-space (x, y, z) in ``out[0]``, its index-space gradient
-    in ``out[1:4]``; ``w`` (6, 4) scratch. A tap of zero weight does not enter the value
+    in ``out[1:4]``; ``w`` (6, 6) scratch. A tap of zero weight does not enter the value
     (nor one of zero derivative weight the gradient): 0 x inf would be NaN."""
+    taps = w.shape[1]  # 6: a bound unknown at compile time, so the loops stay loops
     n0 = volume.shape[0] + 2 * pad
     n1 = volume.shape[1] + 2 * pad
     n2 = volume.shape[2] + 2 * pad
@@ -107,17 +133,17 @@ def value_gradient(volume, sign, pad, background, noise, x, y, z, w, out):
     first_j = _weights(y, n1, w[1], w[4])
     first_k = _weights(z, n2, w[2], w[5])
     total = gx = gy = gz = 0.0
-    if (min(first_i, first_j, first_k) >= pad and first_i + 3 < volume.shape[0] + pad
-            and first_j + 3 < volume.shape[1] + pad and first_k + 3 < volume.shape[2] + pad
+    if (min(first_i, first_j, first_k) >= pad and first_i + 5 < volume.shape[0] + pad
+            and first_j + 5 < volume.shape[1] + pad and first_k + 5 < volume.shape[2] + pad
             and w[0, 0] != 0.0 and w[1, 0] != 0.0 and w[2, 0] != 0.0
-            and w[0, 3] != 0.0 and w[1, 3] != 0.0 and w[2, 3] != 0.0):
+            and w[0, 5] != 0.0 and w[1, 5] != 0.0 and w[2, 5] != 0.0):
         # every tap in the volume, every weight non-zero: no branch per tap (the same sums)
         i0, j0, k0 = first_i - pad, first_j - pad, first_k - pad
-        for a in range(4):
+        for a in range(taps):
             along_j = d_along_j = along_j_dk = 0.0
-            for b in range(4):
+            for b in range(taps):
                 along_k = d_along_k = 0.0
-                for c in range(4):
+                for c in range(taps):
                     v = sign * float(volume[i0 + a, j0 + b, k0 + c])
                     if noise != 0.0:
                         v += noise * _lattice_noise(first_i + a, first_j + b, first_k + c)
@@ -135,17 +161,17 @@ def value_gradient(volume, sign, pad, background, noise, x, y, z, w, out):
         out[2] = gy
         out[3] = gz
         return
-    for a in range(4):
+    for a in range(taps):
         if w[0, a] == 0.0 and w[3, a] == 0.0:
             continue
         i = min(max(first_i + a, 0), n0 - 1)
         along_j = d_along_j = along_j_dk = 0.0
-        for b in range(4):
+        for b in range(taps):
             if w[1, b] == 0.0 and w[4, b] == 0.0:
                 continue
             j = min(max(first_j + b, 0), n1 - 1)
             along_k = d_along_k = 0.0
-            for c in range(4):
+            for c in range(taps):
                 wc, dc = w[2, c], w[5, c]
                 if wc == 0.0 and dc == 0.0:
                     continue
@@ -175,7 +201,7 @@ def value_gradient(volume, sign, pad, background, noise, x, y, z, w, out):
 @jit(cache=True, nogil=True)
 def sample_points(volume, sign, pad, background, noise, points, out):
     """``out[p]`` = (value, gradient) of the reconstruction at ``points[p]`` (index space)."""
-    w = np.empty((6, 4))
+    w = np.empty((6, 6))
     for p in range(points.shape[0]):
         value_gradient(volume, sign, pad, background, noise, points[p, 0], points[p, 1],
                        points[p, 2], w, out[p])
@@ -236,7 +262,7 @@ def project_vertices(volume, sign, pad, background, noise, level, inverse_metric
                      tolerance, points, lo, hi, out, moved, status):
     """Project ``points[lo:hi]`` (index space) onto the level set: positions in ``out``,
     signed distances moved (voxels) in ``moved``, status codes in ``status``."""
-    w = np.empty((6, 4))
+    w = np.empty((6, 6))
     vg = np.empty(4)
     res = np.empty(4)
     for v in range(lo, hi):
@@ -297,7 +323,7 @@ def face_sums(volume, sign, pad, background, noise, level, inverse_metric, voxel
     (``projected``, by :func:`project_vertices`), and P2, P1 split in 4 at its edge
     midpoints projected; both interpolate the level set, with chord errors in the ratio
     4 : 1, so Richardson's (4 P2 - P1) / 3 extrapolates their volume and area."""
-    w = np.empty((6, 4))
+    w = np.empty((6, 6))
     vg = np.empty(4)
     res = np.empty(4)
     mid = np.empty((3, 3))
