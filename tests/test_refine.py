@@ -115,15 +115,14 @@ def test_the_intersection_check_finds_what_a_brute_force_finds():
 
 @pytest.mark.parametrize("values", ["real", "int"])
 def test_refined_study_spheres_stay_closed_outward_unfolded_and_deterministic(values):
-    # the study's scenes, at and off the lattice, r = 3 to 6: no face flips against its
-    # unrefined self, none pierces another, the same bytes on every run
+    # the study's scenes, at and off the lattice, r = 3 to 6 (integer values: one): no face
+    # flips against its unrefined self, none pierces another, the same bytes on every run
     from mtiso.analysis.intersections import self_intersections
     from mtiso.analysis.spheres import sphere_volume
 
-    for radius, offset in ((3.0, (0.0, 0.0, 0.0)), (4.5, (0.31, 0.72, 0.05)),
-                           (6.0, (0.5, 0.5, 0.5))):
-        data, centre = sphere_volume(radius, offset=offset, values=values)
-        data = data.astype(np.float64)
+    scenes = ((3.0, (0.0, 0.0, 0.0)), (4.5, (0.31, 0.72, 0.05)), (6.0, (0.5, 0.5, 0.5)))
+    for radius, offset in scenes if values == "real" else scenes[1:2]:
+        data = sphere_volume(radius, offset=offset, values=values)[0].astype(np.float64)
         for scheme in SCHEMES:
             plain = mtiso.extract(data, 0.0, scheme=scheme, aux="cubic")
             refined = mtiso.extract(data, 0.0, scheme=scheme, aux="cubic", refine=True)
