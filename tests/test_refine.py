@@ -111,6 +111,13 @@ def test_the_intersection_check_finds_what_a_brute_force_finds():
     assert len(found) > 20 and np.array_equal(found, brute)
     assert np.all((found[:, 0] < len(one.faces)) & (found[:, 1] >= len(one.faces)))
     assert len(self_intersections(one.vertices, one.faces)) == 0
+    for bad_vertices, bad_faces, message in (
+            (one.vertices[:, :2], one.faces, "vertices must be finite numbers of shape"),
+            (np.full((3, 3), np.nan), [[0, 1, 2]], "vertices must be finite numbers"),
+            (one.vertices, one.faces + len(one.vertices), "faces must be integers of shape"),
+            (one.vertices, one.faces.astype(float), "faces must be integers of shape")):
+        with pytest.raises(ValueError, match=message):
+            self_intersections(bad_vertices, bad_faces)
 
 
 @pytest.mark.parametrize("values", ["real", "int"])

@@ -37,9 +37,25 @@ def self_intersections(vertices, faces):
     -------
     ndarray of int64, shape (K, 2)
         The crossing pairs ``(f, g)`` with ``f < g``, sorted.
+
+    Raises
+    ------
+    ValueError
+        For vertices that are not finite numbers of shape (V, 3), and for faces that are
+        not integers of shape (F, 3) indexing them.
     """
+    vertices = np.asarray(vertices)
+    if (vertices.ndim != 2 or vertices.shape[1] != 3 or vertices.dtype.kind not in "iuf"
+            or not np.isfinite(vertices).all()):
+        raise ValueError(f"vertices must be finite numbers of shape (V, 3), got "
+                         f"{vertices.dtype} of shape {vertices.shape}")
+    faces = np.asarray(faces)
+    if (faces.ndim != 2 or faces.shape[1] != 3 or faces.dtype.kind not in "iu"
+            or (faces.size and not (0 <= faces.min() and faces.max() < len(vertices)))):
+        raise ValueError(f"faces must be integers of shape (F, 3) indexing the "
+                         f"{len(vertices)} vertices, got {faces.dtype} of shape {faces.shape}")
     vertices = np.ascontiguousarray(vertices, dtype=np.float64)
-    faces = np.asarray(faces, dtype=np.int64).reshape(-1, 3)
+    faces = faces.astype(np.int64)
     if len(faces) < 2:
         return np.zeros((0, 2), dtype=np.int64)
     points = vertices[faces]  # (F, 3 corners, 3)
