@@ -440,7 +440,7 @@ class _RowEdges:
             return
         key = (run, _source_key(source))
         n0 = source.shape[0]
-        edges = []
+        edges, decoded = [], []
         for row in range(first // depth, (stop - 1) // depth + 1):
             low, high = row * depth, min((row + 1) * depth, n0)
             part = (max(first, low), min(stop, high))
@@ -449,32 +449,41 @@ class _RowEdges:
             elif part[0] >= high - self.EDGE and high - low > 2 * self.EDGE:
                 edges.append((row, "high", part, high - self.EDGE))
             else:
-                self._decode(source, key, row, part, low, high, put)
+                decoded.append((row, part, low, high))
+        for row, part, low, high in decoded:
+            # only the ends of the slab's rows are a neighbour's halo: the edges between
+            # them are not kept (they would push needed ones out of the cache)
+            ends = {"low": row == decoded[0][0], "high": row == decoded[-1][0]}
+            self._decode(source, key, row, part, low, high, put, ends)
         for row, end, part, start in edges:
             put(part, self._edge(source, key, row, end, depth)[part[0] - start:part[1] - start])
 
-    def _decode(self, source, key, row, part, low, high, put):
+    def _decode(self, source, key, row, part, low, high, put, ends):
         """``put`` layers ``part`` of row ``row`` (``low..high-1``): of the whole row
         another slab decoded for its edge (waiting for it if that is under way), else
         decoded a chunk high along axis 1 at a time (so that no copy of the part is made
-        on the way); its edges kept when the part holds them."""
-        with self.lock:
-            under_way = self.decoding.get((key, row))
-        if under_way is not None and not under_way.is_set():
+        on the way); its edges kept where ``ends`` says (``"low"``, ``"high"``: True) and
+        the part holds them."""
+        while True:  # the test and the claim under one lock: else two tasks decode the row
+            with self.lock:
+                under_way = self.decoding.get((key, row))
+                if under_way is None or under_way.is_set():
+                    whole = self.rows.pop((key, row), None)
+                    if whole is None:
+                        self.decoding[(key, row)] = done = threading.Event()
+                    break
             under_way.wait()
-        with self.lock:
-            whole = self.rows.pop((key, row), None)
-            if whole is None:
-                self.decoding[(key, row)] = done = threading.Event()
         if whole is not None:  # its edges for the neighbours, as if decoded here
             with self.lock:
-                self._keep((key, row, "low"), whole[:self.EDGE].copy())
-                self._keep((key, row, "high"), whole[-self.EDGE:].copy())
+                for end, layers in (("low", whole[:self.EDGE]), ("high", whole[-self.EDGE:])):
+                    if ends[end]:
+                        self._keep((key, row, end), layers.copy())
             put(part, whole[part[0] - low:part[1] - low])
             return
         n1, n2 = source.shape[1:]
         edges = {end: np.empty((self.EDGE, n1, n2), dtype=source.dtype)
-                 for end, held in (("low", part[0] == low), ("high", part[1] == high)) if held}
+                 for end, held in (("low", part[0] == low), ("high", part[1] == high))
+                 if held and ends[end]}
         height = source.chunks[1]
         try:
             for j in range(0, n1, height):
