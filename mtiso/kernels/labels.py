@@ -111,22 +111,22 @@ def _corner_case(ring, sa, sb, j, k, e1, e2, corner):
     ``sa`` and ``sb`` (virtual axes repeat the lower face) into ``corner``; return the
     cell's two-label case (negative for more labels) and its label other than corner
     0's. Called with the kernels' own work arrays only: an inlined function given an
-    argument of the kernel takes a reference to it (atomic) at every call."""
+    argument of the kernel takes a reference to it (atomic) at every call. No branch
+    on the labels: the corners' pattern is not predictable."""
     first = ring[sa, j, k]
-    second = -1
     case = 0
+    low = np.int32(2 ** 31 - 1)  # the smallest and largest labels other than first
+    high = np.int32(-1)
     for c in range(8):
         value = ring[sb if c >> 2 else sa, j + (c >> 1 & 1) * e1, k + (c & 1) * e2]
         corner[c] = value
-        if value == first:
-            case |= 1 << c
-        elif second < 0:
-            second = value
-        elif value != second:
-            case = -1
-    if case >= 0:
-        case |= (first < second) << 8
-    return case, second
+        same = value == first
+        case |= same << c
+        low = min(low, low if same else value)
+        high = max(high, high if same else value)
+    if low != high:
+        return -1, low
+    return case | (first < low) << 8, low
 
 
 @jit(inline="always")
@@ -237,10 +237,17 @@ def count_labels(vol, pad, low, first, last, tables, counts, layer_counts):
         top = i + 1 if i < n0 - 1 else i
         sa = _ring_layer(vol, i, pad, low, ring, held)
         sb = _ring_layer(vol, top, pad, low, ring, held)
-        if 0 <= i - pad < vol.shape[0]:  # a layer of the map's own
-            for j in range(vol.shape[1]):
-                for value in ring[sa, j + pad, pad:pad + vol.shape[2]]:
-                    counts[2, value] += 1
+        if 0 <= i - pad < vol.shape[0]:  # a layer of the map's own: its voxels, by runs
+            for j in range(vol.shape[1]):  # (one add per voxel waits for the last one)
+                row = ring[sa, j + pad, pad:pad + vol.shape[2]]
+                value = row[0]
+                start = 0
+                for k in range(1, row.size):
+                    if row[k] != value:
+                        counts[2, value] += k - start
+                        value = row[k]
+                        start = k
+                counts[2, value] += row.size - start
         n = _active_cells(ring[sa], ring[sb], layer_cells)
         if n_found + n > found.size:
             grown = np.empty(max(2 * found.size, n_found + n), dtype=np.int32)
@@ -316,6 +323,7 @@ def emit_labels(vol, pad, low, first, last, tables, cells, first_cell, max_activ
     # the triangles of the cells with more labels, by layer, as _general_cell makes them
     general = np.empty((2, max(max_general, 1), 11), dtype=np.int64)
     own = np.empty(3, dtype=np.int64)
+    position = np.empty(3)  # a slot's vertex, the same on all its surfaces
     other = np.empty(3, dtype=np.int64)
     owners = np.empty(8, dtype=np.int64)
     # per owner layer (x & 1): each active cell's row, its two-label case (negative: more
@@ -384,6 +392,13 @@ def emit_labels(vol, pad, low, first, last, tables, cells, first_cell, max_activ
                 if n_users > 2:
                     centroid_entries[h, r, s - n_edges, 0] = n_entries
                     centroid_entries[h, r, s - n_edges, 1] = n_users
+                if write:  # doubled coordinates, mapped as the kernels map them
+                    d0 = (24 * x + slot_position[parity, s, 0]) / 12.0
+                    d1 = (24 * j + slot_position[parity, s, 1]) / 12.0
+                    d2 = (24 * k + slot_position[parity, s, 2]) / 12.0
+                    for a in range(3):
+                        position[a] = ((affine3[a, 0] * d0 + affine3[a, 1] * d1
+                                        + affine3[a, 2] * d2) * 0.5 + affine3[a, 3])
                 for u in range(n_users):
                     user = slot_list[q, 2 + u]
                     number = -1
@@ -391,14 +406,9 @@ def emit_labels(vol, pad, low, first, last, tables, cells, first_cell, max_activ
                         row = vertex_next[user]
                         vertex_next[user] = row + 1
                         number = row - vertex_base[user]
-                        if write:  # doubled coordinates, mapped as the kernels map them
-                            d0 = (24 * x + slot_position[parity, s, 0]) / 12.0
-                            d1 = (24 * j + slot_position[parity, s, 1]) / 12.0
-                            d2 = (24 * k + slot_position[parity, s, 2]) / 12.0
+                        if write:
                             for a in range(3):
-                                vertices[row, a] = ((affine3[a, 0] * d0 + affine3[a, 1] * d1
-                                                     + affine3[a, 2] * d2) * 0.5
-                                                    + affine3[a, 3])
+                                vertices[row, a] = position[a]
                     if n_users > 2:
                         entry_label[h, n_entries] = user
                         entry_id[h, n_entries] = number
