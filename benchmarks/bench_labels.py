@@ -1,7 +1,7 @@
 """Label maps: mtiso.extract_labels against zmesh and a scikit-image loop, same run (issue 14).
 
-    python benchmarks/bench_labels.py [--size 256] [--labels 100] [--repeat 3] [--seed 0]
-                                      [--skip-loop] [--loop-budget 300]
+    python benchmarks/bench_labels.py [--size 256] [--labels 100] [--repeat 3] [--rounds 2]
+                                      [--seed 0] [--skip-loop] [--loop-budget 300]
 
 A synthetic atlas (an int16 ``--size``^3 map of ``--labels`` warped Voronoi cells inside a
 warped ball, 0 outside) is written once to a temporary .npy; each method then runs in a
@@ -15,10 +15,13 @@ fresh process (``--one METHOD --atlas FILE``) so that its peak RSS is its own:
   triangles scaled to all labels (said in the output).
 
 Each method is warmed up on the atlas subsampled 8 times (numba compiles there), then
-the best wall time of ``--repeat`` is kept. It prints times, triangles, ratios and the
-peak RSS after the warm-up (VmHWM, reset then) against the budget input + mtiso's
-meshes (float64 vertices, int64 faces) + 200 MB, and whether each goal of issue 14 is
-met. ``--size 128 --labels 30`` is the quick run.
+the best wall time of ``--repeat`` is kept, and the least CPU time (user + system, all
+threads: mtiso runs on numba's threads, zmesh and the loop on one). mtiso and zmesh are
+measured in ``--rounds`` alternating processes (the best of all kept), so that both see
+the same load on a shared machine. It prints times, triangles, ratios and the peak RSS
+after the warm-up (VmHWM, reset then; the highest of the rounds) against the budget
+input + mtiso's meshes (float64 vertices, int64 faces) + 200 MB, and whether each goal
+of issue 14 is met. ``--size 128 --labels 30`` is the quick run.
 """
 
 import argparse
@@ -30,8 +33,6 @@ import tempfile
 import time
 
 import numpy as np
-
-from timing import best_of
 
 MB = 2**20
 METHODS = {"mtiso": "mtiso scheme 6", "zmesh": "zmesh", "loop": "skimage loop"}
@@ -80,6 +81,18 @@ def reset_peak_rss():
     with open("/proc/self/clear_refs", "w") as refs:
         refs.write("5")
     return peak_rss()
+
+
+def best_of(repeat, run):
+    """(shortest wall time, least CPU time of this process, the last result) of ``repeat``
+    calls of ``run()``."""
+    walls, cpus, result = [], [], None
+    for _ in range(repeat):
+        cpu, start = time.process_time(), time.perf_counter()
+        result = run()
+        walls.append(time.perf_counter() - start)
+        cpus.append(time.process_time() - cpu)
+    return min(walls), min(cpus), result
 
 
 def mesh_stats(meshes):
@@ -131,16 +144,17 @@ def run_one(method, path, repeat, loop_budget):
             count = max(2, min(len(present), int(loop_budget / projected * len(present))))
             chosen = present[np.linspace(0, len(present) - 1, count).astype(int)]
             repeat = 1
-        t, (triangles, mesh) = best_of(repeat, lambda: skimage_loop(labels, chosen))
+        t, cpu, (triangles, mesh) = best_of(repeat, lambda: skimage_loop(labels, chosen))
         scale = len(present) / len(chosen)
-        t, triangles, mesh = t * scale, round(triangles * scale), round(mesh * scale)
+        t, cpu, triangles, mesh = t * scale, cpu * scale, round(triangles * scale), round(
+            mesh * scale)
     else:
         run = mtiso_labels if method == "mtiso" else zmesh_labels
         run(labels[::8, ::8, ::8])  # warm-up (numba compiles here)
         base = reset_peak_rss()
         chosen = present
-        t, (triangles, mesh) = best_of(repeat, lambda: run(labels))
-    print(json.dumps({"time": t, "triangles": triangles, "mesh": mesh, "base": base,
+        t, cpu, (triangles, mesh) = best_of(repeat, lambda: run(labels))
+    print(json.dumps({"time": t, "cpu": cpu, "triangles": triangles, "mesh": mesh, "base": base,
                       "peak": peak_rss(), "timed": len(chosen), "labels": len(present)}))
 
 
@@ -149,6 +163,14 @@ def measure(method, path, args):
                           "--repeat", str(args.repeat), "--loop-budget", str(args.loop_budget)],
                          check=True, stdout=subprocess.PIPE, text=True).stdout
     return json.loads(out.splitlines()[-1])
+
+
+def best_result(results):
+    """One method's results of several rounds as one: the best times, the highest peak."""
+    best = dict(min(results, key=lambda r: r["time"]))
+    best["cpu"] = min(r["cpu"] for r in results)
+    best["peak"] = max(r["peak"] for r in results)
+    return best
 
 
 def verdict(ok):
@@ -160,6 +182,8 @@ def main():
     parser.add_argument("--size", type=int, default=256)
     parser.add_argument("--labels", type=int, default=100)
     parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--rounds", type=int, default=2,
+                        help="alternating processes of mtiso and zmesh (the loop: one)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--skip-loop", action="store_true")
     parser.add_argument("--loop-budget", type=float, default=300.0,
@@ -171,27 +195,38 @@ def main():
         return run_one(args.one, args.atlas, args.repeat, args.loop_budget)
     import numba
 
-    print(f"threads: {numba.get_num_threads()}; load average {os.getloadavg()[0]:.2f}")
+    print(f"threads: mtiso {numba.get_num_threads()} (numba), zmesh and loop 1; "
+          f"load average {os.getloadavg()[0]:.2f}")
     start = time.perf_counter()
     labels = atlas(args.size, args.labels, args.seed)
     present = np.unique(labels)
     print(f"atlas {labels.shape} {labels.dtype}: {np.count_nonzero(present)} labels, "
           f"{np.count_nonzero(labels) / labels.size:.0%} of voxels labelled "
-          f"(built in {time.perf_counter() - start:.1f} s); best of {args.repeat}")
+          f"(built in {time.perf_counter() - start:.1f} s); best of {args.repeat} "
+          f"x {args.rounds} rounds")
     methods = [m for m in METHODS if not (args.skip_loop and m == "loop")]
     with tempfile.TemporaryDirectory() as folder:
         path = os.path.join(folder, "atlas.npy")
         np.save(path, labels)
-        results = {m: measure(m, path, args) for m in methods}
+        rounds = {m: [] for m in methods}
+        for round_number in range(args.rounds):
+            for m in methods:
+                if m != "loop" or round_number == 0:
+                    rounds[m].append(measure(m, path, args))
+    results = {m: best_result(r) for m, r in rounds.items()}
     budget = labels.nbytes + results["mtiso"]["mesh"] + 200 * MB
     for m, r in results.items():
         note = (f"  (extrapolated from {r['timed']} of {r['labels']} labels)"
                 if r["timed"] < r["labels"] else "")
-        print(f"  {METHODS[m]:15s} {r['time']:8.2f} s  {r['triangles']:>11,d} triangles  "
+        print(f"  {METHODS[m]:15s} {r['time']:8.2f} s (CPU {r['cpu']:6.2f} s)  "
+              f"{r['triangles']:>11,d} triangles  "
               f"peak RSS {r['peak'] / MB:6,.0f} MB ({r['base'] / MB:,.0f} before){note}")
     mtiso_time = results["mtiso"]["time"]
     ratios = {m: mtiso_time / results[m]["time"] for m in methods if m != "mtiso"}
+    cpu_ratios = {m: results["mtiso"]["cpu"] / results[m]["cpu"] for m in ratios}
     print("  time ratio mtiso/" + "  mtiso/".join(f"{m}: {x:.3f}" for m, x in ratios.items()))
+    print("  CPU ratio  mtiso/" + "  mtiso/".join(f"{m}: {x:.3f}"
+                                                  for m, x in cpu_ratios.items()))
     peak = results["mtiso"]["peak"]
     print(f"  budget input {labels.nbytes / MB:,.0f} MB + mtiso meshes "
           f"{results['mtiso']['mesh'] / MB:,.0f} MB + 200 MB = {budget / MB:,.0f} MB")
