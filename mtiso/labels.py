@@ -76,6 +76,26 @@ def extract_labels(volume, labels=None, *, scheme="6", spacing=(1.0, 1.0, 1.0), 
         that a label's surface would have 2**31 vertices, bad labels, an unknown
         scheme, bad spacing, a bad affine, or an affine given with a Volume.
     """
+    wanted = None if labels is None else _check_labels(labels)
+
+    def choose(present):
+        return [label for label in present if label != 0] if wanted is None else wanted
+
+    surfaces = _extract(volume, choose, scheme=scheme, spacing=spacing, affine=affine,
+                        close=close)
+    absent = [label for label, surface in surfaces.items()
+              if not surface.inside_points and not (close and label == 0)]
+    if absent:
+        warnings.warn(f"labels not in the volume (empty surfaces): "
+                      f"{', '.join(str(label) for label in absent)}", UserWarning, stacklevel=2)
+    return surfaces
+
+
+def _extract(volume, choose, *, scheme="6", spacing=(1.0, 1.0, 1.0), affine=None,
+             close=False):
+    """``extract_labels`` of the labels ``choose(present)`` gives (sorted, unique ints),
+    ``present`` the labels of the map's voxels, sorted: known after the count pass, so
+    that the caller needs no pass of its own to find them."""
     volume, affine, space = unpack_volume(volume, affine)
     volume = _check_label_map(volume)
     name = canonical_scheme(scheme)
@@ -90,11 +110,7 @@ def extract_labels(volume, labels=None, *, scheme="6", spacing=(1.0, 1.0, 1.0), 
                                          len(label_values))
     voxels = {int(label): int(n) for label, n in zip(label_values, counts[:, 2].sum(axis=0))
               if n}
-    wanted = _check_labels(labels, np.array(sorted(voxels), dtype=np.int64))
-    absent = [label for label in wanted if label not in voxels and not (close and label == 0)]
-    if absent:
-        warnings.warn(f"labels not in the volume (empty surfaces): "
-                      f"{', '.join(str(label) for label in absent)}", UserWarning, stacklevel=2)
+    wanted = choose(sorted(voxels))
     index = {int(label): n for n, label in enumerate(label_values)}
     chosen = np.zeros(len(label_values), dtype=np.bool_)
     chosen[[index[label] for label in wanted if label in index]] = True
@@ -214,9 +230,7 @@ def _check_label_map(volume):
     return volume
 
 
-def _check_labels(labels, present):
-    if labels is None:
-        return [int(label) for label in present if label != 0]
+def _check_labels(labels):
     if isinstance(labels, (str, bytes)) or not hasattr(labels, "__iter__"):
         raise ValueError(f"labels must be an iterable of integers, got {labels!r}")
     labels = list(labels)

@@ -306,11 +306,16 @@ def test_command_writes_one_mesh_per_label(label_file, tmp_path):
         assert np.allclose(mesh.vertices, surface.vertices, atol=1e-5)
 
 
-def test_command_takes_a_list_and_ranges(label_file, tmp_path):
+def test_command_takes_a_list_and_ranges(label_file, tmp_path, monkeypatch):
     labels = sorted(set(np.load(label_file).ravel().tolist()))
     chosen = f"{labels[1]},{labels[2]}-{labels[2] + 1},999"
+    unique_sizes = []  # the labels present come from the count pass, not a pass of their own
+    unique = np.unique
+    monkeypatch.setattr(np, "unique", lambda a, *args, **kwargs: (
+        unique_sizes.append(np.size(a)), unique(a, *args, **kwargs))[1])
     result = _run("extract", label_file, "--labels", chosen, "-o", tmp_path / "{label}.stl")
     assert result.exit_code == 0, result.output
+    assert np.load(label_file).size not in unique_sizes
     assert sorted(p.name for p in tmp_path.glob("*.stl")) == sorted(
         f"{label}.stl" for label in labels[1:3])
     assert "not in the volume: 999" in result.stderr

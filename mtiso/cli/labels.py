@@ -98,15 +98,19 @@ def extract_label_meshes(input, opts, labels, template, *, ascii, force, stem, l
     labels in one ``scene`` file (``template`` None: only there)."""
     import json
 
-    import numpy as np
-
     from mtiso import pipeline
     from mtiso.analysis.meshops import drop_small_components, smooth_jointly
     from mtiso.analysis.report import build_label_report
     from mtiso.errors import EmptySurfaceError, InputError
     from mtiso.io import export
     from mtiso.io.lut import read_lut, safe_name, segment_table
-    from mtiso.labels import extract_labels
+    from mtiso.labels import _extract
+
+    def chosen(present):  # the labels present, known from extract's count pass
+        if labels == "all":
+            return [label for label in present if label != 0]
+        return [label for label in present
+                if any(first <= label <= last for first, last in labels)]
 
     table = read_lut(lut) if lut is not None else None
     progress = Progress(3 + (smooth is not None), quiet=opts.quiet, verbose=opts.verbose)
@@ -116,23 +120,16 @@ def extract_label_meshes(input, opts, labels, template, *, ascii, force, stem, l
     try:
         with progress.stage("extract", f"extract labels, scheme {opts.scheme}, "
                                        f"space {volume.space}"):
-            if labels == "all":
-                wanted = None
-            else:
-                present = np.unique(volume.data)
-                inside = np.zeros(len(present), dtype=bool)
-                for first, last in labels:
-                    inside |= (present >= first) & (present <= last)
-                wanted = [int(label) for label in present[inside]]
+            surfaces = _extract(volume, chosen, scheme=opts.scheme, close=opts.close)
+            if labels != "all":
                 missing = sorted({first for first, last in labels if first == last}
-                                 - set(wanted))
+                                 - set(surfaces))
                 if missing:
                     progress.note(f"labels not in the volume: "
                                   f"{', '.join(str(label) for label in missing)}")
-                if not wanted:
+                if not surfaces:
                     raise EmptySurfaceError(input, "none of the labels asked for is in the "
                                                    "volume: nothing written")
-            surfaces = extract_labels(volume, wanted, scheme=opts.scheme, close=opts.close)
             if min_voxels is not None:
                 surfaces = {label: drop_small_components(surface,
                                                          min_voxels * volume.voxel_volume)
