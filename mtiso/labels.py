@@ -7,7 +7,6 @@ import functools
 import itertools
 import numbers
 import warnings
-from collections import Counter
 from typing import NamedTuple
 
 import numpy as np
@@ -22,6 +21,7 @@ FACE = 6       # opposite corner o, 10 the tet's centroid
 _PART_MEMBERS = np.array([list(e) + [-1, -1] for e in TET_EDGES]
                          + [[v for v in range(4) if v != o] + [-1] for o in range(4)]
                          + [[0, 1, 2, 3]], dtype=np.int64)
+_PART_MEMBER_LISTS = [[v for v in members if v >= 0] for members in _PART_MEMBERS.tolist()]
 _PART_WEIGHT = np.array([6] * 6 + [4] * 4 + [3], dtype=np.int64)  # 12 / number of members
 _KEY_SCALE = 24  # 24 times index coordinates are integers at every vertex
 _MAX_TRIANGLES = 12  # a tet with 4 labels
@@ -371,34 +371,47 @@ def _tables(scheme, metric):
 
 def _two_label_tables(t, point_corners, point_corner_count, count, triangles, slots):
     """(two_counts, two_slots, two_triangles) of :class:`LabelTables`: what a cell whose
-    corners carry two labels makes, by its case."""
+    corners carry two labels makes, by its case. In plain Python lists: indexing numpy
+    scalars one at a time made this most of a scheme's first extraction."""
     slot_count, slot_members, _, slot_zero_axes, part_owner = slots
     n_tets = t.tets.shape[1]
     two_counts = np.zeros((2, 8, 512, 2), dtype=np.int64)
+    # the labels 0 and 1 (the smaller first) of the 27 points by case: votes of corners
+    case = np.arange(512)[:, None]
+    first = 1 - (case >> 8)  # the label of the corners whose bit is set
+    corner = np.where(case >> np.arange(8) & 1, first, 1 - first)  # (512, 8)
+    members = np.arange(8) < point_corner_count[:, None]  # (27, 8)
+    zeros = ((corner[:, point_corners] == 0) & members).sum(axis=2)  # (512, 27)
+    labels = (2 * zeros < point_corner_count).astype(np.int64).tolist()
+    first = first.ravel().tolist()
+    slot_ends = slot_members[:, :, :2].tolist()
+    is_edge = (slot_members[:, :, 2] < 0).tolist()
+    zero_axes = slot_zero_axes.tolist()
+    tet_points = t.tet_points.tolist()
+    # the tet edges whose ends agree, by the 4 corners' labels (bit v: corner v's)
+    tet_mask = [sum(1 << e for e, (u, w) in enumerate(TET_EDGES)
+                    if (key >> u & 1) == (key >> w & 1)) for key in range(16)]
+    count, triangles, part_owner = count.tolist(), triangles.tolist(), part_owner.tolist()
     cases = []
     for parity, case in itertools.product(range(2), range(512)):
-        first, other = (0, 1) if case >> 8 else (1, 0)  # the labels' order
-        corner = [first if case >> c & 1 else other for c in range(8)]
-        label = np.zeros(27, dtype=np.int64)
-        for u in range(27):
-            votes = Counter(corner[c] for c in point_corners[u, :point_corner_count[u]])
-            label[u] = min(votes, key=lambda value: (-votes[value], value))
-        ends = label[slot_members[parity, :slot_count[parity], :2]]
-        cut = [(s, int(ends[s, 0] == first)) for s in range(slot_count[parity])
-               if ends[s, 0] != ends[s, 1] and slot_members[parity, s, 2] < 0]
+        label, a = labels[case], first[case]
+        cut = [(s, int(label[ends[0]] == a)) for s, ends in
+               enumerate(slot_ends[parity][:slot_count[parity]])
+               if label[ends[0]] != label[ends[1]] and is_edge[parity][s]]
         rows = []
         for tet in range(n_tets):
-            tet_label = label[t.tet_points[parity, tet]]
-            mask = sum(1 << e for e, (u, w) in enumerate(TET_EDGES)
-                       if tet_label[u] == tet_label[w])
-            for row in triangles[parity, tet, mask, :count[parity, tet, mask]]:
-                owners = part_owner[parity, tet, row[:3]]  # offset, slot, first member
-                sides = (label[owners[:, 2]] != first).astype(np.int64)
-                rows.append(np.column_stack([owners[:, :2], sides]).ravel().tolist()
-                            + [int(tet_label[row[3]] == first)])
+            tet_label = [label[p] for p in tet_points[parity][tet]]
+            mask = tet_mask[tet_label[0] | tet_label[1] << 1 | tet_label[2] << 2
+                            | tet_label[3] << 3]
+            for row in triangles[parity][tet][mask][:count[parity][tet][mask]]:
+                corners = []
+                for part in row[:3]:  # owner offset, slot, 0 if its first member is A
+                    offset, slot, first_member = part_owner[parity][tet][part]
+                    corners += [offset, slot, int(label[first_member] != a)]
+                rows.append(corners + [int(tet_label[row[3]] == a)])
         for virtual in range(8):
             two_counts[parity, virtual, case] = (
-                sum(1 for s, _ in cut if not virtual & ~slot_zero_axes[parity, s]),
+                sum(1 for s, _ in cut if not virtual & ~zero_axes[parity][s]),
                 0 if virtual else len(rows))
         cases.append((cut, rows))
     width = max(len(cut) for cut, _ in cases) + 1
@@ -477,10 +490,14 @@ def tet_triangles(corners, mask, metric):
             elif len(set(face_classes)) == 3:
                 for u, w in itertools.combinations(face, 2):
                     rows.append([CENTROID, _edge_part(u, w), FACE + o, u, w])
-    points = [corners[_PART_MEMBERS[q][_PART_MEMBERS[q] >= 0]].mean(axis=0)
-              for q in range(len(_PART_MEMBERS))]
-    for row in rows:
-        a, b, c = (points[q] for q in row[:3])
-        if np.cross(b - a, c - a) @ (corners[row[4]] - corners[row[3]]) < 0:
+    corners = corners.tolist()  # plain floats: numpy's per-call overhead was most of it
+    for row in rows:  # wound with the normal from u's corner towards w's
+        a, b, c = ([sum(corners[v][i] for v in members) / len(members) for i in range(3)]
+                   for members in (_PART_MEMBER_LISTS[q] for q in row[:3]))
+        ab = [b[i] - a[i] for i in range(3)]
+        ac = [c[i] - a[i] for i in range(3)]
+        normal = (ab[1] * ac[2] - ab[2] * ac[1], ab[2] * ac[0] - ab[0] * ac[2],
+                  ab[0] * ac[1] - ab[1] * ac[0])
+        if sum(n * (corners[row[4]][i] - corners[row[3]][i]) for i, n in enumerate(normal)) < 0:
             row[1], row[2] = row[2], row[1]
     return rows

@@ -321,6 +321,22 @@ def test_command_takes_a_list_and_ranges(label_file, tmp_path, monkeypatch):
     assert "not in the volume: 999" in result.stderr
 
 
+def test_command_meshes_background_when_asked_with_any_scheme(label_file, tmp_path):
+    from mtiso.io.meshread import load_mesh
+
+    label = sorted(set(np.load(label_file).ravel().tolist()) - {0})[0]
+    result = _run("extract", label_file, "--labels", f"0,{label}", "-s", "12", "-o",
+                  tmp_path / "{label}.ply")
+    assert result.exit_code == 0, result.output
+    assert sorted(p.name for p in tmp_path.glob("*.ply")) == sorted(["0.ply", f"{label}.ply"])
+    expected = mtiso.extract_labels(mtiso.load(str(label_file)), [0, label], scheme="12",
+                                    close=True)
+    for value, surface in expected.items():
+        mesh, _ = load_mesh(str(tmp_path / f"{value}.ply"))
+        assert len(mesh.faces) == len(surface.faces) > 0
+        assert np.allclose(mesh.vertices, surface.vertices, atol=1e-5)
+
+
 @pytest.mark.parametrize("args, code, pattern", [
     (("--labels", "all", "-l", "1"), 2, "'--level' does not apply"),
     (("--labels", "all", "--aux", "linear"), 2, "'--aux' does not apply"),
