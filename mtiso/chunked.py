@@ -414,7 +414,8 @@ class _RowEdges:
 
     EDGE = 5  # the halos reach 3 layers below a slab and 5 above it (cubic aux values)
     KEPT = 8
-    KEPT_ROWS = 2
+    KEPT_ROWS = 3  # close's first row (kept for slab 0), and the two rows a task that runs
+    # ahead of its neighbours decodes for its halos: fewer, and a late slab 0 decodes again
     ROW_BYTES = 2**27
 
     def __init__(self):
