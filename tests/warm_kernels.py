@@ -25,9 +25,8 @@ import numpy as np
 import mtiso
 
 # the dtypes and orders the suite gives the report's kernels (nibabel's files are int16,
-# Fortran order) and the label kernels
+# Fortran order); the label kernels have one build for every dtype and order
 REPORT_VOLUMES = [(np.float64, "C"), (np.float32, "C"), (np.int16, "C"), (np.int16, "F")]
-LABEL_DTYPES = [np.uint8, np.int16, np.int32, np.float32]
 
 
 def _field(shape=(6, 7, 8)):
@@ -71,8 +70,7 @@ def beside():
     labels = (field > 0).astype(np.uint8) + (field > 1)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)
-        for dtype in LABEL_DTYPES:
-            mtiso.extract_labels(labels.astype(dtype))
+        mtiso.extract_labels(labels)
     mtiso.extract(field, 0.0, scheme="12")
     mtiso.measure(field, 0.0, scheme="12")
 
