@@ -61,6 +61,9 @@ def test_the_reconstruction_is_exact_for_cubics_where_it_has_3_samples_a_side():
 @pytest.mark.parametrize("radius", [4.0, 7.0])
 def test_spheres_estimate_within_3_percent_of_the_true_error(scheme, aux, radius):
     data, _ = sphere_volume(radius, offset=(0.31, 0.62, 0.17))
+    # the same values in float64: the estimate's float32 build would compile 25 s more in
+    # the suite (the reconstruction's int16 F test covers the readers of other dtypes)
+    data = data.astype(np.float64)
     surface = mtiso.extract(data, 0.0, scheme=scheme, aux=aux)
     est = estimate_errors(data, surface)
     true_volume, true_area = sphere_truth(radius)
